@@ -1,0 +1,269 @@
+"""The plant as an object: parameters packed once, state advanced by the kernel, ledger read out.
+
+The simulation loop lives elsewhere (plant_rt.simulate, plant_rt.node); this class only owns the
+arrays and knows how to translate between the dataclasses and the kernel's flat vectors.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from . import model as M
+from .params import PlantParams, front_axle_load, validate
+
+_SRC_CODE = {"none": M.SRC_NONE, "bench": M.SRC_BENCH, "battery": M.SRC_BATTERY}
+
+
+def pack_params(p: PlantParams) -> np.ndarray:
+    validate(p)
+    a = np.zeros(M.N_P)
+    v, s, st, mo, inv, b = p.vehicle, p.sat, p.steering, p.pmsm, p.inverter, p.bus
+    a[M.P_M], a[M.P_IZ], a[M.P_LF], a[M.P_LR], a[M.P_CF], a[M.P_CR], a[M.P_VMIN] = (
+        v.m, v.I_z, v.l_f, v.l_r, v.C_f, v.C_r, v.v_min)
+    a[M.P_TP], a[M.P_XI2], a[M.P_D], a[M.P_BKP], a[M.P_Q] = s.t_p, s.xi_2, s.D, s.beta_kp, front_axle_load(p)
+    a[M.P_FW], a[M.P_TAUC], a[M.P_EPS], a[M.P_SATDYN] = s.F_w, s.tau_c, s.rate_eps, float(s.dynamic)
+    a[M.P_JEQ], a[M.P_BEQ], a[M.P_KAPPA], a[M.P_DMAX], a[M.P_KSTOP] = (
+        st.J_eq, st.B_eq, st.kappa, st.delta_max, st.K_stop)
+    a[M.P_RS], a[M.P_LD], a[M.P_LQ], a[M.P_PSI], a[M.P_PN] = mo.R_s, mo.L_d, mo.L_q, mo.psi_f, mo.P_n
+    a[M.P_JM], a[M.P_BM], a[M.P_FM], a[M.P_KH], a[M.P_KE], a[M.P_IMAX] = (
+        mo.J_m, mo.B_m, mo.f_m, mo.k_h, mo.k_e, mo.I_max)
+    a[M.P_FSW], a[M.P_RON], a[M.P_TSW], a[M.P_MSV], a[M.P_MDI] = inv.f_sw, inv.R_on, inv.t_sw, inv.m_svpwm, inv.m_diode
+    a[M.P_WCC], a[M.P_FWK], a[M.P_UMARG] = inv.omega_cc, float(inv.field_weakening), inv.u_margin
+    a[M.P_CDC], a[M.P_UBR], a[M.P_KBR], a[M.P_RL] = b.C_dc, b.U_br, b.K_br, b.R_L
+    a[M.P_SRC], a[M.P_USRC], a[M.P_RSRC], a[M.P_ISRC], a[M.P_ICHG] = (
+        _SRC_CODE[b.source], b.U_src, b.R_src, b.I_src_max, b.I_chg_max)
+    a[M.P_DT] = p.dt
+    return a
+
+
+@dataclass(frozen=True)
+class Ledger:
+    """Energy accounting of eqs (14)-(19) and the definitions after (16), in J (eta in %).
+
+    Eq (16) as printed omits the kinetic and magnetic storage and the LV load, and counts the
+    source only as a sink; here every term is signed and present, so the balance closes:
+      E_SAT_ava - E_SAT_abs = dE_C + E_bat + E_L + E_cu + E_Fe + E_inv + E_mech + E_R
+                              + dE_kin + dE_mag + E_dist + residual
+    E_bat < 0 means the low-voltage source delivered energy.  See docs/model.md.
+    """
+
+    t: float
+    E_SAT_ava: float  # SAT work done on the actuator (positive part of P_SAT), eq (15)
+    E_SAT_abs: float  # actuator work done against the SAT (steering out)
+    E_SAT_eq14: float  # integral of eq (14)'s clipped shaft power (what Fig. 5c plots as available)
+    dE_C: float
+    E_bat: float
+    E_L: float
+    E_cu: float
+    E_Fe: float
+    E_inv: float
+    E_mech: float
+    E_R: float
+    dE_kin: float
+    dE_mag: float
+    E_dist: float
+    E_rec_gross: float  # integral of u_dc*i_dc,rec (regenerative DC current)
+    E_steer: float  # electrical energy the actuator drew from the bus
+    E_rec_net: float  # E_rec_gross - E_R: what the LV system kept
+    eta_rec: float  # E_rec_net / E_SAT_ava, %
+    eta_steer: float  # E_rec_net / E_steer, %
+    capture_gross: float  # E_rec_gross / E_steer, % (Fig. 9b's "captured share")
+    residual: float  # of the closed eq (16)
+    residual_rel: float  # residual / E_SAT_ava (0 when E_SAT_ava == 0)
+    bus_mismatch: float  # inverter energy seen by the bus minus seen by the machine (numerical)
+    t_regen: float  # time with T_e*omega_m < 0
+
+    @staticmethod
+    def from_arrays(lg: np.ndarray, lg0: np.ndarray | None = None) -> "Ledger":
+        """Ledger of the run so far, or of the window since the snapshot lg0."""
+        d = lg - lg0 if lg0 is not None else lg.copy()
+        if lg0 is None:
+            dE_C, dE_kin, dE_mag = lg[M.L_EC] - lg[M.L_EC0], lg[M.L_EK] - lg[M.L_EK0], lg[M.L_EM] - lg[M.L_EM0]
+        else:
+            dE_C, dE_kin, dE_mag = d[M.L_EC], d[M.L_EK], d[M.L_EM]
+        sat, sat_abs = d[M.L_SAT_POS], d[M.L_SAT_NEG]
+        rhs = (dE_C + d[M.L_BAT] + d[M.L_LOAD] + d[M.L_CU] + d[M.L_FE] + d[M.L_INV] + d[M.L_MECH]
+               + d[M.L_R] + dE_kin + dE_mag + d[M.L_DIST])
+        residual = (sat - sat_abs) - rhs
+        gross, steer, E_R = d[M.L_GROSS], d[M.L_STEER], d[M.L_R]
+        net = gross - E_R
+        pct = lambda a, b: 100.0 * a / b if b > 0 else 0.0  # noqa: E731
+        return Ledger(
+            t=float(d[M.L_T]), E_SAT_ava=float(sat), E_SAT_abs=float(sat_abs), E_SAT_eq14=float(d[M.L_EQ14]),
+            dE_C=float(dE_C), E_bat=float(d[M.L_BAT]), E_L=float(d[M.L_LOAD]), E_cu=float(d[M.L_CU]),
+            E_Fe=float(d[M.L_FE]), E_inv=float(d[M.L_INV]), E_mech=float(d[M.L_MECH]), E_R=float(E_R),
+            dE_kin=float(dE_kin), dE_mag=float(dE_mag), E_dist=float(d[M.L_DIST]),
+            E_rec_gross=float(gross), E_steer=float(steer), E_rec_net=float(net),
+            eta_rec=pct(net, sat), eta_steer=pct(net, steer), capture_gross=pct(gross, steer),
+            residual=float(residual), residual_rel=float(residual / sat) if sat > 0 else 0.0,
+            bus_mismatch=float(d[M.L_BUSMISMATCH]), t_regen=float(d[M.L_REGEN_T]),
+        )
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+    def table(self) -> str:
+        rows = [
+            ("E_SAT_ava", self.E_SAT_ava, "SAT work on the actuator, eq (15)"),
+            ("E_SAT_abs", self.E_SAT_abs, "actuator work against the SAT (steer-out)"),
+            ("E_SAT_eq14", self.E_SAT_eq14, "eq (14) shaft power, integrated"),
+            ("dE_C", self.dE_C, "DC-link capacitor"),
+            ("E_bat", self.E_bat, "into the LV source (< 0: source delivered)"),
+            ("E_L", self.E_L, "LV load"),
+            ("E_cu", self.E_cu, "PMSM copper loss"),
+            ("E_Fe", self.E_Fe, "PMSM iron loss"),
+            ("E_inv", self.E_inv, "inverter conduction + switching"),
+            ("E_mech", self.E_mech, "friction and damping"),
+            ("E_R", self.E_R, "braking resistor, eq (19)"),
+            ("dE_kin", self.dE_kin, "kinetic (steering + rotor)"),
+            ("dE_mag", self.dE_mag, "magnetic (stator inductance)"),
+            ("E_dist", self.E_dist, "work against tau_d"),
+            ("E_rec_gross", self.E_rec_gross, "regenerative DC energy"),
+            ("E_steer", self.E_steer, "actuator electrical consumption"),
+            ("E_rec_net", self.E_rec_net, "gross minus E_R"),
+            ("residual", self.residual, "eq (16) closure error"),
+        ]
+        out = [f"{'term':<12} {'J':>12}  meaning"]
+        out += [f"{n:<12} {v:>12.5f}  {m}" for n, v, m in rows]
+        out.append(f"{'eta_rec':<12} {self.eta_rec:>11.2f}%  E_rec_net / E_SAT_ava")
+        out.append(f"{'eta_steer':<12} {self.eta_steer:>11.2f}%  E_rec_net / E_steer")
+        out.append(f"{'residual_rel':<12} {100 * self.residual_rel:>11.5f}%  residual / E_SAT_ava")
+        return "\n".join(out)
+
+
+STAGE_NAMES = {0: "centred", 1: "I", 2: "II", 3: "III", 4: "IV"}
+QUADRANT_NAMES = {0: "-", 1: "QI", 2: "QII", 3: "QIII", 4: "QIV"}
+
+
+class Plant:
+    """Owns the plant arrays. ``advance`` runs the kernel; inputs are set through ``command``."""
+
+    def __init__(self, params: PlantParams | None = None, *, jit: bool = True):
+        self.params = params or PlantParams()
+        self.p = pack_params(self.params)
+        self._step = M.kernel(jit)
+        self.x, self.u, self.lg, self.aux = M.new_arrays()
+        self.reset()
+
+    def reset(self, delta0: float = 0.0) -> None:
+        self.x[:] = 0.0
+        self.x[M.X_UDC] = self.params.bus.u_dc0
+        self.x[M.X_DELTA] = delta0
+        self.u[:] = 0.0
+        self.u[M.U_PL] = self.params.bus.P_L
+        self.u[M.U_SRCON] = 1.0
+        self.u[M.U_V] = self.params.vehicle.v_min
+        self.lg[:] = 0.0
+        self.aux[:] = 0.0
+        self._restart_storage()
+        self.reset_period_extrema()
+
+    def _restart_storage(self) -> None:
+        x, p = self.x, self.p
+        J = p[M.P_JEQ] + p[M.P_KAPPA] ** 2 * p[M.P_JM]
+        self.lg[M.L_EC0] = self.lg[M.L_EC] = 0.5 * p[M.P_CDC] * x[M.X_UDC] ** 2
+        self.lg[M.L_EK0] = self.lg[M.L_EK] = 0.5 * J * x[M.X_DDELTA] ** 2
+        self.lg[M.L_EM0] = self.lg[M.L_EM] = 0.75 * (p[M.P_LD] * x[M.X_ID] ** 2 + p[M.P_LQ] * x[M.X_IQ] ** 2)
+
+    def set_capacitance(self, C_dc: float) -> None:
+        """Change C_dc (a fault). Capacitor energy is re-based so the ledger stays closed."""
+        old = 0.5 * self.p[M.P_CDC] * self.x[M.X_UDC] ** 2
+        self.p[M.P_CDC] = C_dc
+        new = 0.5 * C_dc * self.x[M.X_UDC] ** 2
+        self.lg[M.L_EC0] += new - old
+        self.lg[M.L_EC] = new
+
+    def reset_period_extrema(self) -> None:
+        self.aux[M.A_UDC_MAX] = self.x[M.X_UDC]
+        self.aux[M.A_UDC_MIN] = self.x[M.X_UDC]
+
+    # ---- inputs
+    def command_voltage(self, u_d: float, u_q: float) -> None:
+        self.u[M.U_MODE] = M.MODE_VOLTAGE
+        self.u[M.U_UD] = u_d
+        self.u[M.U_UQ] = u_q
+
+    def command_current(self, i_q: float, i_d: float = 0.0) -> None:
+        if self.u[M.U_MODE] != M.MODE_CURRENT:
+            # fresh integrators: the loop's decoupling feed-forward already carries the back-EMF
+            self.x[M.X_INTD] = 0.0
+            self.x[M.X_INTQ] = 0.0
+        self.u[M.U_MODE] = M.MODE_CURRENT
+        self.u[M.U_IQ] = i_q
+        self.u[M.U_ID] = i_d
+
+    def gates_off(self) -> None:
+        self.u[M.U_MODE] = M.MODE_OFF
+
+    def set_vehicle_speed(self, v: float) -> None:
+        self.u[M.U_V] = v
+
+    def set_load(self, P_L: float) -> None:
+        self.u[M.U_PL] = P_L
+
+    def set_source(self, on: bool) -> None:
+        self.u[M.U_SRCON] = 1.0 if on else 0.0
+
+    def set_disturbance(self, tau_d: float) -> None:
+        self.u[M.U_TAUD] = tau_d
+
+    # ---- time
+    def advance(self, n: int) -> None:
+        self._step(self.x, self.u, self.p, n, self.lg, self.aux)
+
+    @property
+    def t(self) -> float:
+        return float(self.lg[M.L_T])
+
+    # ---- read-out (truth, before sensors)
+    @property
+    def u_dc(self) -> float:
+        return float(self.x[M.X_UDC])
+
+    @property
+    def i_q(self) -> float:
+        return float(self.x[M.X_IQ])
+
+    @property
+    def i_d(self) -> float:
+        return float(self.x[M.X_ID])
+
+    @property
+    def delta_f(self) -> float:
+        return float(self.x[M.X_DELTA])
+
+    @property
+    def omega_m(self) -> float:
+        return float(self.p[M.P_KAPPA] * self.x[M.X_DDELTA])
+
+    def truth(self) -> dict[str, float]:
+        x, a = self.x, self.aux
+        return {
+            "t": self.t, "u_dc": float(x[M.X_UDC]), "i_d": float(x[M.X_ID]), "i_q": float(x[M.X_IQ]),
+            "delta_f": float(x[M.X_DELTA]), "ddelta_f": float(x[M.X_DDELTA]), "omega_m": self.omega_m,
+            "beta": float(x[M.X_BETA]), "r": float(x[M.X_R]), "T_e": float(a[M.A_TE]),
+            "tau_a": float(a[M.A_TAU_A]), "M_zv": float(a[M.A_MZV]), "M_A": float(a[M.A_MA]),
+            "tau_f": float(a[M.A_TF]), "alpha_f": float(a[M.A_ALPHA_F]), "a_y": float(a[M.A_AY]),
+            "P_SAT": float(a[M.A_PSAT]), "P_SAT_ava": float(a[M.A_PEQ14]), "P_ac": float(a[M.A_PAC]),
+            "P_dc": float(a[M.A_PDC]), "P_rec": float(max(-a[M.A_PDC], 0.0)), "P_inv": float(a[M.A_PINV]),
+            "P_R": float(a[M.A_PR]), "duty": float(a[M.A_DUTY]), "i_src": float(a[M.A_ISRC]),
+            "u_d": float(a[M.A_UD]), "u_q": float(a[M.A_UQ]), "i_d_ref": float(a[M.A_IDREF]),
+            "i_q_ref": float(a[M.A_IQREF]), "stage": int(a[M.A_STAGE]), "quadrant": int(a[M.A_QUAD]),
+            "regen": int(a[M.A_REGEN]), "overspeed": int(a[M.A_OVERSPEED]), "diode": int(a[M.A_DIODE]),
+            "v_sat": int(a[M.A_VSAT]), "u_dc_max": float(a[M.A_UDC_MAX]), "u_dc_min": float(a[M.A_UDC_MIN]),
+            "v": float(max(self.u[M.U_V], self.p[M.P_VMIN])),
+        }
+
+    def ledger(self, since: np.ndarray | None = None) -> Ledger:
+        return Ledger.from_arrays(self.lg, since)
+
+    def snapshot(self) -> np.ndarray:
+        """Ledger state to open a window: ``plant.ledger(since=snap)``."""
+        return self.lg.copy()
+
+
+def deg(x: float) -> float:
+    return math.degrees(x)
