@@ -1,0 +1,198 @@
+"""AUTOSAR E2E Profile 2 for the sbw-hil CAN contract.
+
+Frame layout (every message of dbc/sbw_hil.dbc): byte 0 = CRC8H2F (polynomial 0x2F),
+low nibble of byte 1 = counter 0..15. The CRC covers bytes 1..DLC-1 plus DataIDList[counter].
+The CRC itself comes from the autosar-e2e C extension; this module only adds the counter
+handling and the receiver state machine.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from e2e.p02 import e2e_p02_check, e2e_p02_protect
+
+COUNTER_MODULO = 16  # Profile 2 counter is 4 bit, 0..15, wrapping
+DATA_ID_LIST_LEN = 16
+
+
+class E2EStatus(enum.IntEnum):
+    """Receiver status, names as in AUTOSAR E2E_P02CheckStatusType."""
+
+    OK = 0
+    NONEWDATA = 1
+    WRONGCRC = 2
+    INITIAL = 4
+    REPEATED = 8
+    OKSOMELOST = 32
+    WRONGSEQUENCE = 64
+
+    @property
+    def valid(self) -> bool:
+        """True if the frame's data may be used (AUTOSAR: OK, OKSOMELOST, INITIAL)."""
+        return self in _VALID
+
+
+_VALID = frozenset((E2EStatus.OK, E2EStatus.OKSOMELOST, E2EStatus.INITIAL))
+
+
+def _check_data_id_list(data_id_list: bytes) -> bytes:
+    data_id_list = bytes(data_id_list)
+    if len(data_id_list) != DATA_ID_LIST_LEN:
+        raise ValueError(f"E2E Profile 2 DataIDList must have 16 bytes, got {len(data_id_list)}")
+    return data_id_list
+
+
+def protect(buf: bytearray, data_id_list: bytes, counter: int) -> None:
+    """Write `counter` (mod 16) into the low nibble of byte 1, then the CRC into byte 0, in place.
+
+    The high nibble of byte 1 (payload) is preserved.
+    """
+    buf[1] = (buf[1] & 0xF0) | (counter & 0x0F)
+    e2e_p02_protect(buf, data_id_list, increment_counter=False)
+
+
+def crc_ok(data: bytes, data_id_list: bytes) -> bool:
+    """True if byte 0 of `data` is the Profile 2 CRC of the rest."""
+    return bool(e2e_p02_check(data, data_id_list, length=0))
+
+
+@dataclass
+class E2ECounts:
+    """How often each receiver outcome happened. `lost` counts missing counter values
+    inside OKSOMELOST gaps only (a WRONGSEQUENCE gap is ambiguous modulo 16)."""
+
+    ok: int = 0
+    initial: int = 0
+    ok_some_lost: int = 0
+    lost: int = 0
+    repeated: int = 0
+    wrong_sequence: int = 0
+    wrong_crc: int = 0
+    timeouts: int = 0
+
+    @property
+    def errors(self) -> int:
+        """Frames or periods that were not usable data (for an E2E error counter)."""
+        return self.repeated + self.wrong_sequence + self.wrong_crc + self.timeouts
+
+
+class E2EReceiver:
+    """Receiver-side Profile 2 check for one message.
+
+    Simplifications against AUTOSAR E2E_P02Check, chosen for a deterministic HIL link:
+    - NONEWDATA is time based (`poll_timeout`): no frame for more than
+      `timeout_cycles` * `cycle_s`. `timeouts` counts episodes, not polls.
+    - The first CRC-valid frame, and the first after a timeout, gives INITIAL and
+      (re)synchronises the expected counter.
+    - WRONGSEQUENCE resynchronises to the received counter, so a single jump costs one frame.
+    - MaxDeltaCounter is fixed (AUTOSAR widens it on every empty check call; here
+      reception gaps are handled by the timeout/INITIAL path instead).
+    A WRONGCRC frame never touches the sequence state.
+    """
+
+    __slots__ = (
+        "data_id_list",
+        "max_delta_counter",
+        "timeout_s",
+        "counts",
+        "status",
+        "_last_counter",
+        "_last_rx",
+        "_timed_out",
+    )
+
+    def __init__(
+        self,
+        data_id_list: bytes,
+        max_delta_counter: int = 1,
+        cycle_s: float | None = None,
+        timeout_cycles: float = 3.0,
+    ) -> None:
+        if not 1 <= max_delta_counter <= COUNTER_MODULO - 1:
+            raise ValueError(f"max_delta_counter must be 1..15, got {max_delta_counter}")
+        self.data_id_list = _check_data_id_list(data_id_list)
+        self.max_delta_counter = max_delta_counter
+        # cycle_s None or 0: event message, no timeout supervision.
+        self.timeout_s: float | None = (
+            cycle_s * timeout_cycles if cycle_s and timeout_cycles > 0 else None
+        )
+        self.counts = E2ECounts()
+        self.status = E2EStatus.NONEWDATA
+        self._last_counter = -1  # -1: waiting for first data
+        self._last_rx: float | None = None
+        self._timed_out = False
+
+    def reset(self) -> None:
+        """Forget sequence state and counts (e.g. on a harness reset)."""
+        self.counts = E2ECounts()
+        self.status = E2EStatus.NONEWDATA
+        self._last_counter = -1
+        self._last_rx = None
+        self._timed_out = False
+
+    def check(self, data: bytes, now: float) -> E2EStatus:
+        """Check one received frame (full DLC, CRC in byte 0) at time `now` [s]."""
+        counts = self.counts
+        if not e2e_p02_check(data, self.data_id_list, length=0):
+            counts.wrong_crc += 1
+            self.status = E2EStatus.WRONGCRC
+            return E2EStatus.WRONGCRC
+        timeout_s = self.timeout_s
+        last_rx = self._last_rx
+        # A gap the caller never polled for still counts as a timeout episode.
+        if (
+            timeout_s is not None
+            and last_rx is not None
+            and not self._timed_out
+            and now - last_rx > timeout_s
+        ):
+            self._timed_out = True
+            counts.timeouts += 1
+        self._last_rx = now
+        counter = data[1] & 0x0F
+        last = self._last_counter
+        self._last_counter = counter
+        if last < 0 or self._timed_out:
+            self._timed_out = False
+            counts.initial += 1
+            status = E2EStatus.INITIAL
+        else:
+            delta = (counter - last) & 0x0F
+            if delta == 1:
+                counts.ok += 1
+                status = E2EStatus.OK
+            elif delta == 0:
+                counts.repeated += 1
+                status = E2EStatus.REPEATED
+            elif delta <= self.max_delta_counter:
+                counts.ok_some_lost += 1
+                counts.lost += delta - 1
+                status = E2EStatus.OKSOMELOST
+            else:
+                counts.wrong_sequence += 1
+                status = E2EStatus.WRONGSEQUENCE
+        self.status = status
+        return status
+
+    def poll_timeout(self, now: float) -> bool:
+        """True while no CRC-valid frame arrived within the timeout.
+
+        The first poll before any frame starts the timer, so a receiver created early
+        does not time out before the sender had its chance.
+        """
+        timeout_s = self.timeout_s
+        if timeout_s is None:
+            return False
+        last = self._last_rx
+        if last is None:
+            self._last_rx = now
+            return False
+        if now - last <= timeout_s:
+            return False
+        if not self._timed_out:
+            self._timed_out = True
+            self.counts.timeouts += 1
+        self.status = E2EStatus.NONEWDATA
+        return True
