@@ -1,0 +1,815 @@
+"""The sbw-hil CAN contract (dbc/sbw_hil.dbc): loading, validation, fast codec, bus schedule.
+
+cantools parses and validates the DBC once; the per-frame path does not use cantools: every
+contract signal is Intel byte order on a <= 8 byte classic frame, so a frame is one
+little-endian integer and each message gets a generated shift/mask/scale function. See
+docs/can.md for the measured timings (python -m hil.dbc --bench).
+"""
+
+from __future__ import annotations
+
+import argparse
+import enum
+import math
+import sys
+import time
+import timeit
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cantools
+from e2e.p02 import e2e_p02_check, e2e_p02_protect
+
+from hil.e2e import DATA_ID_LIST_LEN, E2EReceiver, E2EStatus
+
+DEFAULT_DBC = Path(__file__).resolve().parents[1] / "dbc" / "sbw_hil.dbc"
+DEFAULT_BITRATE = 500_000
+LOAD_LIMIT_PERCENT = 60.0
+
+# Signals the harness relies on, per message. <Msg>_CRC and <Msg>_Counter are added below.
+REQUIRED_SIGNALS: Mapping[str, tuple[str, ...]] = {
+    "HarnessControl": ("RunControl", "Pacing", "Seed", "ProtocolVersion"),
+    "PlantFast": ("PlantFast_State", "BusVoltage", "CurrentQ", "CurrentD", "MotorSpeed"),
+    "EcuCommand": ("SeqEcho", "VoltageDRef", "VoltageQRef", "CurrentQRef", "CommandMode"),
+    "PlantSlow": ("SteerAngle", "SteerAngleCmd", "VehicleSpeed", "BrakeDuty", "PlantState"),
+    "EcuStatus": (
+        "LesoDisturbance",
+        "LesoBusVoltage",
+        "Derating",
+        "ControllerState",
+        "ControllerType",
+    ),
+    "PlantStatus": ("FaultFlags", "CmdTimeoutCount", "E2eErrorCount"),
+}
+
+
+class PlantState(enum.IntEnum):
+    INIT = 0
+    RUN = 1
+    SAFE_STATE = 2
+    FAULT = 3
+
+
+class CommandMode(enum.IntEnum):
+    DISABLED = 0
+    VOLTAGE = 1
+    CURRENT = 2
+    RESERVED = 3
+
+
+class ControllerState(enum.IntEnum):
+    INIT = 0
+    RUN = 1
+    REGEN = 2
+    DERATING = 3
+    FAULT = 4
+
+
+class ControllerType(enum.IntEnum):
+    LADRC = 0
+    PI = 1
+    PID = 2
+    DISSIPATION = 3
+    EXTERNAL = 4
+
+
+class RunControl(enum.IntEnum):
+    IDLE = 0
+    START = 1
+    STOP = 2
+    RESET = 3
+
+
+class Pacing(enum.IntEnum):
+    LOCKSTEP = 0
+    REALTIME = 1
+
+
+class FaultFlag(enum.IntFlag):
+    """PlantStatus.FaultFlags bits (documented in the DBC signal comment)."""
+
+    CMD_TIMEOUT = 1 << 0
+    E2E_ERROR = 1 << 1
+    OVERVOLTAGE = 1 << 2
+    OVERSPEED = 1 << 3
+    SAFE_STATE = 1 << 4
+    LOCKSTEP_TIMEOUT = 1 << 5
+    DIODE_CONDUCTION = 1 << 6
+    SOURCE_LOST = 1 << 7
+
+
+class ContractError(Exception):
+    """The DBC is missing, unparsable or lacks what the harness needs. str() is one line
+    naming the file."""
+
+    def __init__(self, path: Path | str, problem: str) -> None:
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{path}: {problem}")
+
+
+class FrameStatus(enum.IntEnum):
+    """Result of the frame-level check that precedes E2E (not an AUTOSAR state)."""
+
+    OK = 0
+    UNKNOWN_ID = 1
+    BAD_DLC = 2
+
+    @property
+    def valid(self) -> bool:
+        return self is FrameStatus.OK
+
+
+@dataclass(frozen=True)
+class SignalSpec:
+    name: str
+    start: int  # Intel start bit = bit position of the LSB in the little-endian frame
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    unit: str
+    choices: Mapping[str, int] = field(default_factory=dict, hash=False)  # label -> raw
+
+    @property
+    def raw_min(self) -> int:
+        return -(1 << (self.length - 1)) if self.signed else 0
+
+    @property
+    def raw_max(self) -> int:
+        return (1 << (self.length - 1)) - 1 if self.signed else (1 << self.length) - 1
+
+    @property
+    def is_integer(self) -> bool:
+        """Scale 1, offset 0: decoded as int, not float."""
+        return self.scale == 1 and self.offset == 0
+
+    def raw_limits(self) -> tuple[int, int]:
+        """[min|max] in raw counts, rounded inwards (1e-6 LSB tolerance for float noise)."""
+        a = (self.minimum - self.offset) / self.scale
+        b = (self.maximum - self.offset) / self.scale
+        a, b = min(a, b), max(a, b)
+        lo = max(self.raw_min, math.ceil(a - 1e-6))
+        hi = min(self.raw_max, math.floor(b + 1e-6))
+        return lo, hi
+
+    def to_raw(self, value: float) -> int:
+        """Physical -> raw with clamping to [minimum, maximum] and round-to-nearest."""
+        if not self.minimum <= value <= self.maximum:
+            value = self.maximum if value > self.maximum else self.minimum
+        return round((value - self.offset) / self.scale)
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    name: str
+    frame_id: int
+    dlc: int
+    sender: str
+    receivers: tuple[str, ...]
+    cycle_ms: int  # 0 = event-driven
+    offset_ms: int  # GenMsgStartDelayTime: sent in ticks k with k % cycle_ms == offset_ms
+    data_id_list: bytes
+    signals: tuple[SignalSpec, ...]
+    comment: str = ""
+
+    @property
+    def crc_signal(self) -> str:
+        return f"{self.name}_CRC"
+
+    @property
+    def counter_signal(self) -> str:
+        return f"{self.name}_Counter"
+
+    def signal(self, name: str) -> SignalSpec:
+        for sig in self.signals:
+            if sig.name == name:
+                return sig
+        raise KeyError(f"message {self.name} has no signal {name}")
+
+
+@dataclass(frozen=True)
+class Contract:
+    path: Path
+    messages: tuple[MessageSpec, ...]
+    nodes: tuple[str, ...]
+    protocol_version: int
+    bitrate: int
+    database: cantools.database.can.Database = field(repr=False, compare=False)
+
+    def message(self, name: str) -> MessageSpec:
+        for msg in self.messages:
+            if msg.name == name:
+                return msg
+        raise KeyError(f"{self.path}: no message {name}")
+
+    def by_id(self, frame_id: int) -> MessageSpec | None:
+        for msg in self.messages:
+            if msg.frame_id == frame_id:
+                return msg
+        return None
+
+
+# ---------------------------------------------------------------------------- loading
+
+
+def _dbc_attr(obj: object, name: str) -> object | None:
+    """Explicitly set DBC attribute value (not the BA_DEF_DEF_ default), or None."""
+    dbc = getattr(obj, "dbc", None)
+    attrs = getattr(dbc, "attributes", None) or {}
+    attr = attrs.get(name)
+    return None if attr is None else attr.value
+
+
+def _network_attr(db: cantools.database.can.Database, name: str) -> object | None:
+    dbc = db.dbc
+    if dbc is None:
+        return None
+    attr = dbc.attributes.get(name)
+    if attr is not None:
+        return attr.value
+    definition = dbc.attribute_definitions.get(name)
+    return None if definition is None else definition.default_value
+
+
+def _parse_data_id_list(text: object) -> bytes | None:
+    if not isinstance(text, str) or len(text) != 2 * DATA_ID_LIST_LEN:
+        return None
+    try:
+        return bytes.fromhex(text)
+    except ValueError:
+        return None
+
+
+def _signal_spec(
+    msg_name: str, sig: cantools.database.can.Signal, problems: list[str]
+) -> SignalSpec:
+    where = f"signal {msg_name}.{sig.name}"
+    if sig.byte_order != "little_endian":
+        problems.append(f"{where} is big-endian (the contract is Intel byte order)")
+    if sig.is_float:
+        problems.append(f"{where} is a float signal (the contract uses scaled integers)")
+    if sig.multiplexer_ids or sig.is_multiplexer:
+        problems.append(f"{where} is multiplexed (not supported)")
+    if not sig.unit:
+        problems.append(f"{where} has no unit")
+    if sig.minimum is None or sig.maximum is None:
+        problems.append(f"{where} has no [min|max] range")
+    if sig.scale == 0:
+        problems.append(f"{where} has factor 0")
+    numbers = (sig.scale, sig.offset, sig.minimum or 0.0, sig.maximum or 0.0)
+    if not all(math.isfinite(float(v)) for v in numbers):
+        problems.append(f"{where} has a non-finite factor, offset or range")
+    choices = {str(label): int(raw) for raw, label in (sig.choices or {}).items()}
+    spec = SignalSpec(
+        name=sig.name,
+        start=sig.start,
+        length=sig.length,
+        signed=sig.is_signed,
+        scale=float(sig.scale) if sig.scale != 0 else 1.0,
+        offset=float(sig.offset),
+        minimum=float(sig.minimum if sig.minimum is not None else 0.0),
+        maximum=float(sig.maximum if sig.maximum is not None else 0.0),
+        unit=sig.unit or "",
+        choices=choices,
+    )
+    if sig.minimum is not None and sig.maximum is not None and sig.scale != 0:
+        lo = (spec.minimum - spec.offset) / spec.scale
+        hi = (spec.maximum - spec.offset) / spec.scale
+        lo, hi = min(lo, hi), max(lo, hi)
+        if spec.minimum > spec.maximum:
+            problems.append(f"{where} has min {spec.minimum} > max {spec.maximum}")
+        elif round(lo) < spec.raw_min or round(hi) > spec.raw_max:
+            problems.append(
+                f"{where} range [{spec.minimum}|{spec.maximum}] does not fit {spec.length} bits"
+            )
+    return spec
+
+
+def _message_spec(msg: cantools.database.can.Message, problems: list[str]) -> MessageSpec:
+    where = f"message {msg.name}"
+    if msg.is_extended_frame:
+        problems.append(f"{where} uses an extended (29-bit) ID")
+    if msg.is_fd or msg.length > 8:
+        problems.append(f"{where} is not a classic CAN frame (DLC {msg.length})")
+    if msg.length < 2:
+        problems.append(f"{where} is shorter than the 2 bytes E2E needs")
+    if msg.is_multiplexed():
+        problems.append(f"{where} is multiplexed (not supported)")
+    if len(msg.senders) != 1:
+        problems.append(f"{where} must have exactly one sender, has {msg.senders}")
+    cycle = _dbc_attr(msg, "GenMsgCycleTime")
+    if cycle is None:
+        problems.append(f"{where} has no GenMsgCycleTime attribute")
+    offset = _dbc_attr(msg, "GenMsgStartDelayTime") or 0
+    cyclic = isinstance(cycle, int) and cycle > 0
+    if cyclic and not (isinstance(offset, int) and 0 <= offset < cycle):
+        problems.append(f"{where} GenMsgStartDelayTime {offset} is not within its cycle {cycle} ms")
+    ids = _parse_data_id_list(_dbc_attr(msg, "E2E_DataIDList"))
+    if ids is None:
+        problems.append(f"{where} has no valid E2E_DataIDList attribute (32 hex chars)")
+    signals = tuple(_signal_spec(msg.name, s, problems) for s in msg.signals)
+    by_name = {s.name: s for s in signals}
+    crc = by_name.get(f"{msg.name}_CRC")
+    if crc is not None and (crc.start, crc.length, crc.signed) != (0, 8, False):
+        problems.append(f"signal {msg.name}_CRC must be unsigned 8 bit at start bit 0")
+    counter = by_name.get(f"{msg.name}_Counter")
+    if counter is not None and (counter.start, counter.length, counter.signed) != (8, 4, False):
+        problems.append(f"signal {msg.name}_Counter must be unsigned 4 bit at start bit 8")
+    receivers = sorted({r for s in msg.signals for r in s.receivers})
+    return MessageSpec(
+        name=msg.name,
+        frame_id=msg.frame_id,
+        dlc=msg.length,
+        sender=msg.senders[0] if msg.senders else "",
+        receivers=tuple(receivers),
+        cycle_ms=int(cycle) if isinstance(cycle, (int, float)) else 0,
+        offset_ms=int(offset) if isinstance(offset, int) else 0,
+        data_id_list=ids if ids is not None else bytes(DATA_ID_LIST_LEN),
+        signals=signals,
+        comment=msg.comment or "",
+    )
+
+
+def load_contract(path: str | Path | None = None) -> Contract:
+    """Load and validate the contract; raise ContractError naming the file and the problem."""
+    dbc_path = Path(path) if path is not None else DEFAULT_DBC
+    if not dbc_path.is_file():
+        raise ContractError(dbc_path, "file not found" if not dbc_path.exists() else "not a file")
+    try:
+        db = cantools.database.load_file(str(dbc_path), database_format="dbc", strict=True)
+    except cantools.database.Error as exc:
+        # cantools wraps the parser message as 'DBC: "Invalid syntax at line N, column M: ..."'.
+        raise ContractError(dbc_path, " ".join(str(exc).split())) from None
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+        raise ContractError(dbc_path, f"{type(exc).__name__}: {exc}") from None
+
+    problems: list[str] = []
+    messages = tuple(_message_spec(m, problems) for m in db.messages)
+    by_name = {m.name: m for m in messages}
+    for msg_name, needed in REQUIRED_SIGNALS.items():
+        msg = by_name.get(msg_name)
+        if msg is None:
+            problems.append(f"required message {msg_name} is missing")
+            continue
+        have = {s.name for s in msg.signals}
+        for sig_name in (f"{msg_name}_CRC", f"{msg_name}_Counter", *needed):
+            if sig_name not in have:
+                problems.append(f"message {msg_name} lacks required signal {sig_name}")
+    # AUTOSAR: a data ID identifies one message, so no two may share one at the same counter.
+    # (Skipped if lists are already reported broken: their placeholders would all clash.)
+    for i, a in enumerate(messages if not problems else ()):
+        for b in messages[i + 1 :]:
+            if any(x == y for x, y in zip(a.data_id_list, b.data_id_list)):
+                problems.append(f"messages {a.name} and {b.name} share an E2E data ID")
+    nodes = tuple(n.name for n in db.nodes)
+    for node in ("PLANT", "ECU", "HARNESS"):
+        if node not in nodes:
+            problems.append(f"node {node} is missing")
+    if problems:
+        raise ContractError(dbc_path, "; ".join(problems))
+
+    version = _network_attr(db, "SbwHilProtocolVersion")
+    bitrate = _network_attr(db, "Baudrate")
+    return Contract(
+        path=dbc_path,
+        messages=messages,
+        nodes=nodes,
+        protocol_version=int(version) if isinstance(version, int) else 0,
+        bitrate=int(bitrate) if isinstance(bitrate, int) and bitrate > 0 else DEFAULT_BITRATE,
+        database=db,
+    )
+
+
+# ---------------------------------------------------------------------------- codec
+
+
+@dataclass
+class Saturation:
+    """Values clamped to the DBC range (NaN counts too: it is replaced by the initial value)."""
+
+    encode: dict[str, int] = field(default_factory=dict)
+    decode: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def total(self) -> int:
+        return sum(self.encode.values()) + sum(self.decode.values())
+
+
+class MessageCodec:
+    """Encode/decode of one message with E2E: a tx counter and an E2EReceiver.
+
+    encode(): physical values in (missing signals -> 0 clamped into range, labels accepted for
+    signals with a VAL_ table), clamped to DBC [min|max], rounded to nearest, counter and CRC
+    added. The <Msg>_CRC and <Msg>_Counter keys are owned by the codec and ignored if given.
+    decode(): physical values out (int for factor-1 signals), clamped likewise, E2E checked.
+
+    The per-frame functions are generated once from the SignalSpecs with every shift, mask
+    and factor as a literal: measured 1.5 vs 1.8 us encode and 0.8 vs 1.35 us decode against
+    the same logic as a loop over signal tuples (docs/can.md). `source` holds the code.
+    """
+
+    def __init__(
+        self, spec: MessageSpec, max_delta_counter: int = 1, timeout_cycles: float = 3.0
+    ) -> None:
+        self.spec = spec
+        self.receiver = E2EReceiver(
+            spec.data_id_list,
+            max_delta_counter=max_delta_counter,
+            cycle_s=spec.cycle_ms / 1000.0 if spec.cycle_ms else None,
+            timeout_cycles=timeout_cycles,
+        )
+        self.saturation = Saturation()
+        self.last_counter = -1
+        self._next_counter = 0
+        self._owned = frozenset((spec.crc_signal, spec.counter_signal))
+        self._names = frozenset(s.name for s in spec.signals) - self._owned
+        self.source = _encoder_source(spec, self._owned) + "\n" + _decoder_source(spec)
+        namespace: dict[str, object] = {
+            "_protect": e2e_p02_protect,
+            "_ids": spec.data_id_list,
+            "_sat_enc": self._saturated_encode,
+            "_sat_dec": self._saturated_decode,
+            "_labels": {
+                s.name: {k: v * s.scale + s.offset for k, v in s.choices.items()}
+                for s in spec.signals
+                if s.choices
+            },
+        }
+        exec(compile(self.source, f"<codec {spec.name}>", "exec"), namespace)
+        self._encode = namespace["encode"]
+        self.decode_values = namespace["decode"]
+
+    def _saturated_encode(self, name: str, x: float, lo: float, hi: float, default: float) -> float:
+        counts = self.saturation.encode
+        counts[name] = counts.get(name, 0) + 1
+        if x > hi:
+            return hi
+        if x < lo:
+            return lo
+        return default  # NaN
+
+    def _saturated_decode(self, name: str, x: int, lo: int, hi: int) -> int:
+        counts = self.saturation.decode
+        counts[name] = counts.get(name, 0) + 1
+        return hi if x > hi else lo
+
+    def encode(self, values: Mapping[str, float | int | str], counter: int | None = None) -> bytes:
+        """Physical values -> protected frame. `counter` overrides the tx counter (fault
+        injection, resync); the next frame continues from it."""
+        c = self._next_counter if counter is None else counter & 0x0F
+        data, used = self._encode(values, c)
+        if used != len(values):
+            self._reject_unknown(values)
+        self.last_counter = c
+        self._next_counter = (c + 1) & 0x0F
+        return data
+
+    def _reject_unknown(self, values: Mapping[str, object]) -> None:
+        unknown = sorted(k for k in values if k not in self._names and k not in self._owned)
+        if unknown:
+            raise KeyError(f"message {self.spec.name} has no signal(s) {', '.join(unknown)}")
+
+    def decode(self, data: bytes, now: float) -> tuple[dict[str, float | int], E2EStatus]:
+        """Decode and E2E-check a frame of the right DLC received at `now` [s]."""
+        return self.decode_values(data), self.receiver.check(data, now)
+
+
+def _encoder_source(spec: MessageSpec, owned: frozenset[str]) -> str:
+    """encode(values, counter) -> (frame, number of payload keys used)."""
+    lines = ["def encode(values, counter):", "    raw = counter << 8", "    used = 0"]
+    for s in spec.signals:
+        if s.name in owned:
+            continue
+        mask = (1 << s.length) - 1
+        default_raw = s.to_raw(0.0)
+        default_phys = default_raw * s.scale + s.offset
+        conv = f"x / {s.scale!r}" if s.offset == 0 else f"(x - {s.offset!r}) / {s.scale!r}"
+        if s.is_integer:
+            conv = "x"
+        lines.append(f"    x = values.get({s.name!r})")
+        if default_raw:
+            lines += ["    if x is None:", f"        raw |= {(default_raw & mask) << s.start}"]
+        lines += ["    if x is not None:", "        used += 1"]
+        if s.choices:
+            lines += ["        if type(x) is str:", f"            x = _labels[{s.name!r}][x]"]
+        lines += [
+            f"        if not {s.minimum!r} <= x <= {s.maximum!r}:",
+            f"            x = _sat_enc({s.name!r}, x, {s.minimum!r}, {s.maximum!r}, "
+            f"{default_phys!r})",
+            f"        raw |= (round({conv}) & {mask}) << {s.start}",
+        ]
+    lines += [
+        f"    buf = bytearray(raw.to_bytes({spec.dlc}, 'little'))",
+        "    _protect(buf, _ids, increment_counter=False)",
+        "    return bytes(buf), used",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _decoder_source(spec: MessageSpec) -> str:
+    """decode(data) -> {signal: physical value}; data must have the message's DLC."""
+    pre = ["def decode(data):", "    v = int.from_bytes(data, 'little')"]
+    items = []
+    for i, s in enumerate(spec.signals):
+        r = f"((v >> {s.start}) & {(1 << s.length) - 1})"
+        if s.signed:
+            sign = 1 << (s.length - 1)
+            r = f"(({r} ^ {sign}) - {sign})"  # branch-free two's complement sign extension
+        lo, hi = s.raw_limits()
+        if lo > s.raw_min or hi < s.raw_max:
+            # Clamp in raw space, only where the raw range exceeds [min|max] (BrakeDuty 251..255).
+            pre += [
+                f"    r{i} = {r}",
+                f"    if not {lo} <= r{i} <= {hi}:",
+                f"        r{i} = _sat_dec({s.name!r}, r{i}, {lo}, {hi})",
+            ]
+            r = f"r{i}"
+        if not s.is_integer:
+            r = f"{r} * {s.scale!r}" + (f" + {s.offset!r}" if s.offset else "")
+        items.append(f"        {s.name!r}: {r},")
+    return "\n".join([*pre, "    return {", *items, "    }"]) + "\n"
+
+
+class Codec:
+    """All messages of a contract for one node: encode by name, decode by frame ID.
+
+    One Codec per participant (plant, ECU model, harness sniffer): it owns that node's tx
+    counters and rx E2E state. `node` only selects which receivers `poll_timeouts` watches.
+    """
+
+    def __init__(
+        self,
+        contract: Contract,
+        node: str | None = None,
+        max_delta_counter: int = 1,
+        timeout_cycles: float = 3.0,
+    ) -> None:
+        if node is not None and node not in contract.nodes:
+            raise ValueError(f"unknown node {node!r}; contract nodes: {', '.join(contract.nodes)}")
+        self.contract = contract
+        self.node = node
+        self.messages: dict[str, MessageCodec] = {
+            m.name: MessageCodec(m, max_delta_counter, timeout_cycles) for m in contract.messages
+        }
+        self._by_id: dict[int, MessageCodec] = {c.spec.frame_id: c for c in self.messages.values()}
+        self._watched = tuple(
+            c for c in self.messages.values() if node is None or node in c.spec.receivers
+        )
+        self.frame_errors: dict[FrameStatus, int] = {
+            FrameStatus.UNKNOWN_ID: 0,
+            FrameStatus.BAD_DLC: 0,
+        }
+
+    def encode(
+        self, name: str, values: Mapping[str, float | int | str], counter: int | None = None
+    ) -> bytes:
+        return self.messages[name].encode(values, counter)
+
+    def frame_id(self, name: str) -> int:
+        return self.messages[name].spec.frame_id
+
+    def last_counter(self, name: str) -> int:
+        """E2E counter used by the last encode of `name` (-1 before the first)."""
+        return self.messages[name].last_counter
+
+    def receiver(self, name: str) -> E2EReceiver:
+        return self.messages[name].receiver
+
+    def check_frame(self, frame_id: int, dlc: int, is_extended: bool = False) -> FrameStatus:
+        """Frame-level check before decoding; never raises."""
+        codec = None if is_extended else self._by_id.get(frame_id)
+        if codec is None:
+            return FrameStatus.UNKNOWN_ID
+        return FrameStatus.OK if dlc == codec.spec.dlc else FrameStatus.BAD_DLC
+
+    def decode(
+        self,
+        frame_id: int,
+        data: bytes,
+        now: float | None = None,
+        is_extended: bool = False,
+    ) -> tuple[str | None, dict[str, float | int], E2EStatus | FrameStatus]:
+        """(name, values, status). Unknown ID -> (None, {}, UNKNOWN_ID); wrong DLC ->
+        (name, {}, BAD_DLC); else the E2E status (values are decoded even on an E2E error,
+        for logging: use them only if status.valid). `now` defaults to time.monotonic();
+        use one clock per Codec (simulated time in lockstep)."""
+        codec = None if is_extended else self._by_id.get(frame_id)
+        if codec is None:
+            self.frame_errors[FrameStatus.UNKNOWN_ID] += 1
+            return None, {}, FrameStatus.UNKNOWN_ID
+        if len(data) != codec.spec.dlc:
+            self.frame_errors[FrameStatus.BAD_DLC] += 1
+            return codec.spec.name, {}, FrameStatus.BAD_DLC
+        values, status = codec.decode(data, time.monotonic() if now is None else now)
+        return codec.spec.name, values, status
+
+    def poll_timeouts(self, now: float) -> list[str]:
+        """Names of watched cyclic messages currently in NONEWDATA."""
+        return [c.spec.name for c in self._watched if c.receiver.poll_timeout(now)]
+
+    def e2e_errors(self) -> int:
+        """E2E errors of the watched receivers plus frame errors (for PlantStatus.E2eErrorCount)."""
+        return sum(c.receiver.counts.errors for c in self._watched) + sum(
+            self.frame_errors.values()
+        )
+
+
+# ---------------------------------------------------------------------------- schedule
+
+
+def frame_bits(dlc: int) -> int:
+    """Worst-case classic CAN 11-bit frame length incl. stuffing and IFS (can-utils canframelen)."""
+    return 55 + 10 * dlc
+
+
+@dataclass(frozen=True)
+class ScheduleRow:
+    message: str
+    frame_id: int
+    sender: str
+    receivers: tuple[str, ...]
+    dlc: int
+    cycle_ms: int  # 0 = event, not part of the cyclic load
+    offset_ms: int
+    bits_per_frame: int
+    load_percent: float
+
+
+def schedule(contract: Contract, bitrate: int = DEFAULT_BITRATE) -> list[ScheduleRow]:
+    """One row per message in priority order (lowest ID first)."""
+    if bitrate <= 0:
+        raise ValueError(f"bitrate must be positive, got {bitrate}")
+    rows = []
+    for m in sorted(contract.messages, key=lambda m: m.frame_id):
+        bits = frame_bits(m.dlc)
+        load = 100.0 * bits * 1000.0 / m.cycle_ms / bitrate if m.cycle_ms > 0 else 0.0
+        rows.append(
+            ScheduleRow(
+                m.name, m.frame_id, m.sender, m.receivers, m.dlc,
+                m.cycle_ms, m.offset_ms, bits, load,
+            )
+        )
+    return rows
+
+
+def bus_load(contract: Contract, bitrate: int = DEFAULT_BITRATE) -> float:
+    """Worst-case load of the cyclic schedule in percent of `bitrate`."""
+    return sum(r.load_percent for r in schedule(contract, bitrate))
+
+
+@dataclass(frozen=True)
+class BusiestTick:
+    tick: int  # first tick index (ms) with the most bits in the hyperperiod
+    bits: int
+    wire_us: float  # time on the wire at the given bitrate
+    messages: tuple[str, ...]
+
+
+def busiest_tick(contract: Contract, bitrate: int = DEFAULT_BITRATE) -> BusiestTick:
+    """The 1 ms tick carrying the most cyclic frames. The average load hides bursts: with all
+    offsets 0, tick 0 would carry every message (1.33 ms of wire time at 500 kbit/s)."""
+    if bitrate <= 0:
+        raise ValueError(f"bitrate must be positive, got {bitrate}")
+    cyclic = [m for m in contract.messages if m.cycle_ms > 0]
+    if not cyclic:
+        return BusiestTick(0, 0, 0.0, ())
+    hyper = math.lcm(*(m.cycle_ms for m in cyclic))
+    best = BusiestTick(0, -1, 0.0, ())
+    for k in range(hyper):
+        sent = [m for m in cyclic if k % m.cycle_ms == m.offset_ms]
+        bits = sum(frame_bits(m.dlc) for m in sent)
+        if bits > best.bits:
+            best = BusiestTick(k, bits, bits * 1e6 / bitrate, tuple(m.name for m in sent))
+    return best
+
+
+def format_schedule(contract: Contract, bitrate: int = DEFAULT_BITRATE) -> str:
+    rows = schedule(contract, bitrate)
+    header = (
+        f"{'message':<15} {'id':>5}  {'sender':<7} {'receivers':<12} {'dlc':>3} {'cycle':>7} "
+        f"{'offset':>6} {'bits':>4} {'load %':>7}"
+    )
+    lines = [f"CAN schedule of {contract.path} at {bitrate} bit/s", header, "-" * len(header)]
+    for r in rows:
+        cycle = f"{r.cycle_ms} ms" if r.cycle_ms else "event"
+        lines.append(
+            f"{r.message:<15} 0x{r.frame_id:03X}  {r.sender:<7} {','.join(r.receivers):<12} "
+            f"{r.dlc:>3} {cycle:>7} {r.offset_ms:>6} {r.bits_per_frame:>4} {r.load_percent:>7.2f}"
+        )
+    total = sum(r.load_percent for r in rows)
+    verdict = "OK" if total <= LOAD_LIMIT_PERCENT else "TOO HIGH"
+    lines.append("-" * len(header))
+    lines.append(
+        f"worst-case cyclic bus load: {total:.2f} % (limit {LOAD_LIMIT_PERCENT:.0f} %): {verdict}"
+    )
+    tick = busiest_tick(contract, bitrate)
+    fits = "fits the 1 ms tick" if tick.wire_us <= 1000.0 else "EXCEEDS the 1 ms tick"
+    lines.append(
+        f"busiest 1 ms tick: k = {tick.tick}, {tick.bits} bits = {tick.wire_us:.0f} us on the wire "
+        f"({' + '.join(tick.messages)}): {fits}"
+    )
+    return "\n".join(lines)
+
+
+def dbc_command(dbc_path: str | None, bitrate: int = DEFAULT_BITRATE) -> int:
+    """`hil dbc`: print the schedule. Exit 0 if the load is <= 60 % and the busiest 1 ms tick
+    fits in 1 ms, 1 if not, 2 for a bad DBC or bitrate (one line on stderr)."""
+    try:
+        contract = load_contract(dbc_path)
+        text = format_schedule(contract, bitrate)
+    except (ContractError, ValueError) as exc:
+        print(f"hil dbc: {exc}", file=sys.stderr)
+        return 2
+    print(text)
+    ok = (
+        bus_load(contract, bitrate) <= LOAD_LIMIT_PERCENT
+        and busiest_tick(contract, bitrate).wire_us <= 1000.0
+    )
+    return 0 if ok else 1
+
+
+# ---------------------------------------------------------------------------- benchmark
+
+
+def _sample_values(spec: MessageSpec) -> dict[str, float]:
+    """Mid-range physical values (never zero, so every branch does real work)."""
+    return {
+        s.name: s.minimum + (s.maximum - s.minimum) * 0.37
+        for s in spec.signals
+        if s.name not in (spec.crc_signal, spec.counter_signal)
+    }
+
+
+def benchmark(contract: Contract, n: int = 20000) -> dict[str, dict[str, float]]:
+    """Per-frame times in microseconds (best of 5 runs of n) through the public Codec API,
+    with cantools + autosar-e2e doing the same job as the baseline."""
+    tx = Codec(contract)
+    rx = Codec(contract)
+    result = {}
+    for spec in contract.messages:
+        values = _sample_values(spec)
+        frames = [tx.encode(spec.name, values) for _ in range(16)]
+        msg = contract.database.get_message_by_frame_id(spec.frame_id)
+        full = {**values, spec.crc_signal: 0, spec.counter_signal: 0}
+        raw = {s.name: s.to_raw(full[s.name]) for s in spec.signals}
+        ids = spec.data_id_list
+
+        def cantools_strict() -> None:
+            buf = bytearray(msg.encode(full))
+            e2e_p02_protect(buf, ids, increment_counter=True)
+
+        def cantools_raw() -> None:
+            buf = bytearray(msg.encode(raw, scaling=False, strict=False))
+            e2e_p02_protect(buf, ids, increment_counter=True)
+
+        def cantools_decode() -> None:
+            msg.decode(frames[0], decode_choices=False)
+            e2e_p02_check(frames[0], ids, length=0)
+
+        jobs = {
+            "encode": lambda: tx.encode(spec.name, values),
+            "decode": lambda: rx.decode(spec.frame_id, frames[0], 0.0),
+            "cantools_encode": cantools_strict,
+            "cantools_encode_raw": cantools_raw,
+            "cantools_decode": cantools_decode,
+        }
+        row = {}
+        for key, job in jobs.items():
+            row[key] = min(timeit.repeat(job, number=n, repeat=5)) / n * 1e6
+        result[spec.name] = row
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m hil.dbc", description=__doc__.splitlines()[0])
+    parser.add_argument("--dbc", default=None, help="DBC file (default: the packaged contract)")
+    parser.add_argument("--bitrate", type=int, default=DEFAULT_BITRATE)
+    parser.add_argument("--bench", action="store_true", help="measure per-frame codec time")
+    args = parser.parse_args(argv)
+    if not args.bench:
+        return dbc_command(args.dbc, args.bitrate)
+    try:
+        contract = load_contract(args.dbc)
+    except ContractError as exc:
+        print(f"hil dbc: {exc}", file=sys.stderr)
+        return 2
+    print("microseconds per frame, E2E included (best of 5 x 20000)")
+    print(
+        f"{'message':<15} {'encode':>7} {'decode':>7} | "
+        f"cantools: {'encode':>7} {'raw enc':>7} {'decode':>7}"
+    )
+    for name, t in benchmark(contract).items():
+        print(
+            f"{name:<15} {t['encode']:>7.2f} {t['decode']:>7.2f} |           "
+            f"{t['cantools_encode']:>7.2f} {t['cantools_encode_raw']:>7.2f} "
+            f"{t['cantools_decode']:>7.2f}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
