@@ -81,7 +81,7 @@ def _deriv(beta, r, delta, ddelta, i_d, i_q, u_d, u_q, v, tau_d, p):
         M_zv = m * v * v * l_r / (L * L + m * (C_r * l_r - C_f * l_f) / (C_f * C_r) * v * v) * trail * delta  # eq (5)
     M_A = 0.5 * p[P_Q] * p[P_D] * math.sin(2.0 * p[P_BKP]) * math.sin(delta)  # eq (6)
     tau_a = M_zv + M_A  # eq (8)
-    sgn = math.tanh(ddelta / p[P_EPS])
+    sgn = min(1.0, max(-1.0, ddelta / p[P_EPS]))  # regularised sgn(): linear inside +-rate_eps
     tau_f = (p[P_FW] * abs(math.sin(delta)) + p[P_TAUC]) * sgn  # eq (9) magnitude + Coulomb, opposing motion
     # road-wheel end stop: a stiff spring beyond delta_max (its energy counts as stored mechanical energy)
     over = abs(delta) - p[P_DMAX]
@@ -91,7 +91,7 @@ def _deriv(beta, r, delta, ddelta, i_d, i_q, u_d, u_q, v, tau_d, p):
     omega_m = kappa * ddelta
     omega_e = P_n * omega_m
     T_e = 1.5 * P_n * (psi * i_q + (L_d - L_q) * i_d * i_q)  # eq (13) (+ reluctance term, 0 for L_d = L_q)
-    sgn_m = math.tanh(omega_m / (kappa * p[P_EPS]))
+    sgn_m = min(1.0, max(-1.0, omega_m / (kappa * p[P_EPS])))
     T_mf = p[P_BM] * omega_m + p[P_FM] * sgn_m  # eq (11): B_m*omega_m + f_m*sgn(omega_m)
     T_fe = p[P_KH] * sgn_m + p[P_KE] * omega_m  # iron loss as a shaft drag torque
     # steering dynamics, eq (4)/(12), with the motor mechanics (10)/(11) reflected through kappa
@@ -353,7 +353,66 @@ def _make(deriv, diode_voltage, storage, labels):
     return step_n
 
 
+# ---------------------------------------------------------------- sensors (sampled per control period)
+S_UDC, S_IQ, S_ID, S_OMEGA, S_DELTA_DEG, S_V_KMH, N_S = range(7)
+
+
+def _sample(x, p, u, noise, row, q, offset, stuck, out):
+    """Measure the state: truth + noise[row] + offset, replaced by stuck (if not nan), quantised by q."""
+    out[S_UDC] = x[X_UDC]
+    out[S_IQ] = x[X_IQ]
+    out[S_ID] = x[X_ID]
+    out[S_OMEGA] = p[P_KAPPA] * x[X_DDELTA]
+    out[S_DELTA_DEG] = x[X_DELTA] * (180.0 / math.pi)
+    out[S_V_KMH] = (u[U_V] if u[U_V] > 0.0 else 0.0) * 3.6
+    for k in range(N_S):
+        v = out[k] + noise[row, k] + offset[k]
+        if stuck[k] == stuck[k]:  # not nan: a stuck-value fault
+            v = stuck[k]
+        if q[k] > 0.0:
+            v = math.floor(v / q[k] + 0.5) * q[k]
+        out[k] = v
+
+
 _KERNELS: dict[bool, object] = {}
+_SAMPLERS: dict[bool, object] = {}
+
+
+def _make_period(step_n, sample):
+    def period(x, u, p, n, lg, aux, noise, row, cfg):
+        """One control period: reset the period extrema, n internal steps, then sample the sensors."""
+        aux[A_UDC_MAX] = x[X_UDC]
+        aux[A_UDC_MIN] = x[X_UDC]
+        step_n(x, u, p, n, lg, aux)
+        sample(x, p, u, noise, row, cfg[0], cfg[1], cfg[2], cfg[3])  # q, offset, stuck, out
+
+    return period
+
+
+_PERIODS: dict[bool, object] = {}
+
+
+def period_kernel(jit: bool = True):
+    """step_n + sensor sampling in one call (one dispatch per control period on the hot path)."""
+    if jit not in _PERIODS:
+        if jit:
+            import numba
+
+            _PERIODS[jit] = numba.njit(cache=True)(_make_period(kernel(True), sampler(True)))
+        else:
+            _PERIODS[jit] = _make_period(kernel(False), sampler(False))
+    return _PERIODS[jit]
+
+
+def sampler(jit: bool = True):
+    if jit not in _SAMPLERS:
+        if jit:
+            import numba
+
+            _SAMPLERS[jit] = numba.njit(cache=True)(_sample)
+        else:
+            _SAMPLERS[jit] = _sample
+    return _SAMPLERS[jit]
 
 
 def kernel(jit: bool = True):

@@ -8,11 +8,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import model as M
 from .params import PlantParams, front_axle_load, validate
+
+if TYPE_CHECKING:
+    from .sensors import SensorModel
 
 _SRC_CODE = {"none": M.SRC_NONE, "bench": M.SRC_BENCH, "battery": M.SRC_BATTERY}
 
@@ -145,6 +149,7 @@ class Plant:
         self.params = params or PlantParams()
         self.p = pack_params(self.params)
         self._step = M.kernel(jit)
+        self._period = M.period_kernel(jit)
         self.x, self.u, self.lg, self.aux = M.new_arrays()
         self.reset()
 
@@ -213,6 +218,12 @@ class Plant:
     # ---- time
     def advance(self, n: int) -> None:
         self._step(self.x, self.u, self.p, n, self.lg, self.aux)
+
+    def period(self, n: int, sensors: "SensorModel") -> np.ndarray:
+        """One control period in one compiled call: n internal steps, then the sensor sample."""
+        row = sensors.next_row()
+        self._period(self.x, self.u, self.p, n, self.lg, self.aux, sensors.noise, row, sensors.cfg)
+        return sensors.out
 
     @property
     def t(self) -> float:

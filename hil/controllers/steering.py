@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 @dataclass
 class SteeringServoParams:
-    omega_s: float = 12.0  # rad/s, position-loop bandwidth
+    omega_s: float = 30.0  # rad/s, position-loop bandwidth (stiffer than the SAT: ~800 N m/rad at 30 km/h)
     zeta: float = 1.0
-    k_i_ratio: float = 0.5  # integral zero at k_i_ratio * omega_s
+    k_i_ratio: float = 0.3  # integral zero at k_i_ratio * omega_s
     J: float = 2.5  # kg m^2, reflected steering inertia (J_eq + kappa^2 J_m with the paper set)
     kappa: float = 100.0  # motor-to-road-wheel ratio
     K_t: float = 0.2202  # N m/A
