@@ -98,16 +98,18 @@ def _deriv(beta, r, delta, ddelta, i_d, i_q, u_d, u_q, v, tau_d, p):
     J = p[P_JEQ] + kappa * kappa * p[P_JM]
     dd_net = kappa * (T_e - T_mf - T_fe) - tau_a - tau_f - p[P_BEQ] * ddelta - tau_d - tau_stop
     dddelta = dd_net / J  # eq (4)
-    # currents, eq (26) (eq (22) has the sign of the omega_r*L_d*i_d term flipped; see model.md)
-    di_d = (u_d - R_s * i_d + omega_e * L_q * i_q) / L_d
-    di_q = (u_q - R_s * i_q - omega_e * (L_d * i_d + psi)) / L_q
+    # currents, eq (26) (eq (22) has the sign of the omega_r*L_d*i_d term flipped; see model.md);
+    # u_d, u_q are the inverter's leg voltages: the switches' on-resistance drops in series
+    R = R_s + p[P_RON]
+    di_d = (u_d - R * i_d + omega_e * L_q * i_q) / L_d
+    di_q = (u_q - R * i_q - omega_e * (L_d * i_d + psi)) / L_q
     # powers
     P_sat = -tau_a * ddelta
     P_mech = (tau_f + p[P_BEQ] * ddelta) * ddelta + T_mf * omega_m
     P_fe = T_fe * omega_m
     P_cu = 1.5 * R_s * (i_d * i_d + i_q * i_q)
     P_dist = tau_d * ddelta
-    P_ac = 1.5 * (u_d * i_d + u_q * i_q)  # eq (27): electrical power into the machine
+    P_ac = 1.5 * (u_d * i_d + u_q * i_q)  # eq (27): power the inverter legs deliver (machine + conduction)
     # eq (14): power the road-wheel side delivers to the motor shaft, clipped at 0
     P_eq14 = -(tau_a + tau_f + p[P_JEQ] * dddelta + p[P_BEQ] * ddelta) * ddelta
     if P_eq14 < 0.0:
@@ -246,7 +248,7 @@ def _make(deriv, diode_voltage, storage, labels):
             P_cond = 1.5 * p[P_RON] * i_abs_m * i_abs_m
             P_sw = 0.0 if mode == MODE_OFF else 3.0 * p[P_FSW] * p[P_TSW] * u_dc * (2.0 / math.pi) * i_abs_m
             P_inv = P_cond + P_sw
-            P_dc = P_ac + P_inv  # power the inverter takes from the bus
+            P_dc = P_ac + P_sw  # power the inverter takes from the bus (P_ac already carries P_cond)
             if mode == MODE_OFF and x[X_ID] * i_d + x[X_IQ] * i_q < 0.0:
                 # a diode stops conducting at current zero: clamp a current that would reverse and
                 # book the magnetic energy it still held as diode loss, so the ledger stays closed

@@ -58,7 +58,8 @@ def test_eq5_is_the_steady_state_of_the_small_slip_form():
 
 
 def test_locked_rotor_q_current_step_time_constant_and_torque():
-    p = apply_overrides(PlantParams(), {"steering.J_eq": 1e12, "sensors.enabled": False})
+    # R_on = 0: the inverter's on-resistance is in series with R_s and would shorten the constant
+    p = apply_overrides(PlantParams(), {"steering.J_eq": 1e12, "sensors.enabled": False, "inverter.R_on": 0.0})
     plant = Plant(p)
     u_q = 1.0
     plant.command_voltage(0.0, u_q)
