@@ -3,7 +3,8 @@ at its 10 kHz internal step, exchanged with a caller every 1 ms as the CAN node 
 
     python bench/plant_speed.py [--seconds 60] [--python]
 
-Last line: realtime_factor=<simulated seconds per wall second>.  Target >= 300 (compiled path).
+Last line: realtime_factor=<simulated seconds per wall second>, the median of --repeat runs.
+Target >= 300 (compiled path).
 """
 
 from __future__ import annotations
@@ -27,8 +28,22 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="simulated seconds (default 60)")
     ap.add_argument("--python", action="store_true", help="plain-Python kernel instead of numba")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="repetitions; the figure is their median (this shared VM is noisy)")
     args = ap.parse_args()
     p = PlantParams()
+    factors = []
+    for rep in range(max(1, args.repeat)):
+        wall, L = run_once(p, args)
+        factors.append(args.seconds / wall)
+        print(f"run {rep + 1}: simulated {args.seconds:g} s at {1 / p.dt:g} Hz internal step, "
+              f"{'python' if args.python else 'numba'} kernel: wall {wall:.3f} s, "
+              f"realtime factor {factors[-1]:.1f}; ledger residual {L.residual:.3e} J of E_SAT_ava {L.E_SAT_ava:.3f} J")
+    print(f"realtime_factor={float(np.median(factors)):.1f}")
+    return 0
+
+
+def run_once(p: PlantParams, args: argparse.Namespace):
     plant = Plant(p, jit=not args.python)
     sensors = SensorModel(p, seed=1)
     plant.period(1, sensors)  # compile outside the timed region
@@ -44,12 +59,7 @@ def main() -> int:
         plant.set_vehicle_speed(v[k])
         plant.command_current(i_q[k])
         plant.period(n_sub, sensors)
-    wall = time.perf_counter() - t0
-    L = plant.ledger()
-    print(f"simulated {args.seconds:g} s at {1 / p.dt:g} Hz internal step, {'python' if args.python else 'numba'} kernel")
-    print(f"wall {wall:.3f} s; ledger residual {L.residual:.3e} J of E_SAT_ava {L.E_SAT_ava:.3f} J")
-    print(f"realtime_factor={args.seconds / wall:.1f}")
-    return 0
+    return time.perf_counter() - t0, plant.ledger()
 
 
 if __name__ == "__main__":
