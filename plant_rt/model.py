@@ -43,9 +43,10 @@ SRC_NONE, SRC_BENCH, SRC_BATTERY = 0, 1, 2
 MODE_OFF, MODE_VOLTAGE, MODE_CURRENT = 0, 1, 2
 
 # ---------------------------------------------------------------- ledger accumulators [J, s]
+# L_EC_STEP: capacitor energy added by capacitance changes (a fault), not by any power flow
 (L_T, L_SAT_POS, L_SAT_NEG, L_MECH, L_FE, L_CU, L_INV, L_DIST, L_R, L_BAT, L_LOAD,
  L_GROSS, L_STEER, L_EQ14, L_REGEN_T, L_BUSMISMATCH,
- L_EC0, L_EK0, L_EM0, L_EC, L_EK, L_EM, N_L) = range(23)
+ L_EC0, L_EK0, L_EM0, L_EC, L_EK, L_EM, L_EC_STEP, N_L) = range(24)
 
 # ---------------------------------------------------------------- auxiliary outputs (last step)
 (A_TE, A_OMEGA_M, A_TAU_A, A_MZV, A_MA, A_TF, A_ALPHA_F, A_AY, A_PSAT, A_PEQ14, A_PAC, A_PDC,

@@ -88,6 +88,7 @@ class Ledger:
             dE_C, dE_kin, dE_mag = lg[M.L_EC] - lg[M.L_EC0], lg[M.L_EK] - lg[M.L_EK0], lg[M.L_EM] - lg[M.L_EM0]
         else:
             dE_C, dE_kin, dE_mag = d[M.L_EC], d[M.L_EK], d[M.L_EM]
+        dE_C -= d[M.L_EC_STEP]  # a capacitance change is not an energy flow
         sat, sat_abs = d[M.L_SAT_POS], d[M.L_SAT_NEG]
         rhs = (dE_C + d[M.L_BAT] + d[M.L_LOAD] + d[M.L_CU] + d[M.L_FE] + d[M.L_INV] + d[M.L_MECH]
                + d[M.L_R] + dE_kin + dE_mag + d[M.L_DIST])
@@ -178,7 +179,7 @@ class Plant:
         old = 0.5 * self.p[M.P_CDC] * self.x[M.X_UDC] ** 2
         self.p[M.P_CDC] = C_dc
         new = 0.5 * C_dc * self.x[M.X_UDC] ** 2
-        self.lg[M.L_EC0] += new - old
+        self.lg[M.L_EC_STEP] += new - old
         self.lg[M.L_EC] = new
 
     def reset_period_extrema(self) -> None:

@@ -251,3 +251,16 @@ def test_parameter_overrides_validate_by_name():
         apply_overrides(p, {"bus.R_L": "ten"})
     with pytest.raises(ParamError, match="did you mean 'battery'"):
         apply_overrides(p, {"bus.source": "batery"})
+
+
+def test_capacitance_change_keeps_the_ledger_closed_in_any_window():
+    p = PlantParams()
+    plant = Plant(p)
+    plant.set_vehicle_speed(30 / 3.6)
+    hold_angle(plant, math.radians(6.0), 1.0)
+    snap = plant.snapshot()
+    plant.set_capacitance(1000e-6)
+    plant.gates_off()
+    plant.advance(5000)
+    for L in (plant.ledger(), plant.ledger(since=snap)):
+        assert abs(L.residual) < 1e-3 * L.E_SAT_ava
