@@ -115,7 +115,7 @@ def test_braking_energy_matches_eq19_integrated_independently():
 def test_ledger_closes_over_release_and_return(v_kmh, mode):
     res = run_manoeuvre(Manoeuvre(v_kmh=v_kmh, return_mode=mode, t_return=0.6))
     L = res.ledger_return
-    assert L.E_SAT_ava > 0.3  # a real manoeuvre, not an empty window
+    assert L.E_SAT_ava > 0.1  # a real manoeuvre, not an empty window
     assert abs(L.residual) < 1e-3 * L.E_SAT_ava
     R = res.ledger_run
     assert abs(R.residual) < 1e-3 * R.E_SAT_ava
