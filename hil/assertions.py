@@ -1,0 +1,534 @@
+"""Assertion evaluation on recorded runs: pure functions of a RunRecord (no bus, no plant).
+
+plan.py turns the YAML assertions into the check dataclasses below, with every limit already in
+the native unit of what it is compared with (docs/test_plans.md).  `evaluate` applies them to one
+controller's RunRecord (others: the same plan's runs of the other controllers, for `compare`).
+Results carry value and limit in a display unit (angles in deg, times in s/ms/us).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence, Union
+
+import numpy as np
+
+from .units import Native, display_scale, display_unit, format_quantity
+
+OPS = {"below": "<", "at_most": "<=", "above": ">", "at_least": ">=", "equals": "=="}
+DEFAULT_TOL = 1e-9  # absolute, native unit: `equals` without `tol` means equal up to float noise
+_EPS = 1e-9  # s, window edges written in decimal include the sample they name
+
+
+@dataclass(frozen=True)
+class Limit:
+    op: str  # a key of OPS
+    value: float  # native unit of the checked quantity
+    tol: float = 0.0  # equals only
+
+    def holds(self, x: float) -> bool:
+        if math.isnan(x) or math.isnan(self.value):
+            return False
+        v = self.value
+        return {"below": x < v, "at_most": x <= v, "above": x > v, "at_least": x >= v,
+                "equals": abs(x - v) <= self.tol}[self.op]
+
+
+@dataclass(frozen=True)
+class Window:
+    start: float = 0.0  # s
+    end: float | None = None  # s; None = the end of the record
+
+    @property
+    def whole(self) -> bool:
+        return self.start == 0.0 and self.end is None
+
+    def text(self) -> str:
+        # instants in s as written in plans ("[0.4 s, end]"); durations elsewhere pick ms/us
+        end = "end" if self.end is None else f"{self.end:g} s"
+        return f"[{self.start:g} s, {end}]"
+
+    def mask(self, t: np.ndarray) -> np.ndarray:
+        m = t >= self.start - _EPS
+        if self.end is not None:
+            m &= t <= self.end + _EPS
+        return m
+
+
+@dataclass(frozen=True)
+class StatCheck:
+    """max / min / mean / final of a recorded signal over a window."""
+
+    stat: str
+    signal: str
+    native: Native
+    limit: Limit
+    window: Window = Window()
+    name: str = ""
+    controllers: tuple[str, ...] = ()  # empty: every controller's run
+    line: int = field(default=0, compare=False)
+
+
+@dataclass(frozen=True)
+class TimeCheck:
+    """Time a signal spends above (or below) a threshold in a window; total, or the longest
+    uninterrupted stretch with continuous=True. Limit in s."""
+
+    signal: str
+    native: Native
+    above: bool
+    threshold: float  # native unit of the signal
+    limit: Limit
+    continuous: bool = False
+    window: Window = Window()
+    name: str = ""
+    controllers: tuple[str, ...] = ()
+    line: int = field(default=0, compare=False)
+
+
+@dataclass(frozen=True)
+class SettlingCheck:
+    """Settling time after `after`: from `after` until the signal enters target +- band for good
+    (to the end of the window). inf if it is outside the band at the window's last sample."""
+
+    signal: str
+    native: Native
+    target: float
+    band: float
+    after: float  # s
+    limit: Limit  # s
+    end: float | None = None
+    name: str = ""
+    controllers: tuple[str, ...] = ()
+    line: int = field(default=0, compare=False)
+
+
+@dataclass(frozen=True)
+class MetricCheck:
+    """A run metric (ledger, figures) or counter (pacing, runner). source "metric" | "pacing"."""
+
+    source: str
+    metric: str
+    native: Native
+    limit: Limit
+    name: str = ""
+    controllers: tuple[str, ...] = ()
+    line: int = field(default=0, compare=False)
+
+
+TIMEOUT_CYCLES = 3.0
+BUS_CHECKS = ("cycle_time_violations", "timeouts", "e2e_errors", "unexpected_ids", "frames")
+
+
+@dataclass(frozen=True)
+class BusCheck:
+    """CANoe-style checks on the harness's frame log. messages: (name, expected period s); empty
+    = all cyclic messages (unexpected_ids ignores it)."""
+
+    check: str
+    messages: tuple[tuple[str, float], ...]
+    limit: Limit  # a count
+    tolerance: float = 0.1  # fraction of the period (cycle_time_violations)
+    timeout: float | None = None  # s, a longer gap is a timeout; None = 3 periods (hil.dbc's Codec)
+    window: Window = Window()
+    name: str = ""
+    controllers: tuple[str, ...] = ()
+    line: int = field(default=0, compare=False)
+    named: bool = True  # the plan named the messages (else: all that apply)
+
+
+@dataclass(frozen=True)
+class CompareCheck:
+    """metric(subject) <op> metric(other) [+- tol], between runs of one plan. subject None: every
+    run except `other`'s own."""
+
+    metric: str
+    native: Native
+    op: str
+    other: str
+    subject: str | None = None
+    tol: float = 0.0
+    name: str = ""
+    line: int = field(default=0, compare=False)
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        return (self.subject,) if self.subject else ()
+
+
+@dataclass(frozen=True)
+class EventCheck:
+    """Detection of a named event (onset times in RunRecord.events).
+
+    within set: the first onset at or after t_ref (a fault's start) comes within `within` s;
+    value = that latency (inf if none).  Otherwise the number of onsets in the window is compared
+    with `limit`."""
+
+    event: str
+    limit: Limit
+    t_ref: float | None = None
+    ref_label: str = ""
+    within: float | None = None
+    window: Window = Window()
+    name: str = ""
+    controllers: tuple[str, ...] = ()
+    line: int = field(default=0, compare=False)
+
+
+Check = Union[StatCheck, TimeCheck, SettlingCheck, MetricCheck, BusCheck, CompareCheck, EventCheck]
+
+# --------------------------------------------------------------------------- what a run gives
+
+
+@dataclass
+class BusLog:
+    """Frames as the harness observed them; timestamps in s of run time (the clock of traces["t"]).
+
+    frames: message name -> receive timestamps of frames with a known ID and right DLC
+    e2e_errors: message name -> timestamps of frames whose E2E check failed (any receiver)
+    unexpected: timestamps of frames whose ID is not in the DBC; unexpected_ids their IDs
+    """
+
+    frames: dict[str, np.ndarray] = field(default_factory=dict)
+    e2e_errors: dict[str, np.ndarray] = field(default_factory=dict)
+    unexpected: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    unexpected_ids: tuple[int, ...] = ()
+
+
+@dataclass
+class RunRecord:
+    """What the runner records for one controller's run of a plan.
+
+    traces: "t" (s) plus channels at the control period: truth channels in SI (u_dc V, delta_f
+      rad, v m/s, ...), decoded DBC signals by DBC name in DBC units (zero-order hold)
+    metrics: ledger and figures (E_R J, eta_rec %, u_dc_max V, ...), floats
+    counters: pacing stats (PacingStats.as_dict numbers) and runner counts (frames_tx, ...)
+    events: event name -> onset times (s), e.g. "safe_state" when the plant entered it
+    """
+
+    controller: str
+    traces: dict[str, np.ndarray] = field(default_factory=dict)
+    metrics: dict[str, float] = field(default_factory=dict)
+    bus: BusLog = field(default_factory=BusLog)
+    counters: dict[str, float] = field(default_factory=dict)
+    events: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def end(self) -> float:
+        t = self.traces.get("t")
+        if t is not None and len(t):
+            return float(t[-1])
+        stamps = [float(a.max()) for a in self.bus.frames.values() if len(a)]
+        return max(stamps, default=0.0)
+
+    def value(self, name: str) -> float | None:
+        """A metric, else a counter, else None."""
+        for d in (self.metrics, self.counters):
+            if name in d:
+                return float(d[name])
+        return None
+
+
+@dataclass(frozen=True)
+class AssertionResult:
+    name: str
+    passed: bool
+    value: float  # display unit
+    limit: float  # display unit
+    detail: str = ""
+    unit: str = ""  # display unit of value and limit
+    op: str = ""  # "<", "<=", ... as shown
+    controller: str = ""
+
+
+def onsets(t: np.ndarray, flag: np.ndarray) -> np.ndarray:
+    """Times where a boolean trace rises (and t[0] if it starts raised): RunRecord.events."""
+    f = np.asarray(flag, dtype=bool)
+    rise = f & ~np.concatenate(([False], f[:-1]))
+    return np.asarray(t)[rise]
+
+
+# --------------------------------------------------------------------------- naming
+
+
+def _q(native: Native, value: float) -> str:
+    return format_quantity(value * native.scale, native.dimension)
+
+
+def _ctl(controllers: tuple[str, ...]) -> str:
+    return f" [{', '.join(controllers)}]" if controllers else ""
+
+
+def _lim(native: Native, lim: Limit) -> str:
+    text = f"{OPS[lim.op]} {_q(native, lim.value)}"
+    if lim.op == "equals":
+        text += f" \u00b1 {_q(native, lim.tol)}"
+    return text
+
+
+_COUNT = Native("dimensionless")
+_TIME = Native("time")
+
+
+def default_name(c: Check) -> str:
+    """Readable generated name, e.g. 'max(u_dc) in [0.4 s, end] < 13.6 V'."""
+    if isinstance(c, StatCheck):
+        where = "" if c.window.whole else f" in {c.window.text()}"
+        return f"{c.stat}({c.signal}){where} {_lim(c.native, c.limit)}{_ctl(c.controllers)}"
+    if isinstance(c, TimeCheck):
+        rel = ">" if c.above else "<"
+        what = "longest" if c.continuous else "time"
+        where = "" if c.window.whole else f" in {c.window.text()}"
+        return (f"{what}({c.signal} {rel} {_q(c.native, c.threshold)}){where} {_lim(_TIME, c.limit)}"
+                f"{_ctl(c.controllers)}")
+    if isinstance(c, SettlingCheck):
+        until = "" if c.end is None else f" until {c.end:g} s"
+        return (f"settling({c.signal} -> {_q(c.native, c.target)} \u00b1 {_q(c.native, c.band)} after "
+                f"{c.after:g} s{until}) {_lim(_TIME, c.limit)}{_ctl(c.controllers)}")
+    if isinstance(c, MetricCheck):
+        return f"{c.metric} {_lim(c.native, c.limit)}{_ctl(c.controllers)}"
+    if isinstance(c, BusCheck):
+        msgs = ", ".join(m for m, _ in c.messages) if c.named else "all"
+        extra = f", \u00b1{100 * c.tolerance:g} %" if c.check == "cycle_time_violations" else ""
+        if c.check == "timeouts" and c.timeout is not None:
+            extra = f", > {format_quantity(c.timeout, 'time')}"
+        where = "" if c.window.whole else f" in {c.window.text()}"
+        return f"{c.check}({msgs}{extra}){where} {_lim(_COUNT, c.limit)}{_ctl(c.controllers)}"
+    if isinstance(c, CompareCheck):
+        subject = c.subject or "each"
+        tol = f" \u00b1 {_q(c.native, c.tol)}" if c.op == "equals" else ""
+        return f"{c.metric}({subject}) {OPS[c.op]} {c.metric}({c.other}){tol}"
+    if isinstance(c, EventCheck):
+        if c.within is not None:
+            return f"{c.event} within {format_quantity(c.within, 'time')} after {c.ref_label}{_ctl(c.controllers)}"
+        where = f" during {c.ref_label}" if c.ref_label else ("" if c.window.whole else f" in {c.window.text()}")
+        return f"count({c.event}){where} {_lim(_COUNT, c.limit)}{_ctl(c.controllers)}"
+    raise TypeError(f"not a check: {c!r}")
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+def _result(c: Check, run: RunRecord, passed: bool, native: Native, value: float, limit: float,
+            op: str, detail: str = "") -> AssertionResult:
+    # value and limit share one display unit, chosen by the limit (the value if no limit)
+    ref = limit if math.isfinite(limit) and limit != 0.0 else value
+    ref_si = ref * native.scale if math.isfinite(ref) else 1.0
+    k = native.scale / display_scale(native.dimension, ref_si)
+    return AssertionResult(c.name or default_name(c), bool(passed), value * k, limit * k, detail,
+                           display_unit(native.dimension, ref_si), OPS.get(op, op), run.controller)
+
+
+def _fail(c: Check, run: RunRecord, native: Native, limit: Limit, detail: str) -> AssertionResult:
+    return _result(c, run, False, native, math.nan, limit.value, limit.op, detail)
+
+
+def _trace(run: RunRecord, signal: str, window: Window) -> tuple[np.ndarray, np.ndarray] | str:
+    t = run.traces.get("t")
+    if t is None:
+        return "no time trace 't' recorded"
+    x = run.traces.get(signal)
+    if x is None:
+        return f"signal {signal!r} not recorded"
+    if len(x) != len(t):
+        return f"signal {signal!r} has {len(x)} samples, 't' has {len(t)}"
+    m = window.mask(np.asarray(t))
+    if not m.any():
+        return f"no samples in {window.text()}"
+    return np.asarray(t)[m], np.asarray(x, dtype=float)[m]
+
+
+def _period(t: np.ndarray) -> float:
+    d = np.diff(t)
+    return float(np.median(d)) if len(d) else 0.0
+
+
+def _stat(c: StatCheck, run: RunRecord) -> AssertionResult:
+    got = _trace(run, c.signal, c.window)
+    if isinstance(got, str):
+        return _fail(c, run, c.native, c.limit, got)
+    t, x = got
+    fn = {"max": np.max, "min": np.min, "mean": np.mean, "final": lambda a: a[-1]}[c.stat]
+    v = float(fn(x))
+    detail = ""
+    if c.stat in ("max", "min"):
+        i = int(np.argmax(x) if c.stat == "max" else np.argmin(x))
+        detail = f"at t = {t[i]:.4g} s"
+    return _result(c, run, c.limit.holds(v), c.native, v, c.limit.value, c.limit.op, detail)
+
+
+def _longest(flag: np.ndarray) -> int:
+    best = run = 0
+    for f in flag:
+        run = run + 1 if f else 0
+        best = max(best, run)
+    return best
+
+
+def _time(c: TimeCheck, run: RunRecord) -> AssertionResult:
+    got = _trace(run, c.signal, c.window)
+    if isinstance(got, str):
+        return _fail(c, run, _TIME, c.limit, got)
+    t, x = got
+    flag = x > c.threshold if c.above else x < c.threshold
+    dt = _period(np.asarray(run.traces["t"]))
+    n = _longest(flag) if c.continuous else int(flag.sum())
+    v = n * dt  # each sample stands for one control period
+    first = f", first at t = {t[flag][0]:.4g} s" if flag.any() else ""
+    detail = f"{int(flag.sum())} of {len(x)} samples{first}"
+    return _result(c, run, c.limit.holds(v), _TIME, v, c.limit.value, c.limit.op, detail)
+
+
+def _settling(c: SettlingCheck, run: RunRecord) -> AssertionResult:
+    got = _trace(run, c.signal, Window(c.after, c.end))
+    if isinstance(got, str):
+        return _fail(c, run, _TIME, c.limit, got)
+    t, x = got
+    outside = np.abs(x - c.target) > c.band
+    if not outside.any():
+        v, detail = 0.0, "inside the band from the start"
+    elif outside[-1]:
+        v, detail = math.inf, f"outside the band at the window's end (t = {t[-1]:.4g} s, value {x[-1]:.4g})"
+    else:
+        last = int(np.nonzero(outside)[0][-1])
+        v = float(t[last + 1] - c.after)
+        detail = f"enters the band for good at t = {t[last + 1]:.4g} s"
+    return _result(c, run, c.limit.holds(v), _TIME, v, c.limit.value, c.limit.op, detail)
+
+
+def _metric(c: MetricCheck, run: RunRecord) -> AssertionResult:
+    v = run.value(c.metric)
+    if v is None:
+        return _fail(c, run, c.native, c.limit, f"{c.source} {c.metric!r} not recorded")
+    return _result(c, run, c.limit.holds(v), c.native, v, c.limit.value, c.limit.op)
+
+
+def _in(stamps: np.ndarray, w: Window, end: float) -> np.ndarray:
+    s = np.sort(np.asarray(stamps, dtype=float))
+    hi = end if w.end is None else w.end
+    return s[(s >= w.start - _EPS) & (s <= hi + _EPS)]
+
+
+def _bus(c: BusCheck, run: RunRecord) -> AssertionResult:
+    end = run.end if c.window.end is None else c.window.end
+    lo = c.window.start
+    notes: list[str] = []
+    n = 0
+    if c.check == "unexpected_ids":
+        n = len(_in(run.bus.unexpected, c.window, end))
+        if n and run.bus.unexpected_ids:
+            notes.append("ids " + ", ".join(f"0x{i:X}" for i in run.bus.unexpected_ids[:5]))
+    for msg, period in c.messages if c.check != "unexpected_ids" else ():
+        if c.check == "e2e_errors":
+            k = len(_in(run.bus.e2e_errors.get(msg, np.zeros(0)), c.window, end))
+        elif c.check == "frames":
+            k = len(_in(run.bus.frames.get(msg, np.zeros(0)), c.window, end))
+        elif c.check == "cycle_time_violations":
+            s = _in(run.bus.frames.get(msg, np.zeros(0)), c.window, end)
+            d = np.diff(s)
+            k = int(np.sum(np.abs(d - period) > c.tolerance * period + _EPS))
+            if len(s) < 2 and end - lo >= 2 * period:
+                k += 1  # a cyclic message that hardly appears violates its cycle time
+                notes.append(f"{msg}: {len(s)} frames")
+            elif k:
+                bad = d[np.abs(d - period) > c.tolerance * period + _EPS] * 1e3
+                span = f"{bad.min():.3g}" if f"{bad.min():.3g}" == f"{bad.max():.3g}" else f"{bad.min():.3g}..{bad.max():.3g}"
+                notes.append(f"{msg}: {k} periods {span} ms vs {period * 1e3:g} ms")
+        else:  # timeouts: one per gap longer than timeout_cycles periods, window edges included
+            s = _in(run.bus.frames.get(msg, np.zeros(0)), c.window, end)
+            edges = np.concatenate(([lo], s, [end]))
+            gaps = np.diff(edges)
+            limit = c.timeout if c.timeout is not None else TIMEOUT_CYCLES * period
+            k = int(np.sum(gaps > limit + _EPS))
+            if k:
+                notes.append(f"{msg}: longest gap {gaps.max() * 1e3:.4g} ms")
+        n += k
+    v = float(n)
+    return _result(c, run, c.limit.holds(v), _COUNT, v, c.limit.value, c.limit.op, "; ".join(notes))
+
+
+def _compare(c: CompareCheck, run: RunRecord, others: Mapping[str, RunRecord]) -> AssertionResult:
+    mine = run.value(c.metric)
+    other_run = others.get(c.other)
+    theirs = other_run.value(c.metric) if other_run is not None else None
+    lim = Limit(c.op, math.nan if theirs is None else theirs, c.tol)
+    if other_run is None:
+        return _fail(c, run, c.native, lim, f"no run of controller {c.other!r}")
+    if mine is None or theirs is None:
+        who = run.controller if mine is None else c.other
+        return _fail(c, run, c.native, lim, f"metric {c.metric!r} not recorded for {who!r}")
+    return _result(c, run, lim.holds(mine), c.native, mine, theirs, c.op,
+                   f"{run.controller}: {_q(c.native, mine)}, {c.other}: {_q(c.native, theirs)}")
+
+
+def _event(c: EventCheck, run: RunRecord) -> AssertionResult:
+    stamps = np.sort(np.asarray(run.events.get(c.event, np.zeros(0)), dtype=float))
+    if c.within is not None and c.t_ref is not None:
+        later = stamps[stamps >= c.t_ref - _EPS]
+        v = float(later[0] - c.t_ref) if len(later) else math.inf
+        detail = f"{c.event} at t = {later[0]:.6g} s" if len(later) else f"no {c.event} after t = {c.t_ref:g} s"
+        return _result(c, run, c.limit.holds(v), _TIME, v, c.limit.value, c.limit.op, detail)
+    n = float(len(_in(stamps, c.window, run.end)))
+    return _result(c, run, c.limit.holds(n), _COUNT, n, c.limit.value, c.limit.op)
+
+
+def applies(c: Check, controller: str) -> bool:
+    if isinstance(c, CompareCheck):
+        return controller == c.subject if c.subject else controller != c.other
+    return not c.controllers or controller in c.controllers
+
+
+def evaluate(checks: Sequence[Check], run: RunRecord, others: Mapping[str, RunRecord] | None = None
+             ) -> list[AssertionResult]:
+    """Results of the checks that apply to run.controller, in plan order."""
+    others = others or {}
+    out: list[AssertionResult] = []
+    for c in checks:
+        if not applies(c, run.controller):
+            continue
+        if isinstance(c, StatCheck):
+            out.append(_stat(c, run))
+        elif isinstance(c, TimeCheck):
+            out.append(_time(c, run))
+        elif isinstance(c, SettlingCheck):
+            out.append(_settling(c, run))
+        elif isinstance(c, MetricCheck):
+            out.append(_metric(c, run))
+        elif isinstance(c, BusCheck):
+            out.append(_bus(c, run))
+        elif isinstance(c, CompareCheck):
+            out.append(_compare(c, run, others))
+        elif isinstance(c, EventCheck):
+            out.append(_event(c, run))
+        else:
+            raise TypeError(f"not a check: {c!r}")
+    return out
+
+
+def _num(x: float, unit: str) -> str:
+    if math.isnan(x):
+        return "-"
+    text = f"{x:.4g}"
+    if unit == "%":
+        return f"{text} %"
+    return f"{text} {unit}" if unit else text
+
+
+def format_table(results: Sequence[AssertionResult]) -> str:
+    """Verdict table: assertion, controller, value, limit, PASS/FAIL (+ detail for failures)."""
+    rows = [("assertion", "controller", "value", "limit", "verdict")]
+    for r in results:
+        rows.append((r.name, r.controller, _num(r.value, r.unit), f"{r.op} {_num(r.limit, r.unit)}".strip(),
+                     "PASS" if r.passed else "FAIL"))
+    widths = [max(len(row[i]) for row in rows) for i in range(5)]
+    lines = []
+    for i, row in enumerate(rows):
+        lines.append("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip())
+        if i == 0:
+            lines.append("  ".join("-" * w for w in widths))
+        elif not results[i - 1].passed and results[i - 1].detail:
+            lines.append(f"    {results[i - 1].detail}")
+    failed = sum(not r.passed for r in results)
+    lines.append(f"{len(results) - failed} passed, {failed} failed")
+    return "\n".join(lines)

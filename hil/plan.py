@@ -1,0 +1,1170 @@
+"""Test plans: YAML files loaded into typed dataclasses and fully validated before anything runs.
+
+Every error is a PlanError whose message is one line,
+    FILE:LINE: key 'a.b.c': expected ..., found ...
+with a did-you-mean for misspelt keys and names.  Line numbers come from the composed YAML node
+tree (yaml.compose), which is walked here instead of being constructed into Python objects, so
+duplicate keys are seen and every key and value keeps its line.  Plan content is data only:
+scalars are built by yaml's SafeConstructor, nothing is evaluated.
+
+The format is documented in docs/test_plans.md; units and the plain-number rule in hil/units.py.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+import uuid
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import yaml
+from yaml.constructor import ConstructorError, SafeConstructor
+
+from plant_rt.params import (PARAMETER_SETS, SOURCES, ParamError, PlantParams, apply_overrides, parameter_names,
+                             parameter_set)
+
+from . import assertions as A
+from . import scenario as S
+from .units import DEG, KMH, Native, UnitError, dimension_of, format_quantity, parse_quantity, split
+
+# --------------------------------------------------------------------------- vocabulary
+
+REFERENCE_CONTROLLERS = ("ladrc", "pi", "pid", "dissipation")
+CONTROLLERS = REFERENCE_CONTROLLERS + ("external",)  # external: an ECU already on the bus
+
+# Recorded truth channels (SI) a plan may put statistics on.
+TRUTH_SIGNALS: dict[str, Native] = {
+    "t": Native("time"), "u_dc": Native("voltage"), "u_dc_max": Native("voltage"),
+    "i_q": Native("current"), "i_d": Native("current"), "omega_m": Native("angular_rate"),
+    "delta_f": Native("angle"), "delta_cmd": Native("angle"), "P_SAT": Native("power"),
+    "P_SAT_ava": Native("power"), "P_rec": Native("power"), "P_R": Native("power"),
+    "P_dc": Native("power"), "duty": Native("ratio"), "T_e": Native("torque"), "tau_a": Native("torque"),
+    "stage": Native("dimensionless"), "quadrant": Native("dimensionless"), "regen": Native("dimensionless"),
+    "v": Native("speed"),
+}
+
+_E, _PCT, _N = Native("energy"), Native("ratio", 0.01), Native("dimensionless")
+# Run metrics (ledger as plant_rt.plant.Ledger, figures as plant_rt.simulate, runner counts).
+METRICS: dict[str, Native] = {
+    **{k: _E for k in ("E_SAT_ava", "E_SAT_abs", "E_SAT_eq14", "E_rec_gross", "E_rec_net", "E_steer", "E_R",
+                       "E_cu", "E_Fe", "E_inv", "E_mech", "E_bat", "E_L", "E_dist", "dE_C", "dE_kin", "dE_mag",
+                       "ledger_residual")},
+    "eta_rec": _PCT, "eta_steer": _PCT, "capture_gross": _PCT,  # the Ledger gives them in %
+    "ledger_residual_rel": Native("ratio"), "u_dc_max": Native("voltage"), "u_dc_min": Native("voltage"),
+    "t_regen": Native("time"),
+    **{k: _N for k in ("frames_tx", "frames_rx", "e2e_errors", "cmd_timeouts", "safe_state_entries",
+                       "saturations", "lockstep_timeouts")},
+    "P_SAT_peak_W": Native("power"), "P_SAT_ava_peak_W": Native("power"), "P_rec_peak_W": Native("power"),
+    "omega_m_peak_rad_s": Native("angular_rate"), "i_q_min_A": Native("current"),
+    "i_q_max_A": Native("current"), "u_dc_max_V": Native("voltage"), "t_return_90_s": Native("time"),
+    "t_return_0p5deg_s": Native("time"), "t_regen_s": Native("time"), "delta_release_deg": Native("angle", DEG),
+}
+
+# hil.pacing.PacingStats fields (RunRecord.counters).
+PACING_METRICS: dict[str, Native] = {
+    "ticks": _N, "deadline_misses": _N, "overruns": _N, "skipped_ticks": _N, "behind_ticks": _N,
+    "lateness_p50_us": Native("time", 1e-6), "lateness_p99_us": Native("time", 1e-6),
+    "lateness_max_us": Native("time", 1e-6), "longest_stall_ms": Native("time", 1e-3),
+}
+
+# RunRecord.events names: PlantStatus.FaultFlags bits, plant/ECU states, derived flags.
+EVENTS = ("safe_state", "cmd_timeout", "e2e_error", "overvoltage", "overspeed", "lockstep_timeout",
+          "diode_conduction", "source_lost", "braking", "regen", "derating", "controller_fault")
+
+SENSOR_SIGNALS = ("BusVoltage", "CurrentQ", "CurrentD", "MotorSpeed", "SteerAngle", "VehicleSpeed")
+
+# Units of plant parameters, so overrides may be written with units.  Native scale = the unit
+# params.py stores (deg for *_deg, km/h for *_kmh).  Not listed: plain numbers only.
+PARAM_UNITS: dict[str, Native] = {
+    "vehicle.m": Native("mass"), "vehicle.l_f": Native("length"), "vehicle.l_r": Native("length"),
+    "vehicle.v_min": Native("speed"), "sat.t_p": Native("length"), "sat.xi_2": Native("length"),
+    "sat.D": Native("length"), "sat.beta_kp": Native("angle"), "sat.Q": Native("force"),
+    "sat.F_w": Native("torque"), "sat.tau_c": Native("torque"), "sat.rate_eps": Native("angular_rate"),
+    "steering.delta_max": Native("angle"), "pmsm.R_s": Native("resistance"), "pmsm.L_d": Native("inductance"),
+    "pmsm.L_q": Native("inductance"), "pmsm.psi_f": Native("flux"), "pmsm.f_m": Native("torque"),
+    "pmsm.k_h": Native("torque"), "pmsm.I_max": Native("current"), "pmsm.P_rated": Native("power"),
+    "inverter.f_sw": Native("frequency"), "inverter.R_on": Native("resistance"), "inverter.t_sw": Native("time"),
+    "inverter.omega_cc": Native("angular_rate"), "inverter.u_margin": Native("ratio"),
+    "bus.C_dc": Native("capacitance"), "bus.u_dc_ref": Native("voltage"), "bus.u_dc0": Native("voltage"),
+    "bus.U_br": Native("voltage"), "bus.R_L": Native("resistance"), "bus.U_src": Native("voltage"),
+    "bus.R_src": Native("resistance"), "bus.I_src_max": Native("current"), "bus.I_chg_max": Native("current"),
+    "bus.P_L": Native("power"), "sensors.du_dc": Native("voltage"), "sensors.di_q": Native("current"),
+    "sensors.ddelta_deg": Native("angle", DEG), "sensors.domega_m": Native("angular_rate"),
+    "sensors.dv_kmh": Native("speed", KMH), "sensors.q_u_dc": Native("voltage"), "sensors.q_i": Native("current"),
+    "sensors.q_delta_deg": Native("angle", DEG), "sensors.q_omega_m": Native("angular_rate"),
+    "dt": Native("time"),
+}
+
+
+@dataclass(frozen=True)
+class MessageInfo:
+    sender: str  # DBC node: PLANT | ECU | HARNESS
+    cycle: float  # s, GenMsgCycleTime; 0 = event-driven
+
+
+@dataclass(frozen=True)
+class Vocabulary:
+    """The names a plan is validated against; inject a different one in tests or for another DBC."""
+
+    signals: Mapping[str, Native]
+    messages: Mapping[str, MessageInfo]
+    metrics: Mapping[str, Native] = field(default_factory=lambda: dict(METRICS))
+    pacing: Mapping[str, Native] = field(default_factory=lambda: dict(PACING_METRICS))
+    controllers: tuple[str, ...] = CONTROLLERS
+    events: tuple[str, ...] = EVENTS
+
+
+def _dbc_native(unit: str) -> Native:
+    if unit in ("", "-"):
+        return Native("dimensionless")
+    dim = dimension_of(unit)
+    if dim is None:
+        return Native("dimensionless")  # e.g. V^2/s^2: limits as plain numbers in that unit
+    return Native(dim[0], dim[1])
+
+
+def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Native] | None = None) -> Vocabulary:
+    """Default vocabulary: truth channels + the DBC's signals and messages (hil.dbc contract).
+    `signals` replaces the signal list; plain names get their known unit or none."""
+    if contract is None:
+        from .dbc import load_contract
+
+        contract = load_contract()
+    messages = {m.name: MessageInfo(m.sender, m.cycle_ms / 1000.0) for m in contract.messages}
+    dbc_signals = {s.name: _dbc_native(s.unit) for m in contract.messages for s in m.signals}
+    known = {**TRUTH_SIGNALS, **dbc_signals}
+    if signals is None:
+        sig: dict[str, Native] = known
+    elif isinstance(signals, Mapping):
+        sig = dict(signals)
+    else:
+        sig = {n: known.get(n, Native("dimensionless")) for n in signals}
+    return Vocabulary(signals=sig, messages=messages)
+
+
+# --------------------------------------------------------------------------- the plan
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    interface: str = "virtual"
+    channel: str = ""  # for virtual: unique per loaded plan, so parallel runs do not hear each other
+    bitrate: int = 500_000
+    fd: bool = False
+
+
+@dataclass(frozen=True)
+class PacingConfig:
+    mode: str = "lockstep"  # "lockstep" | "realtime"
+    spin_tail: float = 0.0  # s, busy-wait before each deadline (realtime)
+    catch_up: str = "skip"  # "skip" | "burst" (realtime)
+    fifo: bool = False  # ask for SCHED_FIFO (hil.pacing.configure_realtime)
+    cpu: int | None = None  # pin to this CPU
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    set: str = "paper"
+    overrides: Mapping[str, Any] = field(default_factory=dict)  # dotted name -> value, params.py units
+    params: PlantParams = field(default_factory=PlantParams)  # the set with the overrides applied
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    name: str  # ladrc | pi | pid | dissipation | external
+    label: str  # unique in the plan; results are keyed by it (default: name)
+    overrides: Mapping[str, Any] = field(default_factory=dict)  # scalars, checked by the registry
+
+
+@dataclass(frozen=True)
+class Plan:
+    name: str
+    path: Path
+    duration: float  # s
+    description: str = ""
+    bus: BusConfig = BusConfig()
+    pacing: PacingConfig = PacingConfig()
+    control_period: float = 1e-3  # s
+    seed: int = 0
+    plant: PlantConfig = PlantConfig()
+    noise: bool = True  # sensors.noise
+    scenario: S.Scenario = S.Scenario()
+    controllers: tuple[ControllerSpec, ...] = (ControllerSpec("ladrc", "ladrc"),)
+    faults: tuple[S.Fault, ...] = ()
+    assertions: tuple[A.Check, ...] = ()
+
+    @property
+    def steps_per_period(self) -> int:
+        return round(self.control_period / self.plant.params.dt)
+
+    @property
+    def n_periods(self) -> int:
+        return max(1, math.ceil(self.duration / self.control_period - 1e-6))
+
+    def compile(self) -> S.CompiledScenario:
+        return S.compile_scenario(self.scenario, self.faults, self.control_period, self.duration)
+
+
+class PlanError(ValueError):
+    """One line: FILE:LINE: key 'a.b.c': expected ..., found ..."""
+
+    def __init__(self, file: str, line: int, key: str, expected: str, found: str) -> None:
+        self.file, self.line, self.key, self.expected, self.found = file, line, key, expected, found
+        super().__init__(" ".join(f"{file}:{line}: key {key!r}: expected {expected}, found {found}".split()))
+
+
+# --------------------------------------------------------------------------- node walking
+
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+_MAX_SEGMENTS = 1_000_000  # after repeats are expanded; beyond this a plan is a mistake
+
+
+def _t(seconds: float) -> str:
+    return format_quantity(seconds, "time")
+
+
+def _line(node: yaml.Node) -> int:
+    return node.start_mark.line + 1
+
+
+def _join(key: str, sub: str) -> str:
+    return f"{key}.{sub}" if key else sub
+
+
+def _hint(word: str, choices: Iterable[str]) -> str:
+    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def _one_of(choices: Iterable[str]) -> str:
+    c = list(choices)
+    return "one of " + ", ".join(c) if len(c) > 1 else c[0]
+
+
+class _Walker:
+    """Helpers that read typed values from yaml nodes and raise PlanError at their line."""
+
+    def __init__(self, file: str) -> None:
+        self.file = file
+        self.scalars = SafeConstructor()  # builds plain scalars only; one per file (it caches nodes)
+
+    def error(self, node: yaml.Node | int, key: str, expected: str, found: str) -> PlanError:
+        return PlanError(self.file, node if isinstance(node, int) else _line(node), key, expected, found)
+
+    def found(self, node: yaml.Node) -> str:
+        if isinstance(node, yaml.MappingNode):
+            return "a mapping"
+        if isinstance(node, yaml.SequenceNode):
+            return "a list"
+        try:
+            v = self.scalars.construct_object(node, deep=True)
+        except ConstructorError:
+            return repr(node.value)
+        return "nothing" if v is None else repr(v)
+
+    def value(self, node: yaml.Node, key: str) -> Any:
+        """A scalar's Python value (str, int, float, bool, None)."""
+        if not isinstance(node, yaml.ScalarNode):
+            raise self.error(node, key, "a single value", self.found(node))
+        try:
+            v = self.scalars.construct_object(node, deep=True)
+        except ConstructorError as e:
+            raise self.error(node, key, "a plain YAML value", f"{node.tag} ({e.problem})") from None
+        if not isinstance(v, (str, int, float, bool, type(None))):
+            raise self.error(node, key, "a number, true/false or text", f"{node.value!r} ({type(v).__name__})")
+        return v
+
+    def mapping(self, node: yaml.Node, key: str, allowed: Sequence[str], required: Sequence[str] = ()
+                ) -> dict[str, tuple[yaml.Node, yaml.Node]]:
+        if not isinstance(node, yaml.MappingNode):
+            raise self.error(node, key or "(document)", "a mapping of " + ", ".join(allowed), self.found(node))
+        out: dict[str, tuple[yaml.Node, yaml.Node]] = {}
+        for k, v in node.value:
+            if not isinstance(k, yaml.ScalarNode):
+                raise self.error(k, key or "(document)", "a text key", self.found(k))
+            name = str(k.value)
+            if name in out:
+                raise self.error(k, _join(key, name), "each key once",
+                                 f"a second {name!r} (first on line {_line(out[name][0])})")
+            if name not in allowed:
+                raise self.error(k, _join(key, name), _one_of(allowed), f"{name!r}{_hint(name, allowed)}")
+            out[name] = (k, v)
+        for r in required:
+            if r not in out:
+                raise self.error(node, _join(key, r), f"an entry {r!r}", "none")
+        return out
+
+    def seq(self, node: yaml.Node, key: str, what: str) -> list[yaml.Node]:
+        if not isinstance(node, yaml.SequenceNode):
+            raise self.error(node, key, f"a list of {what}", self.found(node))
+        return list(node.value)
+
+    def quantity(self, node: yaml.Node, key: str, native: Native | str, *, unit_required: bool | None = None,
+                 lo: float | None = None, lo_open: bool = False) -> float:
+        v = self.value(node, key)
+        try:
+            x = parse_quantity(v, native, unit_required=unit_required)
+        except UnitError as e:
+            raise self.error(node, key, e.expected, e.found) from None
+        if lo is not None and (x < lo or (lo_open and x == lo)):
+            raise self.error(node, key, f"a value {'>' if lo_open else '>='} {lo:g}", repr(v))
+        return x
+
+    def time(self, node: yaml.Node, key: str, *, positive: bool = False) -> float:
+        return self.quantity(node, key, "time", lo=0.0, lo_open=positive)
+
+    def integer(self, node: yaml.Node, key: str, lo: int | None = None, hi: int | None = None) -> int:
+        v = self.value(node, key)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.error(node, key, "an integer", repr(v))
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+            raise self.error(node, key, f"an integer {rng}", repr(v))
+        return v
+
+    def boolean(self, node: yaml.Node, key: str) -> bool:
+        v = self.value(node, key)
+        if not isinstance(v, bool):
+            raise self.error(node, key, "true or false", repr(v))
+        return v
+
+    def text(self, node: yaml.Node, key: str) -> str:
+        v = self.value(node, key)
+        if not isinstance(v, str) or not v:
+            raise self.error(node, key, "a text", "nothing" if v is None else repr(v))
+        return v
+
+    def choice(self, node: yaml.Node, key: str, choices: Sequence[str], what: str = "") -> str:
+        v = self.value(node, key)
+        if not isinstance(v, str) or v not in choices:
+            shown = repr(v) if v is not None else "nothing"
+            hint = _hint(v, choices) if isinstance(v, str) else ""
+            label = f"{what} " if what else ""
+            raise self.error(node, key, f"{label}{_one_of(choices)}", f"{shown}{hint}")
+        return v
+
+
+# --------------------------------------------------------------------------- sections
+
+
+def _plant(w: _Walker, node: yaml.Node | None, key: str) -> PlantConfig:
+    if node is None:
+        return PlantConfig()
+    m = w.mapping(node, key, ("set", "overrides"))
+    set_name = "paper"
+    if "set" in m:
+        set_name = w.choice(m["set"][1], _join(key, "set"), list(PARAMETER_SETS), "a parameter set:")
+    try:
+        params = parameter_set(set_name)
+    except ParamError as e:  # pragma: no cover - choice() already checked the name
+        raise w.error(node, _join(key, "set"), "a known parameter set", str(e)) from None
+    overrides: dict[str, Any] = {}
+    if "overrides" in m:
+        known = parameter_names(params)
+        for name, knode, vnode in _flat_overrides(w, m["overrides"][1], _join(key, "overrides"), ""):
+            okey = _join(_join(key, "overrides"), name)
+            if name not in known:
+                raise w.error(knode, okey, "a plant parameter (plant_rt.params)", f"{name!r}{_hint(name, known)}")
+            value = _param_value(w, vnode, okey, name, _param_default(params, name))
+            try:
+                params = apply_overrides(params, {name: value})
+            except ParamError as e:
+                raise w.error(vnode, okey, "a value the plant accepts", f"{vnode.value!r} ({e})") from None
+            overrides[name] = value
+    return PlantConfig(set_name, overrides, params)
+
+
+def _flat_overrides(w: _Walker, node: yaml.Node, key: str, prefix: str
+                    ) -> list[tuple[str, yaml.Node, yaml.Node]]:
+    """'bus.C_dc: x' and 'bus: {C_dc: x}' both give ('bus.C_dc', key node, value node)."""
+    if not isinstance(node, yaml.MappingNode):
+        raise w.error(node, key, "a mapping of parameter: value", w.found(node))
+    out: list[tuple[str, yaml.Node, yaml.Node]] = []
+    seen: dict[str, yaml.Node] = {}
+    for k, v in node.value:
+        if not isinstance(k, yaml.ScalarNode):
+            raise w.error(k, key, "a parameter name", w.found(k))
+        name = f"{prefix}{k.value}"
+        if isinstance(v, yaml.MappingNode):
+            out += _flat_overrides(w, v, _join(key, str(k.value)), name + ".")
+            continue
+        if name in seen:
+            raise w.error(k, _join(key, str(k.value)), "each parameter once",
+                          f"a second {name!r} (first on line {_line(seen[name])})")
+        seen[name] = k
+        out.append((name, k, v))
+    return out
+
+
+def _param_default(p: PlantParams, name: str) -> Any:
+    obj: Any = p
+    for part in name.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _param_value(w: _Walker, node: yaml.Node, key: str, name: str, old: Any) -> Any:
+    """The override in params.py's unit; a unit written is checked against PARAM_UNITS."""
+    v = w.value(node, key)
+    if isinstance(old, bool) or isinstance(old, str):
+        return v  # apply_overrides checks the type and the allowed texts
+    if isinstance(old, int):
+        parts = split(v) if isinstance(v, str) else None
+        if parts is not None and not parts[1]:  # "4" written as text
+            return int(parts[0]) if parts[0].is_integer() else parts[0]
+        return v
+    native = PARAM_UNITS.get(name)
+    if native is None:
+        parts = split(v)
+        if parts is not None and parts[1]:
+            raise w.error(node, key, f"a plain number in params.py's unit (no unit is known for {name})", repr(v))
+        return parts[0] if parts is not None else v
+    try:
+        return parse_quantity(v, native, unit_required=False)
+    except UnitError as e:
+        raise w.error(node, key, e.expected, e.found) from None
+
+
+def _control_period(w: _Walker, node: yaml.Node | None, key: str, dt: float) -> float:
+    if node is None:
+        period = 1e-3
+    else:
+        period = w.time(node, key, positive=True)
+    n = round(period / dt)
+    if n < 1 or abs(n * dt - period) > 1e-9 * max(period, dt):
+        where = node if node is not None else 1
+        raise w.error(where, key, f"a whole number of plant steps of {_t(dt)} (plant dt)", _t(period))
+    return n * dt
+
+
+def _bus(w: _Walker, node: yaml.Node | None, key: str) -> BusConfig:
+    if node is None:
+        return BusConfig(channel=_unique_channel())
+    m = w.mapping(node, key, ("interface", "channel", "bitrate", "fd"))
+    interface = "virtual"
+    if "interface" in m:
+        interface = w.choice(m["interface"][1], _join(key, "interface"), _interfaces(), "a python-can interface:")
+    if "channel" in m:
+        ch = w.value(m["channel"][1], _join(key, "channel"))
+        if isinstance(ch, bool) or ch is None or ch == "":
+            raise w.error(m["channel"][1], _join(key, "channel"), "a channel name or number", repr(ch))
+        channel = str(ch)
+    elif interface == "virtual":
+        channel = _unique_channel()
+    else:
+        raise w.error(node, _join(key, "channel"), f"a channel for interface {interface!r} (e.g. vcan0)", "none")
+    bitrate = 500_000
+    if "bitrate" in m:
+        b = w.quantity(m["bitrate"][1], _join(key, "bitrate"), "bitrate")
+        if not (10_000 <= b <= 1_000_000) or not float(b).is_integer():
+            raise w.error(m["bitrate"][1], _join(key, "bitrate"), "a CAN bitrate from 10 kbit/s to 1 Mbit/s",
+                          repr(m["bitrate"][1].value))
+        bitrate = int(b)
+    fd = w.boolean(m["fd"][1], _join(key, "fd")) if "fd" in m else False
+    return BusConfig(interface, channel, bitrate, fd)
+
+
+def _unique_channel() -> str:
+    return f"sbw-hil-{uuid.uuid4().hex[:12]}"
+
+
+def _interfaces() -> list[str]:
+    import can  # only when a plan names an interface: python-can is slow to import
+
+    return sorted(can.VALID_INTERFACES)
+
+
+def _pacing(w: _Walker, node: yaml.Node | None, key: str) -> PacingConfig:
+    modes = ("lockstep", "realtime")
+    if node is None:
+        return PacingConfig()
+    if isinstance(node, yaml.ScalarNode):
+        return PacingConfig(mode=w.choice(node, key, modes))
+    m = w.mapping(node, key, ("mode", "spin_tail", "catch_up", "fifo", "cpu"))
+    return PacingConfig(
+        mode=w.choice(m["mode"][1], _join(key, "mode"), modes) if "mode" in m else "lockstep",
+        spin_tail=w.time(m["spin_tail"][1], _join(key, "spin_tail")) if "spin_tail" in m else 0.0,
+        catch_up=w.choice(m["catch_up"][1], _join(key, "catch_up"), ("skip", "burst")) if "catch_up" in m else "skip",
+        fifo=w.boolean(m["fifo"][1], _join(key, "fifo")) if "fifo" in m else False,
+        cpu=w.integer(m["cpu"][1], _join(key, "cpu"), lo=0) if "cpu" in m else None,
+    )
+
+
+def _controllers(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary) -> tuple[ControllerSpec, ...]:
+    if node is None:
+        return (ControllerSpec("ladrc", "ladrc"),)
+    items = [(node, key)] if not isinstance(node, yaml.SequenceNode) else [
+        (n, f"{key}[{i}]") for i, n in enumerate(node.value)]
+    if not items:
+        raise w.error(node, key, "at least one controller", "an empty list")
+    out: list[ControllerSpec] = []
+    labels: dict[str, int] = {}
+    for n, k in items:
+        if isinstance(n, yaml.ScalarNode):
+            name = w.choice(n, k, vocab.controllers, "a controller:")
+            spec = ControllerSpec(name, name)
+        else:
+            m = w.mapping(n, k, ("name", "label", "overrides"), required=("name",))
+            name = w.choice(m["name"][1], _join(k, "name"), vocab.controllers, "a controller:")
+            label = name
+            if "label" in m:
+                label = w.text(m["label"][1], _join(k, "label"))
+                if not _NAME.match(label):
+                    raise w.error(m["label"][1], _join(k, "label"), "a label of letters, digits, _ . -", repr(label))
+            overrides: dict[str, Any] = {}
+            if "overrides" in m:
+                onode = m["overrides"][1]
+                if name == "external":
+                    raise w.error(onode, _join(k, "overrides"), "no overrides for 'external' (its ECU owns its "
+                                  "parameters)", "a mapping")
+                if not isinstance(onode, yaml.MappingNode):
+                    raise w.error(onode, _join(k, "overrides"), "a mapping of parameter: value", w.found(onode))
+                for ok, ov in onode.value:
+                    okey = _join(_join(k, "overrides"), str(ok.value))
+                    if str(ok.value) in overrides:
+                        raise w.error(ok, okey, "each parameter once", f"a second {ok.value!r}")
+                    if not isinstance(ov, yaml.ScalarNode):
+                        raise w.error(ov, okey, "a scalar (number, true/false or text)", w.found(ov))
+                    v = w.value(ov, okey)
+                    if v is None:
+                        raise w.error(ov, okey, "a scalar (number, true/false or text)", "nothing")
+                    parts = split(v) if isinstance(v, str) else None
+                    overrides[str(ok.value)] = parts[0] if parts is not None and not parts[1] else v
+            spec = ControllerSpec(name, label, overrides)
+        if spec.label in labels:
+            raise w.error(n, k, "each controller once (give a 'label' to run one twice)",
+                          f"a second {spec.label!r} (first on line {labels[spec.label]})")
+        labels[spec.label] = _line(n)
+        out.append(spec)
+    return tuple(out)
+
+
+# ---- scenario
+
+
+_SEGMENT_KINDS = {
+    "ramp_to": ("ramp_to", "over", "rate", "at"),
+    "return_to": ("return_to", "over", "rate", "at"),
+    "hold": ("hold", "at"),
+    "release": ("release", "at"),
+    "sine": ("sine", "at"),
+    "repeat": ("repeat", "segments", "at"),
+}
+
+
+def _kind(w: _Walker, node: yaml.Node, key: str, kinds: Mapping[str, Sequence[str]], what: str) -> str:
+    """The one kind key of an item such as {ramp_to: 9 deg, over: 1 s}."""
+    if not isinstance(node, yaml.MappingNode):
+        raise w.error(node, key, f"a {what} mapping with {_one_of(kinds)}", w.found(node))
+    present = [str(k.value) for k, _ in node.value if isinstance(k, yaml.ScalarNode) and str(k.value) in kinds]
+    if len(present) == 1:
+        return present[0]
+    if len(present) > 1:
+        raise w.error(node, key, f"exactly one of {', '.join(kinds)}", " and ".join(repr(p) for p in present))
+    everything = sorted({k for ks in kinds.values() for k in ks} | set(kinds))
+    for k, _ in node.value:
+        name = str(k.value)
+        if name not in everything:
+            raise w.error(k, _join(key, name), f"a {what} with {_one_of(kinds)}", f"{name!r}{_hint(name, kinds)}")
+    raise w.error(node, key, f"a {what} with {_one_of(kinds)}", "none of them")
+
+
+class _Angles:
+    """Reads steering angles and rates; at the steering wheel they are divided by i_s."""
+
+    def __init__(self, w: _Walker, ratio: float) -> None:
+        self.w, self.ratio = w, ratio
+
+    def angle(self, node: yaml.Node, key: str) -> float:
+        return self.w.quantity(node, key, "angle") / self.ratio
+
+    def rate(self, node: yaml.Node, key: str) -> float:
+        return self.w.quantity(node, key, "angular_rate", lo=0.0, lo_open=True) / self.ratio
+
+
+def _segments(w: _Walker, node: yaml.Node, key: str, ang: _Angles) -> tuple[S.Segment, ...]:
+    out: list[S.Segment] = []
+    for i, n in enumerate(w.seq(node, key, "steering segments")):
+        k = f"{key}[{i}]"
+        kind = _kind(w, n, k, _SEGMENT_KINDS, "steering segment")
+        m = w.mapping(n, k, _SEGMENT_KINDS[kind])
+        at = w.time(m["at"][1], _join(k, "at")) if "at" in m else None
+        line = _line(n)
+        if kind in ("ramp_to", "return_to"):
+            target = ang.angle(m[kind][1], _join(k, kind))
+            if ("over" in m) == ("rate" in m):
+                raise w.error(n, k, f"'{kind}' with exactly one of 'over' (a time) or 'rate' (an angular rate)",
+                              "both" if "over" in m else "neither")
+            over = w.time(m["over"][1], _join(k, "over")) if "over" in m else None
+            rate = ang.rate(m["rate"][1], _join(k, "rate")) if "rate" in m else None
+            out.append(S.Ramp(target, over, rate, "ramp" if kind == "ramp_to" else "return", at, line, k))
+        elif kind == "hold":
+            out.append(S.Hold(w.time(m["hold"][1], _join(k, "hold")), at, line, k))
+        elif kind == "release":
+            if w.boolean(m["release"][1], _join(k, "release")) is not True:
+                raise w.error(m["release"][1], _join(k, "release"), "true (the driver lets go)", "false")
+            out.append(S.Release(at, line, k))
+        elif kind == "sine":
+            sk = _join(k, "sine")
+            sm = w.mapping(m["sine"][1], sk, ("amplitude", "frequency", "period", "cycles", "offset"),
+                           required=("amplitude",))
+            out.append(S.Sine(
+                amplitude=ang.angle(sm["amplitude"][1], _join(sk, "amplitude")),
+                frequency=_frequency(w, m["sine"][1], sk, sm),
+                cycles=w.quantity(sm["cycles"][1], _join(sk, "cycles"), "dimensionless", lo=0.0, lo_open=True)
+                if "cycles" in sm else 1.0,
+                offset=ang.angle(sm["offset"][1], _join(sk, "offset")) if "offset" in sm else None,
+                at=at, line=line, key=k))
+        else:
+            if "segments" not in m:
+                raise w.error(n, _join(k, "segments"), "a 'segments' list to repeat", "none")
+            count = w.integer(m["repeat"][1], _join(k, "repeat"), lo=1)
+            body = _segments(w, m["segments"][1], _join(k, "segments"), ang)
+            if not body:
+                raise w.error(m["segments"][1], _join(k, "segments"), "at least one segment", "an empty list")
+            if count * _count(body) > _MAX_SEGMENTS:
+                raise w.error(m["repeat"][1], _join(k, "repeat"),
+                              f"at most {_MAX_SEGMENTS} segments after expansion", f"{count} x {_count(body)}")
+            out.append(S.Repeat(count, body, at, line, k))
+    return tuple(out)
+
+
+def _frequency(w: _Walker, node: yaml.Node, key: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]]) -> float:
+    """A sine's 'frequency' (Hz) or 'period' (s): exactly one."""
+    if ("frequency" in m) == ("period" in m):
+        raise w.error(node, key, "exactly one of 'frequency' or 'period'", "both" if "period" in m else "neither")
+    if "frequency" in m:
+        return w.quantity(m["frequency"][1], _join(key, "frequency"), "frequency", lo=0.0, lo_open=True)
+    return 1.0 / w.time(m["period"][1], _join(key, "period"), positive=True)
+
+
+def _count(segs: tuple[S.Segment, ...]) -> int:
+    return sum(s.count * _count(s.segments) if isinstance(s, S.Repeat) else 1 for s in segs)
+
+
+_SPEED_KINDS = {"set": ("at", "set"), "ramp_to": ("at", "ramp_to", "over"), "sine": ("at", "sine")}
+
+
+def _speed(w: _Walker, node: yaml.Node, key: str) -> tuple[S.SpeedEvent, ...]:
+    if isinstance(node, yaml.ScalarNode):  # a constant: speed: 20 km/h
+        return (S.SpeedSet(0.0, w.quantity(node, key, "speed", lo=0.0), _line(node), key),)
+    out: list[S.SpeedEvent] = []
+    last = 0.0
+    for i, n in enumerate(w.seq(node, key, "speed events")):
+        k = f"{key}[{i}]"
+        kind = _kind(w, n, k, _SPEED_KINDS, "speed event")
+        m = w.mapping(n, k, _SPEED_KINDS[kind], required=("at",))
+        at = w.time(m["at"][1], _join(k, "at"))
+        if at < last - 1e-12:
+            raise w.error(m["at"][1], _join(k, "at"), f"speed events in time order (at >= {last:g} s)", f"{at:g} s")
+        last = at
+        if kind == "set":
+            out.append(S.SpeedSet(at, w.quantity(m["set"][1], _join(k, "set"), "speed"), _line(n), k))
+        elif kind == "ramp_to":
+            if "over" not in m:
+                raise w.error(n, _join(k, "over"), "an 'over' time for the ramp", "none")
+            out.append(S.SpeedRamp(at, w.quantity(m["ramp_to"][1], _join(k, "ramp_to"), "speed"),
+                                   w.time(m["over"][1], _join(k, "over")), _line(n), k))
+        else:
+            sk = _join(k, "sine")
+            sm = w.mapping(m["sine"][1], sk, ("amplitude", "frequency", "period", "cycles", "offset"),
+                           required=("amplitude", "cycles"))
+            out.append(S.SpeedSine(
+                at, w.quantity(sm["amplitude"][1], _join(sk, "amplitude"), "speed"),
+                _frequency(w, m["sine"][1], sk, sm),
+                w.quantity(sm["cycles"][1], _join(sk, "cycles"), "dimensionless", lo=0.0, lo_open=True),
+                w.quantity(sm["offset"][1], _join(sk, "offset"), "speed") if "offset" in sm else None,
+                _line(n), k))
+    for lo, _hi, e in S.speed_extremes(tuple(out)):
+        if lo < -1e-9:
+            raise w.error(e.line, e.key, "a speed profile that stays >= 0 km/h", f"{lo / KMH:.4g} km/h")
+    return tuple(out)
+
+
+_LV_KINDS = {"load": ("at", "load"), "source": ("at", "source"), "source_kind": ("at", "source_kind")}
+
+
+def _lv(w: _Walker, node: yaml.Node, key: str) -> tuple[S.LvEvent, ...]:
+    out = []
+    for i, n in enumerate(w.seq(node, key, "LV events")):
+        k = f"{key}[{i}]"
+        kind = _kind(w, n, k, _LV_KINDS, "LV event")
+        m = w.mapping(n, k, _LV_KINDS[kind], required=("at",))
+        at = w.time(m["at"][1], _join(k, "at"))
+        vk, vn = _join(k, kind), m[kind][1]
+        if kind == "load":
+            out.append(S.LvEvent(at, "load", w.quantity(vn, vk, "power", lo=0.0), line=_line(n), key=k))
+        elif kind == "source":
+            v = w.value(vn, vk)  # YAML reads on/off as true/false
+            if not isinstance(v, bool):
+                raise w.error(vn, vk, "on or off", repr(v))
+            out.append(S.LvEvent(at, "source", 1.0 if v else 0.0, line=_line(n), key=k))
+        else:
+            out.append(S.LvEvent(at, "source_kind", text=w.choice(vn, vk, SOURCES), line=_line(n), key=k))
+    return tuple(out)
+
+
+def _scenario(w: _Walker, node: yaml.Node | None, key: str, params: PlantParams) -> S.Scenario:
+    if node is None:
+        return S.Scenario()
+    m = w.mapping(node, key, ("steering", "speed", "lv", "steering_wheel"))
+    wheel = w.boolean(m["steering_wheel"][1], _join(key, "steering_wheel")) if "steering_wheel" in m else False
+    ang = _Angles(w, params.steering.i_s if wheel else 1.0)
+    steering = _segments(w, m["steering"][1], _join(key, "steering"), ang) if "steering" in m else ()
+    try:
+        pieces = S.layout(steering)
+    except S.ScenarioError as e:
+        raise w.error(e.line, e.key, e.expected, e.found) from None
+    limit = params.steering.delta_max
+    for a, p in S.demand_extremes(pieces):
+        if a > limit + 1e-12:
+            side = " (steering-wheel angle / steering.i_s)" if wheel else ""
+            where = p.key + {"ramp": ".ramp_to", "return": ".return_to", "sine": ".sine"}.get(p.kind, "")
+            raise w.error(p.line, where, f"a road-wheel demand within +-{math.degrees(limit):.4g} deg "
+                          f"(steering.delta_max){side}", f"{math.degrees(a):.4g} deg")
+    speed = _speed(w, m["speed"][1], _join(key, "speed")) if "speed" in m else ()
+    lv = _lv(w, m["lv"][1], _join(key, "lv")) if "lv" in m else ()
+    return S.Scenario(steering, speed, lv, wheel)
+
+
+# ---- faults
+
+_BUS_FAULTS = ("drop", "delay", "duplicate", "corrupt")
+_FAULT_KEYS = {
+    "drop": ("message",), "duplicate": ("message",), "delay": ("message", "by"), "corrupt": ("message", "what"),
+    "silence_controller": (), "sensor_offset": ("signal", "value"), "sensor_stuck": ("signal", "value"),
+    "source_loss": (), "capacitance": ("value",), "load_step": ("value",),
+}
+_DIRECTIONS = {"PLANT": "plant_to_ecu", "ECU": "ecu_to_plant", "HARNESS": "harness"}
+
+
+def _faults(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary) -> tuple[S.Fault, ...]:
+    if node is None:
+        return ()
+    out: list[S.Fault] = []
+    names: dict[str, int] = {}
+    for i, n in enumerate(w.seq(node, key, "faults")):
+        k = f"{key}[{i}]"
+        if not isinstance(n, yaml.MappingNode):
+            raise w.error(n, k, "a fault mapping with 'at' and 'kind'", w.found(n))
+        kind_node = next((v for kn, v in n.value if isinstance(kn, yaml.ScalarNode) and kn.value == "kind"), None)
+        if kind_node is None:
+            raise w.error(n, _join(k, "kind"), f"a fault 'kind': {_one_of(S.FAULT_KINDS)}", "none")
+        kind = w.choice(kind_node, _join(k, "kind"), S.FAULT_KINDS, "a fault kind:")
+        m = w.mapping(n, k, ("at", "duration", "kind", "name") + _FAULT_KEYS[kind], required=("at",))
+        at = w.time(m["at"][1], _join(k, "at"))
+        dur = w.time(m["duration"][1], _join(k, "duration"), positive=True) if "duration" in m else None
+        f = S.Fault(index=i, kind=kind, at=at, end=math.inf if dur is None else at + dur, duration=dur, line=_line(n))
+        if "name" in m:
+            name = w.text(m["name"][1], _join(k, "name"))
+            if name in names:
+                raise w.error(m["name"][1], _join(k, "name"), "a fault name used once",
+                              f"{name!r} again (first on line {names[name]})")
+            names[name] = _line(n)
+            f = replace(f, name=name)
+        if kind in _BUS_FAULTS:
+            if "message" not in m:
+                raise w.error(n, _join(k, "message"), f"the DBC message to {kind}", "none")
+            msg = w.choice(m["message"][1], _join(k, "message"), list(vocab.messages), "a DBC message:")
+            f = replace(f, message=msg, direction=_DIRECTIONS.get(vocab.messages[msg].sender, "unknown"))
+            if kind == "delay":
+                if "by" not in m:
+                    raise w.error(n, _join(k, "by"), "a delay time 'by'", "none")
+                f = replace(f, by=w.time(m["by"][1], _join(k, "by"), positive=True))
+            if kind == "corrupt":
+                what = w.choice(m["what"][1], _join(k, "what"), ("crc", "counter", "data")) if "what" in m else "crc"
+                f = replace(f, what=what)
+        elif kind in ("sensor_offset", "sensor_stuck"):
+            if "signal" not in m:
+                raise w.error(n, _join(k, "signal"), f"a sensor signal: {_one_of(SENSOR_SIGNALS)}", "none")
+            sig = w.choice(m["signal"][1], _join(k, "signal"), SENSOR_SIGNALS, "a sensor signal:")
+            native = vocab.signals.get(sig, Native("dimensionless"))
+            if "value" in m:
+                f = replace(f, signal=sig, value=w.quantity(m["value"][1], _join(k, "value"), native))
+            elif kind == "sensor_offset":
+                raise w.error(n, _join(k, "value"), "the offset 'value'", "none")
+            else:
+                f = replace(f, signal=sig)  # stuck at the last sample
+        elif kind in ("capacitance", "load_step"):
+            if "value" not in m:
+                raise w.error(n, _join(k, "value"), "a 'value'", "none")
+            dim = "capacitance" if kind == "capacitance" else "power"
+            f = replace(f, value=w.quantity(m["value"][1], _join(k, "value"), dim, lo=0.0, lo_open=kind == "capacitance"))
+        out.append(f)
+    return tuple(out)
+
+
+# ---- assertions
+
+_CMP = tuple(A.OPS)
+_STATS = ("max", "min", "mean", "final")
+_COMMON = ("name", "controller")
+_ASSERT_KINDS: dict[str, tuple[str, ...]] = {
+    **{s: (s, "window", "tol") + _CMP + _COMMON for s in _STATS},
+    "time_above": ("time_above", "threshold", "window", "continuous") + _CMP + _COMMON,
+    "time_below": ("time_below", "threshold", "window", "continuous") + _CMP + _COMMON,
+    "settling": ("settling", "target", "band", "after", "until") + _CMP + _COMMON,
+    "metric": ("metric", "tol") + _CMP + _COMMON,
+    "pacing": ("pacing",) + _CMP + _COMMON,
+    "bus": ("bus", "message", "tolerance", "timeout", "window") + _CMP + _COMMON,
+    "compare": ("compare", "controller", "tol", "name") + _CMP,
+    "event": ("event", "after_fault", "within", "window") + _CMP + _COMMON,
+}
+
+
+@dataclass
+class _Ctx:
+    w: _Walker
+    vocab: Vocabulary
+    duration: float
+    period: float
+    controllers: tuple[str, ...]
+    faults: tuple[S.Fault, ...]
+
+
+def _limit(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]], native: Native) -> A.Limit:
+    ops = [o for o in _CMP if o in m]
+    if len(ops) != 1:
+        raise c.w.error(n, k, f"exactly one comparator ({', '.join(_CMP)})",
+                        "none" if not ops else " and ".join(repr(o) for o in ops))
+    op = ops[0]
+    value = c.w.quantity(m[op][1], _join(k, op), native)
+    tol = 0.0
+    if "tol" in m:
+        if op != "equals":
+            raise c.w.error(m["tol"][0], _join(k, "tol"), "'tol' only with 'equals'", f"'tol' with {op!r}")
+        tol = c.w.quantity(m["tol"][1], _join(k, "tol"), native, lo=0.0)
+    elif op == "equals":
+        tol = A.DEFAULT_TOL
+    return A.Limit(op, value, tol)
+
+
+def _window(c: _Ctx, m: Mapping[str, tuple[yaml.Node, yaml.Node]], k: str) -> A.Window:
+    if "window" not in m:
+        return A.Window()
+    node = m["window"][1]
+    wk = _join(k, "window")
+    items = c.w.seq(node, wk, "[start, end] times")
+    if len(items) != 2:
+        raise c.w.error(node, wk, "[start, end] (two times; 'end' = the end of the run)", f"{len(items)} items")
+    start = 0.0 if _word(c, items[0], "start") else c.w.time(items[0], wk + "[0]")
+    end = None if _word(c, items[1], "end") else c.w.time(items[1], wk + "[1]")
+    if start >= c.duration - 1e-12:
+        raise c.w.error(items[0], wk + "[0]", f"a start before the end of the run ({c.duration:g} s)", f"{start:g} s")
+    if end is not None:
+        if end <= start:
+            raise c.w.error(items[1], wk + "[1]", f"an end after the start ({start:g} s)", f"{end:g} s")
+        if end > c.duration + 1e-9:
+            raise c.w.error(items[1], wk + "[1]", f"an end within the run (<= {c.duration:g} s) or 'end'",
+                            f"{end:g} s")
+    return A.Window(start, end)
+
+
+def _word(c: _Ctx, node: yaml.Node, word: str) -> bool:
+    return isinstance(node, yaml.ScalarNode) and node.tag.endswith(":str") and node.value == word
+
+
+def _signal_name(c: _Ctx, node: yaml.Node, k: str) -> tuple[str, Native]:
+    v = c.w.value(node, k)
+    if not isinstance(v, str) or v not in c.vocab.signals:
+        shown = repr(v) if v is not None else "nothing"
+        hint = _hint(v, c.vocab.signals) if isinstance(v, str) else ""
+        raise c.w.error(node, k, "a recorded signal (truth channel or DBC signal name)", f"{shown}{hint}")
+    return v, c.vocab.signals[v]
+
+
+def _filter(c: _Ctx, m: Mapping[str, tuple[yaml.Node, yaml.Node]], k: str) -> tuple[str, ...]:
+    if "controller" not in m:
+        return ()
+    node = m["controller"][1]
+    nodes = node.value if isinstance(node, yaml.SequenceNode) else [node]
+    return tuple(c.w.choice(x, _join(k, "controller"), c.controllers, "a controller of this plan:") for x in nodes)
+
+
+def _fault_ref(c: _Ctx, node: yaml.Node, k: str) -> S.Fault:
+    v = c.w.value(node, k)
+    names = {f.name: f for f in c.faults if f.name}
+    if isinstance(v, int) and not isinstance(v, bool):
+        if 0 <= v < len(c.faults):
+            return c.faults[v]
+        raise c.w.error(node, k, f"a fault index 0..{len(c.faults) - 1}" if c.faults else "a fault (the plan has none)",
+                        repr(v))
+    if isinstance(v, str) and v in names:
+        return names[v]
+    hint = _hint(v, names) if isinstance(v, str) else ""
+    raise c.w.error(node, k, "a fault index or name", f"{v!r}{hint}")
+
+
+def _within(c: _Ctx, node: yaml.Node, k: str) -> float:
+    """A time, or a number of control periods ('5 periods')."""
+    v = c.w.value(node, k)
+    if isinstance(v, str):
+        parts = split(v)
+        if parts is not None and parts[1] in ("period", "periods") and parts[0] >= 0:
+            return parts[0] * c.period
+    try:
+        return c.w.time(node, k)
+    except PlanError as e:
+        raise c.w.error(node, k, "a time or a number of control periods ('5 periods')", e.found) from None
+
+
+def _assertion(c: _Ctx, n: yaml.Node, k: str) -> A.Check:
+    w = c.w
+    kind = _kind(w, n, k, _ASSERT_KINDS, "assertion")
+    m = w.mapping(n, k, _ASSERT_KINDS[kind])
+    name = w.text(m["name"][1], _join(k, "name")) if "name" in m else ""
+    line = _line(n)
+    kn = m[kind][1]
+    kk = _join(k, kind)
+    if kind in _STATS:
+        sig, native = _signal_name(c, kn, kk)
+        return A.StatCheck(kind, sig, native, _limit(c, n, k, m, native), _window(c, m, k), name, _filter(c, m, k), line)
+    if kind in ("time_above", "time_below"):
+        sig, native = _signal_name(c, kn, kk)
+        if "threshold" not in m:
+            raise w.error(n, _join(k, "threshold"), "a 'threshold'", "none")
+        thr = w.quantity(m["threshold"][1], _join(k, "threshold"), native)
+        cont = w.boolean(m["continuous"][1], _join(k, "continuous")) if "continuous" in m else False
+        return A.TimeCheck(sig, native, kind == "time_above", thr, _limit(c, n, k, m, Native("time")), cont,
+                           _window(c, m, k), name, _filter(c, m, k), line)
+    if kind == "settling":
+        sig, native = _signal_name(c, kn, kk)
+        for req in ("target", "band"):
+            if req not in m:
+                raise w.error(n, _join(k, req), f"a {req!r}", "none")
+        target = w.quantity(m["target"][1], _join(k, "target"), native)
+        band = w.quantity(m["band"][1], _join(k, "band"), native, lo=0.0, lo_open=True)
+        after = w.time(m["after"][1], _join(k, "after")) if "after" in m else 0.0
+        until = None
+        if "until" in m and not _word(c, m["until"][1], "end"):
+            until = w.time(m["until"][1], _join(k, "until"))
+            if until <= after or until > c.duration + 1e-9:
+                raise w.error(m["until"][1], _join(k, "until"), f"a time after 'after' and <= {c.duration:g} s",
+                              f"{until:g} s")
+        if after >= c.duration:
+            raise w.error(m["after"][1], _join(k, "after"), f"a time before the end ({c.duration:g} s)", f"{after:g} s")
+        return A.SettlingCheck(sig, native, target, band, after, _limit(c, n, k, m, Native("time")), until, name,
+                               _filter(c, m, k), line)
+    if kind in ("metric", "pacing"):
+        table = c.vocab.metrics if kind == "metric" else c.vocab.pacing
+        metric = w.choice(kn, kk, list(table), "a run metric:" if kind == "metric" else "a pacing figure:")
+        return A.MetricCheck(kind, metric, table[metric], _limit(c, n, k, m, table[metric]), name, _filter(c, m, k), line)
+    if kind == "bus":
+        check = w.choice(kn, kk, A.BUS_CHECKS, "a bus check:")
+        return _bus_check(c, n, k, m, check, name, line)
+    if kind == "compare":
+        return _compare(c, n, k, m, name, line)
+    return _event(c, n, k, m, name, line)
+
+
+def _bus_check(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]], check: str,
+               name: str, line: int) -> A.BusCheck:
+    w = c.w
+    timed = check in ("cycle_time_violations", "timeouts")
+    if "message" in m and check == "unexpected_ids":
+        raise w.error(m["message"][0], _join(k, "message"), "no 'message' (unexpected IDs are not in the DBC)",
+                      "a message")
+    msgs: list[tuple[str, float]] = []
+    if "message" in m:
+        node = m["message"][1]
+        for x in node.value if isinstance(node, yaml.SequenceNode) else [node]:
+            msg = w.choice(x, _join(k, "message"), list(c.vocab.messages), "a DBC message:")
+            cyc = c.vocab.messages[msg].cycle
+            if timed and cyc <= 0:
+                raise w.error(x, _join(k, "message"), "a cyclic message (GenMsgCycleTime > 0)",
+                              f"{msg!r} (event-driven)")
+            msgs.append((msg, cyc))
+    elif check != "unexpected_ids":
+        msgs = [(mn, mi.cycle) for mn, mi in c.vocab.messages.items() if mi.cycle > 0 or not timed]
+    tolerance = 0.1
+    if "tolerance" in m:
+        if check != "cycle_time_violations":
+            raise w.error(m["tolerance"][0], _join(k, "tolerance"), "'tolerance' only with cycle_time_violations",
+                          f"'tolerance' with {check!r}")
+        tolerance = w.quantity(m["tolerance"][1], _join(k, "tolerance"), "ratio", lo=0.0, lo_open=True)
+    timeout = None
+    if "timeout" in m:
+        if check != "timeouts":
+            raise w.error(m["timeout"][0], _join(k, "timeout"), "'timeout' only with timeouts", f"'timeout' with {check!r}")
+        timeout = w.time(m["timeout"][1], _join(k, "timeout"), positive=True)
+    lim = _limit(c, n, k, m, Native("dimensionless"))
+    return A.BusCheck(check, tuple(msgs), lim, tolerance, timeout, _window(c, m, k), name, _filter(c, m, k), line,
+                      named="message" in m)
+
+
+def _compare(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]], name: str,
+             line: int) -> A.CompareCheck:
+    w = c.w
+    table = {**c.vocab.metrics, **c.vocab.pacing}
+    metric = w.choice(m["compare"][1], _join(k, "compare"), list(table), "a run metric:")
+    if len(c.controllers) < 2:
+        raise w.error(n, k, "a plan with two or more controllers to compare", f"{len(c.controllers)} controller")
+    subject = None
+    if "controller" in m:
+        subject = w.choice(m["controller"][1], _join(k, "controller"), c.controllers, "a controller of this plan:")
+    ops = [o for o in _CMP if o in m]
+    if len(ops) != 1:
+        raise w.error(n, k, f"exactly one comparator ({', '.join(_CMP)}) naming the other controller",
+                      "none" if not ops else " and ".join(repr(o) for o in ops))
+    op = ops[0]
+    other = w.choice(m[op][1], _join(k, op), c.controllers, "a controller of this plan:")
+    if other == subject:
+        raise w.error(m[op][1], _join(k, op), "a different controller than 'controller'", repr(other))
+    tol = 0.0
+    if "tol" in m:
+        if op != "equals":
+            raise w.error(m["tol"][0], _join(k, "tol"), "'tol' only with 'equals'", f"'tol' with {op!r}")
+        tol = w.quantity(m["tol"][1], _join(k, "tol"), table[metric], lo=0.0)
+    elif op == "equals":
+        tol = A.DEFAULT_TOL
+    return A.CompareCheck(metric, table[metric], op, other, subject, tol, name, line)
+
+
+def _event(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]], name: str,
+           line: int) -> A.EventCheck:
+    w = c.w
+    event = w.choice(m["event"][1], _join(k, "event"), c.vocab.events, "an event:")
+    fault = _fault_ref(c, m["after_fault"][1], _join(k, "after_fault")) if "after_fault" in m else None
+    if "within" in m:
+        if fault is None:
+            raise w.error(m["within"][0], _join(k, "after_fault"), "'after_fault' with 'within'", "none")
+        ops = [o for o in _CMP if o in m]
+        if ops or "window" in m:
+            bad = ops[0] if ops else "window"
+            raise w.error(m[bad][0], _join(k, bad), "'within' alone (it is the limit)", repr(bad))
+        within = _within(c, m["within"][1], _join(k, "within"))
+        return A.EventCheck(event, A.Limit("at_most", within), fault.at, fault.label, within, A.Window(), name,
+                            _filter(c, m, k), line)
+    if fault is not None and "window" in m:
+        raise w.error(m["window"][0], _join(k, "window"), "'after_fault' or 'window', not both", "both")
+    lim = _limit(c, n, k, m, Native("dimensionless"))
+    if fault is not None:
+        win = A.Window(fault.at, None if fault.end >= c.duration else fault.end)
+        return A.EventCheck(event, lim, fault.at, fault.label, None, win, name, _filter(c, m, k), line)
+    return A.EventCheck(event, lim, None, "", None, _window(c, m, k), name, _filter(c, m, k), line)
+
+
+def _assertions(c: _Ctx, node: yaml.Node | None, key: str) -> tuple[A.Check, ...]:
+    if node is None:
+        return ()
+    out: list[A.Check] = []
+    seen: dict[str, int] = {}
+    for i, n in enumerate(c.w.seq(node, key, "assertions")):
+        chk = _assertion(c, n, f"{key}[{i}]")
+        if not chk.name:
+            chk = replace(chk, name=A.default_name(chk))
+        if chk.name in seen:
+            raise c.w.error(n, f"{key}[{i}]", "assertion names used once (give a 'name')",
+                            f"{chk.name!r} again (first on line {seen[chk.name]})")
+        seen[chk.name] = _line(n)
+        out.append(chk)
+    return tuple(out)
+
+
+# --------------------------------------------------------------------------- entry points
+
+_TOP = ("name", "description", "bus", "pacing", "control_period", "duration", "seed", "plant", "sensors",
+        "scenario", "controllers", "faults", "assertions")
+
+
+def _fault_starts(w: _Walker, faults: tuple[S.Fault, ...], duration: float) -> None:
+    for f in faults:
+        if f.at >= duration - 1e-12:
+            raise w.error(f.line, f"faults[{f.index}].at", f"a start before the end of the run ({_t(duration)})",
+                          _t(f.at))
+
+
+def load_plan(path: str | Path, vocab: Vocabulary | None = None) -> Plan:
+    """Read and validate one plan; raise PlanError (one line) on the first problem."""
+    p = Path(path)
+    file = str(path)
+    w = _Walker(file)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise PlanError(file, 0, "(file)", "a readable UTF-8 YAML file", f"{type(e).__name__}: {e}") from None
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.MarkedYAMLError as e:
+        mark = e.problem_mark or e.context_mark
+        line = mark.line + 1 if mark is not None else 0
+        raise PlanError(file, line, "(document)", "valid YAML", e.problem or str(e)) from None
+    except yaml.YAMLError as e:
+        raise PlanError(file, 0, "(document)", "valid YAML", str(e)) from None
+    if root is None:
+        raise PlanError(file, 1, "(document)", "a plan mapping (at least 'duration' or a scenario)", "an empty file")
+    vocab = vocab or vocabulary()
+    m = w.mapping(root, "", _TOP)
+    get = lambda k: m[k][1] if k in m else None  # noqa: E731
+
+    name = p.stem
+    if "name" in m:
+        name = w.text(m["name"][1], "name")
+    if not _NAME.match(name):
+        raise w.error(m["name"][1] if "name" in m else 1, "name", "a plan name of letters, digits, _ . - "
+                      "(it names the run's log directory)", repr(name))
+    description = w.text(m["description"][1], "description") if "description" in m else ""
+    plant = _plant(w, get("plant"), "plant")
+    period = _control_period(w, get("control_period"), "control_period", plant.params.dt)
+    seed = w.integer(m["seed"][1], "seed", lo=0, hi=2**32 - 1) if "seed" in m else 0
+    bus = _bus(w, get("bus"), "bus")
+    pacing = _pacing(w, get("pacing"), "pacing")
+    noise = True
+    if "sensors" in m:
+        sm = w.mapping(m["sensors"][1], "sensors", ("noise",))
+        noise = w.boolean(sm["noise"][1], "sensors.noise") if "noise" in sm else True
+    controllers = _controllers(w, get("controllers"), "controllers", vocab)
+    scn = _scenario(w, get("scenario"), "scenario", plant.params)
+    faults = _faults(w, get("faults"), "faults", vocab)
+
+    end = S.scenario_end(scn, faults)
+    if "duration" in m:
+        duration = w.time(m["duration"][1], "duration", positive=True)
+        _fault_starts(w, faults, duration)
+        if duration < end - 1e-9:
+            raise w.error(m["duration"][1], "duration", f"a duration covering the scenario (>= {_t(end)})",
+                          _t(duration))
+    elif end > 0:
+        duration = end
+    else:
+        raise w.error(root, "duration", "a 'duration' (or a scenario whose end gives one)", "none")
+    _fault_starts(w, faults, duration)
+    faults = tuple(replace(f, end=min(f.end, duration)) for f in faults)
+
+    ctx = _Ctx(w, vocab, duration, period, tuple(s.label for s in controllers), faults)
+    checks = _assertions(ctx, get("assertions"), "assertions")
+    return Plan(name=name, path=p, duration=duration, description=description, bus=bus, pacing=pacing,
+                control_period=period, seed=seed, plant=plant, noise=noise, scenario=scn,
+                controllers=controllers, faults=faults, assertions=checks)
+
+
+def load_plans(paths: Iterable[str | Path], vocab: Vocabulary | None = None) -> list[Plan]:
+    """Load every plan (a directory means its *.yaml, sorted) and validate all before returning.
+    Plan names must be unique (they name the log directories)."""
+    vocab = vocab or vocabulary()
+    files: list[Path] = []
+    for path in paths:
+        q = Path(path)
+        files += sorted(q.glob("*.yaml")) + sorted(q.glob("*.yml")) if q.is_dir() else [q]
+    plans: list[Plan] = []
+    seen: dict[str, Path] = {}
+    for f in files:
+        plan = load_plan(f, vocab)
+        if plan.name in seen:
+            raise PlanError(str(f), _name_line(f), "name", "plan names used once in a run",
+                            f"{plan.name!r} again (also {seen[plan.name]})")
+        seen[plan.name] = f
+        plans.append(plan)
+    return plans
+
+
+def _name_line(path: Path) -> int:
+    root = yaml.compose(path.read_text(encoding="utf-8"), Loader=yaml.SafeLoader)
+    for k, _ in root.value:
+        if k.value == "name":
+            return _line(k)
+    return 1
+

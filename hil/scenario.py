@@ -1,0 +1,502 @@
+"""A plan's scenario as data, and its compilation into time functions at the control period.
+
+Units: every value here is SI and at the road wheel (plan.py has already converted "9 deg" and
+divided steering-wheel angles by steering.i_s).  The wheel starts centred, so the driver's demand
+starts at 0 rad; the speed starts at 30 km/h unless an event at 0 s says otherwise.
+
+Steering segments run one after another; a segment with `at` starts at that absolute time and the
+gap before it holds the previous demand.  What "release" means: at the release instant the
+driver lets go of the steering wheel.  The demand delta_cmd snaps to 0 rad (a step, no ramp) and
+the `released` flag is raised; it stays raised through the holds that follow and is lowered by the
+next segment that moves the demand (ramp_to, return_to, sine).  While released, the wheel is
+returned by the self-aligning torque, not by a position servo: a runner must not treat the 0 rad
+step as a position command to track (the steering servo lets go, as plant_rt.simulate's
+return_mode "free"); the bus-voltage controller alone shapes the return.  SteerAngleCmd on the bus
+carries delta_cmd (0 while released).
+
+Time base: sample k of the compiled arrays is t_k = k * period, the start of control period k,
+when the command for that period is taken.  A timed event at t takes effect at the start of the
+first period with t_k >= t (see `tick_of`).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, field, replace
+from typing import Callable, Union
+
+import numpy as np
+
+DEFAULT_SPEED = 30.0 / 3.6  # m/s
+_EPS = 1e-9  # s, tolerance on times written in decimal (0.1 + 0.2 != 0.3)
+
+
+class ScenarioError(ValueError):
+    """A timing conflict in the scenario; `line` and `key` locate the segment in the plan."""
+
+    def __init__(self, line: int, key: str, expected: str, found: str) -> None:
+        self.line, self.key, self.expected, self.found = line, key, expected, found
+        super().__init__(f"line {line}: key {key!r}: expected {expected}, found {found}")
+
+
+# --------------------------------------------------------------------------- steering segments
+
+
+@dataclass(frozen=True)
+class Ramp:
+    """Linear move of the demand to `target` over `over` seconds or at `rate` rad/s (one of them).
+    kind "return" (return_to) is the same motion, named so traces and reports read as the paper."""
+
+    target: float  # rad
+    over: float | None = None  # s
+    rate: float | None = None  # rad/s, > 0
+    kind: str = "ramp"  # "ramp" | "return"
+    at: float | None = None
+    line: int = field(default=0, compare=False)
+    key: str = field(default="", compare=False)
+
+
+@dataclass(frozen=True)
+class Hold:
+    duration: float  # s
+    at: float | None = None
+    line: int = field(default=0, compare=False)
+    key: str = field(default="", compare=False)
+
+
+@dataclass(frozen=True)
+class Release:
+    """The driver lets go (see the module docstring). Takes no time."""
+
+    at: float | None = None
+    line: int = field(default=0, compare=False)
+    key: str = field(default="", compare=False)
+
+
+@dataclass(frozen=True)
+class Sine:
+    """offset + amplitude * sin(2 pi f tau) for `cycles` periods; offset None = the demand at the
+    segment start, so the sine starts without a step."""
+
+    amplitude: float  # rad
+    frequency: float  # Hz
+    cycles: float = 1.0
+    offset: float | None = None  # rad
+    at: float | None = None
+    line: int = field(default=0, compare=False)
+    key: str = field(default="", compare=False)
+
+
+@dataclass(frozen=True)
+class Repeat:
+    count: int
+    segments: tuple["Segment", ...]
+    at: float | None = None
+    line: int = field(default=0, compare=False)
+    key: str = field(default="", compare=False)
+
+
+Segment = Union[Ramp, Hold, Release, Sine, Repeat]
+
+# --------------------------------------------------------------------------- speed, LV, faults
+
+
+@dataclass(frozen=True)
+class SpeedSet:
+    at: float
+    value: float  # m/s
+    line: int = field(default=0, compare=False)
+    key: str = field(default="", compare=False)
+
+
+@dataclass(frozen=True)
+class SpeedRamp:
+    at: float
+    target: float  # m/s
+    over: float  # s
+    line: int = field(default=0, compare=False)
+    key: str = field(default="", compare=False)
+
+
+@dataclass(frozen=True)
+class SpeedSine:
+    """offset + amplitude * sin(2 pi f (t - at)) for `cycles` periods (Fig. 7's speed profile)."""
+
+    at: float
+    amplitude: float  # m/s
+    frequency: float  # Hz
+    cycles: float
+    offset: float | None = None  # m/s; None = the speed at `at`
+    line: int = field(default=0, compare=False)
+    key: str = field(default="", compare=False)
+
+
+SpeedEvent = Union[SpeedSet, SpeedRamp, SpeedSine]
+
+
+@dataclass(frozen=True)
+class LvEvent:
+    """A change of the low-voltage side at `at`: kind "load" (value W), "source" (value 1.0 on,
+    0.0 off) or "source_kind" (text "bench" | "battery" | "none")."""
+
+    at: float
+    kind: str
+    value: float = 0.0
+    text: str = ""
+    line: int = field(default=0, compare=False)
+    key: str = field(default="", compare=False)
+
+
+FAULT_KINDS = ("drop", "delay", "duplicate", "corrupt", "silence_controller", "sensor_offset",
+               "sensor_stuck", "source_loss", "capacitance", "load_step")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One injected fault, active on [at, end).  Fields used depend on `kind`:
+
+    drop / delay / duplicate / corrupt: message (DBC name), direction ("plant_to_ecu",
+      "ecu_to_plant", "harness"; from the DBC sender), by (delay, s), what (corrupt: "crc" |
+      "counter" | "data")
+    sensor_offset / sensor_stuck: signal (DBC name), value in the signal's DBC unit, which is the
+      unit of plant_rt.sensors (deg, km/h, V, A, rad/s); sensor_stuck with value None freezes
+      the last sample
+    capacitance: value F; load_step: value W; silence_controller, source_loss: no fields
+    """
+
+    index: int
+    kind: str
+    at: float
+    end: float  # s; the plan duration when no duration was given
+    duration: float | None = None  # as written; None = to the end of the run
+    name: str = ""
+    message: str = ""
+    direction: str = ""
+    by: float = 0.0
+    what: str = ""
+    signal: str = ""
+    value: float | None = None
+    line: int = field(default=0, compare=False)
+
+    @property
+    def label(self) -> str:
+        target = self.message or self.signal
+        who = f"fault {self.name!r}" if self.name else f"fault {self.index}"
+        return f"{who} ({self.kind}{' ' + target if target else ''})"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    steering: tuple[Segment, ...] = ()
+    speed: tuple[SpeedEvent, ...] = ()
+    lv: tuple[LvEvent, ...] = ()
+    steering_wheel: bool = False  # the plan wrote angles at the steering wheel (already divided)
+
+
+# --------------------------------------------------------------------------- layout
+
+
+@dataclass(frozen=True)
+class Piece:
+    """One placed piece of the demand: value(t) = f(t) on [t0, t1)."""
+
+    t0: float
+    t1: float
+    kind: str  # "ramp" | "return" | "hold" | "release" | "sine"
+    start: float  # demand at t0, rad
+    end: float  # demand at t1, rad
+    released: bool
+    amplitude: float = 0.0
+    frequency: float = 0.0
+    offset: float = 0.0
+    line: int = 0
+    key: str = ""
+
+
+def _flatten(segments: tuple[Segment, ...], inside_repeat: bool) -> list[Segment]:
+    out: list[Segment] = []
+    for s in segments:
+        if inside_repeat and s.at is not None:
+            raise ScenarioError(s.line, s.key + ".at", "no 'at' inside a repeat (a repeated cycle is relative)",
+                                f"at: {s.at:g} s")
+        if isinstance(s, Repeat):
+            body = _flatten(s.segments, True)
+            for i in range(s.count):
+                # the repeat's own `at` places its first iteration
+                if i == 0 and s.at is not None and body:
+                    out.append(_with_at(body[0], s.at))
+                    out.extend(body[1:])
+                else:
+                    out.extend(body)
+        else:
+            out.append(s)
+    return out
+
+
+def _with_at(s: Segment, at: float) -> Segment:
+    return replace(s, at=at)
+
+
+def layout(segments: tuple[Segment, ...]) -> list[Piece]:
+    """Place the steering segments on the time axis; raise ScenarioError on overlaps."""
+    pieces: list[Piece] = []
+    t, demand, released = 0.0, 0.0, False
+    for s in _flatten(segments, False):
+        if s.at is not None:
+            if s.at < t - _EPS:
+                raise ScenarioError(s.line, s.key + ".at",
+                                    f"a start at or after {t:g} s (where the previous segment ends)",
+                                    f"{s.at:g} s")
+            if s.at > t + _EPS:
+                pieces.append(Piece(t, s.at, "hold", demand, demand, released, line=s.line, key=s.key))
+            t = max(t, s.at)
+        if isinstance(s, Hold):
+            pieces.append(Piece(t, t + s.duration, "hold", demand, demand, released, line=s.line, key=s.key))
+            t += s.duration
+        elif isinstance(s, Release):
+            demand, released = 0.0, True
+            pieces.append(Piece(t, t, "release", 0.0, 0.0, True, line=s.line, key=s.key))
+        elif isinstance(s, Ramp):
+            dur = s.over if s.over is not None else abs(s.target - demand) / s.rate  # type: ignore[operator]
+            pieces.append(Piece(t, t + dur, s.kind, demand, s.target, False, line=s.line, key=s.key))
+            t, demand, released = t + dur, s.target, False
+        elif isinstance(s, Sine):
+            off = demand if s.offset is None else s.offset
+            dur = s.cycles / s.frequency
+            end = off + s.amplitude * math.sin(2.0 * math.pi * s.cycles)
+            pieces.append(Piece(t, t + dur, "sine", demand, end, False, s.amplitude, s.frequency, off, s.line, s.key))
+            t, demand, released = t + dur, end, False
+    return pieces
+
+
+def steering_end(pieces: list[Piece]) -> float:
+    return pieces[-1].t1 if pieces else 0.0
+
+
+def demand_extremes(pieces: list[Piece]) -> list[tuple[float, Piece]]:
+    """(largest |demand|, piece) per piece, for range checks that name the piece's line."""
+    out = []
+    for p in pieces:
+        a = max(abs(p.start), abs(p.end))
+        if p.kind == "sine":  # sampled: a partial sine need not reach its peak
+            a = max(a, float(np.max(np.abs(_sine(p, np.linspace(p.t0, p.t1, 1025))))))
+        out.append((a, p))
+    return out
+
+
+def speed_end(events: tuple[SpeedEvent, ...]) -> float:
+    end = 0.0
+    for e in events:
+        if isinstance(e, SpeedRamp):
+            end = max(end, e.at + e.over)
+        elif isinstance(e, SpeedSine):
+            end = max(end, e.at + e.cycles / e.frequency)
+        else:
+            end = max(end, e.at)
+    return end
+
+
+def scenario_end(scn: Scenario, faults: tuple[Fault, ...] = ()) -> float:
+    """Time at which the last scripted thing has happened (steering, speed, LV, fault edges).
+    A fault without a duration counts by its start: it lasts to the end, whatever that is."""
+    end = max(steering_end(layout(scn.steering)), speed_end(scn.speed))
+    for e in scn.lv:
+        end = max(end, e.at)
+    for f in faults:
+        end = max(end, f.at if f.duration is None else f.at + f.duration)
+    return end
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+def _sine(p: Piece, t: np.ndarray) -> np.ndarray:
+    return p.offset + p.amplitude * np.sin(2.0 * math.pi * p.frequency * (t - p.t0))
+
+
+def _piece_values(p: Piece, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(demand, rate) of one piece at times t inside it."""
+    if p.kind == "sine":
+        w = 2.0 * math.pi * p.frequency
+        return _sine(p, t), p.amplitude * w * np.cos(w * (t - p.t0))
+    if p.kind in ("ramp", "return") and p.t1 > p.t0:
+        slope = (p.end - p.start) / (p.t1 - p.t0)
+        return p.start + slope * (t - p.t0), np.full_like(t, slope)
+    return np.full_like(t, p.end), np.zeros_like(t)
+
+
+def steering_arrays(pieces: list[Piece], t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(delta_cmd rad, its rate rad/s, released bool) at the sorted times t. Piece i covers
+    [t0, t1); after the last piece its final demand (and release state) holds."""
+    delta = np.zeros_like(t, dtype=float)
+    rate = np.zeros_like(t, dtype=float)
+    rel = np.zeros(t.shape, dtype=bool)
+    if not pieces:
+        return delta, rate, rel
+    last = pieces[-1]
+    i = int(np.searchsorted(t, last.t1 - _EPS))
+    delta[i:], rel[i:] = last.end, last.released
+    # index ranges by binary search: O(n + pieces log n) for 1800 s cycles at 1 kHz
+    for p in pieces:
+        if p.t1 <= p.t0:
+            continue  # a step: the next piece (or the tail above) carries its value
+        i0, i1 = (int(x) for x in np.searchsorted(t, [p.t0 - _EPS, p.t1 - _EPS]))
+        if i1 > i0:
+            d, r = _piece_values(p, t[i0:i1])
+            delta[i0:i1], rate[i0:i1], rel[i0:i1] = d, r, p.released
+    return delta, rate, rel
+
+
+def _speed_fn(e: SpeedEvent, start: float) -> Callable[[np.ndarray], np.ndarray]:
+    """Speed as a function of time while event e rules, starting from `start` m/s at e.at."""
+    if isinstance(e, SpeedSet):
+        return lambda t: np.full_like(t, e.value, dtype=float)
+    if isinstance(e, SpeedRamp):
+        if e.over <= 0:
+            return lambda t: np.full_like(t, e.target, dtype=float)
+        return lambda t: start + (e.target - start) * np.clip((t - e.at) / e.over, 0.0, 1.0)
+    off = start if e.offset is None else e.offset
+    t1 = e.at + e.cycles / e.frequency
+    # after its last cycle the final value holds
+    return lambda t: off + e.amplitude * np.sin(2.0 * math.pi * e.frequency * (np.minimum(t, t1) - e.at))
+
+
+def _speed_pieces(events: tuple[SpeedEvent, ...]) -> list[tuple[SpeedEvent, float, float]]:
+    """(event, speed at its start, time the next event takes over) in order."""
+    out = []
+    start = DEFAULT_SPEED
+    for i, e in enumerate(events):
+        if i:
+            prev, prev_start, _ = out[-1]
+            start = float(_speed_fn(prev, prev_start)(np.array([e.at]))[0])
+        nxt = events[i + 1].at if i + 1 < len(events) else math.inf
+        out.append((e, start, nxt))
+    return out
+
+
+def speed_arrays(events: tuple[SpeedEvent, ...], t: np.ndarray) -> np.ndarray:
+    """Vehicle speed (m/s) at the sorted times t. Each event starts from the speed at its `at` and
+    rules until the next event's `at`, so a later event takes over from an unfinished one."""
+    v = np.full_like(t, DEFAULT_SPEED, dtype=float)
+    for e, start, nxt in _speed_pieces(events):
+        i0 = int(np.searchsorted(t, e.at - _EPS))
+        i1 = int(np.searchsorted(t, nxt - _EPS)) if math.isfinite(nxt) else len(t)
+        if i1 > i0:
+            v[i0:i1] = _speed_fn(e, start)(t[i0:i1])
+    return v
+
+
+def speed_extremes(events: tuple[SpeedEvent, ...]) -> list[tuple[float, float, SpeedEvent]]:
+    """(min, max) speed while each event rules, to reject negative speeds at the event's line."""
+    out = []
+    for e, start, nxt in _speed_pieces(events):
+        if isinstance(e, SpeedSet):
+            lo = hi = e.value
+        elif isinstance(e, SpeedRamp):
+            lo, hi = min(start, e.target), max(start, e.target)
+            if e.over > 0 and nxt < e.at + e.over:  # cut short: only part of the ramp happens
+                end = float(_speed_fn(e, start)(np.array([nxt]))[0])
+                lo, hi = min(start, end), max(start, end)
+        else:
+            t1 = min(e.at + e.cycles / e.frequency, nxt)
+            vals = _speed_fn(e, start)(np.linspace(e.at, t1, 1025))
+            lo, hi = float(vals.min()), float(vals.max())
+        out.append((lo, hi, e))
+    return out
+
+
+# --------------------------------------------------------------------------- compiled form
+
+
+@dataclass(frozen=True)
+class TimedEvent:
+    """An LV event or a fault edge, in time order. `tick` = the control period it applies at."""
+
+    t: float
+    tick: int
+    kind: str  # "lv" | "fault_start" | "fault_end"
+    lv: LvEvent | None = None
+    fault: Fault | None = None
+
+
+@dataclass(frozen=True)
+class CompiledScenario:
+    period: float
+    duration: float
+    end: float  # scenario_end: when the last scripted thing has happened
+    t: np.ndarray  # t_k = k * period, k = 0 .. n-1
+    delta_cmd: np.ndarray  # rad, road wheel
+    delta_rate: np.ndarray  # rad/s, d(delta_cmd)/dt (feed-forward for a servo)
+    released: np.ndarray  # bool, see the module docstring
+    v: np.ndarray  # m/s
+    events: tuple[TimedEvent, ...]  # sorted by time, list order kept for equal times
+    pieces: tuple[Piece, ...] = field(repr=False, default=())
+    speed_events: tuple[SpeedEvent, ...] = field(repr=False, default=())
+    piece_starts: tuple[float, ...] = field(repr=False, default=())
+
+    @property
+    def n(self) -> int:
+        return len(self.t)
+
+    def tick_of(self, t: float) -> int:
+        return tick_of(t, self.period)
+
+    def delta_cmd_at(self, t: float) -> float:
+        """Demand at any time t (not only on the period grid), rad; same rule as the arrays."""
+        p = self._piece_at(t)
+        if p is None:
+            return 0.0
+        if t >= p.t1 - _EPS:
+            return p.end
+        return float(_piece_values(p, np.array([float(t)]))[0][0])
+
+    def released_at(self, t: float) -> bool:
+        p = self._piece_at(t)
+        return p.released if p is not None else False
+
+    def v_at(self, t: float) -> float:
+        return float(speed_arrays(self.speed_events, np.array([float(t)]))[0])
+
+    def _piece_at(self, t: float) -> Piece | None:
+        # the last piece starting at or before t: a step (release, ramp over 0 s) at the same
+        # instant as the next piece is overruled by it, as in steering_arrays
+        i = bisect.bisect_right(self.piece_starts, t + _EPS) - 1
+        return self.pieces[i] if i >= 0 else None
+
+    def events_at(self, tick: int) -> list[TimedEvent]:
+        """Events that apply at the start of period `tick` (binary search)."""
+        ticks = [e.tick for e in self.events]
+        lo, hi = bisect.bisect_left(ticks, tick), bisect.bisect_right(ticks, tick)
+        return list(self.events[lo:hi])
+
+
+def tick_of(t: float, period: float) -> int:
+    return max(0, math.ceil(t / period - 1e-6))
+
+
+def compile_scenario(scn: Scenario, faults: tuple[Fault, ...], period: float, duration: float) -> CompiledScenario:
+    """Arrays at the control period over [0, duration) and the sorted timed events."""
+    n = max(1, math.ceil(duration / period - 1e-6))
+    t = np.arange(n) * period
+    pieces = layout(scn.steering)
+    delta, rate, rel = steering_arrays(pieces, t)
+    v = speed_arrays(scn.speed, t)
+    evs: list[tuple[float, int, TimedEvent]] = []
+    order = 0
+    for e in scn.lv:
+        evs.append((e.at, order, TimedEvent(e.at, tick_of(e.at, period), "lv", lv=e)))
+        order += 1
+    for f in faults:
+        evs.append((f.at, order, TimedEvent(f.at, tick_of(f.at, period), "fault_start", fault=f)))
+        order += 1
+        if f.end < duration - _EPS:
+            evs.append((f.end, order, TimedEvent(f.end, tick_of(f.end, period), "fault_end", fault=f)))
+            order += 1
+    evs.sort(key=lambda x: (x[2].tick, x[0], x[1]))
+    return CompiledScenario(
+        period=period, duration=duration, end=scenario_end(scn, faults), t=t, delta_cmd=delta,
+        delta_rate=rate, released=rel, v=v, events=tuple(e for _, _, e in evs), pieces=tuple(pieces),
+        speed_events=scn.speed, piece_starts=tuple(p.t0 for p in pieces),
+    )
+
