@@ -1,0 +1,66 @@
+"""make_controller: the four reference controllers by name, with validated parameter overrides."""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import fields, replace
+from typing import Any
+
+from plant_rt.params import PlantParams
+
+from .base import Controller, Nominal
+from .dissipation import DissipationController, DissipationParams
+from .ladrc import LadrcController, LadrcParams
+from .pi import PidController, PidParams, PiController, PiParams
+
+CONTROLLERS: dict[str, tuple[type, type]] = {
+    "ladrc": (LadrcController, LadrcParams),
+    "pi": (PiController, PiParams),
+    "pid": (PidController, PidParams),
+    "dissipation": (DissipationController, DissipationParams),
+}
+
+
+def parameter_names(name: str) -> list[str]:
+    """The override keys a controller accepts (fields of its parameter dataclass)."""
+    return [f.name for f in fields(_lookup(name)[1])]
+
+
+def _lookup(name: str) -> tuple[type, type]:
+    try:
+        return CONTROLLERS[name]
+    except KeyError:
+        close = difflib.get_close_matches(str(name), CONTROLLERS, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ValueError(f"unknown controller {name!r}{hint} (known: {', '.join(CONTROLLERS)})") from None
+
+
+def _check_type(name: str, key: str, default: Any, value: Any) -> None:
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif default is None:  # optional number (u_dc_ref)
+        ok = value is None or number
+    else:
+        ok = number
+    if not ok:
+        kind = "an integer" if isinstance(default, int) and not isinstance(default, bool) else "a number"
+        raise ValueError(f"parameter {key!r} for controller {name!r}: expected {kind} like {default!r}, got {value!r}")
+
+
+def make_controller(name: str, nominal: PlantParams | None = None, T: float = 1e-3, **overrides: Any) -> Controller:
+    """A fresh controller; nominal gives the datasheet values (default: the "paper" set)."""
+    cls, par_cls = _lookup(name)
+    known = [f.name for f in fields(par_cls)]
+    for key in overrides:
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ValueError(f"unknown parameter {key!r} for controller {name!r}{hint}")
+    defaults = par_cls()
+    for key, value in overrides.items():
+        _check_type(name, key, getattr(defaults, key), value)
+    params = replace(defaults, **overrides)
+    return cls(Nominal.from_plant(nominal or PlantParams()), params, T)
