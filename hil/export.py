@@ -1,0 +1,197 @@
+"""Export the CAN frames of a run log through python-can's own writers.
+
+    python -m hil.export logs/run.mcap candump logs/run.log    # or asc / blf / csv
+
+Every logged frame becomes a can.Message (timestamp, channel, direction as is_rx, id, flags,
+dlc, data) handed to can.CanutilsLogWriter, can.ASCWriter, can.BLFWriter or can.CSVWriter: the
+candump -L, Vector ASC/BLF and python-can CSV formats that can-utils, cantools, SavvyCAN and
+CANalyzer/CANoe work with. What each format keeps is in docs/logs.md.
+
+TeeWriter feeds the same python-can writers while a run is logging (`--also candump`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import can
+
+from hil.logread import LogReadError, open_log
+from hil.mcaplog import RunLogger
+
+FORMATS: Mapping[str, type[can.io.generic.MessageWriter]] = {
+    "candump": can.CanutilsLogWriter,
+    "asc": can.ASCWriter,
+    "blf": can.BLFWriter,
+    "csv": can.CSVWriter,
+}
+SUFFIXES = {"candump": ".log", "asc": ".asc", "blf": ".blf", "csv": ".csv"}
+
+
+def make_writer(fmt: str, out: str | Path) -> can.io.generic.MessageWriter:
+    """The python-can writer for a format name (candump, asc, blf, csv)."""
+    try:
+        cls = FORMATS[fmt]
+    except KeyError:
+        raise ValueError(f"format {fmt!r}: use one of {', '.join(FORMATS)}") from None
+    return cls(str(out))
+
+
+def to_message(frame: Mapping[str, Any]) -> can.Message:
+    """A /can/frames record -> can.Message. A channel name that is a number becomes an int
+    (python-can's convention for numbered channels)."""
+    channel: Any = frame["channel"]
+    if isinstance(channel, str) and channel.isdigit():
+        channel = int(channel)
+    return can.Message(
+        timestamp=float(frame["timestamp"]),
+        arbitration_id=int(frame["id"]),
+        is_extended_id=bool(frame["is_extended"]),
+        is_remote_frame=bool(frame["is_rtr"]),
+        is_error_frame=bool(frame["is_error"]),
+        is_fd=bool(frame["is_fd"]),
+        dlc=int(frame["dlc"]),
+        data=bytes(frame["data"]),
+        channel=channel,
+        is_rx=frame["direction"] == "rx",
+        check=False,  # write what was logged, even a malformed frame
+    )
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    frames: int
+    out: Path
+    backwards: int  # frames whose timestamp is below the previous one: asc/candump/blf writers
+    #                 replace such a timestamp by the previous one
+
+
+def export_frames(frames: Iterable[Mapping[str, Any]], fmt: str, out: str | Path) -> ExportResult:
+    """Write frame records (RunLog.iter_frames(), or any such dicts) with a python-can writer."""
+    n = backwards = 0
+    last = float("-inf")
+    writer = make_writer(fmt, out)
+    try:
+        for rec in frames:
+            msg = to_message(rec)
+            if msg.timestamp < last:
+                backwards += 1
+            last = max(last, msg.timestamp)
+            writer.on_message_received(msg)
+            n += 1
+    finally:
+        writer.stop()
+    return ExportResult(n, Path(out), backwards)
+
+
+def export_log(path: str | Path, fmt: str, out: str | Path) -> ExportResult:
+    """Every frame of the run log at `path` (closed or cut short by a kill) into `out` in
+    format fmt: "candump" (candump -L .log), "asc", "blf" or "csv". Streams chunk by chunk."""
+    return export_frames(open_log(path).iter_frames(), fmt, out)
+
+
+class TeeWriter:
+    """A RunLogger whose frames also go, as they are logged, to python-can writers:
+
+        with TeeWriter(RunLogger(path, metadata=...), {"candump": path.with_suffix(".log")}) as log:
+            log.frame(t, 0x100, data, "tx", "vcan0")   # MCAP and candump
+            log.truth(t, plant.truth())                # anything else: the RunLogger's method
+
+    The text files are flushed whenever the RunLogger writes a chunk, so a kill loses about as
+    much of them as of the MCAP log (BLF keeps its own 128 KiB container buffer)."""
+
+    def __init__(self, logger: RunLogger, outputs: Mapping[str, str | Path]) -> None:
+        self.logger = logger
+        self.writers = [make_writer(fmt, out) for fmt, out in outputs.items()]
+        self._flushes = logger.flush_count
+
+    def frame(self, t: float, arbitration_id: int, data: bytes | bytearray | list[int],
+              direction: str = "rx", channel: object = "can0", *, is_extended: bool = False,
+              is_fd: bool = False, is_error: bool = False, is_rtr: bool = False,
+              dlc: int | None = None) -> None:
+        self.logger.frame(t, arbitration_id, data, direction, channel, is_extended=is_extended,
+                          is_fd=is_fd, is_error=is_error, is_rtr=is_rtr, dlc=dlc)
+        msg = can.Message(
+            timestamp=float(t), arbitration_id=arbitration_id, is_extended_id=is_extended,
+            is_remote_frame=is_rtr, is_error_frame=is_error, is_fd=is_fd,
+            dlc=len(data) if dlc is None else dlc, data=bytes(data),
+            channel=channel, is_rx=direction == "rx", check=False,
+        )
+        for w in self.writers:
+            w.on_message_received(msg)
+        if self.logger.flush_count != self._flushes:
+            self._flushes = self.logger.flush_count
+            self._flush_files()
+
+    def frame_message(self, msg: can.Message, direction: str | None = None,
+                      t: float | None = None) -> None:
+        self.frame(msg.timestamp if t is None else t, msg.arbitration_id, msg.data,
+                   direction or ("rx" if msg.is_rx else "tx"),
+                   msg.channel if msg.channel is not None else "can0",
+                   is_extended=msg.is_extended_id, is_fd=msg.is_fd,
+                   is_error=msg.is_error_frame, is_rtr=msg.is_remote_frame, dlc=msg.dlc)
+
+    def _flush_files(self) -> None:
+        for w in self.writers:
+            f = getattr(w, "file", None)
+            if f is not None and not f.closed and not isinstance(w, can.BLFWriter):
+                f.flush()
+
+    def flush(self) -> None:
+        self.logger.flush()
+        self._flush_files()
+
+    def close(self, error: BaseException | None = None) -> None:
+        try:
+            self.logger.close(error)
+        finally:
+            for w in self.writers:
+                w.stop()
+
+    def __getattr__(self, name: str) -> Any:
+        # everything but frames (truth, ledger, event, frames_logged ...) is the RunLogger's
+        if name == "logger":  # not set yet (__init__ failed): no recursion
+            raise AttributeError(name)
+        return getattr(self.logger, name)
+
+    def __enter__(self) -> TeeWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close(exc)
+
+
+def iter_messages(path: str | Path) -> Iterator[can.Message]:
+    """The log's frames as can.Message objects (e.g. to replay them on a bus)."""
+    for rec in open_log(path).iter_frames():
+        yield to_message(rec)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m hil.export",
+                                     description="Export the CAN frames of an sbw-hil MCAP log.")
+    parser.add_argument("log", type=Path)
+    parser.add_argument("format", choices=sorted(FORMATS))
+    parser.add_argument("out", type=Path, nargs="?",
+                        help="output file (default: the log's name with the format's suffix)")
+    args = parser.parse_args(argv)
+    out = args.out or args.log.with_suffix(SUFFIXES[args.format])
+    try:
+        result = export_log(args.log, args.format, out)
+    except (OSError, LogReadError) as exc:
+        print(f"hil export: {exc}", file=sys.stderr)
+        return 2
+    note = f" ({result.backwards} timestamps went backwards)" if result.backwards else ""
+    print(f"{result.frames} frames -> {result.out}{note}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

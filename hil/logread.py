@@ -1,0 +1,544 @@
+"""Reading sbw-hil MCAP run logs back as numpy arrays.
+
+    from hil.logread import open_log
+    log = open_log("logs/run.mcap")
+    truth = log.truth()                     # {"t": array, "u_dc": array, ...}
+    frames = log.frames()                   # structured array, one row per logged frame
+    print(log.frame_count, log.ledger_final()["eta_rec"], log.metadata["seed"])
+
+open_log() walks the file's top-level records itself (9-byte record header, then the body
+parsed by mcap's own record classes), so it reads a log whose writer was killed: no summary, a
+partial last record. It keeps every record that is complete and stops at the first that is
+not; chunk contents are decompressed and CRC-checked by mcap (get_chunk_data_stream) when read.
+validate() is the strict counterpart: it reads with the summary through mcap's readers and
+checks that summary, statistics and indices agree with the data. See docs/logs.md.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import struct
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from operator import itemgetter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    Header,
+    Message,
+    MessageIndex,
+    Metadata,
+    Schema,
+    Statistics,
+)
+from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
+
+from hil.mcaplog import (
+    TOPIC_DECODED_PREFIX,
+    TOPIC_ECU_STATUS,
+    TOPIC_EVENTS,
+    TOPIC_FRAMES,
+    TOPIC_LABELS,
+    TOPIC_LEDGER,
+    TOPIC_PACING,
+    TOPIC_TRUTH,
+)
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+LOG_TIME_COLUMN = "log_time_ns"
+# A damaged record can fail in the parser (struct.error, McapError), the decompressor (zstd and
+# lz4 raise their own types) or the CRC check (ValueError): all of them mean "stop here".
+_DAMAGE = (Exception,)
+
+
+class LogReadError(Exception):
+    """Not an MCAP file, or not one this module can read; str() names the file."""
+
+
+class LogValidationError(Exception):
+    """validate() found the summary or indices inconsistent; .problems lists each finding."""
+
+    def __init__(self, path: Path, problems: list[str]) -> None:
+        self.path = path
+        self.problems = problems
+        super().__init__(f"{path}: " + "; ".join(problems))
+
+
+@dataclass(frozen=True)
+class ChunkRef:
+    """Where a complete chunk record sits in the file (offset of its opcode byte)."""
+
+    offset: int
+    length: int
+    message_start_time: int
+    message_end_time: int
+
+
+@dataclass
+class RunLog:
+    """A run log opened by open_log(). Messages are read from the file on demand, chunk by
+    chunk, so opening is cheap and memory holds only what a call returns."""
+
+    path: Path
+    header: Header | None
+    metadata: dict[str, dict[str, str]]
+    attachments: dict[str, bytes]
+    schemas: dict[int, Schema]
+    channels: dict[int, Channel]
+    chunks: list[ChunkRef]
+    complete: bool  # the footer was reached: the writer closed the file
+    statistics: Statistics | None  # from the summary, if complete
+    truncated_bytes: int  # bytes after the last complete record (0 for a closed file)
+    damaged: str = ""  # why the walk stopped early (a damaged chunk), "" if it did not
+    _counts: dict[str, int] | None = field(default=None, repr=False)
+
+    # ------------------------------------------------------------------ overview
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted({c.topic for c in self.channels.values()})
+
+    @property
+    def topic_counts(self) -> dict[str, int]:
+        """Messages per topic: from the summary statistics of a closed file, else counted."""
+        if self._counts is None:
+            if self.statistics is not None and not self.damaged:
+                counts: Counter[str] = Counter()
+                for cid, n in self.statistics.channel_message_counts.items():
+                    counts[self.channels[cid].topic] += n
+            else:
+                counts = Counter(self.channels[cid].topic for cid, _, _ in self._messages(None))
+            self._counts = dict(counts)
+        return self._counts
+
+    @property
+    def frame_count(self) -> int:
+        return self.topic_counts.get(TOPIC_FRAMES, 0)
+
+    def metadata_text(self, name: str) -> str:
+        """A metadata record written from text (RunLogger stores text as {"text": ...})."""
+        return self.metadata[name]["text"]
+
+    # ------------------------------------------------------------------ records
+
+    def _messages(self, channel_ids: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
+        """(channel_id, log_time_ns, payload) in file order. Stops quietly at a chunk that does
+        not decompress or fails its CRC (a damaged tail), recording why in .damaged."""
+        with open(self.path, "rb") as f:
+            for ref in self.chunks:
+                try:
+                    data = _chunk_data(f, ref)
+                except _DAMAGE as exc:
+                    self.damaged = f"chunk at offset {ref.offset}: {type(exc).__name__}: {exc}"
+                    return
+                yield from _chunk_messages(data, channel_ids)
+
+    def _ids(self, topics: Iterable[str]) -> set[int]:
+        wanted = set(topics)
+        return {cid for cid, c in self.channels.items() if c.topic in wanted}
+
+    def iter_records(self, topics: str | Iterable[str]) -> Iterator[tuple[str, int, dict[str, Any]]]:
+        """(topic, log_time_ns, record) for every message on the topics, in file order."""
+        topics = [topics] if isinstance(topics, str) else list(topics)
+        ids = self._ids(topics)
+        for cid, ns, payload in self._messages(ids):
+            yield self.channels[cid].topic, ns, json.loads(payload)
+
+    def read(self, topics: Iterable[str]) -> dict[str, dict[str, np.ndarray]]:
+        """Several topics in one pass over the file: topic -> columns (see channel())."""
+        topics = list(topics)
+        rows: dict[str, list[dict[str, Any]]] = {t: [] for t in topics}
+        times: dict[str, list[int]] = {t: [] for t in topics}
+        for topic, ns, rec in self.iter_records(topics):
+            rows[topic].append(rec)
+            times[topic].append(ns)
+        return {t: columns(rows[t], times[t]) for t in topics}
+
+    def channel(self, topic: str) -> dict[str, np.ndarray]:
+        """All records of a topic as columns: key -> array (float64 with NaN for null or a
+        missing key, int64 / bool when every value is one, str or object otherwise), plus
+        "log_time_ns" (int64). An unknown topic gives {} (no error: a run may not log it)."""
+        return self.read([topic])[topic]
+
+    def records(self, topic: str) -> list[dict[str, Any]]:
+        return [rec for _, _, rec in self.iter_records(topic)]
+
+    # ------------------------------------------------------------------ channels by name
+
+    def truth(self) -> dict[str, np.ndarray]:
+        return self.channel(TOPIC_TRUTH)
+
+    def labels(self) -> dict[str, np.ndarray]:
+        return self.channel(TOPIC_LABELS)
+
+    def decoded(self, message: str) -> dict[str, np.ndarray]:
+        return self.channel(TOPIC_DECODED_PREFIX + message)
+
+    def ecu_status(self) -> dict[str, np.ndarray]:
+        return self.channel(TOPIC_ECU_STATUS)
+
+    def ledger(self) -> dict[str, np.ndarray]:
+        return self.channel(TOPIC_LEDGER)
+
+    def ledger_final(self) -> dict[str, Any] | None:
+        """The ledger record logged with final=True (the last one if several), else the last
+        ledger record (a killed run), else None."""
+        last = final = None
+        for _, _, rec in self.iter_records(TOPIC_LEDGER):
+            last = rec
+            if rec.get("final"):
+                final = rec
+        return final if final is not None else last
+
+    def pacing(self) -> list[dict[str, Any]]:
+        return self.records(TOPIC_PACING)
+
+    def events(self) -> list[dict[str, Any]]:
+        return self.records(TOPIC_EVENTS)
+
+    # ------------------------------------------------------------------ frames
+
+    def iter_frames(self) -> Iterator[dict[str, Any]]:
+        """Frame records (dicts with the /can/frames fields) in logged order, streamed."""
+        for _, _, rec in self.iter_records(TOPIC_FRAMES):
+            yield rec
+
+    def frames(self) -> np.ndarray:
+        """Every logged frame as a structured array: timestamp f8, log_time_ns i8, channel U,
+        direction U2, id u4, is_extended/is_fd/is_error/is_rtr ?, dlc u2, data u1[width]
+        (width 8, or 64 if any FD frame is longer; unused bytes 0)."""
+        recs, times = [], []
+        for _, ns, rec in self.iter_records(TOPIC_FRAMES):
+            recs.append(rec)
+            times.append(ns)
+        width = 8 if all(len(r["data"]) <= 8 for r in recs) else 64
+        chan = max([1] + [len(str(r["channel"])) for r in recs])
+        dtype = np.dtype([
+            ("timestamp", "f8"), (LOG_TIME_COLUMN, "i8"), ("channel", f"U{chan}"),
+            ("direction", "U2"), ("id", "u4"), ("is_extended", "?"), ("is_fd", "?"),
+            ("is_error", "?"), ("is_rtr", "?"), ("dlc", "u2"), ("data", "u1", (width,)),
+        ])
+        out = np.zeros(len(recs), dtype=dtype)
+        if not recs:
+            return out
+        out["timestamp"] = [r["timestamp"] for r in recs]
+        out[LOG_TIME_COLUMN] = times
+        out["channel"] = [str(r["channel"]) for r in recs]
+        out["direction"] = [r["direction"] for r in recs]
+        out["id"] = [r["id"] for r in recs]
+        for key in ("is_extended", "is_fd", "is_error", "is_rtr"):
+            out[key] = [r[key] for r in recs]
+        out["dlc"] = [r["dlc"] for r in recs]
+        data = out["data"]
+        for i, r in enumerate(recs):
+            d = r["data"]
+            if d:
+                data[i, : len(d)] = d
+        return out
+
+
+# ---------------------------------------------------------------------------- chunks
+
+_MSG_HEAD = struct.Struct("<BQHIQ")  # opcode, record length, channel_id, sequence, log_time
+_REC_HEAD = struct.Struct("<BQ")
+
+
+def _chunk_data(f: io.BufferedReader, ref: ChunkRef) -> bytes:
+    """The chunk's records, decompressed and CRC-checked by mcap."""
+    f.seek(ref.offset + 9)
+    chunk = Chunk.read(ReadDataStream(io.BytesIO(f.read(ref.length))))
+    stream, length = get_chunk_data_stream(chunk, validate_crc=True)
+    return stream.read(length)
+
+
+def _chunk_messages(data: bytes, channel_ids: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
+    """Walk the records of a decompressed chunk (MCAP record framing: opcode u8, length u64)
+    and yield the wanted messages without building a record object for the others: this is
+    what makes reading one topic of a long run a few times faster than mcap's breakup_chunk."""
+    off, end = 0, len(data)
+    while off < end:
+        opcode, length = _REC_HEAD.unpack_from(data, off)
+        if opcode == Opcode.MESSAGE:
+            _, _, cid, _, log_time = _MSG_HEAD.unpack_from(data, off)
+            if channel_ids is None or cid in channel_ids:
+                yield cid, log_time, data[off + 31 : off + 9 + length]
+        off += 9 + length
+
+
+def _chunk_schemas_channels(data: bytes) -> Iterator[Schema | Channel]:
+    off, end = 0, len(data)
+    while off < end:
+        opcode, length = _REC_HEAD.unpack_from(data, off)
+        if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            body = ReadDataStream(io.BytesIO(data[off + 9 : off + 9 + length]))
+            yield Schema.read(body) if opcode == Opcode.SCHEMA else Channel.read(body)
+        off += 9 + length
+
+
+# ---------------------------------------------------------------------------- columns
+
+
+_NONE = type(None)
+
+
+def _column(values: list[Any]) -> np.ndarray:
+    types = set(map(type, values))
+    if types == {bool}:
+        return np.array(values, dtype=bool)
+    if types == {int}:
+        return np.array(values, dtype=np.int64)
+    if types <= {int, float, bool, _NONE}:
+        if _NONE in types:
+            values = [np.nan if v is None else v for v in values]
+        return np.array(values, dtype=np.float64)
+    if types <= {str, _NONE}:
+        return np.array(["" if v is None else v for v in values], dtype=str)
+    out = np.empty(len(values), dtype=object)
+    out[:] = values
+    return out
+
+
+def columns(records: list[dict[str, Any]], log_times: list[int] | None = None) -> dict[str, np.ndarray]:
+    """Records -> columns, keys in order of first appearance; a key missing from a record is
+    None there (NaN in a float column)."""
+    if not records:
+        return {}
+    first = records[0].keys()
+    if all(rec.keys() == first for rec in records):  # the usual case: one key set
+        keys = list(first)
+        if len(keys) == 1:
+            cols = [[rec[keys[0]] for rec in records]]
+        else:
+            cols = [list(c) for c in zip(*map(itemgetter(*keys), records))]
+        out = {k: _column(c) for k, c in zip(keys, cols)}
+    else:
+        seen: dict[str, None] = {}
+        for rec in records:
+            for k in rec:
+                seen.setdefault(k, None)
+        out = {k: _column([rec.get(k) for rec in records]) for k in seen}
+    if log_times is not None and LOG_TIME_COLUMN not in out:
+        out[LOG_TIME_COLUMN] = np.array(log_times, dtype=np.int64)
+    return out
+
+
+# ---------------------------------------------------------------------------- opening
+
+
+def open_log(path: str | Path) -> RunLog:
+    """Open a run log, closed or not (see the module docstring). Raises LogReadError if the
+    file is not MCAP."""
+    path = Path(path)
+    metadata: dict[str, dict[str, str]] = {}
+    attachments: dict[str, bytes] = {}
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    chunks: list[ChunkRef] = []
+    header = None
+    statistics = None
+    complete = False
+    damaged = ""
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise LogReadError(f"{path}: not an MCAP file (bad magic)")
+        pos = len(MCAP_MAGIC)
+        while True:
+            head = f.read(9)
+            if len(head) < 9:
+                break
+            opcode, length = struct.unpack("<BQ", head)
+            if pos + 9 + length > size:  # the record was being written when the writer died
+                break
+            try:
+                if opcode == Opcode.CHUNK:
+                    # Only the chunk header is parsed here; contents are checked when read.
+                    stream = ReadDataStream(f)
+                    start, end = stream.read8(), stream.read8()
+                    f.seek(pos + 9 + length)
+                    chunks.append(ChunkRef(pos, length, start, end))
+                elif opcode == Opcode.FOOTER:
+                    complete = True
+                    pos += 9 + length
+                    break
+                else:
+                    body = ReadDataStream(io.BytesIO(f.read(length)))
+                    if opcode == Opcode.HEADER:
+                        header = Header.read(body)
+                    elif opcode == Opcode.SCHEMA:
+                        s = Schema.read(body)
+                        schemas[s.id] = s
+                    elif opcode == Opcode.CHANNEL:
+                        c = Channel.read(body)
+                        channels[c.id] = c
+                    elif opcode == Opcode.METADATA:
+                        m = Metadata.read(body)
+                        metadata[m.name] = dict(m.metadata)
+                    elif opcode == Opcode.ATTACHMENT:
+                        a = Attachment.read(body)
+                        attachments[a.name] = bytes(a.data)
+                    elif opcode == Opcode.STATISTICS:
+                        statistics = Statistics.read(body)
+            except _DAMAGE as exc:
+                damaged = f"record 0x{opcode:02X} at offset {pos}: {type(exc).__name__}: {exc}"
+                break
+            pos += 9 + length
+    log = RunLog(
+        path=path, header=header, metadata=metadata, attachments=attachments, schemas=schemas,
+        channels=channels, chunks=chunks, complete=complete, statistics=statistics,
+        truncated_bytes=size - pos if not complete else 0, damaged=damaged,
+    )
+    # Schemas and channels are written inside chunks (the Writer puts them in the chunk in
+    # progress), so a file without a summary only lists them after the chunks are read.
+    if not complete:
+        _learn_channels(log)
+    return log
+
+
+def _learn_channels(log: RunLog) -> None:
+    """Channels and schemas from inside the chunks; drops chunks after a damaged one."""
+    good: list[ChunkRef] = []
+    with open(log.path, "rb") as f:
+        for ref in log.chunks:
+            try:
+                data = _chunk_data(f, ref)
+                found = list(_chunk_schemas_channels(data))
+            except _DAMAGE as exc:
+                log.damaged = f"chunk at offset {ref.offset}: {type(exc).__name__}: {exc}"
+                break
+            for rec in found:
+                if isinstance(rec, Schema):
+                    log.schemas[rec.id] = rec
+                else:
+                    log.channels[rec.id] = rec
+            good.append(ref)
+    log.chunks = good
+
+
+# ---------------------------------------------------------------------------- validation
+
+
+@dataclass(frozen=True)
+class ValidationReport:
+    message_count: int
+    topic_counts: dict[str, int]
+    chunk_count: int
+    metadata_count: int
+    attachment_count: int
+    message_start_time: int
+    message_end_time: int
+
+
+def validate(path: str | Path) -> ValidationReport:
+    """Read the log strictly through mcap's readers, with the summary: the summary and
+    statistics must exist and agree with the messages found through the chunk indexes
+    (SeekingReader) and through a linear pass that checks every chunk CRC, the data section
+    CRC and every message index (StreamReader). Raises LogValidationError listing problems."""
+    path = Path(path)
+    with open(path, "rb") as f:
+        f.seek(max(0, os.fstat(f.fileno()).st_size - len(MCAP_MAGIC)))
+        if f.read() != MCAP_MAGIC:
+            raise LogValidationError(path, ["no footer and summary (the log was not closed)"])
+        f.seek(0)
+        try:
+            return _validate(path, f)
+        except LogValidationError:
+            raise
+        except _DAMAGE as exc:  # mcap's readers raise on damage: that is a finding too
+            raise LogValidationError(path, [f"mcap cannot read it: {type(exc).__name__}: {exc}"]) from exc
+
+
+def _validate(path: Path, f: io.BufferedReader) -> ValidationReport:
+    problems: list[str] = []
+    reader = make_reader(f, validate_crcs=True)
+    summary = reader.get_summary()
+    if summary is None or summary.statistics is None:
+        raise LogValidationError(path, ["no summary/statistics"])
+    stats = summary.statistics
+    by_id: Counter[int] = Counter()
+    times: list[int] = []
+    for _, channel, message in reader.iter_messages(log_time_order=False):
+        by_id[channel.id] += 1
+        times.append(message.log_time)
+    n = sum(by_id.values())
+    if n != stats.message_count:
+        problems.append(f"{n} messages via the chunk indexes, statistics say {stats.message_count}")
+    if dict(by_id) != {k: v for k, v in stats.channel_message_counts.items() if v}:
+        problems.append(f"per-channel counts {dict(by_id)} != statistics "
+                        f"{dict(stats.channel_message_counts)}")
+    if len(summary.chunk_indexes) != stats.chunk_count:
+        problems.append(f"{len(summary.chunk_indexes)} chunk indexes, statistics say {stats.chunk_count}")
+    if len(summary.channels) != stats.channel_count:
+        problems.append(f"{len(summary.channels)} channels in the summary, statistics say {stats.channel_count}")
+    if len(summary.schemas) != stats.schema_count:
+        problems.append(f"{len(summary.schemas)} schemas in the summary, statistics say {stats.schema_count}")
+    n_meta = sum(1 for _ in reader.iter_metadata())
+    if not n_meta == len(summary.metadata_indexes) == stats.metadata_count:
+        problems.append(f"metadata: {n_meta} read, {len(summary.metadata_indexes)} indexed, "
+                        f"statistics say {stats.metadata_count}")
+    n_att = sum(1 for _ in reader.iter_attachments())
+    if not n_att == len(summary.attachment_indexes) == stats.attachment_count:
+        problems.append(f"attachments: {n_att} read, {len(summary.attachment_indexes)} indexed, "
+                        f"statistics say {stats.attachment_count}")
+    if times and (min(times) != stats.message_start_time or max(times) != stats.message_end_time):
+        problems.append("message start/end times differ from the statistics")
+    for ci in summary.chunk_indexes:
+        if ci.message_start_time > ci.message_end_time:
+            problems.append(f"chunk at {ci.chunk_start_offset}: start time after end time")
+
+    f.seek(0)
+    linear = sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False))
+    if linear != n:
+        problems.append(f"linear pass found {linear} messages, the indexed pass {n}")
+    f.seek(0)
+    problems += _check_message_indexes(f)
+    if problems:
+        raise LogValidationError(path, problems)
+    return ValidationReport(
+        message_count=n,
+        topic_counts={summary.channels[c].topic: k for c, k in by_id.items()},
+        chunk_count=stats.chunk_count,
+        metadata_count=stats.metadata_count,
+        attachment_count=stats.attachment_count,
+        message_start_time=stats.message_start_time,
+        message_end_time=stats.message_end_time,
+    )
+
+
+def _check_message_indexes(f: io.BufferedReader) -> list[str]:
+    """Each chunk's MessageIndex records (which follow it) list exactly its messages."""
+    problems: list[str] = []
+    pending: dict[int, list[int]] | None = None
+    n_chunk = 0
+
+    def settle() -> None:
+        if pending:
+            problems.append(f"chunk {n_chunk}: channels {sorted(pending)} have no message index")
+
+    for rec in StreamReader(f, emit_chunks=True, validate_crcs=True).records:
+        if isinstance(rec, Chunk):
+            settle()
+            n_chunk += 1
+            pending = {}
+            for m in breakup_chunk(rec, validate_crc=True):
+                if isinstance(m, Message):
+                    pending.setdefault(m.channel_id, []).append(m.log_time)
+        elif isinstance(rec, MessageIndex) and pending is not None:
+            expected = sorted(pending.pop(rec.channel_id, []))
+            got = sorted(t for t, _ in rec.records)
+            if got != expected:
+                problems.append(f"chunk {n_chunk}: message index of channel {rec.channel_id} "
+                                f"lists {len(got)} messages, the chunk has {len(expected)}")
+    settle()
+    return problems

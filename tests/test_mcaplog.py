@@ -1,0 +1,515 @@
+"""MCAP run logs: round trip of every channel, truncated files and a real SIGKILL, flushing by
+size and by (fake) time, closing on exceptions, memory. No assertion depends on wall time."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from hil.dbc import DEFAULT_DBC, Codec, FrameStatus, load_contract
+from hil.e2e import E2EStatus
+from hil.logread import LogValidationError, columns, open_log, validate
+from hil.mcaplog import (
+    TOPIC_DECODED_PREFIX,
+    TOPIC_ECU_STATUS,
+    TOPIC_EVENTS,
+    TOPIC_FRAMES,
+    TOPIC_LABELS,
+    TOPIC_LEDGER,
+    TOPIC_PACING,
+    TOPIC_TRUTH,
+    RunLogger,
+)
+from plant_rt.plant import Ledger, Plant
+
+TRUTH_KEYS = tuple(Plant(jit=False).truth())
+LEDGER_KEYS = tuple(Ledger.__dataclass_fields__)
+INT_TRUTH = {"stage", "quadrant", "regen", "overspeed", "diode", "v_sat"}
+REL = 1e-11  # 12 significant digits in the log
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def truth_at(k: int) -> dict[str, float | int]:
+    t = k * 1e-3
+    rec: dict[str, float | int] = {}
+    for i, key in enumerate(TRUTH_KEYS):
+        if key in INT_TRUTH:
+            rec[key] = (k // (250 + 50 * i)) % 5 if key in ("stage", "quadrant") else (k // 400) % 2
+        else:
+            rec[key] = (i + 1) * math.sin(0.37 * t * (i + 1)) + 1e-7 * k
+    rec["t"] = t
+    return rec
+
+
+def ledger_at(k: int) -> dict[str, float]:
+    return {key: (i + 1) * 0.001 * k + 1e-9 * i for i, key in enumerate(LEDGER_KEYS)}
+
+
+def frame_at(k: int) -> tuple[float, int, bytes, str, str]:
+    direction = "tx" if k % 2 == 0 else "rx"
+    return 12.5 + k * 1e-3 + (1.7e-5 if direction == "rx" else 0.0), 0x100 + k % 3, \
+        bytes((k + j) & 0xFF for j in range(k % 9)), direction, "vcan0" if k % 5 else "vcan1"
+
+
+# ---------------------------------------------------------------------------- round trip
+
+
+@pytest.fixture(scope="module")
+def synthetic_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """A 3 s synthetic run at 1 kHz through every RunLogger method."""
+    path = tmp_path_factory.mktemp("log") / "run.mcap"
+    contract = load_contract()
+    tx, rx = Codec(contract), Codec(contract)
+    dbc_text = DEFAULT_DBC.read_text()
+    plan_text = "name: round trip\nsteps:\n  - hold: 3 s\n"
+    meta = {"plan": plan_text, "dbc": dbc_text, "parameters": {"bus.u_dc0": 12.0, "mode": "lockstep"},
+            "seed": {"seed": "1234"}}
+    frames, decoded, truths, ledgers, events, ecu = [], [], [], [], [], []
+    with RunLogger(path, metadata=meta, contract=contract, chunk_size=64 * 1024,
+                   attachments={"plan.yaml": plan_text, "sbw_hil.dbc": dbc_text}) as log:
+        for k in range(3000):
+            t = k * 1e-3
+            f = frame_at(k)
+            log.frame(*f)
+            frames.append(f)
+            data = tx.encode("PlantFast", {"BusVoltage": 12 + math.sin(t), "CurrentQ": 3 * math.cos(t),
+                                           "CurrentD": -0.5, "MotorSpeed": 40.0, "PlantFast_State": 1})
+            log.frame(t, 0x100, data, "tx", "vcan0")
+            frames.append((t, 0x100, data, "tx", "vcan0"))
+            name, values, status = rx.decode(0x100, data, t)
+            log.decoded(t, name, values, status, "rx")
+            decoded.append((t, values, status))
+            tr = truth_at(k)
+            log.truth(t, tr)
+            truths.append(tr)
+            if k % 10 == 0:
+                lg = ledger_at(k)
+                log.ledger(t, lg)
+                ledgers.append(lg)
+                st = {"leso_disturbance": 0.01 * k, "derating": 0.0, "state": "RUN"}
+                log.ecu_status(t, st)
+                ecu.append(st)
+            if k % 1000 == 999:
+                log.pacing(t, {"ticks": k + 1, "deadline_misses": 0, "mode": "lockstep"})
+            if k in (500, 1500):
+                log.event(t, "fault_injected", "PlantFast dropped", fault="drop", count=3)
+                events.append((t, "fault_injected"))
+        # frames the contract never sends: extended, FD, RTR, error
+        specials = [
+            dict(t=3.0, arbitration_id=0x1ABCDE0, data=b"\x01\x02", is_extended=True),
+            dict(t=3.001, arbitration_id=0x300, data=bytes(range(16)), is_fd=True),
+            dict(t=3.002, arbitration_id=0x301, data=b"", is_rtr=True, dlc=4),
+            dict(t=3.003, arbitration_id=0x0, data=b"", is_error=True),
+        ]
+        for s in specials:
+            log.frame(**s)
+        log.decoded(3.004, "PlantFast", {}, FrameStatus.BAD_DLC)
+        final = ledger_at(3000)
+        log.ledger(3.004, final, final=True)
+        log.pacing(3.004, {"ticks": 3000, "deadline_misses": 0, "mode": "lockstep"}, final=True)
+        log.event(3.004, "verdict", "PASS", passed=True)
+        counts = dict(frames=log.frames_logged, tx=log.frames_tx, rx=log.frames_rx)
+    return dict(path=path, frames=frames, specials=specials, decoded=decoded, truths=truths,
+                ledgers=ledgers, final=final, events=events, ecu=ecu, meta=meta, counts=counts,
+                plan=plan_text, dbc=dbc_text)
+
+
+def test_frame_counts_equal_calls(synthetic_run: dict) -> None:
+    n_calls = len(synthetic_run["frames"]) + len(synthetic_run["specials"])
+    c = synthetic_run["counts"]
+    assert c["frames"] == n_calls == c["tx"] + c["rx"]
+    log = open_log(synthetic_run["path"])
+    assert log.complete and log.truncated_bytes == 0
+    assert log.frame_count == n_calls
+    assert len(log.frames()) == n_calls
+    assert int(log.metadata["run_end"]["frames_logged"]) == n_calls
+
+
+def test_frames_round_trip(synthetic_run: dict) -> None:
+    fr = open_log(synthetic_run["path"]).frames()
+    for row, (t, fid, data, direction, channel) in zip(fr, synthetic_run["frames"]):
+        assert row["timestamp"] == t  # exact: the frame timestamp is written with repr()
+        assert row["log_time_ns"] == round(t * 1e9)
+        assert (row["id"], row["direction"], row["channel"]) == (fid, direction, channel)
+        assert row["dlc"] == len(data)
+        assert bytes(row["data"][: len(data)]) == data and not row["data"][len(data):].any()
+        assert not (row["is_extended"] or row["is_fd"] or row["is_rtr"] or row["is_error"])
+    ext, fd, rtr, err = fr[-4:]
+    assert ext["is_extended"] and ext["id"] == 0x1ABCDE0
+    assert fd["is_fd"] and fd["dlc"] == 16 and bytes(fd["data"][:16]) == bytes(range(16))
+    assert fr.dtype["data"].shape == (64,)  # widened for the FD frame
+    assert rtr["is_rtr"] and rtr["dlc"] == 4
+    assert err["is_error"]
+
+
+def test_truth_and_labels_round_trip(synthetic_run: dict) -> None:
+    log = open_log(synthetic_run["path"])
+    truth = log.truth()
+    expected = columns(synthetic_run["truths"])
+    assert set(truth) == set(TRUTH_KEYS) | {"log_time_ns"}
+    for key in TRUTH_KEYS:
+        if key in INT_TRUTH:
+            assert truth[key].dtype == np.int64
+            np.testing.assert_array_equal(truth[key], expected[key])
+        else:
+            np.testing.assert_allclose(truth[key], expected[key], rtol=REL, atol=1e-300)
+    labels = log.labels()
+    stages = expected["stage"]
+    changes = 1 + int(np.count_nonzero(
+        (np.diff(stages) != 0) | (np.diff(expected["quadrant"]) != 0) | (np.diff(expected["regen"]) != 0)))
+    assert len(labels["t"]) == changes
+    assert labels["stage_name"][0] == "centred" and set(labels["stage_name"]) <= {"centred", "I", "II", "III", "IV"}
+    k = np.searchsorted(expected["t"], labels["t"])
+    np.testing.assert_array_equal(labels["stage"], stages[k])
+
+
+def test_decoded_round_trip(synthetic_run: dict) -> None:
+    dec = open_log(synthetic_run["path"]).decoded("PlantFast")
+    rows = synthetic_run["decoded"]
+    assert len(dec["timestamp"]) == len(rows) + 1
+    assert dec["e2e"][0] == "INITIAL" and dec["e2e"][1] == "OK"
+    assert dec["e2e_status"][1] == int(E2EStatus.OK) and dec["e2e_valid"][1]
+    for key in ("BusVoltage", "CurrentQ", "PlantFast_Counter"):
+        np.testing.assert_allclose(dec[key][:-1], [v[key] for _, v, _ in rows], rtol=REL)
+    # the BAD_DLC decode has no values: its signal columns are NaN there
+    assert dec["e2e"][-1] == "BAD_DLC" and math.isnan(dec["BusVoltage"][-1])
+
+
+def test_ledger_ecu_pacing_events_round_trip(synthetic_run: dict) -> None:
+    log = open_log(synthetic_run["path"])
+    ledger = log.ledger()
+    assert len(ledger["t"]) == len(synthetic_run["ledgers"]) + 1
+    np.testing.assert_allclose(ledger["E_SAT_ava"][:-1], [x["E_SAT_ava"] for x in synthetic_run["ledgers"]],
+                               rtol=REL)
+    final = log.ledger_final()
+    assert final is not None and final["final"] == 1
+    for key in LEDGER_KEYS:
+        assert final[key] == pytest.approx(synthetic_run["final"][key], rel=REL)
+    ecu = log.ecu_status()
+    assert list(ecu["state"][:3]) == ["RUN"] * 3
+    np.testing.assert_allclose(ecu["leso_disturbance"], [x["leso_disturbance"] for x in synthetic_run["ecu"]])
+    pacing = log.pacing()
+    assert [p["final"] for p in pacing] == [False, False, False, True]
+    events = log.events()
+    assert [(e["t"], e["kind"]) for e in events[:2]] == synthetic_run["events"]
+    assert events[0]["fault"] == "drop" and events[0]["count"] == 3
+    assert events[-1]["kind"] == "verdict" and events[-1]["passed"] is True
+
+
+def test_metadata_and_attachments(synthetic_run: dict) -> None:
+    log = open_log(synthetic_run["path"])
+    assert log.metadata_text("plan") == synthetic_run["plan"]
+    assert log.metadata_text("dbc") == synthetic_run["dbc"]
+    assert log.metadata["parameters"] == {"bus.u_dc0": "12.0", "mode": "lockstep"}
+    assert log.metadata["seed"] == {"seed": "1234"}
+    versions = log.metadata["versions"]
+    for pkg in ("sbw-hil", "python-can", "cantools", "numpy", "mcap", "numba"):
+        assert versions[pkg] not in ("", "not installed")
+    assert int(log.metadata["host"]["cpu_count"]) >= 1 and log.metadata["host"]["hostname"]
+    assert log.metadata["run_end"]["clean"] == "true"
+    assert log.attachments["plan.yaml"].decode() == synthetic_run["plan"]
+    assert log.attachments["sbw_hil.dbc"].decode() == synthetic_run["dbc"]
+
+
+def test_channels_are_json_schema_and_valid(synthetic_run: dict) -> None:
+    report = validate(synthetic_run["path"])
+    log = open_log(synthetic_run["path"])
+    assert report.topic_counts == log.topic_counts
+    assert set(log.topics) == {TOPIC_FRAMES, TOPIC_TRUTH, TOPIC_LEDGER, TOPIC_LABELS, TOPIC_ECU_STATUS,
+                               TOPIC_PACING, TOPIC_EVENTS, TOPIC_DECODED_PREFIX + "PlantFast"}
+    with open(synthetic_run["path"], "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        for ch in summary.channels.values():
+            schema = summary.schemas[ch.schema_id]
+            assert (ch.message_encoding, schema.encoding) == ("json", "jsonschema")
+            body = json.loads(schema.data)
+            assert body["type"] == "object" and body["properties"]
+        seen: set[int] = set()
+        for _, ch, msg in reader.iter_messages():
+            if ch.id in seen:
+                continue
+            seen.add(ch.id)
+            props = json.loads(summary.schemas[ch.schema_id].data)["properties"]
+            record = json.loads(msg.data)  # strict JSON: no NaN tokens
+            if ch.topic not in (TOPIC_EVENTS, TOPIC_PACING):
+                assert set(record) <= set(props), ch.topic
+
+
+def test_decoded_schema_has_units(synthetic_run: dict) -> None:
+    with open(synthetic_run["path"], "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    ch = next(c for c in summary.channels.values() if c.topic == TOPIC_DECODED_PREFIX + "PlantFast")
+    props = json.loads(summary.schemas[ch.schema_id].data)["properties"]
+    assert props["BusVoltage"]["description"].startswith("V")
+
+
+# ---------------------------------------------------------------------------- values
+
+
+def test_non_finite_and_numpy_values(tmp_path: Path) -> None:
+    path = tmp_path / "nan.mcap"
+    with RunLogger(path, metadata={}) as log:
+        log.write("/x", 0.0, {"a": 1.5, "b": 2})
+        log.write("/x", 0.001, {"a": float("nan"), "b": 3})
+        log.write("/x", 0.002, {"a": float("inf"), "b": 4})
+        log.write("/x", 0.003, {"a": np.float64(2.5), "b": np.int64(5)})
+        log.write("/x", 0.004, {"a": 0.1, "b": 6, "extra": "x"})  # another key set: slow path
+    x = open_log(path).channel("/x")
+    assert x["a"][0] == 1.5 and math.isnan(x["a"][1]) and math.isnan(x["a"][2]) and x["a"][3] == 2.5
+    assert list(x["b"]) == [2, 3, 4, 5, 6]
+    assert list(x["extra"]) == ["", "", "", "", "x"]
+    validate(path)
+
+
+def test_frame_message_takes_direction_from_is_rx(tmp_path: Path) -> None:
+    import can
+
+    path = tmp_path / "msg.mcap"
+    with RunLogger(path, metadata={}) as log:
+        log.frame_message(can.Message(timestamp=1.5, arbitration_id=0x7FF, is_extended_id=False,
+                                      data=b"\x01\x02", is_rx=False, channel="vcan0"))
+        log.frame_message(can.Message(timestamp=1.6, arbitration_id=0x1FFFFFFF, data=b"", is_rx=True))
+        log.frame_message(can.Message(timestamp=9.9, arbitration_id=0x10, data=b"\x00",
+                                      is_extended_id=False), direction="tx", t=1.7)
+        assert (log.frames_tx, log.frames_rx) == (2, 1)
+    fr = open_log(path).frames()
+    assert list(fr["direction"]) == ["tx", "rx", "tx"]
+    assert list(fr["channel"]) == ["vcan0", "can0", "can0"]
+    assert list(fr["is_extended"]) == [False, True, False]
+    assert list(fr["timestamp"]) == [1.5, 1.6, 1.7]
+
+
+def test_bad_direction_and_time_rejected(tmp_path: Path) -> None:
+    with RunLogger(tmp_path / "bad.mcap", metadata={}) as log:
+        with pytest.raises(ValueError, match="direction"):
+            log.frame(0.0, 0x100, b"\x00", "up")
+        with pytest.raises(ValueError, match="negative"):
+            log.truth(-1.0, {"t": -1.0})
+        assert log.frames_logged == 0
+    with pytest.raises(ValueError, match="closed"):
+        log.frame(0.0, 0x100, b"\x00", "tx")
+
+
+# ---------------------------------------------------------------------------- durability
+
+
+def test_flush_by_time(tmp_path: Path) -> None:
+    clock = FakeClock()
+    path = tmp_path / "time.mcap"
+    log = RunLogger(path, metadata={}, chunk_size=1 << 30, flush_interval_s=1.0, clock=clock)
+    for k in range(10):
+        log.frame(k * 1e-3, 0x100, b"\x01", "tx")
+    clock.now = 0.999
+    log.frame(0.010, 0x100, b"\x01", "tx")
+    assert log.flush_count == 0 and open_log(path).frame_count == 0  # all still in memory
+    clock.now = 1.0
+    log.frame(0.011, 0x100, b"\x01", "tx")
+    assert log.flush_count == 1 and log.frames_flushed == 12
+    assert open_log(path).frame_count == 12  # read while the writer is still open
+    clock.now = 1.5
+    log.frame(0.012, 0x100, b"\x01", "tx")
+    assert log.flush_count == 1  # the interval restarts at each write
+    log.close()
+    assert open_log(path).frame_count == 13
+
+
+def test_flush_by_size(tmp_path: Path) -> None:
+    path = tmp_path / "size.mcap"
+    log = RunLogger(path, metadata={}, chunk_size=8 * 1024, clock=FakeClock())
+    for k in range(2000):
+        log.frame(k * 1e-3, 0x100, bytes(8), "rx")
+    assert log.flush_count >= 2000 * 180 // (8 * 1024) - 1
+    assert open_log(path).frame_count == log.frames_flushed > 1900
+    log.close()
+    validate(path)
+
+
+def test_defer_chunks_writes_in_idle(tmp_path: Path) -> None:
+    clock = FakeClock()
+    path = tmp_path / "defer.mcap"
+    log = RunLogger(path, metadata={}, chunk_size=8 * 1024, defer_chunks=True, clock=clock)
+    n = 0
+    while log._pending < 8 * 1024:  # noqa: SLF001 - filling exactly one chunk's worth
+        log.frame(n * 1e-3, 0x100, bytes(8), "tx")
+        n += 1
+    assert log.flush_count == 0  # a full chunk, but no record call writes it
+    log.idle()
+    assert log.flush_count == 1 and open_log(path).frame_count == n
+    pending = 0
+    while log.flush_count == 1:  # without idle(): written inline at the 4x hard cap
+        pending = log._pending  # noqa: SLF001
+        log.frame(n * 1e-3, 0x100, bytes(8), "tx")
+        n += 1
+    assert 0.95 * 4 * 8 * 1024 < pending <= 4 * 8 * 1024
+    assert open_log(path).frame_count == n
+    log.close()
+    validate(path)
+
+
+def test_truncated_file_reads_up_to_last_complete_chunk(tmp_path: Path) -> None:
+    path = tmp_path / "open.mcap"
+    log = RunLogger(path, metadata={"plan": "x"}, chunk_size=16 * 1024, clock=FakeClock())
+    for k in range(5000):
+        log.frame(*frame_at(k))
+        log.truth(k * 1e-3, truth_at(k))
+    flushed = log.frames_flushed
+    size = path.stat().st_size
+    snapshot = tmp_path / "killed.mcap"
+    shutil.copy(path, snapshot)  # what a SIGKILL right now would leave
+    log.close()
+    with pytest.raises(LogValidationError, match="summary"):
+        validate(snapshot)
+    full = open_log(snapshot)
+    assert not full.complete and full.frame_count == flushed
+    chunk_offsets = [c.offset for c in full.chunks]
+    # cut in the last message index (after the chunk), inside the last chunk, inside its
+    # record header, at its start: never an error, and only that chunk is lost
+    last = chunk_offsets[-1]
+    for cut, n_chunks in ((size - 1, len(chunk_offsets)), (last + 20, len(chunk_offsets) - 1),
+                          (last + 3, len(chunk_offsets) - 1), (last, len(chunk_offsets) - 1)):
+        cut_path = tmp_path / f"cut{cut}.mcap"
+        cut_path.write_bytes(snapshot.read_bytes()[:cut])
+        log_cut = open_log(cut_path)
+        assert len(log_cut.chunks) == n_chunks
+        fr = log_cut.frames()
+        if n_chunks < len(chunk_offsets):
+            assert 0 < len(fr) < flushed and log_cut.truncated_bytes == cut - last
+        else:
+            assert len(fr) == flushed and log_cut.truncated_bytes > 0
+        for k in (0, len(fr) // 2, len(fr) - 1):
+            t, fid, data, direction, channel = frame_at(k)
+            assert (fr[k]["timestamp"], fr[k]["id"], fr[k]["direction"]) == (t, fid, direction)
+            assert bytes(fr[k]["data"][: len(data)]) == data
+        assert log_cut.metadata_text("plan") == "x"
+        assert len(log_cut.truth()["t"]) > 0
+
+
+def test_damaged_chunk_stops_reading_there(tmp_path: Path) -> None:
+    path = tmp_path / "damaged.mcap"
+    log = RunLogger(path, metadata={}, chunk_size=8 * 1024, clock=FakeClock(), compression="none")
+    for k in range(3000):
+        log.frame(*frame_at(k))
+    chunks = open_log(path).chunks
+    log.close()
+    data = bytearray(path.read_bytes())
+    data[chunks[-2].offset + 200] ^= 0xFF  # one flipped byte in the second-to-last chunk
+    path.write_bytes(bytes(data))
+    damaged = open_log(path)
+    assert damaged.frame_count == 3000  # a closed file: what was written, from the summary
+    fr = damaged.frames()  # what can be read: the chunks before the damaged one
+    assert "crc" in damaged.damaged.lower()
+    assert 0 < len(fr) < 3000
+    t, fid, data, direction, channel = frame_at(len(fr) - 1)
+    assert (fr[-1]["timestamp"], fr[-1]["id"]) == (t, fid)
+    with pytest.raises(LogValidationError, match="crc"):
+        validate(path)
+
+
+CHILD = textwrap.dedent("""
+    import sys
+    from hil.mcaplog import RunLogger
+    log = RunLogger(sys.argv[1], metadata={"plan": "kill test"}, chunk_size=1 << 20,
+                    flush_interval_s=0.05)
+    seen, k = 0, 0
+    while True:
+        log.frame(k * 1e-3, 0x100 + k % 4, k.to_bytes(4, "little") + bytes(4),
+                  "tx" if k % 2 == 0 else "rx", "vcan0")
+        k += 1
+        if log.flush_count != seen:
+            seen = log.flush_count
+            print(f"flushed {log.frames_flushed}", flush=True)
+""")
+
+
+def test_sigkill_keeps_flushed_records(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    script = tmp_path / "child.py"
+    script.write_text(CHILD)
+    proc = subprocess.Popen([sys.executable, str(script), str(path)], stdout=subprocess.PIPE,
+                            text=True, cwd=Path(__file__).resolve().parents[1])
+    flushed = 0
+    try:
+        assert proc.stdout is not None
+        for _ in range(3):  # three flushes reported: the third count is surely on disk
+            line = proc.stdout.readline()
+            assert line.startswith("flushed "), line
+            flushed = int(line.split()[1])
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    log = open_log(path)
+    assert not log.complete and log.metadata_text("plan") == "kill test"
+    fr = log.frames()
+    assert len(fr) >= flushed > 0
+    k = np.arange(len(fr))
+    np.testing.assert_array_equal(fr["id"], 0x100 + k % 4)
+    np.testing.assert_array_equal(fr["timestamp"], k * 1e-3)
+    np.testing.assert_array_equal(fr["direction"], np.where(k % 2 == 0, "tx", "rx"))
+    got = fr["data"][:, :4].astype(np.uint32) @ np.array([1, 1 << 8, 1 << 16, 1 << 24], dtype=np.uint32)
+    np.testing.assert_array_equal(got, k.astype(np.uint32))
+
+
+@pytest.mark.parametrize("error", [RuntimeError("boom"), KeyboardInterrupt()])
+def test_exception_closes_the_log(tmp_path: Path, error: BaseException) -> None:
+    path = tmp_path / "exc.mcap"
+    with pytest.raises(type(error)):
+        with RunLogger(path, metadata={}) as log:
+            for k in range(100):
+                log.frame(k * 1e-3, 0x100, b"\x01\x02", "tx")
+            raise error
+    assert log.closed
+    report = validate(path)
+    assert report.topic_counts[TOPIC_FRAMES] == 100
+    run = open_log(path)
+    assert run.complete and run.metadata["run_end"]["clean"] == "false"
+    assert run.events()[-1]["kind"] == "log_aborted"
+    assert type(error).__name__ in run.metadata["run_end"]["error"]
+
+
+# ---------------------------------------------------------------------------- memory
+
+
+@pytest.mark.slow  # tracemalloc makes the 200k records ~8x slower (~15 s)
+def test_memory_flat_for_200k_truth_records(tmp_path: Path) -> None:
+    truth = truth_at(1234)
+    with RunLogger(tmp_path / "mem.mcap", metadata={}) as log:
+        for k in range(5000):  # warm up: channels registered, first chunks written
+            log.truth(k * 1e-3, truth)
+        tracemalloc.start()
+        try:
+            before = tracemalloc.get_traced_memory()[0]
+            chunks_before = log.flush_count
+            for k in range(5000, 205000):
+                truth["t"] = k * 1e-3
+                log.truth(k * 1e-3, truth)
+            grown = tracemalloc.get_traced_memory()[0] - before
+            chunks = log.flush_count - chunks_before
+        finally:
+            tracemalloc.stop()
+    # ~150 MB of records went through; what stays is the chunk in progress (< chunk_size)
+    # and the summary's ~1 KB chunk index per written chunk
+    assert chunks > 100
+    assert grown < 2 * 1024 * 1024, grown
