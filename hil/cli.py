@@ -90,15 +90,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _register_optional(sub: Any) -> None:
     """Subcommands that live in their own modules register here (nodes, runner, reports)."""
-    registrars: list[Callable[[Any], None]] = []
-    try:
-        from hil.nodes_cli import register as reg_nodes
+    import importlib
 
-        registrars.append(reg_nodes)
-    except ImportError:
-        pass
-    for reg in registrars:
-        reg(sub)
+    for name in ("hil.nodes_cli", "hil.runner_cli", "hil.report_cli", "hil.doctor"):
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name != name:  # the module exists but something it needs is missing: say so
+                raise
+            continue
+        register: Callable[[Any], None] = mod.register
+        register(sub)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
