@@ -1,0 +1,107 @@
+"""Closed-loop speed in lockstep: plant node + LADRC ECU node over python-can's virtual bus.
+
+Two nodes on two python-can virtual bus instances of one channel, driven from one thread
+(hil.loop.run_closed_loop): 1 kHz over CAN, the 10 kHz plant inside, E2E on every frame, the
+30 km/h return-to-center manoeuvre cycled for --duration simulated seconds (default 60).
+
+    python bench/lockstep_speed.py [--duration 60] [--repeat 3] [--controller ladrc] [--record] [--profile]
+
+The figure is the best of --repeat runs: the machine is shared, and the best run is the one
+least disturbed by other load.
+
+--profile adds a cProfile run and groups its own time by component (python-can, codec and E2E,
+controller, plant kernel, nodes, driver). cProfile inflates call-heavy code, so read the shares,
+not the absolute microseconds. The last line is exactly `realtime_factor=<value>`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import platform
+import pstats
+import sys
+import time
+from collections import Counter
+
+from hil.dbc import load_contract
+from hil.loop import run_closed_loop
+from plant_rt.simulate import Manoeuvre
+
+MANOEUVRE = Manoeuvre(v_kmh=30.0, delta_deg=12.0, t_return=0.4)
+
+# (component, substrings of a profiled function's file name), first match wins
+COMPONENTS = (
+    ("python-can virtual bus", ("site-packages/can/", "/copy.py", "/queue.py", "/threading.py",
+                                "logging/__init__.py")),
+    ("codec + E2E (hil.dbc, hil.e2e)", ("<codec ", "hil/dbc.py", "hil/e2e.py", "e2e_p02")),
+    ("controller (hil.controllers)", ("hil/controllers/",)),
+    ("plant kernel (plant_rt model/plant/sensors)", ("plant_rt/model.py", "plant_rt/plant.py",
+                                                     "plant_rt/sensors.py")),
+    ("plant node (plant_rt/node.py)", ("plant_rt/node.py",)),
+    ("ECU node (hil/ecu.py)", ("hil/ecu.py",)),
+    ("driver + recorder (hil/loop.py)", ("hil/loop.py",)),
+)
+
+
+def _component(filename: str, name: str) -> str:
+    text = f"{filename}:{name}"
+    for comp, keys in COMPONENTS:
+        if any(k in text for k in keys):
+            return comp
+    if filename == "~" and ("math." in name or "builtins" in name or "isfinite" in name):
+        return "builtins (min/max/round/math, mostly the controller)"
+    return "other"
+
+
+def profile_breakdown(duration: float, controller: str, record: bool) -> list[tuple[str, float]]:
+    prof = cProfile.Profile()
+    contract = load_contract()
+    prof.enable()
+    run_closed_loop(MANOEUVRE, controller, duration=duration, repeat=True, contract=contract, record=record)
+    prof.disable()
+    stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
+    agg: Counter[str] = Counter()
+    for (filename, _line, name), (_cc, _nc, tottime, _ct, _callers) in stats.items():
+        agg[_component(filename, name)] += tottime
+    total = sum(agg.values())
+    return [(k, v / total) for k, v in agg.most_common()]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
+    ap.add_argument("--controller", default="ladrc")
+    ap.add_argument("--repeat", type=int, default=3, help="runs; the best one is reported (default 3)")
+    ap.add_argument("--record", action="store_true", help="also record the 1 kHz traces (the tests do)")
+    ap.add_argument("--profile", action="store_true", help="cProfile breakdown by component (10 s run)")
+    args = ap.parse_args(argv)
+    if args.duration < 1.0 or args.repeat < 1:
+        ap.error("--duration must be >= 1 s and --repeat >= 1")
+    contract = load_contract()
+    run_closed_loop(MANOEUVRE, args.controller, duration=0.5, contract=contract)  # numba load, imports
+    walls = []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        res = run_closed_loop(MANOEUVRE, args.controller, duration=args.duration, repeat=True,
+                              contract=contract, record=args.record)
+        walls.append(time.perf_counter() - t0)
+    wall = min(walls)
+    ps, es = res.plant_stats, res.ecu_stats
+    assert res.fault is None and ps.cmd_missed == 0 and ps.e2e_error_count == 0
+    print(f"python {platform.python_version()} on {platform.machine()}, {platform.processor() or 'cpu ?'}")
+    print(f"{args.controller}, lockstep, virtual bus, E2E on, {'traces recorded' if args.record else 'no traces'}")
+    print(f"simulated {ps.periods * 1e-3:.1f} s = {ps.periods} periods x 10 plant steps in {wall:.2f} s wall "
+          f"(best of {len(walls)}: {', '.join(f'{w:.2f}' for w in walls)} s)")
+    print(f"frames: plant tx {ps.frames_tx} rx {ps.frames_rx}, ecu tx {es.frames_tx} rx {es.frames_rx}")
+    print(f"per period: {wall / ps.periods * 1e6:.1f} us")
+    if args.profile:
+        print("cProfile own time by component (10 s run; shares, profiling inflates small calls):")
+        for comp, share in profile_breakdown(10.0, args.controller, args.record):
+            print(f"  {comp:<48} {100 * share:5.1f} %")
+    print(f"realtime_factor={ps.periods * 1e-3 / wall:.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,258 @@
+"""The reference ECU as a CAN node: a controller from hil.controllers behind the sbw-hil contract.
+
+Every E2E-valid PlantFast is one ECU tick: build a Measurement from it and the latest PlantSlow
+(held between its 10 ms updates), step the controller, answer with exactly one EcuCommand whose
+SeqEcho is that PlantFast's counter, and after every 10th answer at phase 5 (the DBC's
+GenMsgStartDelayTime) send EcuStatus. Bad frames are counted, never raised. docs/nodes.md.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields, replace
+from typing import Callable
+
+import can
+
+from hil.controllers.base import Controller, Measurement
+from hil.dbc import Codec, Contract, ControllerType, MessageCodec, PlantState
+from hil.e2e import E2ECounts, E2EStatus
+
+_VALID = frozenset((E2EStatus.OK, E2EStatus.OKSOMELOST, E2EStatus.INITIAL))
+_DEG = math.pi / 180.0
+_SAFE = int(PlantState.SAFE_STATE)
+
+
+@dataclass
+class EcuStats:
+    frames_rx: int = 0
+    frames_tx: int = 0
+    tx_errors: int = 0
+    answered: int = 0  # PlantFast frames answered (the ECU's ticks)
+    own_id_rx: int = 0
+    unexpected_ids: int = 0
+    bad_dlc: int = 0
+    remote_frames: int = 0
+    error_frames: int = 0
+    plant_safe_state_frames: int = 0  # PlantFast frames reporting PlantState safe_state
+    plant_fault_flags: int = 0  # OR of every valid PlantStatus.FaultFlags seen
+    e2e: dict[str, E2ECounts] = field(default_factory=dict)
+
+    def e2e_errors(self) -> dict[str, int]:
+        keys = ("wrong_crc", "repeated", "wrong_sequence", "ok_some_lost", "lost", "timeouts")
+        return {k: sum(getattr(c, k) for c in self.e2e.values()) for k in keys}
+
+    def as_dict(self) -> dict[str, object]:
+        out: dict[str, object] = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "e2e"}
+        out["e2e"] = {n: {f.name: getattr(c, f.name) for f in fields(c)} for n, c in self.e2e.items()}
+        out["e2e_errors"] = self.e2e_errors()
+        return out
+
+    def summary(self) -> str:
+        e = self.e2e_errors()
+        return (
+            f"ecu: answered {self.answered} PlantFast, frames rx {self.frames_rx} tx {self.frames_tx}"
+            f" (tx errors {self.tx_errors}, own-id {self.own_id_rx})\n"
+            f"  rx errors: unexpected id {self.unexpected_ids}, bad dlc {self.bad_dlc}; E2E: wrong crc "
+            f"{e['wrong_crc']}, repeated {e['repeated']}, wrong sequence {e['wrong_sequence']}, some lost "
+            f"{e['ok_some_lost']} (lost {e['lost']}), timeouts {e['timeouts']}\n"
+            f"  plant: {self.plant_safe_state_frames} PlantFast in safe state, FaultFlags seen "
+            f"0x{self.plant_fault_flags:04x}"
+        )
+
+
+def controller_type(name: str) -> ControllerType:
+    """EcuStatus.ControllerType for a controller name; EXTERNAL for anything not in the table."""
+    try:
+        return ControllerType[name.upper()]
+    except KeyError:
+        return ControllerType.EXTERNAL
+
+
+class EcuNode:
+    """The ECU on a python-can bus (the caller owns the bus)."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        contract: Contract,
+        controller: Controller,
+        *,
+        period: float = 1e-3,
+        frame_hook: Callable[[str, can.Message], None] | None = None,
+        max_delta_counter: int = 1,
+        timeout_cycles: float = 3.5,
+        status_type: ControllerType | None = None,
+    ) -> None:
+        if not period > 0:
+            raise ValueError(f"period must be > 0, got {period!r}")
+        self.bus = bus
+        self.contract = contract
+        self.controller = controller
+        self.period = period
+        self.frame_hook = frame_hook
+        # ticks are whole periods: a timeout of n + 0.5 cycles never sits on a float boundary
+        self.codec = Codec(contract, node="ECU", max_delta_counter=max_delta_counter,
+                           timeout_cycles=timeout_cycles)
+        self._own_ids = frozenset(m.frame_id for m in contract.messages if m.sender == "ECU")
+        self._rx: dict[int, MessageCodec] = {
+            m.frame_id: self.codec.messages[m.name] for m in contract.messages
+            if "ECU" in m.receivers and m.sender != "ECU"
+        }
+        self._rx_entry = {fid: (mc.spec.dlc, mc.receiver.check, mc.decode_values)
+                          for fid, mc in self._rx.items()}
+        self._fast_id = contract.message("PlantFast").frame_id
+        self._slow_id = contract.message("PlantSlow").frame_id
+        self._status_id = contract.message("PlantStatus").frame_id
+        self._cmd = self.codec.messages["EcuCommand"]
+        self._stat = self.codec.messages["EcuStatus"]
+        spec = self._stat.spec
+        ms = round(period * 1e3, 9)
+        self._stat_cycle = max(1, round(spec.cycle_ms / ms)) if spec.cycle_ms else 0
+        self._stat_offset = round(spec.offset_ms / ms) % self._stat_cycle if self._stat_cycle else 0
+        self._type = int(status_type if status_type is not None else controller_type(controller.name))
+        self._cmd_msg = can.Message(arbitration_id=self._cmd.spec.frame_id, is_extended_id=False,
+                                    dlc=self._cmd.spec.dlc, data=bytes(self._cmd.spec.dlc))
+        self._stat_msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=False,
+                                     dlc=spec.dlc, data=bytes(spec.dlc))
+        self._cmd_vals = {"SeqEcho": 0, "VoltageDRef": 0.0, "VoltageQRef": 0.0, "CurrentQRef": 0.0,
+                          "CommandMode": 0}
+        self.counters = EcuStats()
+        self.ticks = 0
+        # slow-frame values, held between PlantSlow frames (SI)
+        self.delta_f = 0.0
+        self.delta_cmd = 0.0
+        self.v = 0.0
+        self.plant_state = PlantState.INIT
+        self.last_command = None
+
+    @property
+    def t(self) -> float:
+        """The ECU's clock: answered PlantFast frames x period (simulated time in lockstep)."""
+        return self.ticks * self.period
+
+    def stats(self) -> EcuStats:
+        s = replace(self.counters)
+        s.e2e = {mc.spec.name: replace(mc.receiver.counts) for mc in self._rx.values()}
+        return s
+
+    # ------------------------------------------------------------------ driving
+    def poll(self, timeout: float = 0.0) -> int:
+        """Handle pending frames, up to and including the next PlantFast it answers (lockstep
+        delivers one per tick, so the in-process driver never pays for an empty read). The first
+        read waits up to `timeout` s. Returns the number of frames handled."""
+        recv = self.bus.recv
+        msg = recv(timeout)
+        n = 0
+        while msg is not None:
+            n += 1
+            if self.handle(msg):
+                break
+            msg = recv(0.0)
+        return n
+
+    def run(self, stop_event: object = None, duration: float | None = None,
+            idle_timeout: float | None = None, recv_timeout: float = 0.05) -> EcuStats:
+        """Standalone: loop on bus.recv until stop_event.is_set(), `duration` seconds of ECU time
+        (answered PlantFast x period), or `idle_timeout` wall seconds without any frame."""
+        is_set = getattr(stop_event, "is_set", None)
+        n = None if duration is None else round(duration / self.period)
+        recv = self.bus.recv
+        last = time.monotonic()
+        while not (is_set is not None and is_set()):
+            if n is not None and self.ticks >= n:
+                break
+            msg = recv(recv_timeout)
+            if msg is not None:
+                self.handle(msg)
+                if idle_timeout is not None:
+                    last = time.monotonic()
+            elif idle_timeout is not None and time.monotonic() - last > idle_timeout:
+                break
+        return self.stats()
+
+    # ------------------------------------------------------------------ frames
+    def handle(self, msg: can.Message) -> bool:
+        """One received frame; True if it was a PlantFast that got answered."""
+        st = self.counters
+        fid = msg.arbitration_id
+        if fid in self._own_ids and not msg.is_extended_id:
+            st.own_id_rx += 1
+            return False
+        st.frames_rx += 1
+        if self.frame_hook is not None:
+            self.frame_hook("rx", msg)
+        if msg.is_error_frame or msg.is_remote_frame:
+            if msg.is_error_frame:
+                st.error_frames += 1
+            else:
+                st.remote_frames += 1
+            return False
+        entry = None if msg.is_extended_id else self._rx_entry.get(fid)
+        if entry is None:
+            st.unexpected_ids += 1
+            return False
+        dlc, check, decode = entry
+        data = msg.data
+        if len(data) != dlc:
+            st.bad_dlc += 1
+            return False
+        if check(data, self.ticks * self.period) not in _VALID:
+            return False
+        v = decode(data)
+        if fid == self._fast_id:
+            self._answer(data[1] & 0x0F, v)
+            return True
+        if fid == self._slow_id:
+            self.delta_f = v["SteerAngle"] * _DEG
+            self.delta_cmd = v["SteerAngleCmd"] * _DEG
+            self.v = v["VehicleSpeed"] / 3.6
+            self.plant_state = v["PlantState"]
+        elif fid == self._status_id:
+            st.plant_fault_flags |= v["FaultFlags"]
+        return False
+
+    def _answer(self, seq: int, v: dict) -> None:
+        st = self.counters
+        state = v["PlantFast_State"]
+        self.plant_state = state
+        if state == _SAFE:
+            st.plant_safe_state_frames += 1
+        m = Measurement(self.ticks * self.period, v["BusVoltage"], v["CurrentQ"], v["CurrentD"],
+                        v["MotorSpeed"], self.delta_f, self.delta_cmd, self.v)
+        cmd = self.controller.step(m)
+        self.last_command = cmd
+        vals = self._cmd_vals
+        vals["SeqEcho"] = seq
+        vals["VoltageDRef"] = cmd.u_d
+        vals["VoltageQRef"] = cmd.u_q
+        vals["CurrentQRef"] = cmd.i_q
+        vals["CommandMode"] = cmd.mode
+        self._send(self._cmd_msg, self._cmd.encode(vals))
+        tick = self.ticks
+        self.ticks = tick + 1
+        st.answered += 1
+        if self._stat_cycle and tick % self._stat_cycle == self._stat_offset:
+            s = self.controller.status()
+            self._send(self._stat_msg, self._stat.encode({
+                "LesoDisturbance": s.leso_disturbance, "LesoBusVoltage": s.leso_u_dc,
+                "Derating": int(bool(s.derating)), "ControllerState": int(s.state),
+                "ControllerType": self._type,
+            }))
+
+    def _send(self, msg: can.Message, data: bytes) -> None:
+        hook = self.frame_hook
+        if hook is None:
+            msg.data = data  # reused Message: VirtualBus copies it, SocketCAN packs it at once
+        else:
+            msg = can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id,
+                              is_extended_id=False, dlc=len(data), data=data, is_rx=False)
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.counters.tx_errors += 1
+            return
+        self.counters.frames_tx += 1
+        if hook is not None:
+            hook("tx", msg)

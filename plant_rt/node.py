@@ -1,0 +1,732 @@
+"""The plant emulator as a CAN node: plant_rt's 10 kHz model behind the sbw-hil contract.
+
+Tick k (control period T, 10 internal steps): take the command answering PlantFast k-1, advance
+the plant one period, publish the frames due in tick k (slow ones first, then PlantFast with
+E2E counter k mod 16). Lockstep (PX4 SITL style): the plant only advances once that command is
+there, waiting at most `lockstep_timeout_s`; realtime: the pacer sets the deadlines and whatever
+arrived since the last tick is drained without blocking. Behaviour, safe-state policy and fault
+hooks: docs/nodes.md.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import time
+from dataclasses import dataclass, field, fields, replace
+from typing import Callable
+
+import can
+
+from hil.dbc import Codec, Contract, FaultFlag, MessageCodec, PlantState
+from hil.e2e import E2ECounts, E2EStatus
+from hil.pacing import LockstepPacer, PacingStats, Pacer, make_pacer
+
+from . import model as M
+from .params import PlantParams
+from .plant import Plant
+from .sensors import S_DELTA_DEG, S_ID, S_IQ, S_OMEGA, S_UDC, S_V_KMH, SensorModel
+
+PACING_MODES = ("lockstep", "realtime")
+FAULT_ACTIONS = ("drop", "delay", "duplicate", "corrupt")
+SENSOR_INDEX = {"u_dc": S_UDC, "i_q": S_IQ, "i_d": S_ID, "omega_m": S_OMEGA,
+                "delta_deg": S_DELTA_DEG, "v_kmh": S_V_KMH}
+_VALID = frozenset((E2EStatus.OK, E2EStatus.OKSOMELOST, E2EStatus.INITIAL))
+_U16 = 0xFFFF
+_NEVER = 1 << 62
+_INIT, _RUN, _SAFE, _FAULT = PlantState.INIT, PlantState.RUN, PlantState.SAFE_STATE, PlantState.FAULT
+_A_UDC_MAX, _A_OVERSPEED, _A_DIODE, _A_DUTY = M.A_UDC_MAX, M.A_OVERSPEED, M.A_DIODE, M.A_DUTY
+# FaultFlags bits as plain ints: IntFlag arithmetic costs a microsecond per operation
+F_CMD_TIMEOUT, F_E2E, F_OVERVOLTAGE, F_OVERSPEED, F_SAFE, F_LOCKSTEP, F_DIODE, F_SOURCE = (
+    int(FaultFlag.CMD_TIMEOUT), int(FaultFlag.E2E_ERROR), int(FaultFlag.OVERVOLTAGE),
+    int(FaultFlag.OVERSPEED), int(FaultFlag.SAFE_STATE), int(FaultFlag.LOCKSTEP_TIMEOUT),
+    int(FaultFlag.DIODE_CONDUCTION), int(FaultFlag.SOURCE_LOST))
+
+
+# ------------------------------------------------------------------------------------ faults
+
+
+@dataclass(frozen=True)
+class FrameFault:
+    """Act on frames of one message, as the plant sends ("tx") or receives ("rx") them.
+
+    Applies to frames in ticks start <= k < stop (stop None: for ever), at most `count` frames
+    (None: all of them). drop: the frame vanishes; delay: it is held `periods` ticks and then
+    sent / processed ahead of that tick's own frames; duplicate: it goes twice; corrupt: byte
+    `byte` (negative counts from the end) is XORed with `mask`, which breaks the CRC.
+    An rx frame still crossed the bus: it is counted in frames_rx and seen by frame_hook
+    before the fault acts; a tx fault acts before the bus, so the log shows what was sent.
+    """
+
+    action: str
+    message: str
+    direction: str = "rx"
+    start: int = 0
+    stop: int | None = None
+    count: int | None = None
+    periods: int = 1
+    byte: int = -1
+    mask: int = 0x01
+
+    def __post_init__(self) -> None:
+        if self.action not in FAULT_ACTIONS:
+            raise ValueError(f"fault action must be one of {', '.join(FAULT_ACTIONS)}, got {self.action!r}")
+        if self.direction not in ("rx", "tx"):
+            raise ValueError(f"fault direction must be 'rx' or 'tx', got {self.direction!r}")
+        if self.action == "delay" and self.periods < 1:
+            raise ValueError(f"delay needs periods >= 1, got {self.periods}")
+        if self.action == "corrupt" and not 0 < self.mask <= 0xFF:
+            raise ValueError(f"corrupt mask must be 1..255, got {self.mask}")
+        if self.count is not None and self.count < 1:
+            raise ValueError(f"count must be >= 1 or None, got {self.count}")
+
+
+@dataclass(frozen=True)
+class SensorFault:
+    """Offset and/or stuck value on one sensor channel (plant_rt.sensors), ticks start..stop-1.
+    Units of the channel: V, A, rad/s (mechanical), deg, km/h."""
+
+    sensor: str
+    start: int = 0
+    stop: int | None = None
+    offset: float = 0.0
+    stuck: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.sensor not in SENSOR_INDEX:
+            raise ValueError(f"unknown sensor {self.sensor!r}; known: {', '.join(SENSOR_INDEX)}")
+
+
+@dataclass
+class FaultSet:
+    """What a run injects. Empty (the default) costs the node one `is None` test per frame."""
+
+    frames: list[FrameFault] = field(default_factory=list)
+    sensors: list[SensorFault] = field(default_factory=list)
+
+    def __bool__(self) -> bool:
+        return bool(self.frames or self.sensors)
+
+
+class _ArmedFault:
+    """A FrameFault with its remaining budget (the FaultSet itself stays immutable and reusable)."""
+
+    __slots__ = ("f", "left")
+
+    def __init__(self, f: FrameFault) -> None:
+        self.f = f
+        self.left = f.count
+
+    def hits(self, k: int) -> bool:
+        f = self.f
+        if k < f.start or (f.stop is not None and k >= f.stop) or self.left == 0:
+            return False
+        if self.left is not None:
+            self.left -= 1
+        return True
+
+
+# ------------------------------------------------------------------------------------ stats
+
+
+@dataclass
+class PlantStats:
+    """Counters of one plant node. frames_tx + frames_rx = frames seen by frame_hook."""
+
+    periods: int = 0
+    frames_tx: int = 0
+    frames_rx: int = 0
+    tx_errors: int = 0  # bus.send raised (frame lost)
+    own_id_rx: int = 0  # frames with an ID this node sends (own echo or an impostor): not received
+    unexpected_ids: int = 0
+    bad_dlc: int = 0
+    remote_frames: int = 0
+    error_frames: int = 0
+    stale_commands: int = 0  # E2E-valid EcuCommand whose SeqEcho answers another PlantFast (lockstep)
+    cmd_missed: int = 0  # periods run without a valid command for them (PlantStatus.CmdTimeoutCount)
+    cmd_timeouts: int = 0  # episodes of cmd_timeout_periods consecutive missed periods
+    safe_state_entries: int = 0
+    safe_state_periods: int = 0
+    lockstep_timeouts: int = 0
+    faults_injected: int = 0
+    e2e: dict[str, E2ECounts] = field(default_factory=dict)  # per received message
+    cmd_latency: tuple[int, ...] = ()  # realtime: commands used, by age in ticks (SeqEcho lag)
+    pacing: PacingStats | None = None
+
+    def e2e_errors(self) -> dict[str, int]:
+        """E2E receiver outcomes summed over the received messages, by kind."""
+        keys = ("wrong_crc", "repeated", "wrong_sequence", "ok_some_lost", "lost", "timeouts")
+        return {k: sum(getattr(c, k) for c in self.e2e.values()) for k in keys}
+
+    @property
+    def e2e_error_count(self) -> int:
+        """What PlantStatus.E2eErrorCount carries: E2E errors plus frame-level errors."""
+        return sum(c.errors for c in self.e2e.values()) + self.unexpected_ids + self.bad_dlc
+
+    def as_dict(self) -> dict[str, object]:
+        out: dict[str, object] = {f.name: getattr(self, f.name) for f in fields(self)
+                                  if f.name not in ("e2e", "pacing", "cmd_latency")}
+        out["e2e"] = {name: _counts_dict(c) for name, c in self.e2e.items()}
+        out["e2e_errors"] = self.e2e_errors()
+        out["cmd_latency"] = list(self.cmd_latency)
+        out["pacing"] = self.pacing.as_dict() if self.pacing else None
+        return out
+
+    def summary(self) -> str:
+        e = self.e2e_errors()
+        lines = [
+            f"plant: {self.periods} periods, frames tx {self.frames_tx} rx {self.frames_rx}"
+            f" (tx errors {self.tx_errors}, own-id {self.own_id_rx})",
+            f"  rx errors: unexpected id {self.unexpected_ids}, bad dlc {self.bad_dlc}, remote "
+            f"{self.remote_frames}, error frames {self.error_frames}; E2E: wrong crc {e['wrong_crc']}, "
+            f"repeated {e['repeated']}, wrong sequence {e['wrong_sequence']}, some lost "
+            f"{e['ok_some_lost']} (lost {e['lost']}), timeouts {e['timeouts']}",
+            f"  commands: missed periods {self.cmd_missed}, stale {self.stale_commands}, timeouts "
+            f"{self.cmd_timeouts}, lockstep timeouts {self.lockstep_timeouts}; safe state entries "
+            f"{self.safe_state_entries} ({self.safe_state_periods} periods); faults injected "
+            f"{self.faults_injected}",
+        ]
+        if self.pacing is not None:
+            lines.append("  " + self.pacing.summary())
+        return "\n".join(lines)
+
+
+def _counts_dict(c: E2ECounts) -> dict[str, int]:
+    return {f.name: getattr(c, f.name) for f in fields(c)}
+
+
+class ControllerSilent(RuntimeError):
+    """Raised by PlantNode.run(raise_on_fault=True) when the lockstep abort limit is reached."""
+
+
+# ------------------------------------------------------------------------------------ node
+
+Demand = Callable[[float], "tuple[float, float]"]  # t [s] -> (delta_cmd [rad road wheel], v [m/s])
+FrameHook = Callable[[str, can.Message], None]
+TickHook = Callable[[int, Plant, "object"], None]
+
+
+class PlantNode:
+    """The plant on a python-can bus. The caller owns the bus (opens and shuts it down).
+
+    Use start() once, then step() per tick, or run(). step(wait_s) in lockstep waits at most
+    wait_s (default lockstep_timeout_s) for the answering command; the in-process driver passes
+    0 because its ECU has already answered when the plant collects.
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        contract: Contract,
+        params: PlantParams | None = None,
+        *,
+        period: float = 1e-3,
+        pacing: str = "lockstep",
+        cmd_timeout_periods: int = 3,
+        resume_periods: int = 3,
+        lockstep_timeout_s: float = 1.0,
+        silence_abort_periods: int | None = 10,
+        seed: int = 0,
+        demand: Demand | None = None,
+        frame_hook: FrameHook | None = None,
+        tick_hook: TickHook | None = None,
+        faults: FaultSet | None = None,
+        pacer: Pacer | None = None,
+        max_delta_counter: int | None = None,
+        jit: bool = True,
+    ) -> None:
+        if pacing not in PACING_MODES:
+            raise ValueError(f"pacing must be one of {', '.join(PACING_MODES)}, got {pacing!r}")
+        if cmd_timeout_periods < 1 or resume_periods < 1:
+            raise ValueError("cmd_timeout_periods and resume_periods must be >= 1")
+        if not lockstep_timeout_s >= 0:
+            raise ValueError(f"lockstep_timeout_s must be >= 0, got {lockstep_timeout_s!r}")
+        if silence_abort_periods is not None and silence_abort_periods < 1:
+            raise ValueError("silence_abort_periods must be >= 1 or None")
+        self.params = params or PlantParams()
+        n_sub = round(period / self.params.dt)
+        if n_sub < 1 or abs(n_sub * self.params.dt - period) > 1e-12:
+            raise ValueError(f"period {period} s is not a whole number of plant steps ({self.params.dt} s)")
+        self.bus = bus
+        self.contract = contract
+        self.period = period
+        self.pacing = pacing
+        self.lockstep = pacing == "lockstep"
+        self.cmd_timeout_periods = cmd_timeout_periods
+        self.resume_periods = resume_periods
+        self.lockstep_timeout_s = float(lockstep_timeout_s)
+        self.silence_abort_periods = silence_abort_periods
+        self.demand = demand
+        self.frame_hook = frame_hook
+        self.tick_hook = tick_hook
+        self._n_sub = n_sub
+        self.plant = Plant(self.params, jit=jit)
+        self.sensors = SensorModel(self.params, seed, jit=jit)
+        self.pacer: Pacer = pacer if pacer is not None else make_pacer(pacing, period)
+        if self.pacer.mode != pacing:
+            raise ValueError(f"pacer mode {self.pacer.mode!r} does not match pacing {pacing!r}")
+
+        # codecs: one MessageCodec per message, used directly (the Codec's per-frame fast path)
+        if max_delta_counter is None:
+            max_delta_counter = 1 if self.lockstep else 3  # docs/can.md: gaps are errors in lockstep
+        # E2E NONEWDATA after more than cmd_timeout_periods + 0.5 cycles: the same instant as the
+        # command timeout, and never on the float boundary of a whole number of ticks
+        self.codec = Codec(contract, node="PLANT", max_delta_counter=max_delta_counter,
+                           timeout_cycles=cmd_timeout_periods + 0.5)
+        tx = [m for m in contract.messages if m.sender == "PLANT"]
+        self._own_ids = frozenset(m.frame_id for m in tx)
+        self._rx: dict[int, MessageCodec] = {
+            m.frame_id: self.codec.messages[m.name] for m in contract.messages
+            if "PLANT" in m.receivers and m.sender != "PLANT"
+        }
+        self._fast = self.codec.messages["PlantFast"]
+        self._slow_codec = self.codec.messages["PlantSlow"]
+        self._status_codec = self.codec.messages["PlantStatus"]
+        self._cmd_codec = self.codec.messages["EcuCommand"]
+        self._cmd_id = self._cmd_codec.spec.frame_id
+        self._cmd_rx = self._cmd_codec.receiver
+        self._ecu_status_id = contract.message("EcuStatus").frame_id
+        # per received ID: (dlc, E2E check, decoder, is EcuCommand), bound once for the hot path
+        self._rx_entry = {fid: (mc.spec.dlc, mc.receiver.check, mc.decode_values, fid == self._cmd_id)
+                          for fid, mc in self._rx.items()}
+        # slow frames due in tick k: k % cycle == offset (DBC cycle time and GenMsgStartDelayTime)
+        self._slow: list[tuple[int, int, MessageCodec, Callable[[], dict]]] = []
+        for mc, build in ((self._slow_codec, self._slow_values), (self._status_codec, self._status_values)):
+            cyc, off = self._ticks(mc.spec.cycle_ms), self._ticks(mc.spec.offset_ms)
+            if cyc < 1:
+                raise ValueError(f"{mc.spec.name}: cycle {mc.spec.cycle_ms} ms shorter than the period")
+            self._slow.append((cyc, off % cyc, mc, build))
+        # reused frames: VirtualBus.send copies, SocketCAN packs at once; with a frame_hook every
+        # send gets a fresh Message, because a hook may keep it
+        self._tx_msg = {m.frame_id: can.Message(arbitration_id=m.frame_id, is_extended_id=False,
+                                                dlc=m.dlc, data=bytes(m.dlc)) for m in tx}
+        self._fast_vals = {"PlantFast_State": 0, "BusVoltage": 0.0, "CurrentQ": 0.0,
+                           "CurrentD": 0.0, "MotorSpeed": 0.0}
+
+        # faults
+        self._tx_faults: dict[int, list[_ArmedFault]] | None = None
+        self._rx_faults: dict[int, list[_ArmedFault]] | None = None
+        self._delayed: list[tuple[int, int, str, int, bytes]] = []  # (tick, seq, dir, id, data)
+        self._delay_seq = 0
+        self._sensor_events: list[tuple[int, int, float, float]] = []  # (tick, index, offset, stuck)
+        self._next_sensor_tick = _NEVER
+        if faults:
+            self._arm(faults)
+
+        # run state
+        self.counters = PlantStats()
+        self._latency = [0] * 16
+        self.k = 0
+        self.t = 0.0
+        self.state = PlantState.INIT
+        self.fault: str | None = None
+        self.started = False
+        self.stopped = False
+        self.delta_cmd = 0.0
+        self._next_slow = 0
+        self.measurement: list[float] = [0.0] * 6
+        self.ecu_status: dict[str, float | int] = {}
+        self.harness_control: dict[str, float | int] = {}
+        self._cmd = (0, 0.0, 0.0, 0.0)  # mode, u_d, u_q, i_q of the last valid command
+        self._fresh = False
+        self._expect = 0
+        self._missed = 0
+        self._valid_run = 0
+        self._silent = 0
+        self._window = 0  # FaultFlags bits seen since the last PlantStatus (plain int: hot path)
+        self._e2e_reported = 0
+        self._U_br = self.params.bus.U_br
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _ticks(self, ms: int) -> int:
+        return round(ms * 1e-3 / self.period)
+
+    def _arm(self, faults: FaultSet) -> None:
+        by_name = {m.name: m for m in self.contract.messages}
+        tx: dict[int, list[_ArmedFault]] = {}
+        rx: dict[int, list[_ArmedFault]] = {}
+        for f in faults.frames:
+            spec = by_name.get(f.message)
+            if spec is None:
+                raise ValueError(f"fault on unknown message {f.message!r}; known: {', '.join(by_name)}")
+            mine = spec.frame_id in self._own_ids
+            if (f.direction == "tx") != mine:
+                raise ValueError(f"fault {f.direction} {f.message}: the plant {'sends' if mine else 'receives'} it")
+            (tx if f.direction == "tx" else rx).setdefault(spec.frame_id, []).append(_ArmedFault(f))
+        self._tx_faults = tx or None
+        self._rx_faults = rx or None
+        events = []  # (tick, order, index, offset, stuck): in one tick, ends before starts
+        for s in faults.sensors:
+            idx = SENSOR_INDEX[s.sensor]
+            events.append((s.start, 1, idx, s.offset, math.nan if s.stuck is None else float(s.stuck)))
+            if s.stop is not None:
+                events.append((s.stop, 0, idx, 0.0, math.nan))
+        events.sort(key=lambda e: e[:2])
+        self._sensor_events = [(e[0], e[2], e[3], e[4]) for e in events]
+        self._next_sensor_tick = self._sensor_events[0][0] if events else _NEVER
+
+    # ------------------------------------------------------------------ public
+    def stats(self) -> PlantStats:
+        """A snapshot of the counters, with E2E counts per received message and pacing stats."""
+        s = replace(self.counters)
+        s.e2e = {mc.spec.name: replace(mc.receiver.counts) for mc in self._rx.values()}
+        s.cmd_latency = tuple(self._latency) if not self.lockstep else ()
+        p = self.pacer.stats()
+        s.pacing = replace(p, ticks=s.periods) if isinstance(self.pacer, LockstepPacer) else p
+        return s
+
+    def start(self) -> None:
+        """Sample the initial state and publish tick 0. The first kernel call (numba may compile
+        or load it, ~1 s) happens before the pacer's clock starts."""
+        if self.started:
+            raise RuntimeError("plant node already started")
+        self.started = True
+        self._set_demand(0)
+        self._apply_sensor_events(0)
+        meas = self.plant.period(0, self.sensors)
+        self.pacer.start()
+        if not self.lockstep:
+            self.pacer.wait_next()
+        self._publish(0, meas.tolist())
+
+    def step(self, wait_s: float | None = None, pump: Callable[[float], int] | None = None) -> bool:
+        """One tick. False once the node has stopped (see `fault`).
+
+        Lockstep: wait at most wait_s (default lockstep_timeout_s) for the answering command.
+        pump: for a driver running the ECU in this thread, called whenever the plant's queue is
+        empty (the in-process "wait": let the ECU handle what it has); it returns the number of
+        frames it handled, 0 meaning the ECU has nothing left, so the command is missing."""
+        if self.stopped:
+            return False
+        st = self.counters
+        k_prev = self.k
+        if self.lockstep:
+            if self._collect(k_prev & 0x0F, self.lockstep_timeout_s if wait_s is None else wait_s, pump):
+                self._silent = 0
+            else:
+                st.lockstep_timeouts += 1
+                self._window |= F_LOCKSTEP
+                self._silent += 1
+                if self.silence_abort_periods is not None and self._silent >= self.silence_abort_periods:
+                    self._abort(
+                        f"controller silent: no EcuCommand for {self._silent} periods "
+                        f"(lockstep timeout {self.lockstep_timeout_s:g} s each)"
+                    )
+                    return False
+            k = k_prev + 1
+        else:
+            k = self.pacer.wait_next().index
+            self._drain()
+        n = k - k_prev
+        self._apply_command()
+        if k >= self._next_sensor_tick:
+            self._apply_sensor_events(k)
+        plant = self.plant
+        meas = plant.period(n * self._n_sub, self.sensors)
+        self.k = k
+        self.t = k * self.period
+        st.periods += n
+        aux = plant.aux
+        if aux[_A_UDC_MAX] > self._U_br:
+            self._window |= F_OVERVOLTAGE
+        if aux[_A_OVERSPEED] > 0.5:
+            self._window |= F_OVERSPEED
+        if aux[_A_DIODE] > 0.5:
+            self._window |= F_DIODE
+        if self.tick_hook is not None:
+            self.tick_hook(k, plant, meas)
+        self._publish(k, meas.tolist())
+        if not self.lockstep:
+            self.pacer.tick_done()
+        return True
+
+    def run(self, duration: float | None = None, stop_event: object = None,
+            raise_on_fault: bool = False) -> PlantStats:
+        """start() (if needed) and step until `duration` of simulated time, stop_event.is_set(),
+        or a fault. External ECU: lockstep waits on bus.recv, bounded by lockstep_timeout_s."""
+        if not self.started:
+            self.start()
+        n = None if duration is None else round(duration / self.period)
+        is_set = getattr(stop_event, "is_set", None)
+        while (n is None or self.k < n) and not (is_set is not None and is_set()):
+            if not self.step():
+                break
+        if self.fault is not None and raise_on_fault:
+            raise ControllerSilent(self.fault)
+        return self.stats()
+
+    # ------------------------------------------------------------------ receive
+    def _collect(self, expect: int, wait_s: float, pump: Callable[[float], int] | None = None) -> bool:
+        """Lockstep: handle frames until the command with SeqEcho == expect, at most wait_s."""
+        self._expect = expect
+        if self._delayed and self._delayed[0][0] <= self.k + 1:
+            self._release_delayed(self.k + 1, "rx")
+        if self._fresh:  # a delayed frame released just now answered this period
+            return True
+        recv = self.bus.recv
+        while True:
+            msg = recv(0.0)
+            while msg is not None:
+                if self._receive(msg):
+                    return True
+                msg = recv(0.0)
+            if pump is None or not pump(0.0):
+                break
+        if wait_s <= 0.0:
+            return False
+        deadline = time.monotonic() + wait_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                return False
+            msg = recv(left)
+            if msg is not None and self._receive(msg):
+                return True
+
+    def _drain(self) -> None:
+        """Realtime: everything that arrived since the last tick, without blocking."""
+        self._expect = -1
+        if self._delayed and self._delayed[0][0] <= self.k + 1:
+            self._release_delayed(self.k + 1, "rx")
+        recv = self.bus.recv
+        msg = recv(0.0)
+        while msg is not None:
+            self._receive(msg)
+            msg = recv(0.0)
+
+    def _receive(self, msg: can.Message) -> bool:
+        """One frame off the bus. True if it is the valid command this period waits for."""
+        fid = msg.arbitration_id
+        if fid in self._own_ids and not msg.is_extended_id:
+            self.counters.own_id_rx += 1  # our own frame echoed (receive_own_messages) or a second plant
+            return False
+        self.counters.frames_rx += 1
+        if self.frame_hook is not None:
+            self.frame_hook("rx", msg)
+        if msg.is_error_frame or msg.is_remote_frame:
+            if msg.is_error_frame:
+                self.counters.error_frames += 1
+            else:
+                self.counters.remote_frames += 1
+            return False
+        if self._rx_faults is not None and fid in self._rx_faults:
+            return self._fault_rx(fid, bytes(msg.data), msg.is_extended_id)
+        return self._process(fid, msg.data, msg.is_extended_id)
+
+    def _process(self, fid: int, data: bytes | bytearray, extended: bool) -> bool:
+        entry = None if extended else self._rx_entry.get(fid)
+        if entry is None:
+            self.counters.unexpected_ids += 1
+            return False
+        dlc, check, decode, is_cmd = entry
+        if len(data) != dlc:
+            self.counters.bad_dlc += 1
+            return False
+        if check(data, self.t) not in _VALID:
+            return False  # counted by kind in the receiver
+        v = decode(data)
+        if not is_cmd:
+            if fid == self._ecu_status_id:
+                self.ecu_status = v
+            else:
+                self.harness_control = v
+            return False
+        seq = v["SeqEcho"]
+        if self.lockstep:
+            if seq != self._expect:
+                self.counters.stale_commands += 1
+                return False
+        else:
+            self._latency[(self.k - seq) & 0x0F] += 1
+        self._cmd = (v["CommandMode"], v["VoltageDRef"], v["VoltageQRef"], v["CurrentQRef"])
+        self._fresh = True
+        return True
+
+    def _fault_rx(self, fid: int, data: bytes, extended: bool) -> bool:
+        k = self.k + 1  # the tick this frame is collected for
+        for af in self._rx_faults[fid]:  # type: ignore[index]
+            if af.hits(k):
+                self.counters.faults_injected += 1
+                f = af.f
+                if f.action == "drop":
+                    return False
+                if f.action == "delay":
+                    self._hold(k + f.periods, "rx", fid, data)
+                    return False
+                if f.action == "duplicate":
+                    first = self._process(fid, data, extended)
+                    return self._process(fid, data, extended) or first
+                data = _corrupt(data, f)
+        return self._process(fid, data, extended)
+
+    def _hold(self, tick: int, direction: str, fid: int, data: bytes) -> None:
+        self._delay_seq += 1
+        bisect.insort(self._delayed, (tick, self._delay_seq, direction, fid, data))
+
+    def _release_delayed(self, k: int, direction: str) -> None:
+        keep = []
+        for item in self._delayed:
+            if item[0] <= k and item[2] == direction:
+                if direction == "rx":
+                    self._process(item[3], item[4], False)
+                else:
+                    self._send_raw(item[3], item[4])
+            else:
+                keep.append(item)
+        self._delayed = keep
+
+    # ------------------------------------------------------------------ command and safe state
+    def _apply_command(self) -> None:
+        st = self.counters
+        if self._fresh:
+            self._fresh = False
+            self._missed = 0
+            if self.state is _SAFE:
+                self._valid_run += 1
+                if self._valid_run >= self.resume_periods:
+                    self.state = _RUN  # policy: resume_periods valid commands in a row
+            elif self.state is _INIT:
+                self.state = _RUN
+        else:
+            st.cmd_missed += 1
+            self._missed += 1
+            self._valid_run = 0
+            self._cmd_rx.poll_timeout(self.t)
+            if self._missed >= self.cmd_timeout_periods:
+                self._window |= F_CMD_TIMEOUT
+                if self.state is not _SAFE:
+                    self.state = _SAFE
+                    st.cmd_timeouts += 1
+                    st.safe_state_entries += 1
+        plant = self.plant
+        if self.state is _RUN:
+            mode, u_d, u_q, i_q = self._cmd  # held over missed periods (zero-order hold)
+            if mode == 1:
+                plant.command_voltage(u_d, u_q)
+            elif mode == 2:
+                plant.command_current(i_q)
+            else:
+                plant.gates_off()  # 0 disabled, 3 reserved (DBC: treated as disabled)
+        else:
+            # INIT and SAFE_STATE: current mode, i_q* = 0; the drive's field weakening keeps the
+            # back-EMF inside the voltage limit, the chopper still guards the bus
+            plant.command_current(0.0)
+            if self.state is _SAFE:
+                st.safe_state_periods += 1
+                self._window |= F_SAFE
+
+    def _abort(self, reason: str) -> None:
+        """Stop: gates off, PlantState fault, and one last PlantSlow + PlantStatus saying why."""
+        self.fault = reason
+        self.state = PlantState.FAULT
+        self.stopped = True
+        self.plant.gates_off()
+        self._send(self._slow_codec, self._slow_values())
+        self._send(self._status_codec, self._status_values())
+
+    # ------------------------------------------------------------------ transmit
+    def _set_demand(self, k: int) -> None:
+        if self.demand is not None:
+            d, v = self.demand(k * self.period)
+            self.delta_cmd = d
+            self.plant.set_vehicle_speed(v)
+
+    def _apply_sensor_events(self, k: int) -> None:
+        ev = self._sensor_events
+        s = self.sensors
+        while ev and ev[0][0] <= k:
+            _, idx, off, stuck = ev.pop(0)
+            s.offset[idx] = off
+            s.stuck[idx] = stuck
+        self._next_sensor_tick = ev[0][0] if ev else _NEVER
+
+    def _slow_values(self) -> dict:
+        m = self.measurement
+        return {"PlantState": int(self.state), "SteerAngle": m[S_DELTA_DEG],
+                "SteerAngleCmd": math.degrees(self.delta_cmd), "VehicleSpeed": m[S_V_KMH],
+                "BrakeDuty": float(self.plant.aux[_A_DUTY])}
+
+    def _status_values(self) -> dict:
+        flags = self._window
+        if self.state is _SAFE:
+            flags |= F_SAFE
+        if self.plant.u[M.U_SRCON] < 0.5:
+            flags |= F_SOURCE
+        st = self.counters
+        e2e = sum(mc.receiver.counts.errors for mc in self._rx.values()) + st.unexpected_ids + st.bad_dlc
+        if e2e > self._e2e_reported:
+            flags |= F_E2E
+        self._e2e_reported = e2e
+        self._window = 0
+        return {"FaultFlags": int(flags), "CmdTimeoutCount": min(st.cmd_missed, _U16),
+                "E2eErrorCount": min(e2e, _U16)}
+
+    def _publish(self, k: int, m: list[float]) -> None:
+        self.measurement = m
+        if self._delayed and self._delayed[0][0] <= k:
+            self._release_delayed(k, "tx")
+        if k >= self._next_slow:
+            self._publish_slow(k)
+        vals = self._fast_vals
+        vals["PlantFast_State"] = self.state
+        vals["BusVoltage"] = m[S_UDC]
+        vals["CurrentQ"] = m[S_IQ]
+        vals["CurrentD"] = m[S_ID]
+        vals["MotorSpeed"] = m[S_OMEGA]
+        self._send(self._fast, vals, k & 0x0F)
+
+    def _publish_slow(self, k: int) -> None:
+        """The slow frames due in tick k, in DBC order (PlantSlow, PlantStatus), before PlantFast.
+        The driver's demand is sampled with PlantSlow, the frame that carries it."""
+        nxt = _NEVER
+        for cyc, off, mc, build in self._slow:
+            if k % cyc == off:
+                if mc is self._slow_codec:
+                    self._set_demand(k)
+                self._send(mc, build())
+            due = k + ((off - k) % cyc or cyc)
+            if due < nxt:
+                nxt = due
+        self._next_slow = nxt
+
+    def _send(self, mc: MessageCodec, values: dict, counter: int | None = None) -> None:
+        data = mc.encode(values, counter)
+        fid = mc.spec.frame_id
+        if self._tx_faults is not None and fid in self._tx_faults:
+            for af in self._tx_faults[fid]:
+                if af.hits(self.k):
+                    self.counters.faults_injected += 1
+                    f = af.f
+                    if f.action == "drop":
+                        return
+                    if f.action == "delay":
+                        self._hold(self.k + f.periods, "tx", fid, data)
+                        return
+                    if f.action == "duplicate":
+                        self._send_raw(fid, data)
+                    else:
+                        data = _corrupt(data, f)
+        self._send_raw(fid, data)
+
+    def _send_raw(self, fid: int, data: bytes) -> None:
+        hook = self.frame_hook
+        if hook is None:
+            msg = self._tx_msg[fid]
+            msg.data = data  # bytes: VirtualBus's deepcopy of bytes is free, of a bytearray not
+        else:
+            msg = can.Message(timestamp=time.time(), arbitration_id=fid, is_extended_id=False,
+                              dlc=len(data), data=data, is_rx=False)
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.counters.tx_errors += 1
+            return
+        self.counters.frames_tx += 1
+        if hook is not None:
+            hook("tx", msg)
+
+
+def _corrupt(data: bytes, f: FrameFault) -> bytes:
+    buf = bytearray(data)
+    buf[f.byte if -len(buf) <= f.byte < len(buf) else -1] ^= f.mask
+    return bytes(buf)
