@@ -1,0 +1,629 @@
+"""Execute test plans: for each controller of a plan, plant and ECU over CAN, faults injected on
+time, the run recorded (MCAP log + what the assertions need), assertions evaluated, a verdict.
+
+The loop is the in-process lockstep driver of hil.loop made plan-aware (scenario arrays, LV
+events, faults, recording), or the plant alone against an external ECU on a real bus.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import can
+import numpy as np
+
+from hil import assertions as A
+from hil.bus import BusError, open_bus
+from hil.controllers.registry import make_controller
+from hil.dbc import Contract, load_contract
+from hil.ecu import EcuNode
+from hil.loop import virtual_bus_factory
+from hil.plan import ControllerSpec, Plan
+from plant_rt import model as M
+from plant_rt.node import FaultSet, FrameFault, PlantNode, SensorFault
+from plant_rt.params import PlantParams, apply_overrides
+from plant_rt.plant import Ledger
+from plant_rt.sensors import S_DELTA_DEG, S_ID, S_IQ, S_OMEGA, S_UDC, S_V_KMH
+
+# metrics every run reports (the --json "metrics" object; documented in the README)
+METRIC_KEYS = (
+    "u_dc_max", "u_dc_min", "E_SAT_ava", "E_rec_gross", "E_rec_net", "E_R", "E_cu", "E_Fe", "E_inv",
+    "E_mech", "E_bat", "dE_C", "eta_rec", "eta_steer", "ledger_residual", "frames_tx", "frames_rx",
+    "e2e_errors", "deadline_misses", "lateness_p99_us",
+)
+
+_SENSOR_OF_SIGNAL = {"BusVoltage": "u_dc", "CurrentQ": "i_q", "CurrentD": "i_d", "MotorSpeed": "omega_m",
+                     "SteerAngle": "delta_deg", "VehicleSpeed": "v_kmh"}
+_CORRUPT_BYTE = {"crc": 0, "counter": 1, "data": -1, "": 0}
+_SAFE = 2  # PlantState.SAFE_STATE
+
+
+class RunError(Exception):
+    """A run could not start or went wrong in a way that is the user's to fix (exit status 2)."""
+
+
+@dataclass
+class RunOptions:
+    interface: str | None = None  # override the plan's bus
+    channel: str | None = None
+    bitrate: int | None = None
+    controller: str | None = None  # run only this controller label/name
+    log_dir: Path | None = Path("logs")  # None: no MCAP log
+    also: tuple[str, ...] = ()  # extra log formats written alongside: candump, asc, blf, csv
+    progress: Callable[[str, float, float], None] | None = None  # (label, sim t, duration)
+    alive_timeout_s: float = 2.0  # external ECU: how long to wait for a first answer
+    lockstep_timeout_s: float = 1.0  # external ECU: per-period wait before a command counts as missing
+
+
+@dataclass
+class RunOutcome:
+    plan: str
+    controller: str
+    verdict: str  # "pass" | "fail" | "aborted" | "error"
+    results: list[A.AssertionResult] = field(default_factory=list)
+    metrics: dict[str, float] = field(default_factory=dict)
+    ledger: Ledger | None = None
+    record: A.RunRecord | None = None
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    log: str | None = None
+    error: str | None = None
+
+    def as_json(self) -> dict[str, Any]:
+        return {
+            "plan": self.plan,
+            "controller": self.controller,
+            "verdict": self.verdict,
+            "assertions": [{"name": r.name, "passed": bool(r.passed), "value": _num(r.value), "limit": _num(r.limit)}
+                           for r in self.results],
+            "metrics": {k: _num(self.metrics.get(k)) for k in METRIC_KEYS},
+            "sim_time_s": round(self.sim_time_s, 6),
+            "wall_time_s": round(self.wall_time_s, 3),
+            "log": self.log,
+            "error": self.error,
+        }
+
+
+def _num(v: Any) -> Any:
+    if v is None:
+        return None
+    if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
+        return int(v)
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return v
+    return f if math.isfinite(f) else None
+
+
+# ------------------------------------------------------------------------------------ recording
+
+class _Channels:
+    """Per-tick recording of only what the plan's assertions read (memory stays small on long runs)."""
+
+    def __init__(self, names: set[str], n: int, kappa: float) -> None:
+        self.kappa = kappa
+        known = set(_TRUTH_GET) | set(_DBC_GET)
+        self.names = sorted(n_ for n_ in names if n_ in known)
+        self.data = {k: np.zeros(n) for k in self.names}
+        self.t = np.zeros(n)
+        self.i = 0
+        self._get = [(self.data[k], _TRUTH_GET.get(k) or _DBC_GET[k]) for k in self.names]
+
+    def record(self, t: float, node: PlantNode, meas: np.ndarray) -> None:
+        i = self.i
+        if i >= len(self.t):
+            return
+        self.t[i] = t
+        for arr, get in self._get:
+            arr[i] = get(node, meas)
+        self.i = i + 1
+
+    def traces(self) -> dict[str, np.ndarray]:
+        out = {k: v[: self.i] for k, v in self.data.items()}
+        out["t"] = self.t[: self.i]
+        return out
+
+
+def _aux(i: int) -> Callable[[PlantNode, np.ndarray], float]:
+    return lambda node, meas: node.plant.aux[i]
+
+
+def _x(i: int) -> Callable[[PlantNode, np.ndarray], float]:
+    return lambda node, meas: node.plant.x[i]
+
+
+_TRUTH_GET: dict[str, Callable[[PlantNode, np.ndarray], float]] = {
+    "u_dc": _x(M.X_UDC), "u_dc_max": _aux(M.A_UDC_MAX), "i_q": _x(M.X_IQ), "i_d": _x(M.X_ID),
+    "delta_f": _x(M.X_DELTA), "omega_m": lambda n, m: n.plant.p[M.P_KAPPA] * n.plant.x[M.X_DDELTA],
+    "delta_cmd": lambda n, m: n.delta_cmd, "P_SAT": _aux(M.A_PSAT), "P_SAT_ava": _aux(M.A_PEQ14),
+    "P_rec": lambda n, m: max(-n.plant.aux[M.A_PDC], 0.0), "P_R": _aux(M.A_PR), "duty": _aux(M.A_DUTY),
+    "T_e": _aux(M.A_TE), "stage": _aux(M.A_STAGE), "quadrant": _aux(M.A_QUAD), "regen": _aux(M.A_REGEN),
+    "v": lambda n, m: max(n.plant.u[M.U_V], n.plant.p[M.P_VMIN]), "tau_a": _aux(M.A_TAU_A),
+    "i_src": _aux(M.A_ISRC), "u_d": _aux(M.A_UD), "u_q": _aux(M.A_UQ),
+}
+# DBC signals as the plant published / last received them (DBC units)
+_DBC_GET: dict[str, Callable[[PlantNode, np.ndarray], float]] = {
+    "BusVoltage": lambda n, m: m[S_UDC], "CurrentQ": lambda n, m: m[S_IQ], "CurrentD": lambda n, m: m[S_ID],
+    "MotorSpeed": lambda n, m: m[S_OMEGA], "SteerAngle": lambda n, m: m[S_DELTA_DEG],
+    "VehicleSpeed": lambda n, m: m[S_V_KMH], "SteerAngleCmd": lambda n, m: math.degrees(n.delta_cmd),
+    "BrakeDuty": _aux(M.A_DUTY), "PlantState": lambda n, m: float(n.state),
+    "PlantFast_State": lambda n, m: float(n.state),
+    "VoltageDRef": lambda n, m: n._cmd[1], "VoltageQRef": lambda n, m: n._cmd[2],
+    "CurrentQRef": lambda n, m: n._cmd[3], "CommandMode": lambda n, m: float(n._cmd[0]),
+    **{k: (lambda key: (lambda n, m: float(n.ecu_status.get(key, math.nan))))(k)
+       for k in ("LesoDisturbance", "LesoBusVoltage", "Derating", "ControllerState", "ControllerType")},
+}
+
+
+def _referenced_signals(plan: Plan) -> set[str]:
+    return {c.signal for c in plan.assertions if isinstance(c, (A.StatCheck, A.TimeCheck, A.SettlingCheck))}
+
+
+def _needs_bus_log(plan: Plan) -> bool:
+    return any(isinstance(c, A.BusCheck) for c in plan.assertions)
+
+
+# ------------------------------------------------------------------------------------ faults
+
+def _fault_set(plan: Plan) -> tuple[FaultSet, list[tuple[int, int, Any]]]:
+    """Frame and sensor faults for the node; the rest (timed plant changes) for the loop."""
+    T = plan.control_period
+    tick = lambda t: int(math.ceil(t / T - 1e-9))  # noqa: E731 (first period with t_k >= t)
+    frames: list[FrameFault] = []
+    sensors: list[SensorFault] = []
+    timed: list[tuple[int, int, Any]] = []  # (start tick, stop tick, fault)
+    for f in plan.faults:
+        start, stop = tick(f.at), tick(f.end)
+        if f.kind in ("drop", "delay", "duplicate", "corrupt"):
+            direction = "tx" if f.direction == "plant_to_ecu" else "rx"
+            kw: dict[str, Any] = {}
+            if f.kind == "delay":
+                kw["periods"] = max(1, int(round(f.by / T)))
+            if f.kind == "corrupt":
+                kw["byte"] = _CORRUPT_BYTE.get(f.what, 0)
+            frames.append(FrameFault(f.kind, f.message, direction, start, stop, **kw))
+        elif f.kind == "silence_controller":
+            # the plant hears nothing from the ECU: same as every ECU frame lost, for any ECU
+            frames.append(FrameFault("drop", "EcuCommand", "rx", start, stop))
+            frames.append(FrameFault("drop", "EcuStatus", "rx", start, stop))
+        elif f.kind in ("sensor_offset", "sensor_stuck"):
+            sensor = _SENSOR_OF_SIGNAL.get(f.signal)
+            if sensor is None:
+                raise RunError(f"{plan.path}:{f.line}: {f.label}: signal {f.signal!r} has no sensor")
+            if f.kind == "sensor_offset":
+                sensors.append(SensorFault(sensor, start, stop, offset=float(f.value or 0.0)))
+            else:
+                timed.append((start, stop, f))  # stuck at the last sample needs the value at start
+        else:
+            timed.append((start, stop, f))
+    return FaultSet(frames=frames, sensors=sensors), timed
+
+
+# ------------------------------------------------------------------------------------ one run
+
+def _plant_params(plan: Plan) -> PlantParams:
+    p = plan.plant.params
+    if not plan.noise:
+        p = apply_overrides(p, {"sensors.enabled": False})
+    return p
+
+
+def _open_buses(plan: Plan, opts: RunOptions, external: bool) -> tuple[Callable[[], can.BusABC], str]:
+    interface = opts.interface or plan.bus.interface
+    channel = opts.channel or plan.bus.channel
+    bitrate = opts.bitrate or plan.bus.bitrate
+    if interface == "virtual":
+        return virtual_bus_factory(channel or None), f"virtual:{channel or 'private'}"
+
+    def factory() -> can.BusABC:
+        return open_bus(interface, channel or None, bitrate=bitrate, fd=plan.bus.fd)
+
+    return factory, f"{interface}:{channel}"
+
+
+class _Aborted(Exception):
+    pass
+
+
+def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Contract,
+                   stop: Callable[[], bool] | None = None) -> tuple[A.RunRecord, RunOutcome]:
+    """One controller's run of a plan. Raises RunError if it cannot start."""
+    from hil.mcaplog import RunLogger
+
+    params = _plant_params(plan)
+    T = plan.control_period
+    n = plan.n_periods
+    comp = plan.compile()
+    external = spec.name == "external"
+    faults, timed = _fault_set(plan)
+    dc, vv = comp.delta_cmd, comp.v
+    n_demand = len(dc)
+
+    def demand(t: float) -> tuple[float, float]:
+        k = min(int(round(t / T)), n_demand - 1)
+        return float(dc[k]), float(vv[k])
+
+    controller = None
+    if not external:
+        try:
+            controller = make_controller(spec.name, params, T=T, **dict(spec.overrides))
+        except ValueError as e:
+            raise RunError(f"{plan.path}: controller {spec.label!r}: {e}") from None
+
+    factory, where = _open_buses(plan, opts, external)
+    chans = _Channels(_referenced_signals(plan) | {"u_dc_max"}, n, params.steering.kappa)
+    bus_log = _needs_bus_log(plan)
+    rx_times: dict[str, list[float]] = {}
+    unexpected: list[float] = []
+    unexpected_ids: set[int] = set()
+    id_name = {m.frame_id: m.name for m in contract.messages}
+    e2e_times: dict[str, list[float]] = {}
+    safe_onsets: list[float] = []
+    fault_onsets: dict[str, list[float]] = {}
+
+    log_path = None
+    logger = None
+    tee = None
+    label = spec.label
+    if opts.log_dir is not None:
+        opts.log_dir.mkdir(parents=True, exist_ok=True)
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        log_path = opts.log_dir / f"{plan.name}-{label}-{stamp}.mcap"
+        i = 1
+        while log_path.exists():
+            log_path = opts.log_dir / f"{plan.name}-{label}-{stamp}-{i}.mcap"
+            i += 1
+        logger = RunLogger(log_path, metadata=_metadata(plan, spec, params, contract, where),
+                           attachments={"plan.yaml": plan.path.read_bytes(), "sbw_hil.dbc": contract.path.read_bytes()},
+                           contract=contract)
+        if opts.also:
+            from hil.export import TeeWriter
+
+            tee = TeeWriter(logger, {fmt: log_path.with_suffix("." + _EXT.get(fmt, fmt)) for fmt in opts.also})
+
+    clock0 = time.monotonic()
+    lockstep = plan.pacing.mode == "lockstep"
+    node_holder: list[PlantNode] = []
+
+    def frame_hook(direction: str, msg: can.Message) -> None:
+        node = node_holder[0]
+        t = node.t if lockstep else msg.timestamp - clock0 if msg.timestamp else time.monotonic() - clock0
+        if logger is not None:
+            (tee or logger).frame_message(msg, direction=direction, t=t)
+        if bus_log:
+            name = id_name.get(msg.arbitration_id)
+            if name is None:
+                unexpected.append(t)
+                unexpected_ids.add(msg.arbitration_id)
+            else:
+                rx_times.setdefault(name, []).append(t)
+
+    u_max, u_min = -math.inf, math.inf
+    state_prev = 0
+    timed_sorted = sorted(timed, key=lambda x: x[0])
+    ends: list[tuple[int, Any, Any]] = []  # (stop tick, fault, restore)
+    lv = [(ev.tick, ev.lv) for ev in comp.events if ev.kind == "lv" and ev.lv is not None]
+    wall0 = time.perf_counter()
+    verdict_abort = None
+    buses: list[can.BusABC] = []
+    node = None
+    ecu_node = None
+    try:
+        try:
+            plant_bus = factory()
+        except BusError as e:
+            raise RunError(str(e)) from None
+        buses.append(plant_bus)
+        node = PlantNode(plant_bus, contract, params, period=T, pacing=plan.pacing.mode, seed=plan.seed,
+                         demand=demand, frame_hook=frame_hook, faults=faults or None,
+                         lockstep_timeout_s=opts.lockstep_timeout_s if external else 0.0,
+                         silence_abort_periods=10 if external else None)
+        node_holder.append(node)
+        if controller is not None:
+            try:
+                ecu_bus = factory()
+            except BusError as e:
+                raise RunError(str(e)) from None
+            buses.append(ecu_bus)
+            ecu_node = EcuNode(ecu_bus, contract, controller, period=T,
+                               max_delta_counter=node.codec.messages["EcuCommand"].receiver.max_delta_counter)
+        rx_counts = [(mc.spec.name, mc.receiver.counts) for mc in node._rx.values()]
+        e2e_prev = {name: 0 for name, _ in rx_counts}
+        node.start()
+        if external:
+            _wait_alive(node, opts, where, plan)
+        plant = node.plant
+        poll = ecu_node.poll if ecu_node is not None else None
+        ledger_every = max(1, int(round(0.01 / T)))
+        k_lv = 0
+        k_timed = 0
+        progress = opts.progress
+        next_progress = 0.0
+        while node.k < n:
+            k = node.k  # the period about to run: t_k .. t_k+1 (events "at t" start the period t_k >= t)
+            while k_lv < len(lv) and lv[k_lv][0] <= k:
+                _apply_lv(node, lv[k_lv][1])
+                k_lv += 1
+            while k_timed < len(timed_sorted) and timed_sorted[k_timed][0] <= k:
+                _, stop_tick, f = timed_sorted[k_timed]
+                restore = _apply_fault(node, f)
+                fault_onsets.setdefault(f.kind, []).append(node.t)
+                if logger is not None:
+                    logger.event(node.t, "fault_start", f.label, kind=f.kind, index=f.index)
+                ends.append((stop_tick, f, restore))
+                k_timed += 1
+            if ends:
+                for item in [e for e in ends if e[0] <= k]:
+                    item[2]()
+                    ends.remove(item)
+                    if logger is not None:
+                        logger.event(node.t, "fault_end", item[1].label, kind=item[1].kind, index=item[1].index)
+            if poll is not None:
+                poll(0.0)
+                ok = node.step(0.0, poll) if lockstep else node.step()
+            else:
+                ok = node.step()
+            if not ok:
+                break
+            t = node.t
+            meas = node.sensors.out
+            chans.record(t, node, meas)
+            a = plant.aux
+            if a[M.A_UDC_MAX] > u_max:
+                u_max = a[M.A_UDC_MAX]
+            if a[M.A_UDC_MIN] < u_min:
+                u_min = a[M.A_UDC_MIN]
+            st = node.state
+            if st != state_prev:
+                if st == _SAFE:
+                    safe_onsets.append(t)
+                    if logger is not None:
+                        logger.event(t, "safe_state", "plant entered its safe state")
+                state_prev = st
+            if logger is not None:
+                logger.truth(t, plant.truth())
+                if node.k % ledger_every == 0:
+                    logger.ledger(t, plant.ledger())
+                    if node.ecu_status:
+                        logger.ecu_status(t, dict(node.ecu_status))
+            for name, counts in rx_counts:
+                errs = counts.errors
+                if errs > e2e_prev[name]:
+                    e2e_times.setdefault(name, []).extend([t] * (errs - e2e_prev[name]))
+                    e2e_prev[name] = errs
+            if progress is not None and t >= next_progress:
+                progress(label, t, plan.duration)
+                next_progress = t + 0.05 * plan.duration
+            if stop is not None and stop():
+                raise _Aborted()
+    except KeyboardInterrupt:
+        verdict_abort = "aborted"
+    except _Aborted:
+        verdict_abort = "aborted"
+    finally:
+        for b in buses:
+            try:
+                b.shutdown()
+            except Exception:  # noqa: BLE001 - a failing shutdown must not hide the run's outcome
+                pass
+    wall = time.perf_counter() - wall0
+    if node is None:
+        if logger is not None:
+            logger.close()
+        raise RunError(f"{plan.path}: could not start the plant node on {where}")
+
+    stats = node.stats()
+    ledger = node.plant.ledger()
+    pacing = stats.pacing.as_dict() if stats.pacing else {}
+    e2e_total = sum(stats.e2e_errors().get(k, 0) for k in ("wrong_crc", "repeated", "wrong_sequence", "lost", "timeouts"))
+    metrics: dict[str, float] = {
+        **{k: v for k, v in ledger.as_dict().items() if isinstance(v, (int, float))},
+        "u_dc_max": float(u_max) if math.isfinite(u_max) else math.nan,
+        "u_dc_min": float(u_min) if math.isfinite(u_min) else math.nan,
+        "ledger_residual": ledger.residual,
+        "ledger_residual_rel": ledger.residual_rel,
+        "frames_tx": stats.frames_tx, "frames_rx": stats.frames_rx, "e2e_errors": e2e_total,
+        "deadline_misses": pacing.get("deadline_misses", 0), "lateness_p99_us": pacing.get("lateness_p99_us", 0.0),
+        "cmd_timeouts": stats.cmd_timeouts, "cmd_missed": stats.cmd_missed,
+        "safe_state_entries": stats.safe_state_entries, "unexpected_ids": stats.unexpected_ids,
+        "bad_dlc": stats.bad_dlc, "lockstep_timeouts": stats.lockstep_timeouts,
+        "stale_commands": stats.stale_commands,
+    }
+    counters = {k: float(v) for k, v in pacing.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    counters.update({k: float(metrics[k]) for k in ("frames_tx", "frames_rx", "e2e_errors", "cmd_timeouts",
+                                                    "safe_state_entries", "unexpected_ids", "bad_dlc")})
+    rec = A.RunRecord(
+        controller=label,
+        traces=chans.traces(),
+        metrics=metrics,
+        bus=A.BusLog(frames={k: np.asarray(v) for k, v in rx_times.items()},
+                     e2e_errors={k: np.asarray(v) for k, v in e2e_times.items()},
+                     unexpected=np.asarray(unexpected), unexpected_ids=tuple(sorted(unexpected_ids))),
+        counters=counters,
+        events={"safe_state": np.asarray(safe_onsets), **{k: np.asarray(v) for k, v in fault_onsets.items()}},
+    )
+    out = RunOutcome(plan=plan.name, controller=label, verdict=verdict_abort or "pending", metrics=metrics,
+                     ledger=ledger, record=rec, sim_time_s=node.t, wall_time_s=wall,
+                     log=str(log_path) if log_path else None, error=node.fault)
+    if node.fault and verdict_abort is None:
+        out.verdict = "error"
+    out._logger = logger  # type: ignore[attr-defined]  (closed by finish_run after the verdict)
+    out._tee = tee  # type: ignore[attr-defined]
+    out._stats = stats  # type: ignore[attr-defined]
+    return rec, out
+
+
+_EXT = {"candump": "log", "asc": "asc", "blf": "blf", "csv": "csv"}
+
+
+def _apply_lv(node: PlantNode, ev: Any) -> None:
+    plant = node.plant
+    if ev.kind == "load":
+        plant.set_load(float(ev.value))
+    elif ev.kind == "source":
+        plant.set_source(ev.value > 0.5)
+    elif ev.kind == "source_kind":
+        from plant_rt.plant import _SRC_CODE
+
+        plant.p[M.P_SRC] = _SRC_CODE[ev.text]
+        plant.set_source(ev.text != "none")
+
+
+def _apply_fault(node: PlantNode, f: Any) -> Callable[[], None]:
+    """Start a timed plant fault; return what ends it."""
+    plant = node.plant
+    if f.kind == "source_loss":
+        plant.set_source(False)
+        return lambda: plant.set_source(True)
+    if f.kind == "capacitance":
+        old = float(plant.p[M.P_CDC])
+        plant.set_capacitance(float(f.value))
+        return lambda: plant.set_capacitance(old)
+    if f.kind == "load_step":
+        old = float(plant.u[M.U_PL])
+        plant.set_load(float(f.value))
+        return lambda: plant.set_load(old)
+    if f.kind == "sensor_stuck":
+        from plant_rt.node import SENSOR_INDEX
+
+        idx = SENSOR_INDEX[_SENSOR_OF_SIGNAL[f.signal]]
+        s = node.sensors
+        s.stuck[idx] = float(f.value) if f.value is not None else float(s.out[idx])
+
+        def end() -> None:
+            s.stuck[idx] = math.nan
+
+        return end
+    raise RunError(f"fault kind {f.kind!r} is not handled by the runner")  # pragma: no cover
+
+
+def _wait_alive(node: PlantNode, opts: RunOptions, where: str, plan: Plan) -> None:
+    """External ECU: the first command must arrive within alive_timeout_s, else the run cannot start."""
+    if node.lockstep:
+        ok = node._collect(0, opts.alive_timeout_s)
+        if ok:
+            node._fresh = True  # the answer stays valid for tick 0's command
+            return
+    else:
+        deadline = time.monotonic() + opts.alive_timeout_s
+        cmd_id = node._cmd_id
+        while time.monotonic() < deadline:
+            msg = node.bus.recv(0.05)
+            if msg is not None and msg.arbitration_id == cmd_id:
+                node._receive(msg)
+                return
+    raise RunError(
+        f"{plan.path}: controller 'external': no EcuCommand answered PlantFast on {where} within "
+        f"{opts.alive_timeout_s:g} s; is the ECU powered, on this bus and bitrate, and running?"
+    )
+
+
+def _metadata(plan: Plan, spec: ControllerSpec, params: PlantParams, contract: Contract, where: str) -> dict[str, Any]:
+    from dataclasses import asdict
+
+    return {
+        "run": {"plan": plan.name, "plan_path": str(plan.path), "controller": spec.label,
+                "controller_name": spec.name, "seed": str(plan.seed), "pacing": plan.pacing.mode,
+                "control_period_s": repr(plan.control_period), "duration_s": repr(plan.duration), "bus": where},
+        "plan": plan.path.read_text(),
+        "dbc": contract.path.read_text(),
+        "params": {k: repr(v) for k, v in _flatten(asdict(params)).items()},
+        "controller_overrides": {k: repr(v) for k, v in dict(spec.overrides).items()},
+        "host": {"node": platform.node(), "python": platform.python_version()},
+    }
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+# ------------------------------------------------------------------------------------ a plan
+
+@dataclass
+class PlanResult:
+    plan: Plan
+    runs: list[RunOutcome]
+
+    @property
+    def passed(self) -> bool:
+        return all(r.verdict == "pass" for r in self.runs)
+
+
+def _select(plan: Plan, name: str | None) -> list[ControllerSpec]:
+    if name is None:
+        return list(plan.controllers)
+    chosen = [c for c in plan.controllers if name in (c.label, c.name)]
+    if chosen:
+        return chosen
+    # a controller the plan does not list: run the plan's scenario with it
+    return [ControllerSpec(name, name)]
+
+
+def run_plan(plan: Plan, opts: RunOptions | None = None, contract: Contract | None = None,
+             stop: Callable[[], bool] | None = None) -> PlanResult:
+    opts = opts or RunOptions()
+    contract = contract or load_contract()
+    specs = _select(plan, opts.controller)
+    if opts.controller is not None and not any(opts.controller in (c.label, c.name) for c in plan.controllers):
+        from hil.controllers.registry import CONTROLLERS
+
+        if opts.controller not in (*CONTROLLERS, "external"):
+            import difflib
+
+            close = difflib.get_close_matches(opts.controller, [*CONTROLLERS, "external"], n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise RunError(f"--controller {opts.controller!r}: unknown controller{hint}")
+    outcomes: list[RunOutcome] = []
+    records: dict[str, A.RunRecord] = {}
+    aborted = False
+    for spec in specs:
+        if aborted:
+            break
+        rec, out = run_controller(plan, spec, opts, contract, stop)
+        outcomes.append(out)
+        records[spec.label] = rec
+        aborted = out.verdict == "aborted"
+    for out in outcomes:
+        rec = records[out.controller]
+        others = {k: v for k, v in records.items() if k != out.controller}
+        out.results = A.evaluate(plan.assertions, rec, others)
+        if out.verdict == "pending":
+            out.verdict = "pass" if all(r.passed for r in out.results) else "fail"
+        elif out.verdict == "error":
+            out.results.append(A.AssertionResult(name="run completed", passed=False, value=None, limit=None,
+                                                 detail=out.error or "", unit="", op="", controller=out.controller))
+        _finish_log(out)
+    return PlanResult(plan, outcomes)
+
+
+def _finish_log(out: RunOutcome) -> None:
+    logger = getattr(out, "_logger", None)
+    tee = getattr(out, "_tee", None)
+    stats = getattr(out, "_stats", None)
+    if logger is None:
+        return
+    t = out.sim_time_s
+    try:
+        if out.ledger is not None:
+            logger.ledger(t, out.ledger, final=True)
+        if stats is not None and stats.pacing is not None:
+            logger.pacing(t, stats.pacing, final=True)
+        for r in out.results:
+            logger.event(t, "assertion", r.name, passed=bool(r.passed), value=_num(r.value), limit=_num(r.limit))
+        logger.event(t, "verdict", out.verdict, metrics={k: _num(out.metrics.get(k)) for k in METRIC_KEYS})
+    finally:
+        if tee is not None:
+            tee.close()
+        logger.close()

@@ -1,0 +1,225 @@
+"""`hil run`, `hil validate`, `hil list`: test plans from the command line.
+
+Exit status: 0 every assertion passed, 1 an assertion failed (or a run ended in error),
+2 invalid input or the run could not start, 130 interrupted (the log is finalised, the verdict
+says "aborted").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+DEFAULT_PLAN_DIR = Path("test_plans")
+
+
+def register(sub: Any) -> None:
+    r = sub.add_parser("run", help="run test plans: plant and controller over CAN, assertions, verdict, MCAP log")
+    r.add_argument("plans", nargs="*", metavar="PLAN",
+                   help="YAML plan files or folders (default: test_plans/return_to_center.yaml)")
+    r.add_argument("--interface", help="python-can interface, overrides the plan's bus (e.g. socketcan, pcan, virtual)")
+    r.add_argument("--channel", help="python-can channel (e.g. can0, vcan0, PCAN_USBBUS1)")
+    r.add_argument("--bitrate", type=int, help="bit/s")
+    r.add_argument("--controller", help="run only this controller (or another one on the plan's scenario)")
+    r.add_argument("--log-dir", default="logs", help="where MCAP logs go (default logs/)")
+    r.add_argument("--no-log", action="store_true", help="write no MCAP log")
+    r.add_argument("--also", action="append", default=[], choices=("candump", "asc", "blf", "csv"),
+                   help="also write the frames in this format next to the MCAP log")
+    r.add_argument("--json", action="store_true", help="one JSON object per plan-and-controller run on stdout")
+    r.add_argument("--junit", metavar="FILE", help="write a JUnit XML report")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+
+    v = sub.add_parser("validate", help="check test plans without running them")
+    v.add_argument("plans", nargs="+", metavar="PLAN")
+    v.set_defaults(func=cmd_validate)
+
+    ls = sub.add_parser("list", help="list the test plans in folders (default test_plans/)")
+    ls.add_argument("dirs", nargs="*", metavar="DIR")
+    ls.set_defaults(func=cmd_list)
+
+
+def _usage(msg: str) -> Exception:
+    from hil.cli import UsageError
+
+    return UsageError(msg)
+
+
+def _load(paths: list[str]) -> list[Any]:
+    from hil.plan import PlanError, load_plans
+
+    for p in paths:
+        if not Path(p).exists():
+            raise _usage(f"{p}: no such file or folder")
+    try:
+        return load_plans(paths)
+    except PlanError as e:
+        raise _usage(str(e)) from None
+    except OSError as e:
+        raise _usage(f"{e.filename}: {e.strerror}") from None
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    plans = _load(args.plans)
+    for p in plans:
+        ctrls = ", ".join(c.label for c in p.controllers)
+        print(f"ok  {p.path}: {p.name} ({p.duration:g} s, controllers {ctrls}, {len(p.faults)} faults, "
+              f"{len(p.assertions)} assertions)")
+    return 0
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from hil.plan import PlanError, load_plan
+
+    dirs = [Path(d) for d in (args.dirs or [str(DEFAULT_PLAN_DIR)])]
+    rc = 0
+    for d in dirs:
+        if not d.is_dir():
+            raise _usage(f"{d}: not a folder")
+        for f in sorted(d.rglob("*.yaml")):
+            try:
+                p = load_plan(f)
+            except PlanError as e:
+                print(f"{f}: INVALID: {e}", file=sys.stderr)
+                rc = 2
+                continue
+            desc = " ".join(p.description.split())
+            print(f"{p.name:<28} {str(f):<44} {desc[:70]}")
+    return rc
+
+
+class _Progress:
+    """A one-line progress bar on stderr, only on a terminal and for runs longer than a few seconds."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled and sys.stderr.isatty()
+        self.t0 = time.monotonic()
+        self.shown = False
+
+    def __call__(self, label: str, t: float, duration: float) -> None:
+        if not self.enabled or time.monotonic() - self.t0 < 2.0:
+            return
+        frac = min(max(t / duration, 0.0), 1.0) if duration > 0 else 1.0
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r  {label:<14} [{bar:<30}] {100 * frac:5.1f} %  {t:8.1f} / {duration:g} s")
+        sys.stderr.flush()
+        self.shown = True
+
+    def done(self) -> None:
+        if self.shown:
+            sys.stderr.write("\r" + " " * 78 + "\r")
+            sys.stderr.flush()
+            self.shown = False
+        self.t0 = time.monotonic()
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from hil.assertions import format_table
+    from hil.runner import RunError, RunOptions, run_plan
+
+    paths = args.plans or [str(DEFAULT_PLAN_DIR / "return_to_center.yaml")]
+    plans = _load(paths)
+    progress = _Progress(not args.quiet and not args.json)
+    opts = RunOptions(interface=args.interface, channel=args.channel, bitrate=args.bitrate,
+                      controller=args.controller, log_dir=None if args.no_log else Path(args.log_dir),
+                      also=tuple(args.also), progress=progress)
+    if opts.interface is not None and opts.interface != "virtual" and opts.channel is None:
+        raise _usage(f"--interface {opts.interface} needs --channel (e.g. can0, vcan0)")
+    # SIGTERM ends the run like Ctrl-C does: the log is closed properly
+    prev = signal.signal(signal.SIGTERM, _raise_interrupt) if hasattr(signal, "SIGTERM") else None
+    results = []
+    interrupted = False
+    try:
+        for plan in plans:
+            try:
+                res = run_plan(plan, opts)
+            except RunError as e:
+                raise _usage(str(e)) from None
+            progress.done()
+            results.append(res)
+            for out in res.runs:
+                if args.json:
+                    print(json.dumps(out.as_json()), flush=True)
+                else:
+                    _print_run(out, format_table)
+            if any(o.verdict == "aborted" for o in res.runs):
+                interrupted = True
+                break
+    finally:
+        if prev is not None:
+            signal.signal(signal.SIGTERM, prev)
+    if args.junit:
+        _write_junit(Path(args.junit), results)
+    runs = [o for r in results for o in r.runs]
+    if not args.json:
+        print(_summary(runs))
+    if interrupted:
+        return 130
+    return 0 if runs and all(o.verdict == "pass" for o in runs) else 1
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def _print_run(out: Any, format_table: Any) -> None:
+    print(f"== {out.plan} / {out.controller}: {out.verdict.upper()}  "
+          f"(simulated {out.sim_time_s:.3f} s in {out.wall_time_s:.2f} s wall)")
+    if out.error:
+        print(f"   run error: {out.error}")
+    if out.results:
+        print(format_table(out.results))
+    if out.ledger is not None:
+        L = out.ledger
+        m = out.metrics
+        print(f"   u_dc max {m.get('u_dc_max', math.nan):.3f} V, min {m.get('u_dc_min', math.nan):.3f} V;  "
+              f"frames tx {int(m.get('frames_tx', 0))} rx {int(m.get('frames_rx', 0))}, "
+              f"E2E errors {int(m.get('e2e_errors', 0))}")
+        print("   energy ledger (J): "
+              f"E_SAT_ava {L.E_SAT_ava:.4f}  E_rec_gross {L.E_rec_gross:.4f}  E_rec_net {L.E_rec_net:.4f}  "
+              f"E_R {L.E_R:.4f}  E_cu {L.E_cu:.4f}  E_Fe {L.E_Fe:.4f}  E_inv {L.E_inv:.4f}  "
+              f"E_mech {L.E_mech:.4f}  E_bat {L.E_bat:.4f}  dE_C {L.E_bat * 0 + L.dE_C:.4f}  "
+              f"eta_rec {L.eta_rec:.1f} %  eta_steer {L.eta_steer:.1f} %  residual {L.residual:.2e}")
+    if out.log:
+        print(f"   log: {out.log}")
+    print()
+
+
+def _summary(runs: list[Any]) -> str:
+    n_pass = sum(o.verdict == "pass" for o in runs)
+    others = [f"{o.plan}/{o.controller}: {o.verdict}" for o in runs if o.verdict != "pass"]
+    tail = f"; not passed: {', '.join(others)}" if others else ""
+    return f"{n_pass} of {len(runs)} runs passed{tail}"
+
+
+def _write_junit(path: Path, results: list[Any]) -> None:
+    import xml.etree.ElementTree as ET
+
+    from hil.assertions import format_table
+
+    root = ET.Element("testsuites")
+    for res in results:
+        suite = ET.SubElement(root, "testsuite", name=res.plan.name, tests=str(len(res.runs)),
+                              failures=str(sum(o.verdict == "fail" for o in res.runs)),
+                              errors=str(sum(o.verdict in ("error", "aborted") for o in res.runs)),
+                              time=f"{sum(o.wall_time_s for o in res.runs):.3f}")
+        for o in res.runs:
+            case = ET.SubElement(suite, "testcase", classname=res.plan.name, name=o.controller,
+                                 time=f"{o.wall_time_s:.3f}")
+            if o.verdict == "fail":
+                failed = [r.name for r in o.results if not r.passed]
+                el = ET.SubElement(case, "failure", message="; ".join(failed)[:500])
+                el.text = format_table(o.results)
+            elif o.verdict in ("error", "aborted"):
+                el = ET.SubElement(case, "error", message=o.error or o.verdict)
+                el.text = format_table(o.results) if o.results else (o.error or "")
+            if o.log:
+                ET.SubElement(case, "system-out").text = f"log: {o.log}"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
