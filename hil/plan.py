@@ -55,12 +55,12 @@ METRICS: dict[str, Native] = {
     "eta_rec": _PCT, "eta_steer": _PCT, "capture_gross": _PCT,  # the Ledger gives them in %
     "ledger_residual_rel": Native("ratio"), "u_dc_max": Native("voltage"), "u_dc_min": Native("voltage"),
     "t_regen": Native("time"),
-    **{k: _N for k in ("frames_tx", "frames_rx", "e2e_errors", "cmd_timeouts", "safe_state_entries",
-                       "saturations", "lockstep_timeouts")},
-    "P_SAT_peak_W": Native("power"), "P_SAT_ava_peak_W": Native("power"), "P_rec_peak_W": Native("power"),
-    "omega_m_peak_rad_s": Native("angular_rate"), "i_q_min_A": Native("current"),
-    "i_q_max_A": Native("current"), "u_dc_max_V": Native("voltage"), "t_return_90_s": Native("time"),
-    "t_return_0p5deg_s": Native("time"), "t_regen_s": Native("time"), "delta_release_deg": Native("angle", DEG),
+    **{k: _N for k in ("frames_tx", "frames_rx", "e2e_errors", "cmd_timeouts", "cmd_missed",
+                       "safe_state_entries", "saturations", "lockstep_timeouts", "stale_commands",
+                       "unexpected_ids", "bad_dlc")},
+    # run figures (hil.runner): peaks over the whole run
+    "P_SAT_peak": Native("power"), "P_SAT_ava_peak": Native("power"), "P_rec_peak": Native("power"),
+    "omega_m_peak": Native("angular_rate"), "i_q_min": Native("current"), "i_q_max": Native("current"),
 }
 
 # hil.pacing.PacingStats fields (RunRecord.counters).

@@ -264,7 +264,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     unexpected_ids: set[int] = set()
     id_name = {m.frame_id: m.name for m in contract.messages}
     e2e_times: dict[str, list[float]] = {}
-    safe_onsets: list[float] = []
+    onsets: dict[str, list[float]] = {}
     fault_onsets: dict[str, list[float]] = {}
 
     log_path = None
@@ -305,7 +305,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
                 rx_times.setdefault(name, []).append(t)
 
     u_max, u_min = -math.inf, math.inf
-    state_prev = 0
+    peaks = [0.0, 0.0, 0.0, 0.0, -math.inf, math.inf]  # P_SAT, P_SAT_ava, P_rec, |omega_m|, i_q max, i_q min
     timed_sorted = sorted(timed, key=lambda x: x[0])
     ends: list[tuple[int, Any, Any]] = []  # (stop tick, fault, restore)
     lv = [(ev.tick, ev.lv) for ev in comp.events if ev.kind == "lv" and ev.lv is not None]
@@ -333,6 +333,10 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             buses.append(ecu_bus)
             ecu_node = EcuNode(ecu_bus, contract, controller, period=T,
                                max_delta_counter=node.codec.messages["EcuCommand"].receiver.max_delta_counter)
+        ev_names, ev_fns = zip(*_event_flags(node, params))
+        n_ev = len(ev_names)
+        ev_prev = [False] * n_ev
+        onsets: dict[str, list[float]] = {k: [] for k in ev_names}
         rx_counts = [(mc.spec.name, mc.receiver.counts) for mc in node._rx.values()]
         e2e_prev = {name: 0 for name, _ in rx_counts}
         node.start()
@@ -379,13 +383,19 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
                 u_max = a[M.A_UDC_MAX]
             if a[M.A_UDC_MIN] < u_min:
                 u_min = a[M.A_UDC_MIN]
-            st = node.state
-            if st != state_prev:
-                if st == _SAFE:
-                    safe_onsets.append(t)
+            for j, v in ((0, a[M.A_PSAT]), (1, a[M.A_PEQ14]), (2, -a[M.A_PDC]), (3, abs(a[M.A_OMEGA_M])),
+                         (4, plant.x[M.X_IQ])):
+                if v > peaks[j]:
+                    peaks[j] = v
+            if plant.x[M.X_IQ] < peaks[5]:
+                peaks[5] = plant.x[M.X_IQ]
+            for j in range(n_ev):
+                on = ev_fns[j](node)
+                if on and not ev_prev[j]:
+                    onsets[ev_names[j]].append(t)
                     if logger is not None:
-                        logger.event(t, "safe_state", "plant entered its safe state")
-                state_prev = st
+                        logger.event(t, ev_names[j], "onset")
+                ev_prev[j] = on
             if logger is not None:
                 logger.truth(t, plant.truth())
                 if node.k % ledger_every == 0:
@@ -434,6 +444,9 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
         "safe_state_entries": stats.safe_state_entries, "unexpected_ids": stats.unexpected_ids,
         "bad_dlc": stats.bad_dlc, "lockstep_timeouts": stats.lockstep_timeouts,
         "stale_commands": stats.stale_commands,
+        "saturations": sum(mc.saturation.total for mc in node.codec.messages.values()),
+        "P_SAT_peak": peaks[0], "P_SAT_ava_peak": peaks[1], "P_rec_peak": max(peaks[2], 0.0),
+        "omega_m_peak": peaks[3], "i_q_max": peaks[4], "i_q_min": peaks[5],
     }
     counters = {k: float(v) for k, v in pacing.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     counters.update({k: float(metrics[k]) for k in ("frames_tx", "frames_rx", "e2e_errors", "cmd_timeouts",
@@ -446,7 +459,8 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
                      e2e_errors={k: np.asarray(v) for k, v in e2e_times.items()},
                      unexpected=np.asarray(unexpected), unexpected_ids=tuple(sorted(unexpected_ids))),
         counters=counters,
-        events={"safe_state": np.asarray(safe_onsets), **{k: np.asarray(v) for k, v in fault_onsets.items()}},
+        events={**{k: np.asarray(v) for k, v in onsets.items()},
+                **{f"fault_{k}": np.asarray(v) for k, v in fault_onsets.items()}},
     )
     out = RunOutcome(plan=plan.name, controller=label, verdict=verdict_abort or "pending", metrics=metrics,
                      ledger=ledger, record=rec, sim_time_s=node.t, wall_time_s=wall,
@@ -460,6 +474,39 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
 
 
 _EXT = {"candump": "log", "asc": "asc", "blf": "blf", "csv": "csv"}
+
+
+def _event_flags(node: PlantNode, params: PlantParams) -> list[tuple[str, Callable[[PlantNode], bool]]]:
+    """RunRecord.events: each flag's rising edges are recorded as onset times."""
+    aux, u, counters = node.plant.aux, node.plant.u, node.counters
+    U_br, n_to = params.bus.U_br, node.cmd_timeout_periods
+    e2e = [mc.receiver.counts for mc in node._rx.values()]
+    last = {"e2e": 0, "lockstep": 0}
+
+    def e2e_error(_n: PlantNode) -> bool:
+        tot = sum(c.errors for c in e2e)
+        up, last["e2e"] = tot > last["e2e"], tot
+        return up
+
+    def lockstep_timeout(_n: PlantNode) -> bool:
+        tot = counters.lockstep_timeouts
+        up, last["lockstep"] = tot > last["lockstep"], tot
+        return up
+
+    return [
+        ("safe_state", lambda n: n.state == _SAFE),
+        ("cmd_timeout", lambda n: n._missed >= n_to),
+        ("e2e_error", e2e_error),
+        ("overvoltage", lambda n: aux[M.A_UDC_MAX] > U_br),
+        ("overspeed", lambda n: aux[M.A_OVERSPEED] > 0.5),
+        ("lockstep_timeout", lockstep_timeout),
+        ("diode_conduction", lambda n: aux[M.A_DIODE] > 0.5),
+        ("source_lost", lambda n: u[M.U_SRCON] < 0.5),
+        ("braking", lambda n: aux[M.A_DUTY] > 0.0),
+        ("regen", lambda n: aux[M.A_REGEN] > 0.5),
+        ("derating", lambda n: bool(n.ecu_status.get("Derating", 0))),
+        ("controller_fault", lambda n: n.ecu_status.get("ControllerState", 0) == 4),
+    ]
 
 
 def _apply_lv(node: PlantNode, ev: Any) -> None:

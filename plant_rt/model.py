@@ -377,10 +377,6 @@ def _sample(x, p, u, noise, row, q, offset, stuck, out):
         out[k] = v
 
 
-_KERNELS: dict[bool, object] = {}
-_SAMPLERS: dict[bool, object] = {}
-
-
 def _make_period(step_n, sample):
     def period(x, u, p, n, lg, aux, noise, row, cfg):
         """One control period: reset the period extrema, n internal steps, then sample the sensors."""
@@ -392,43 +388,56 @@ def _make_period(step_n, sample):
     return period
 
 
-_PERIODS: dict[bool, object] = {}
+def _build(jit: bool, cache: bool = True) -> tuple[object, object, object]:
+    """(step_n, sample, period): compiled by numba, or the plain-Python functions."""
+    if not jit:
+        step_n = _make(_deriv, _diode_voltage, _storage, _labels)
+        return step_n, _sample, _make_period(step_n, _sample)
+    import numba
+
+    nj = numba.njit(cache=cache)
+    step_n = nj(_make(nj(_deriv), nj(_diode_voltage), nj(_storage), nj(_labels)))
+    sample = nj(_sample)
+    period = nj(_make_period(step_n, sample))
+    # compile (or load from numba's on-disk cache) now, on dummy arrays with n = 0
+    x, u, lg, aux = new_arrays()
+    p = np.zeros(N_P)
+    p[P_DT] = 1e-4
+    noise = np.zeros((1, N_S))
+    cfg = np.zeros((4, N_S))
+    step_n(x, u, p, 0, lg, aux)
+    sample(x, p, u, noise, 0, cfg[0], cfg[1], cfg[2], cfg[3])
+    period(x, u, p, 0, lg, aux, noise, 0, cfg)
+    return step_n, sample, period
 
 
-def period_kernel(jit: bool = True):
-    """step_n + sensor sampling in one call (one dispatch per control period on the hot path)."""
-    if jit not in _PERIODS:
-        if jit:
-            import numba
-
-            _PERIODS[jit] = numba.njit(cache=True)(_make_period(kernel(True), sampler(True)))
-        else:
-            _PERIODS[jit] = _make_period(kernel(False), sampler(False))
-    return _PERIODS[jit]
+_COMPILED: dict[bool, tuple[object, object, object]] = {}  # memo of compiled code, per process
 
 
-def sampler(jit: bool = True):
-    if jit not in _SAMPLERS:
-        if jit:
-            import numba
-
-            _SAMPLERS[jit] = numba.njit(cache=True)(_sample)
-        else:
-            _SAMPLERS[jit] = _sample
-    return _SAMPLERS[jit]
+def _kernels(jit: bool) -> tuple[object, object, object]:
+    if jit not in _COMPILED:
+        try:
+            _COMPILED[jit] = _build(jit)
+        except (EOFError, OSError, ValueError, ImportError) as e:
+            if not jit or isinstance(e, ImportError):
+                raise
+            # a cache file half-written by a concurrent process (seen over 9p shares): compile afresh
+            _COMPILED[jit] = _build(jit, cache=False)
+    return _COMPILED[jit]
 
 
 def kernel(jit: bool = True):
     """The step function: numba-compiled (jit=True) or the plain-Python reference (jit=False)."""
-    if jit not in _KERNELS:
-        if jit:
-            import numba
+    return _kernels(jit)[0]
 
-            nj = numba.njit(cache=True, fastmath=False)
-            _KERNELS[jit] = nj(_make(nj(_deriv), nj(_diode_voltage), nj(_storage), nj(_labels)))
-        else:
-            _KERNELS[jit] = _make(_deriv, _diode_voltage, _storage, _labels)
-    return _KERNELS[jit]
+
+def sampler(jit: bool = True):
+    return _kernels(jit)[1]
+
+
+def period_kernel(jit: bool = True):
+    """step_n + sensor sampling in one call (one dispatch per control period on the hot path)."""
+    return _kernels(jit)[2]
 
 
 def new_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -607,13 +607,17 @@ class PlantNode:
                 plant.command_current(i_q)
             else:
                 plant.gates_off()  # 0 disabled, 3 reserved (DBC: treated as disabled)
+        elif self.state is _SAFE:
+            # SAFE_STATE: active short circuit (zero voltage vector). The SAT cannot fling the
+            # wheel (the short-circuited machine damps it: ~7 rad/s peak instead of ~70 with
+            # i_q* = 0 from 6 deg at 30 km/h), and no energy is pumped into the bus; the chopper
+            # still guards it. See docs/nodes.md.
+            plant.command_voltage(0.0, 0.0)
+            st.safe_state_periods += 1
+            self._window |= F_SAFE
         else:
-            # INIT and SAFE_STATE: current mode, i_q* = 0; the drive's field weakening keeps the
-            # back-EMF inside the voltage limit, the chopper still guards the bus
+            # INIT (wheel at rest, nothing commanded yet): current mode, i_q* = 0
             plant.command_current(0.0)
-            if self.state is _SAFE:
-                st.safe_state_periods += 1
-                self._window |= F_SAFE
 
     def _abort(self, reason: str) -> None:
         """Stop: gates off, PlantState fault, and one last PlantSlow + PlantStatus saying why."""
