@@ -11,8 +11,7 @@ import sys
 from typing import Any, Callable, Sequence
 
 
-class UsageError(Exception):
-    """Bad input the user can fix; printed as one line, exit status 2."""
+from hil.errors import UsageError  # noqa: E402  (re-exported: hil.cli.UsageError)
 
 
 def _parse_set(items: Sequence[str]) -> dict[str, Any]:

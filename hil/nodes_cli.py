@@ -11,7 +11,8 @@ import sys
 import threading
 from typing import Any
 
-from hil.cli import UsageError, _parse_set
+from hil.cli import _parse_set
+from hil.errors import UsageError
 
 PACINGS = ("lockstep", "realtime")
 

@@ -1142,13 +1142,14 @@ def load_plan(path: str | Path, vocab: Vocabulary | None = None) -> Plan:
 
 
 def load_plans(paths: Iterable[str | Path], vocab: Vocabulary | None = None) -> list[Plan]:
-    """Load every plan (a directory means its *.yaml, sorted) and validate all before returning.
+    """Load every plan (a directory means its *.yaml, in sub-folders too, sorted) and validate all
+    before returning.
     Plan names must be unique (they name the log directories)."""
     vocab = vocab or vocabulary()
     files: list[Path] = []
     for path in paths:
         q = Path(path)
-        files += sorted(q.glob("*.yaml")) + sorted(q.glob("*.yml")) if q.is_dir() else [q]
+        files += sorted([*q.rglob("*.yaml"), *q.rglob("*.yml")]) if q.is_dir() else [q]
     plans: list[Plan] = []
     seen: dict[str, Path] = {}
     for f in files:

@@ -426,6 +426,10 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     if node is None:
         if logger is not None:
             logger.close()
+        if verdict_abort is not None:  # interrupted while setting up
+            rec = A.RunRecord(controller=label)
+            return rec, RunOutcome(plan=plan.name, controller=label, verdict="aborted", record=rec,
+                                   log=str(log_path) if log_path else None, wall_time_s=wall)
         raise RunError(f"{plan.path}: could not start the plant node on {where}")
 
     stats = node.stats()

@@ -46,7 +46,7 @@ def register(sub: Any) -> None:
 
 
 def _usage(msg: str) -> Exception:
-    from hil.cli import UsageError
+    from hil.errors import UsageError
 
     return UsageError(msg)
 
@@ -184,7 +184,7 @@ def _print_run(out: Any, format_table: Any) -> None:
         print("   energy ledger (J): "
               f"E_SAT_ava {L.E_SAT_ava:.4f}  E_rec_gross {L.E_rec_gross:.4f}  E_rec_net {L.E_rec_net:.4f}  "
               f"E_R {L.E_R:.4f}  E_cu {L.E_cu:.4f}  E_Fe {L.E_Fe:.4f}  E_inv {L.E_inv:.4f}  "
-              f"E_mech {L.E_mech:.4f}  E_bat {L.E_bat:.4f}  dE_C {L.E_bat * 0 + L.dE_C:.4f}  "
+              f"E_mech {L.E_mech:.4f}  E_bat {L.E_bat:.4f}  dE_C {L.dE_C:.4f}  "
               f"eta_rec {L.eta_rec:.1f} %  eta_steer {L.eta_steer:.1f} %  residual {L.residual:.2e}")
     if out.log:
         print(f"   log: {out.log}")

@@ -1,0 +1,193 @@
+"""The runner: plans executed end to end, verdicts that can fail, exit codes, JSON, JUnit, the
+pytest plugin, an external ECU, Ctrl-C."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import can
+import pytest
+
+from hil.controllers.registry import make_controller
+from hil.dbc import load_contract
+from hil.ecu import EcuNode
+from hil.plan import load_plan
+from hil.runner import METRIC_KEYS, RunError, RunOptions, run_plan
+
+ROOT = Path(__file__).resolve().parents[1]
+MUST_FAIL = ROOT / "tests" / "plans_must_fail"
+
+
+def hil(*args: str, cwd: Path = ROOT, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hil.cli", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+SHORT = """\
+name: {name}
+duration: 1.2 s
+seed: 2
+bus: {{interface: virtual, channel: {channel}}}
+scenario:
+  speed: 30 km/h
+  steering:
+    - {{ramp_to: 5 deg, over: 0.4 s}}
+    - {{hold: 0.3 s}}
+    - {{return_to: 0 deg, over: 0.3 s}}
+    - {{hold: 0.2 s}}
+controllers: {controllers}
+assertions:
+{assertions}
+"""
+
+
+def write_plan(folder: Path, name: str, controllers: str = "ladrc", assertions: str = "  - {max: u_dc_max, below: 13.6 V}",
+               channel: str = "") -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    p = folder / f"{name}.yaml"
+    p.write_text(SHORT.format(name=name, controllers=controllers, assertions=assertions,
+                              channel=channel or f"runner-test-{name}-{os.getpid()}"))
+    return p
+
+
+def test_main_plan_passes_and_writes_a_log(tmp_path):
+    plan = load_plan(ROOT / "test_plans" / "return_to_center.yaml")
+    res = run_plan(plan, RunOptions(log_dir=tmp_path))
+    (out,) = res.runs
+    assert out.verdict == "pass", [r for r in out.results if not r.passed]
+    assert out.metrics["u_dc_max"] < 13.6 and out.metrics["E_R"] == 0.0
+    from hil.logread import open_log
+
+    log = open_log(out.log)
+    assert log.complete
+    assert log.frame_count == out.metrics["frames_tx"] + out.metrics["frames_rx"]
+
+
+def test_plans_that_must_fail_do_fail():
+    for f in sorted(MUST_FAIL.glob("*.yaml")):
+        res = run_plan(load_plan(f), RunOptions(log_dir=None))
+        assert res.runs and all(o.verdict == "fail" for o in res.runs), f
+        assert any(not r.passed for o in res.runs for r in o.results)
+
+
+def test_comparisons_between_controllers_of_one_plan(tmp_path):
+    p = write_plan(tmp_path, "cmp", controllers="[ladrc, dissipation]", assertions=textwrap.indent(textwrap.dedent("""\
+        - {compare: u_dc_max, controller: ladrc, at_most: dissipation}
+        - {compare: E_R, controller: ladrc, at_most: dissipation}
+        - {compare: u_dc_max, controller: dissipation, below: ladrc}
+        """), "  "))
+    res = run_plan(load_plan(p), RunOptions(log_dir=None))
+    by = {o.controller: o for o in res.runs}
+    assert by["ladrc"].verdict == "pass"
+    assert by["dissipation"].verdict == "fail"  # its own comparison claims the impossible
+
+
+def test_cli_exit_codes_json_and_junit(tmp_path):
+    good = write_plan(tmp_path, "good")
+    bad = write_plan(tmp_path, "bad", assertions="  - {max: u_dc_max, below: 11 V}")
+    r = hil("run", str(good), "--json", "--no-log")
+    assert r.returncode == 0, r.stderr
+    (line,) = r.stdout.strip().splitlines()
+    obj = json.loads(line)
+    assert obj["plan"] == "good" and obj["controller"] == "ladrc" and obj["verdict"] == "pass"
+    assert set(METRIC_KEYS) <= set(obj["metrics"]) and obj["sim_time_s"] == pytest.approx(1.2)
+    assert {"name", "passed", "value", "limit"} <= set(obj["assertions"][0])
+    junit = tmp_path / "out.xml"
+    r = hil("run", str(good), str(bad), "--no-log", "--junit", str(junit))
+    assert r.returncode == 1
+    assert "FAIL" in r.stdout and "max(u_dc_max) < 11 V" in r.stdout
+    suites = ET.parse(junit).getroot()
+    assert [s.get("name") for s in suites] == ["good", "bad"]
+    assert suites[1].find("testcase/failure") is not None and suites[0].find("testcase/failure") is None
+
+
+def test_cli_bad_input_exit_2_without_traceback(tmp_path):
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("name: x\nduration: 1 s\nscenario:\n  speed: 30 km/h\ncontrolers: ladrc\n")
+    for args in (["run", str(broken)], ["validate", str(broken)], ["run", str(tmp_path / "missing.yaml")],
+                 ["run", str(write_plan(tmp_path, "ok")), "--controller", "ladcr"],
+                 ["run", str(write_plan(tmp_path, "ok2")), "--interface", "socketcan"]):
+        r = hil(*args)
+        assert r.returncode == 2, (args, r.stdout, r.stderr)
+        assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    r = hil("validate", str(broken))
+    assert "broken.yaml:5" in r.stderr and "did you mean 'controllers'" in r.stderr
+
+
+def test_cli_list_and_validate():
+    r = hil("list")
+    assert r.returncode == 0 and "return_to_center" in r.stdout
+    r = hil("validate", "test_plans")
+    assert r.returncode == 0 and r.stdout.count("ok ") >= 2
+
+
+def test_pytest_plugin_collects_a_plans_folder(tmp_path):
+    plans = tmp_path / "test_plans"
+    write_plan(plans, "twin", controllers="[ladrc, pi]")
+    write_plan(plans, "broken_limit", assertions="  - {max: u_dc_max, below: 11 V}")
+    r = subprocess.run([sys.executable, "-m", "pytest", str(plans), "-p", "no:cacheprovider", "--hil-no-log",
+                        "-o", "addopts=", "--junitxml", str(tmp_path / "j.xml")],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert "1 failed, 2 passed" in r.stdout, r.stdout + r.stderr
+    assert "max(u_dc_max) < 11 V" in r.stdout  # the failure shows the verdict table
+    cases = ET.parse(tmp_path / "j.xml").getroot().iter("testcase")
+    assert sorted(c.get("name") for c in cases) == ["ladrc", "ladrc", "pi"]
+
+
+def test_external_controller_on_the_bus(tmp_path):
+    channel = f"ext-{os.getpid()}"
+    p = write_plan(tmp_path, "ext", controllers="external", channel=channel)
+    plan = load_plan(p)
+    contract = load_contract()
+    stop = threading.Event()
+    bus = can.Bus(interface="virtual", channel=channel)
+    ecu = EcuNode(bus, contract, make_controller("ladrc", plan.plant.params, T=plan.control_period))
+    th = threading.Thread(target=ecu.run, kwargs={"stop_event": stop}, daemon=True)
+    th.start()
+    try:
+        res = run_plan(plan, RunOptions(log_dir=None))
+    finally:
+        stop.set()
+        th.join(5)
+        bus.shutdown()
+    (out,) = res.runs
+    assert out.controller == "external" and out.verdict == "pass", out.results
+    assert out.metrics["cmd_timeouts"] == 0
+
+
+def test_external_controller_absent_is_a_clear_error(tmp_path):
+    p = write_plan(tmp_path, "nobody", controllers="external", channel=f"empty-{os.getpid()}")
+    with pytest.raises(RunError, match="no EcuCommand answered PlantFast on virtual"):
+        run_plan(load_plan(p), RunOptions(log_dir=None, alive_timeout_s=0.3))
+    r = hil("run", str(p), "--no-log")
+    assert r.returncode == 2 and "external" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_ctrl_c_finalises_the_log_and_says_aborted(tmp_path):
+    long = tmp_path / "long.yaml"
+    long.write_text(SHORT.format(name="long", controllers="ladrc", channel=f"long-{os.getpid()}",
+                                 assertions="  - {max: u_dc_max, below: 13.6 V}").replace("duration: 1.2 s", "duration: 600 s"))
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(long), "--json", "--log-dir", str(tmp_path)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(4.0)  # past the set-up (numba may compile), some records written
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    obj = json.loads(out.strip().splitlines()[-1])
+    assert obj["verdict"] == "aborted" and 0 < obj["sim_time_s"] < 600
+    from hil.logread import open_log
+
+    log = open_log(obj["log"])
+    assert log.complete and log.frame_count > 0
