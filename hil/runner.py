@@ -58,6 +58,7 @@ class RunOptions:
     progress: Callable[[str, float, float], None] | None = None  # (label, sim t, duration)
     alive_timeout_s: float = 2.0  # external ECU: how long to wait for a first answer
     lockstep_timeout_s: float = 1.0  # external ECU: per-period wait before a command counts as missing
+    log_decoded: bool = True  # /can/decoded/<Message> records (about half the logging cost)
 
 
 @dataclass
@@ -272,16 +273,23 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     tee = None
     label = spec.label
     if opts.log_dir is not None:
-        opts.log_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            opts.log_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise RunError(f"log folder {opts.log_dir}: {e.strerror or e}") from None
         stamp = time.strftime("%Y%m%d-%H%M%S")
         log_path = opts.log_dir / f"{plan.name}-{label}-{stamp}.mcap"
         i = 1
         while log_path.exists():
             log_path = opts.log_dir / f"{plan.name}-{label}-{stamp}-{i}.mcap"
             i += 1
-        logger = RunLogger(log_path, metadata=_metadata(plan, spec, params, contract, where),
-                           attachments={"plan.yaml": plan.path.read_bytes(), "sbw_hil.dbc": contract.path.read_bytes()},
-                           contract=contract)
+        try:
+            logger = RunLogger(log_path, metadata=_metadata(plan, spec, params, contract, where),
+                               attachments={"plan.yaml": plan.path.read_bytes(),
+                                            "sbw_hil.dbc": contract.path.read_bytes()},
+                               contract=contract)
+        except OSError as e:
+            raise RunError(f"log {log_path}: {e.strerror or e}") from None
         if opts.also:
             from hil.export import TeeWriter
 
@@ -291,11 +299,20 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     lockstep = plan.pacing.mode == "lockstep"
     node_holder: list[PlantNode] = []
 
+    decoders = {m.frame_id: (m.name, m.dlc, m.data_id_list) for m in contract.messages}
+    from hil.e2e import crc_ok
+
     def frame_hook(direction: str, msg: can.Message) -> None:
         node = node_holder[0]
         t = node.t if lockstep else msg.timestamp - clock0 if msg.timestamp else time.monotonic() - clock0
         if logger is not None:
             (tee or logger).frame_message(msg, direction=direction, t=t)
+            if opts.log_decoded:
+                d = decoders.get(msg.arbitration_id)
+                if d is not None and len(msg.data) == d[1]:
+                    mc = node.codec.messages[d[0]]
+                    logger.decoded(t, d[0], mc.decode_values(msg.data),
+                                   "OK" if crc_ok(msg.data, d[2]) else "WRONGCRC", direction)
         if bus_log:
             name = id_name.get(msg.arbitration_id)
             if name is None:
