@@ -178,10 +178,17 @@ def test_ctrl_c_finalises_the_log_and_says_aborted(tmp_path):
                                  assertions="  - {max: u_dc_max, below: 13.6 V}").replace("duration: 1.2 s", "duration: 600 s"))
     proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(long), "--json", "--log-dir", str(tmp_path)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+    # interrupt once the run is under way: the log grows past its header (it flushes every second)
+    deadline = time.monotonic() + 240
+    size0 = None
+    while time.monotonic() < deadline:
+        logs = list(tmp_path.glob("*.mcap"))
+        if logs:
+            size = logs[0].stat().st_size
+            size0 = size if size0 is None else size0
+            if size > size0 + 4096:
+                break
         time.sleep(0.2)
-    time.sleep(4.0)  # past the set-up (numba may compile), some records written
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
