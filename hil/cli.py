@@ -36,9 +36,9 @@ def _parse_set(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def cmd_simulate(args: argparse.Namespace) -> int:
+def plant_params_from_args(args: argparse.Namespace) -> Any:
+    """--params SET and --set NAME=VALUE... as PlantParams, and a positive --speed; else UsageError."""
     from plant_rt.params import ParamError, parameter_set
-    from plant_rt.simulate import Manoeuvre, format_result, run_manoeuvre
 
     try:
         params = parameter_set(args.params).with_overrides(_parse_set(args.set))
@@ -46,6 +46,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise UsageError(str(e)) from None
     if args.speed <= 0:
         raise UsageError(f"--speed must be > 0 km/h, got {args.speed}")
+    return params
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from plant_rt.simulate import Manoeuvre, format_result, run_manoeuvre
+
+    params = plant_params_from_args(args)
     man = Manoeuvre(v_kmh=args.speed, delta_deg=args.angle, t_steer=args.steer_time, t_hold=args.hold,
                     return_mode=args.ret, t_return=args.return_time, t_after=args.after)
     res = run_manoeuvre(man, params, jit=not args.python)

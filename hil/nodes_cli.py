@@ -11,7 +11,7 @@ import sys
 import threading
 from typing import Any
 
-from hil.cli import _parse_set
+from hil.cli import _parse_set, plant_params_from_args
 from hil.errors import UsageError
 
 PACINGS = ("lockstep", "realtime")
@@ -62,17 +62,11 @@ def _realtime_setup(args: argparse.Namespace) -> None:
 
 def cmd_plant(args: argparse.Namespace) -> int:
     from plant_rt.node import PlantNode
-    from plant_rt.params import ParamError, parameter_set
     from plant_rt.simulate import Manoeuvre
 
     from hil.loop import manoeuvre_demand
 
-    try:
-        params = parameter_set(args.params).with_overrides(_parse_set(args.set))
-    except ParamError as e:
-        raise UsageError(str(e)) from None
-    if args.speed <= 0:
-        raise UsageError(f"--speed must be > 0 km/h, got {args.speed}")
+    params = plant_params_from_args(args)
     if args.duration is not None and args.duration <= 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     if args.cmd_timeout < 1 or (args.abort_after is not None and args.abort_after < 1):
