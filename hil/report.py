@@ -1,0 +1,1018 @@
+"""Run reports: tables and paper-style plots from one or more MCAP run logs.
+
+    from hil.report import make_report
+    res = make_report([Path("logs/ret/ladrc.mcap"), Path("logs/ret/pi.mcap")], Path("logs/ret-report"))
+    res.markdown_path, res.files, res.tables["energy"]
+
+Each log is read in one streaming pass over only the topics the report uses. Traces are
+decimated while they stream in: up to `raw_limit` samples a trace is kept as is, beyond that it
+becomes a min/max envelope over `bins` time columns (a pixel column each), so a 1800 s run at
+1 kHz costs a few hundred kB of memory and plots as fast as a 2 s one, and no pulse or peak is
+lost to the decimation. Table values are the logged records themselves (the final ledger record,
+the final pacing record, the assertion and verdict events), never recomputed. What the report
+contains and how its figures map to the paper: docs/reports.md.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import tempfile
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless; before anything imports pyplot
+from matplotlib.figure import Figure  # noqa: E402  (no pyplot: no global figure registry)
+
+import numpy as np  # noqa: E402
+
+from hil.logread import LogReadError, RunLog, open_log  # noqa: E402
+from hil.mcaplog import (  # noqa: E402
+    TOPIC_DECODED_PREFIX,
+    TOPIC_ECU_STATUS,
+    TOPIC_EVENTS,
+    TOPIC_FRAMES,
+    TOPIC_LEDGER,
+    TOPIC_PACING,
+    TOPIC_TRUTH,
+)
+
+U_BR_DEFAULT = 13.6  # V, braking threshold of Table 3 (plant_rt.params BusParams.U_br)
+U_DC_REF_DEFAULT = 12.0  # V, rated bus voltage
+OMEGA_MIN = 1.0  # rad/s: below it the excess SAT torque P_SAT_ava / |omega_m| is not defined
+
+# Truth keys the plots use, in the row layout of the truth trace (t first, T_exc derived last).
+TRUTH_KEYS = ("u_dc", "i_q", "i_d", "P_SAT_ava", "P_SAT", "P_rec", "P_R", "duty", "omega_m",
+              "T_e", "u_q", "v", "delta_f", "delta_cmd", "regen")
+LEDGER_KEYS = ("E_rec_gross", "E_rec_net", "E_R", "E_SAT_ava", "E_steer")
+ECU_KEYS = ("leso_disturbance", "control_action")
+
+# Eq (16) and the definitions after it, in the order of the balance (docs/model.md):
+#   E_SAT_ava - E_SAT_abs = dE_C + E_bat + E_L + E_cu + E_Fe + E_inv + E_mech + E_R
+#                           + dE_kin + dE_mag + E_dist + residual
+ENERGY_ROWS: tuple[tuple[str, str, str], ...] = (
+    ("E_SAT_ava", "J", "SAT work on the actuator, eq (15)"),
+    ("E_SAT_abs", "J", "actuator work against the SAT (steer-out)"),
+    ("dE_C", "J", "DC-link capacitor, eq (16)"),
+    ("E_bat", "J", "into the LV source (< 0: the source delivered)"),
+    ("E_L", "J", "LV load"),
+    ("E_cu", "J", "PMSM copper loss"),
+    ("E_Fe", "J", "PMSM iron loss"),
+    ("E_inv", "J", "inverter conduction + switching"),
+    ("E_mech", "J", "friction and damping"),
+    ("E_R", "J", "braking resistor, eq (19)"),
+    ("dE_kin", "J", "kinetic (steering + rotor)"),
+    ("dE_mag", "J", "magnetic (stator inductance)"),
+    ("E_dist", "J", "work against the disturbance torque"),
+    ("residual", "J", "closure error of eq (16)"),
+    ("residual_rel", "-", "residual / E_SAT_ava"),
+    ("E_SAT_eq14", "J", "eq (14) shaft power, integrated (Fig. 5c's available)"),
+    ("E_rec_gross", "J", "gross recovered: integral of u_dc i_dc,rec"),
+    ("E_rec_net", "J", "net recovered: E_rec_gross - E_R"),
+    ("E_steer", "J", "actuator electrical consumption"),
+    ("eta_rec", "%", "E_rec_net / E_SAT_ava"),
+    ("eta_steer", "%", "E_rec_net / E_steer"),
+    ("capture_gross", "%", "E_rec_gross / E_steer (Fig. 9b's captured share)"),
+    ("t_regen", "s", "time with T_e omega_m < 0"),
+    ("bus_mismatch", "J", "inverter energy, bus side minus machine side (numerical)"),
+    ("t", "s", "end of the ledger window"),
+)
+PACING_KEYS = ("mode", "catch_up", "ticks", "lateness_p50_us", "lateness_p99_us", "lateness_max_us",
+               "deadline_misses", "overruns", "skipped_ticks", "behind_ticks", "longest_stall_ms")
+ASSERTION_KINDS = ("assertion", "assertion_result")
+E2E_OK = frozenset(("OK", "INITIAL", "OKSOMELOST"))  # AUTOSAR: data usable
+BATCH = 8192  # rows converted to numpy at a time
+
+
+class ReportError(Exception):
+    """A log that cannot be reported on (missing, not MCAP); str() names the file."""
+
+
+@dataclass(frozen=True)
+class ReportOptions:
+    bins: int = 2000  # envelope columns: more than the ~1000 px of a plot's axis
+    raw_limit: int = 8000  # a trace with at most this many samples is plotted sample by sample
+    long_run_s: float = 60.0  # longer runs also get the Fig. 7/8 plots
+    dpi: int = 110
+    max_events: int = 50  # events listed per run in the Markdown (all go to report.json)
+
+
+# ---------------------------------------------------------------------------- decimation
+
+
+class Trace:
+    """Rows (t, v1, v2, ...) of one topic as they stream in. Up to raw_limit rows are kept; past
+    that every row is folded into per-column min/max over `bins` equal time columns of
+    [t_lo, t_hi], so memory is O(bins) whatever the length and every extreme survives."""
+
+    def __init__(self, keys: tuple[str, ...], t_lo: float, t_hi: float, bins: int, raw_limit: int) -> None:
+        self.keys = keys
+        self.t_lo = t_lo
+        self.scale = bins / (t_hi - t_lo) if t_hi > t_lo else 0.0
+        self.bins = bins
+        self.raw_limit = raw_limit
+        self._count = 0  # rows converted so far
+        self._rows: list[Any] = []
+        self._raw: list[np.ndarray] = []
+        self._lo: np.ndarray | None = None
+        self._hi: np.ndarray | None = None
+        self._n: np.ndarray | None = None
+
+    @property
+    def count(self) -> int:
+        return self._count + len(self._rows)
+
+    @property
+    def binned(self) -> bool:
+        self._flush()
+        return self._lo is not None
+
+    def add(self, row: Any) -> None:
+        self._rows.append(row)
+        if len(self._rows) >= BATCH:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._rows:
+            return
+        try:
+            a = np.array(self._rows, dtype=np.float64)  # None (JSON null) becomes NaN
+        except (TypeError, ValueError):  # a string where a number was expected
+            a = np.array([[_number(v) for v in r] for r in self._rows], dtype=np.float64)
+        self._rows = []
+        self._count += len(a)
+        if self._lo is None:
+            if self._count <= self.raw_limit:
+                self._raw.append(a)
+                return
+            k = len(self.keys)
+            self._lo = np.full((self.bins, k), np.inf)
+            self._hi = np.full((self.bins, k), -np.inf)
+            self._n = np.zeros(self.bins, dtype=np.int64)
+            for r in self._raw:
+                self._fold(r)
+            self._raw = []
+        self._fold(a)
+
+    def _fold(self, a: np.ndarray) -> None:
+        assert self._lo is not None and self._hi is not None and self._n is not None
+        a = a[np.isfinite(a[:, 0])]
+        idx = np.clip(((a[:, 0] - self.t_lo) * self.scale).astype(np.int64), 0, self.bins - 1)
+        np.fmin.at(self._lo, idx, a[:, 1:])  # fmin/fmax: NaN samples do not erase a column
+        np.fmax.at(self._hi, idx, a[:, 1:])
+        self._n += np.bincount(idx, minlength=self.bins)
+
+    def series(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """(t, {key: y}): the samples, or for an envelope each column's min then max at the
+        column's centre (a line through them draws the band an undecimated plot would)."""
+        self._flush()
+        if self._lo is None:
+            a = np.concatenate(self._raw) if self._raw else np.zeros((0, len(self.keys) + 1))
+            return a[:, 0], {k: a[:, i + 1] for i, k in enumerate(self.keys)}
+        assert self._hi is not None and self._n is not None
+        used = self._n > 0
+        centres = self.t_lo + (np.nonzero(used)[0] + 0.5) / self.scale if self.scale else np.zeros(int(used.sum()))
+        t = np.repeat(centres, 2)
+        out = {}
+        for i, k in enumerate(self.keys):
+            y = np.column_stack((self._lo[used, i], self._hi[used, i])).ravel()
+            y[~np.isfinite(y)] = np.nan
+            out[k] = y
+        return t, out
+
+
+def _number(v: Any) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+# ---------------------------------------------------------------------------- bus statistics
+
+
+@dataclass
+class CycleStats:
+    """Observed period of one message in one direction, from the frame log, against the DBC."""
+
+    frame_id: int
+    direction: str
+    name: str  # DBC name, "" if the ID is not in the DBC
+    cycle_ms: int  # DBC GenMsgCycleTime, 0 = event-driven or unknown
+    count: int = 0
+    first: float = math.nan
+    last: float = math.nan
+    dt_min: float = math.inf
+    dt_max: float = -math.inf
+    gaps: int = 0  # periods longer than 1.5 cycles: a frame missing or late
+
+    def add(self, t: float) -> None:
+        if self.count:
+            dt = t - self.last
+            if dt < self.dt_min:
+                self.dt_min = dt
+            if dt > self.dt_max:
+                self.dt_max = dt
+            if self.cycle_ms and dt > 1.5e-3 * self.cycle_ms:
+                self.gaps += 1
+        else:
+            self.first = t
+        self.last = t
+        self.count += 1
+
+    @property
+    def mean_ms(self) -> float:
+        return 1e3 * (self.last - self.first) / (self.count - 1) if self.count > 1 else math.nan
+
+    @property
+    def min_ms(self) -> float:
+        return 1e3 * self.dt_min if self.count > 1 else math.nan
+
+    @property
+    def max_ms(self) -> float:
+        return 1e3 * self.dt_max if self.count > 1 else math.nan
+
+
+# ---------------------------------------------------------------------------- one run
+
+
+@dataclass
+class RunData:
+    """What the report takes from one log."""
+
+    path: Path
+    label: str  # controller label: legends and columns
+    controller: str  # controller name (ladrc, pi, ...)
+    plan: str
+    complete: bool
+    truncated_bytes: int
+    damaged: str
+    ledger_final: dict[str, Any] | None  # the final=1 record exactly as logged, else the last
+    ledger_is_final: bool
+    pacing_final: dict[str, Any] | None
+    events: list[dict[str, Any]]
+    bus: list[CycleStats]
+    e2e: dict[str, Counter]  # message -> e2e status name -> frames (from /can/decoded)
+    frames_tx: int
+    frames_rx: int
+    error_frames: int
+    run_end: dict[str, str]
+    truth: Trace
+    ledger: Trace
+    ecu: Trace
+    t_offset: float  # log time (s) of plant time 0: plots use log time - t_offset
+    t_end: float  # plant time of the last truth record (or the log's span)
+    U_br: float
+    u_dc_ref: float
+    dbc: str  # where the cycle times came from
+    assertions: list[dict[str, Any]] = field(default_factory=list)
+    verdict: str = ""
+    metrics: dict[str, Any] = field(default_factory=dict)  # of the verdict event (= hil run --json)
+
+    @property
+    def truncated(self) -> bool:
+        return not self.complete or bool(self.damaged)
+
+    def problem(self) -> str:
+        """One phrase for a truncated or damaged log ("" if it is whole)."""
+        if self.damaged:
+            return f"damaged ({self.damaged}); reported up to the last good chunk"
+        if not self.complete:
+            return (f"truncated: not closed by its writer, {self.truncated_bytes} bytes after the last "
+                    f"complete record dropped; reported up to t = {self.t_end:.3f} s")
+        return ""
+
+
+def _meta(log: RunLog, record: str, key: str) -> Any:
+    """A metadata value: RunLogger JSON-encodes non-strings, so decode what parses."""
+    raw = log.metadata.get(record, {}).get(key)
+    if raw is None:
+        return None
+    try:
+        return json.loads(raw)
+    except (TypeError, ValueError):
+        return raw
+
+
+def _plan_name(log: RunLog) -> str:
+    for rec, key in (("run", "plan"), ("run", "plan_name"), ("plan", "name")):
+        v = _meta(log, rec, key)
+        if isinstance(v, str) and v:
+            return v
+    text = _meta(log, "plan", "text")
+    if isinstance(text, str):  # the plan YAML itself
+        import yaml
+
+        try:
+            doc = yaml.safe_load(text)
+        except yaml.YAMLError:
+            doc = None
+        if isinstance(doc, dict) and isinstance(doc.get("name"), str):
+            return doc["name"]
+    return ""
+
+
+def _controller(log: RunLog) -> tuple[str, str]:
+    """(label, name) from the metadata; ("", "") if the runner did not write them."""
+    label = name = ""
+    for rec, key in (("run", "controller"), ("run", "controller_label"), ("controller", "label"),
+                     ("run", "label")):
+        v = _meta(log, rec, key)
+        if isinstance(v, str) and v:
+            label = v
+            break
+    for rec, key in (("run", "controller_name"), ("controller", "name")):
+        v = _meta(log, rec, key)
+        if isinstance(v, str) and v:
+            name = v
+            break
+    return label or name, name or label
+
+
+def _param(log: RunLog, name: str, default: float) -> float:
+    for record in ("params", "parameters"):  # the runner's name, then docs/logs.md's example
+        v = _number(_meta(log, record, name))
+        if math.isfinite(v):
+            return v
+    return default
+
+
+def _cycle_table(log: RunLog) -> tuple[dict[int, tuple[str, int]], str]:
+    """frame id -> (name, cycle ms) from the DBC the run used (attachment, then metadata),
+    else the packaged one."""
+    from hil.dbc import ContractError, load_contract
+
+    text, source = None, "packaged dbc/sbw_hil.dbc"
+    for name, data in log.attachments.items():
+        if name.lower().endswith(".dbc"):
+            text, source = data.decode("utf-8", "replace"), f"attachment {name}"
+            break
+    if text is None:
+        v = _meta(log, "dbc", "text")
+        if isinstance(v, str):
+            text, source = v, "metadata dbc"
+    contract = None
+    if text is not None:
+        with tempfile.TemporaryDirectory() as d:
+            p = Path(d) / "run.dbc"
+            p.write_text(text)
+            try:
+                contract = load_contract(p)
+            except ContractError:
+                source = f"packaged dbc/sbw_hil.dbc ({source} does not load)"
+    if contract is None:
+        contract = load_contract()
+    return {m.frame_id: (m.name, m.cycle_ms) for m in contract.messages}, source
+
+
+def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
+    """Read what the report needs from one log in one pass. Raises ReportError for a file that
+    is missing or not MCAP; a truncated or damaged log reads up to its last good chunk."""
+    opt = options or ReportOptions()
+    path = Path(path)
+    if not path.exists():
+        raise ReportError(f"{path}: no such file")
+    if path.is_dir():
+        raise ReportError(f"{path}: is a directory, not a log")
+    try:
+        log = open_log(path)
+    except LogReadError as exc:
+        raise ReportError(str(exc)) from None
+    except OSError as exc:
+        raise ReportError(f"{path}: {exc.strerror or exc}") from None
+
+    cycles, dbc_source = _cycle_table(log)
+    if log.chunks:
+        t_lo = min(c.message_start_time for c in log.chunks) * 1e-9
+        t_hi = max(c.message_end_time for c in log.chunks) * 1e-9
+    else:
+        t_lo = t_hi = 0.0
+    mk = lambda keys: Trace(keys, t_lo, t_hi, opt.bins, opt.raw_limit)  # noqa: E731
+    truth, ledger, ecu = mk(TRUTH_KEYS + ("T_exc",)), mk(LEDGER_KEYS), mk(ECU_KEYS)
+    ecu_fallback = mk(("leso_disturbance",))  # from /can/decoded/EcuStatus if no /ecu/status
+    bus: dict[tuple[int, str], CycleStats] = {}
+    e2e: dict[str, Counter] = {}
+    events: list[dict[str, Any]] = []
+    ledger_last = ledger_final = pacing_last = pacing_final = None
+    frames = Counter()
+    error_frames = 0
+    t_offset: float | None = None
+    t_plant_last = math.nan
+    ecu_type: int | None = None
+
+    topics = [TOPIC_FRAMES, TOPIC_TRUTH, TOPIC_LEDGER, TOPIC_ECU_STATUS, TOPIC_PACING, TOPIC_EVENTS]
+    topics += [t for t in log.topics if t.startswith(TOPIC_DECODED_PREFIX)]
+    for topic, ns, rec in log.iter_records(topics):
+        if topic == TOPIC_FRAMES:
+            direction = rec.get("direction", "?")
+            frames[direction] += 1
+            if rec.get("is_error"):
+                error_frames += 1
+                continue
+            key = (int(rec["id"]), direction)
+            st = bus.get(key)
+            if st is None:
+                name, cycle = cycles.get(key[0], ("", 0))
+                st = bus[key] = CycleStats(key[0], direction, name, cycle)
+            st.add(float(rec["timestamp"]))
+        elif topic == TOPIC_TRUTH:
+            t = ns * 1e-9
+            if t_offset is None:  # log time of plant time 0 (realtime logs run on CLOCK_MONOTONIC)
+                plant_t = _number(rec.get("t"))
+                t_offset = t - plant_t if math.isfinite(plant_t) else t
+            row = [t] + [rec.get(k) for k in TRUTH_KEYS]
+            om, pa = rec.get("omega_m"), rec.get("P_SAT_ava")
+            ok = isinstance(om, (int, float)) and isinstance(pa, (int, float)) and abs(om) >= OMEGA_MIN
+            row.append(pa / abs(om) if ok else 0.0)
+            truth.add(row)
+            t_plant_last = t
+        elif topic.startswith(TOPIC_DECODED_PREFIX):
+            name = topic[len(TOPIC_DECODED_PREFIX):]
+            counts = e2e.get(name)
+            if counts is None:
+                counts = e2e[name] = Counter()
+            counts[str(rec.get("e2e", ""))] += 1
+            if name == "EcuStatus":
+                ecu_fallback.add((ns * 1e-9, rec.get("LesoDisturbance")))
+                ct = rec.get("ControllerType")
+                if isinstance(ct, (int, float)) and math.isfinite(ct):
+                    ecu_type = int(ct)
+        elif topic == TOPIC_LEDGER:
+            ledger_last = rec
+            if rec.get("final"):
+                ledger_final = rec
+            ledger.add([ns * 1e-9] + [rec.get(k) for k in LEDGER_KEYS])
+        elif topic == TOPIC_ECU_STATUS:
+            ecu.add((ns * 1e-9, rec.get("leso_disturbance", rec.get("LesoDisturbance")),
+                     rec.get("control_action")))
+        elif topic == TOPIC_PACING:
+            pacing_last = rec
+            if rec.get("final"):
+                pacing_final = rec
+        elif topic == TOPIC_EVENTS:
+            events.append(rec)
+    if ecu.count == 0 and ecu_fallback.count:
+        ecu = Trace(ECU_KEYS, t_lo, t_hi, opt.bins, opt.raw_limit)
+        t_fb, y_fb = ecu_fallback.series()
+        for t, y in zip(t_fb, y_fb["leso_disturbance"]):
+            ecu.add((t, y, None))
+
+    label, name = _controller(log)
+    if not name and ecu_type is not None:
+        from hil.dbc import ControllerType
+
+        try:
+            name = ControllerType(ecu_type).name.lower()
+        except ValueError:
+            pass
+    offset = t_offset if t_offset is not None else t_lo
+    end = (t_plant_last if math.isfinite(t_plant_last) else t_hi) - offset
+    run = RunData(
+        path=path, label=label or name or path.stem, controller=name or label or "?",
+        plan=_plan_name(log), complete=log.complete, truncated_bytes=log.truncated_bytes,
+        damaged=log.damaged, ledger_final=ledger_final or ledger_last,
+        ledger_is_final=ledger_final is not None, pacing_final=pacing_final or pacing_last,
+        events=events, bus=sorted(bus.values(), key=lambda s: (s.frame_id, s.direction)), e2e=e2e,
+        frames_tx=frames["tx"], frames_rx=frames["rx"], error_frames=error_frames,
+        run_end=dict(log.metadata.get("run_end", {})), truth=truth, ledger=ledger, ecu=ecu,
+        t_offset=offset, t_end=end, U_br=_param(log, "bus.U_br", U_BR_DEFAULT),
+        u_dc_ref=_param(log, "bus.u_dc_ref", U_DC_REF_DEFAULT), dbc=dbc_source,
+    )
+    run.assertions = [_assertion(e) for e in events if e.get("kind") in ASSERTION_KINDS]
+    run.verdict = _verdict(run)
+    for e in reversed(events):
+        if e.get("kind") == "verdict" and isinstance(e.get("metrics"), dict):
+            run.metrics = e["metrics"]
+            break
+    return run
+
+
+def _assertion(e: dict[str, Any]) -> dict[str, Any]:
+    """An assertion event; the runner puts the check's name in `detail` and no `name` field."""
+    if "name" in e:
+        return e
+    return {**e, "name": e.get("detail", ""), "detail": ""}
+
+
+def _verdict(run: RunData) -> str:
+    """The logged verdict event; else FAIL/PASS from the logged assertions (marked so)."""
+    for e in reversed(run.events):
+        if e.get("kind") == "verdict":
+            passed = e.get("passed")
+            if isinstance(passed, bool):
+                return "PASS" if passed else "FAIL"
+            text = str(e.get("verdict") or e.get("detail") or "").strip()
+            return text.split()[0].upper() if text else "?"
+    if any(e.get("kind") == "log_aborted" for e in run.events):
+        return "ABORTED"
+    if run.assertions:
+        ok = all(bool(a.get("passed")) for a in run.assertions)
+        return ("PASS" if ok else "FAIL") + " (from the assertions; no verdict logged)"
+    return "INCOMPLETE" if run.truncated else "-"
+
+
+# ---------------------------------------------------------------------------- tables
+
+
+@dataclass
+class Table:
+    """A report table: raw values (as logged) in rows; markdown() formats them."""
+
+    title: str
+    columns: list[str]
+    rows: list[list[Any]]
+    note: str = ""
+
+    def markdown(self) -> str:
+        # numbers right-aligned, text left (GitHub renders the alignment row)
+        numeric = [bool(self.rows) and all(isinstance(r[i], (int, float)) or r[i] is None for r in self.rows)
+                   for i in range(len(self.columns))]
+        out = ["| " + " | ".join(_cell(c) for c in self.columns) + " |",
+               "|" + "|".join("---:" if num else "---" for num in numeric) + "|"]
+        out += ["| " + " | ".join(_cell(v) for v in row) + " |" for row in self.rows]
+        return "\n".join(out)
+
+    def column(self, name: str) -> list[Any]:
+        i = self.columns.index(name)
+        return [r[i] for r in self.rows]
+
+    def row(self, first: Any) -> list[Any]:
+        """The row whose first cell is `first`."""
+        for r in self.rows:
+            if r[0] == first:
+                return r
+        raise KeyError(first)
+
+
+def fmt(v: Any) -> str:
+    """How a value appears in the Markdown: floats to 6 significant digits (report.json and
+    ReportResult.tables keep them exact)."""
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return "—" if math.isnan(v) else f"{v:.6g}"
+    return str(v)
+
+
+def _cell(v: Any) -> str:
+    return fmt(v).replace("|", "\\|").replace("\n", " ")
+
+
+def _energy_table(runs: list[RunData], names: list[str]) -> Table:
+    keys = [k for k, _, _ in ENERGY_ROWS]
+    extra: list[str] = []  # keys a newer ledger has and this table does not know yet
+    for r in runs:
+        for k in r.ledger_final or {}:
+            if k not in keys and k not in extra and k != "final":
+                extra.append(k)
+    rows = []
+    for k, unit, meaning in ENERGY_ROWS + tuple((k, "", "") for k in extra):
+        rows.append([k, unit, meaning] + [(r.ledger_final or {}).get(k) for r in runs])
+    notes = [f"{n}: the last periodic ledger record (the log has no final one)"
+             for n, r in zip(names, runs) if r.ledger_final is not None and not r.ledger_is_final]
+    notes += [f"{n}: no ledger logged" for n, r in zip(names, runs) if r.ledger_final is None]
+    return Table("Energy accounting, eq (16) and after", ["term", "unit", "meaning"] + names, rows,
+                 "; ".join(notes))
+
+
+def _runs_table(runs: list[RunData], names: list[str]) -> Table:
+    rows = []
+    for n, r in zip(names, runs):
+        failed = sum(not a.get("passed") for a in r.assertions)
+        rows.append([n, r.path.name, r.plan or "—", r.controller, r.t_end,
+                     "yes" if not r.truncated else "NO (truncated)", r.verdict,
+                     f"{len(r.assertions) - failed}/{len(r.assertions)}" if r.assertions else "—"])
+    return Table("Runs", ["run", "log", "plan", "controller", "duration s", "complete", "verdict",
+                          "assertions passed"], rows)
+
+
+def _assertion_table(runs: list[RunData], names: list[str]) -> Table:
+    rows = []
+    for n, r in zip(names, runs):
+        for a in r.assertions:
+            rows.append([n, a.get("name", a.get("detail", "")), a.get("controller") or "", a.get("value"),
+                         a.get("op") or "", a.get("limit"), a.get("unit") or "",
+                         "PASS" if a.get("passed") else "FAIL", a.get("detail", "")])
+    return Table("Assertions", ["run", "assertion", "controller", "value", "op", "limit", "unit", "result",
+                                "detail"], rows)
+
+
+# Verdict metrics that are ledger terms under another name.
+METRIC_LEDGER = {"ledger_residual": "residual", "ledger_residual_rel": "residual_rel"}
+LEDGER_REL = 1e-11  # the ledger record has 12 significant digits, the verdict's metrics all 17
+
+
+def _metrics_table(runs: list[RunData], names: list[str]) -> Table:
+    keys: list[str] = []
+    for r in runs:
+        keys += [k for k in r.metrics if k not in keys]
+    return Table("Run metrics (verdict event, as `hil run --json` prints them)", ["metric"] + names,
+                 [[k] + [r.metrics.get(k) for r in runs] for k in keys])
+
+
+def ledger_mismatches(run: RunData) -> list[str]:
+    """Verdict metrics that differ from the final ledger record by more than its rounding."""
+    out = []
+    led = run.ledger_final or {}
+    for k, v in run.metrics.items():
+        lk = METRIC_LEDGER.get(k, k)
+        w = led.get(lk)
+        if not isinstance(v, (int, float)) or not isinstance(w, (int, float)) or isinstance(v, bool):
+            continue
+        if abs(v - w) > LEDGER_REL * max(abs(v), abs(w)) + 1e-15:
+            out.append(f"{k} {v!r} (metrics) vs {w!r} (ledger)")
+    return out
+
+
+def _pacing_table(runs: list[RunData], names: list[str]) -> Table:
+    keys = list(PACING_KEYS)
+    for r in runs:
+        for k in r.pacing_final or {}:
+            if k not in keys and k != "final":
+                keys.append(k)
+    rows = [[k] + [(r.pacing_final or {}).get(k) for r in runs] for k in keys]
+    rows = [row for row in rows if any(v is not None for v in row[1:])]  # keys no run logged
+    rows += [["frames tx"] + [r.frames_tx for r in runs], ["frames rx"] + [r.frames_rx for r in runs],
+             ["frames logged (run_end)"] + [_int(r.run_end.get("frames_logged")) for r in runs],
+             ["error frames"] + [r.error_frames for r in runs],
+             ["E2E errors on the bus (decoded frames)"] + [_e2e_errors(r) if r.e2e else None for r in runs],
+             ["E2E errors at the receiver (metric e2e_errors)"] + [r.metrics.get("e2e_errors") for r in runs]]
+    return Table("Pacing and bus totals", ["statistic"] + names, rows)
+
+
+def _int(v: Any) -> int | None:
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        return None
+
+
+def _e2e_errors(r: RunData) -> int:
+    return sum(n for counts in r.e2e.values() for status, n in counts.items() if status not in E2E_OK)
+
+
+def _bus_table(runs: list[RunData], names: list[str]) -> Table:
+    rows = []
+    for n, r in zip(names, runs):
+        for s in r.bus:
+            counts = r.e2e.get(s.name, Counter()) if s.name else Counter()
+            bad = {k: v for k, v in counts.items() if k not in E2E_OK}
+            rows.append([n, s.name or "(not in DBC)", f"0x{s.frame_id:03X}", s.direction,
+                         s.cycle_ms or "event", s.count, s.mean_ms, s.min_ms, s.max_ms, s.gaps,
+                         sum(bad.values()), ", ".join(f"{k} {v}" for k, v in sorted(bad.items()))])
+    return Table("Cycle times per message (frame log) against the DBC",
+                 ["run", "message", "id", "dir", "DBC cycle ms", "frames", "period mean ms",
+                  "min ms", "max ms", "gaps > 1.5 cycles", "E2E errors", "E2E statuses"], rows)
+
+
+# ---------------------------------------------------------------------------- plots
+
+
+def _names(runs: list[RunData]) -> list[str]:
+    """Legend names: the controller label, with the log's name where labels repeat."""
+    seen = Counter(r.label for r in runs)
+    return [r.label if seen[r.label] == 1 else f"{r.label} ({r.path.stem})" for r in runs]
+
+
+def _truth(r: RunData) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    t, ys = r.truth.series()
+    return t - r.t_offset, ys
+
+
+def _finish(fig: Figure, path: Path, dpi: int) -> Path:
+    fig.savefig(path, dpi=dpi)
+    return path
+
+
+def _axes(n: int, title: str, height: float = 2.4) -> tuple[Figure, list[Any]]:
+    fig = Figure(figsize=(9.0, 0.8 + height * n), layout="constrained")
+    axs = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
+    fig.suptitle(title)
+    for ax in axs:
+        ax.grid(True, alpha=0.3)
+    axs[-1].set_xlabel("t / s")
+    return fig, list(axs)
+
+
+def _fig5a(runs, names, out, dpi):
+    fig, (ax,) = _axes(1, "Fig. 5a: DC-bus voltage", 3.6)
+    for i, (r, n) in enumerate(zip(runs, names)):
+        t, y = _truth(r)
+        ax.plot(t, y["u_dc"], color=f"C{i}", lw=1.0, label=n)
+    ax.axhline(runs[0].U_br, color="red", ls="--", lw=1.0, label=f"braking threshold {runs[0].U_br:g} V")
+    ax.axhline(runs[0].u_dc_ref, color="0.4", ls=":", lw=1.0, label=f"rated {runs[0].u_dc_ref:g} V")
+    ax.set_ylabel("u_dc / V")
+    ax.legend(loc="best", fontsize=8)
+    return _finish(fig, out / "fig5a_u_dc.png", dpi)
+
+
+def _fig5b(runs, names, out, dpi):
+    fig, (ax,) = _axes(1, "Fig. 5b: PMSM q-axis current", 3.6)
+    for i, (r, n) in enumerate(zip(runs, names)):
+        t, y = _truth(r)
+        ax.plot(t, y["i_q"], color=f"C{i}", lw=1.0, label=n)
+    ax.set_ylabel("i_q / A")
+    ax.legend(loc="best", fontsize=8)
+    return _finish(fig, out / "fig5b_i_q.png", dpi)
+
+
+def _fig5c(runs, names, out, dpi):
+    fig, (ax,) = _axes(1, "Fig. 5c: available SAT power and recovered power", 3.6)
+    for i, (r, n) in enumerate(zip(runs, names)):
+        t, y = _truth(r)
+        ax.plot(t, y["P_SAT_ava"], color=f"C{i}", ls="--", lw=0.9, label=f"available, eq (14): {n}")
+        ax.plot(t, np.maximum(y["P_SAT"], 0.0), color=f"C{i}", ls=":", lw=0.8, label=f"SAT power P_SAT > 0: {n}")
+        ax.plot(t, y["P_rec"], color=f"C{i}", lw=1.2, label=f"recovered P_rec: {n}")
+    ax.set_ylabel("P / W")
+    ax.legend(loc="best", fontsize=7)
+    return _finish(fig, out / "fig5c_power.png", dpi)
+
+
+def _fig5d(runs, names, out, dpi):
+    have = [r.ecu.count > 0 for r in runs]
+    if not any(have):
+        return None
+    fig, (ax1, ax2) = _axes(2, "Fig. 5d: control action and LESO disturbance estimate")
+    for i, (r, n) in enumerate(zip(runs, names)):
+        te, ye = r.ecu.series()
+        te = te - r.t_offset
+        if r.ecu.count and np.isfinite(ye["control_action"]).any():
+            ax1.plot(te, ye["control_action"], color=f"C{i}", lw=1.0, label=f"{n} (ECU control action)")
+        else:
+            t, y = _truth(r)
+            ax1.plot(t, y["u_q"], color=f"C{i}", lw=1.0, label=f"{n} (u_q applied)")
+        if r.ecu.count:
+            ax2.plot(te, ye["leso_disturbance"], color=f"C{i}", lw=1.0, label=n)
+    ax1.set_ylabel("control action / V")
+    ax2.set_ylabel("LESO z3 / V²/s²")
+    ax1.legend(loc="best", fontsize=8)
+    ax2.legend(loc="best", fontsize=8)
+    return _finish(fig, out / "fig5d_leso.png", dpi)
+
+
+def _fig6(runs, names, out, dpi):
+    fig, (ax1, ax2, ax3) = _axes(3, "Fig. 6: regenerative operating profile and braking-resistor loss")
+    for i, (r, n) in enumerate(zip(runs, names)):
+        t, y = _truth(r)
+        ax1.plot(t, y["omega_m"], color=f"C{i}", lw=1.0, label=n)
+        ax2.plot(t, y["T_exc"], color=f"C{i}", lw=1.0, label=f"excess SAT torque: {n}")
+        ax3.plot(t, y["P_R"], color=f"C{i}", lw=1.0, label=n)
+    ax1.set_ylabel("ω_m / rad/s")
+    ax2.set_ylabel("T / N·m")
+    ax3.set_ylabel("P_R / W")
+    ax3.set_ylim(bottom=min(-0.05, ax3.get_ylim()[0]), top=max(1.0, ax3.get_ylim()[1]))
+    for ax in (ax1, ax2, ax3):
+        ax.legend(loc="best", fontsize=8)
+    return _finish(fig, out / "fig6_profile.png", dpi)
+
+
+def _fig7(r: RunData, name: str, out: Path, dpi: int) -> Path:
+    fig, (ax1, ax2, ax3, ax4) = _axes(4, f"Fig. 7: long-duration cyclic steering, {name}", 2.0)
+    t, y = _truth(r)
+    ax1.plot(t, 3.6 * y["v"], color="C0", lw=1.0)
+    ax1.set_ylabel("v / km/h")
+    if np.isfinite(y["delta_cmd"]).any():
+        ax2.plot(t, np.degrees(y["delta_cmd"]), color="C1", lw=1.0, label="command")
+    ax2.plot(t, np.degrees(y["delta_f"]), color="C0", lw=1.0, label="front wheel δ_f")
+    ax2.set_ylabel("angle / deg")
+    ax2.legend(loc="best", fontsize=8)
+    ax3.plot(t, y["regen"], color="C2", lw=0.8, drawstyle="steps-post")
+    ax3.set_ylabel("regen flag")
+    ax3.set_ylim(-0.1, 1.1)
+    ax4.plot(t, y["P_rec"], color="C3", lw=0.8)
+    ax4.set_ylabel("P_rec / W")
+    return _finish(fig, out / f"fig7_{_slug(name)}.png", dpi)
+
+
+def _fig8_power(runs, names, out, dpi):
+    fig, axs = _axes(len(runs), "Fig. 8: instantaneous gross recovered power", 1.8)
+    for i, (ax, r, n) in enumerate(zip(axs, runs, names)):
+        t, y = _truth(r)
+        ax.plot(t, y["P_rec"], color=f"C{i}", lw=0.8)
+        ax.set_ylabel("P_rec / W")
+        ax.set_title(n, fontsize=9, loc="left")
+    return _finish(fig, out / "fig8_recovered_power.png", dpi)
+
+
+def _fig8_energy(runs, names, out, dpi):
+    fig, (ax,) = _axes(1, "Cumulative recovered energy (ledger)", 3.6)
+    for i, (r, n) in enumerate(zip(runs, names)):
+        t, y = r.ledger.series()
+        t = t - r.t_offset
+        ax.plot(t, y["E_rec_gross"], color=f"C{i}", lw=1.2, label=f"gross: {n}")
+        ax.plot(t, y["E_rec_net"], color=f"C{i}", lw=1.0, ls="--", label=f"net: {n}")
+    ax.set_ylabel("E / J")
+    ax.legend(loc="best", fontsize=8)
+    return _finish(fig, out / "fig8_cumulative_energy.png", dpi)
+
+
+def _fig9b(runs, names, out, dpi):
+    keys = (("E_SAT_ava", "available SAT E_SAT_ava"), ("E_steer", "consumed E_steer"),
+            ("E_rec_gross", "captured E_rec_gross"), ("E_rec_net", "net E_rec_net"), ("E_R", "resistor E_R"))
+    fig, (ax,) = _axes(1, "Fig. 9b-style: energy consumed and captured (final ledger)", 3.6)
+    ax.set_xlabel("")
+    x = np.arange(len(runs))
+    w = 0.8 / len(keys)
+    for j, (k, label) in enumerate(keys):
+        vals = [_number((r.ledger_final or {}).get(k)) for r in runs]
+        ax.bar(x + (j - (len(keys) - 1) / 2) * w, vals, w, label=label, color=f"C{j}")
+    for i, r in enumerate(runs):
+        cap = (r.ledger_final or {}).get("capture_gross")
+        if isinstance(cap, (int, float)):
+            ax.annotate(f"captured {cap:.1f} %", (i, 0), xytext=(0, -28), textcoords="offset points",
+                        ha="center", fontsize=8)
+    ax.set_xticks(x, names)
+    ax.set_ylabel("E / J")
+    ax.legend(loc="best", fontsize=8)
+    return _finish(fig, out / "fig9b_energy.png", dpi)
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "run"
+
+
+# ---------------------------------------------------------------------------- the report
+
+
+@dataclass
+class ReportResult:
+    files: list[Path]  # every file written: report.md, report.json, the PNGs
+    markdown_path: Path
+    tables: dict[str, Table]  # runs, assertions, energy, metrics, pacing, bus; values exactly as logged
+    runs: list[RunData] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # one per truncated or damaged log
+
+
+FIGURES = (  # (file stem, caption): order of the Markdown page
+    ("fig5a_u_dc", "DC-bus voltage u_dc with the braking threshold (paper Fig. 5a)"),
+    ("fig5b_i_q", "q-axis current i_q (Fig. 5b)"),
+    ("fig5c_power", "available SAT power (eq (14) P_SAT_ava, and P_SAT) against recovered power P_rec (Fig. 5c)"),
+    ("fig5d_leso", "control action and LESO disturbance estimate z3 from /ecu/status (Fig. 5d)"),
+    ("fig6_profile", "motor speed, excess SAT torque P_SAT_ava/|ω_m| and braking-resistor power P_R (Fig. 6)"),
+    ("fig8_recovered_power", "instantaneous gross recovered power per controller (Fig. 8)"),
+    ("fig8_cumulative_energy", "cumulative gross and net recovered energy per controller, from the ledger (Fig. 7/8)"),
+    ("fig9b_energy", "energy consumed and captured per run, final ledger (Fig. 9b)"),
+)
+
+
+def make_report(logs: list[Path], out_dir: Path, options: ReportOptions | None = None) -> ReportResult:
+    """Tables, PNG plots and report.md (+ report.json) for the logs in out_dir. Every log is
+    read before anything is written, so a bad one (ReportError) leaves out_dir untouched."""
+    opt = options or ReportOptions()
+    if not logs:
+        raise ReportError("no logs given")
+    runs = [read_run(Path(p), opt) for p in logs]
+    names = _names(runs)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    tables = {
+        "runs": _runs_table(runs, names),
+        "assertions": _assertion_table(runs, names),
+        "energy": _energy_table(runs, names),
+        "metrics": _metrics_table(runs, names),
+        "pacing": _pacing_table(runs, names),
+        "bus": _bus_table(runs, names),
+    }
+    with_truth = [(r, n) for r, n in zip(runs, names) if r.truth.count]
+    tr, tn = [r for r, _ in with_truth], [n for _, n in with_truth]
+    long = [(r, n) for r, n in with_truth if r.t_end > opt.long_run_s]
+    figs: dict[str, Path | None] = {}
+    if tr:
+        figs["fig5a_u_dc"] = _fig5a(tr, tn, out_dir, opt.dpi)
+        figs["fig5b_i_q"] = _fig5b(tr, tn, out_dir, opt.dpi)
+        figs["fig5c_power"] = _fig5c(tr, tn, out_dir, opt.dpi)
+        figs["fig5d_leso"] = _fig5d(tr, tn, out_dir, opt.dpi)
+        figs["fig6_profile"] = _fig6(tr, tn, out_dir, opt.dpi)
+    fig7 = [(n, _fig7(r, n, out_dir, opt.dpi)) for r, n in long]
+    if long:
+        figs["fig8_recovered_power"] = _fig8_power([r for r, _ in long], [n for _, n in long], out_dir, opt.dpi)
+        led = [(r, n) for r, n in long if r.ledger.count]
+        if led:
+            figs["fig8_cumulative_energy"] = _fig8_energy([r for r, _ in led], [n for _, n in led], out_dir, opt.dpi)
+    if any(r.ledger_final for r in runs):
+        figs["fig9b_energy"] = _fig9b(runs, names, out_dir, opt.dpi)
+
+    warnings = [f"{r.path}: {r.problem()}" for r in runs if r.truncated]  # one line each, for the CLI
+    md = _markdown(runs, names, tables, figs, fig7, opt)
+    md_path = out_dir / "report.md"
+    md_path.write_text(md)
+    json_path = out_dir / "report.json"
+    json_path.write_text(json.dumps(_clean(_json(runs, names)), indent=1, default=str) + "\n")
+    files = [md_path, json_path] + [p for p in figs.values() if p is not None] + [p for _, p in fig7]
+    return ReportResult(files, md_path, tables, runs, warnings)
+
+
+def _clean(v: Any) -> Any:
+    """JSON has no NaN or infinity: null, as the logger writes them."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, Path):
+        return str(v)
+    return v
+
+
+def _json(runs: list[RunData], names: list[str]) -> dict[str, Any]:
+    """Exact values (as logged) for machines: compare with `hil run --json`."""
+    out = []
+    for n, r in zip(names, runs):
+        out.append({
+            "name": n, "log": str(r.path), "plan": r.plan, "controller": r.controller, "label": r.label,
+            "complete": not r.truncated, "problem": r.problem(), "verdict": r.verdict,
+            "duration_s": r.t_end, "ledger": r.ledger_final, "ledger_is_final": r.ledger_is_final,
+            "pacing": r.pacing_final, "assertions": r.assertions, "metrics": r.metrics,
+            "ledger_mismatches": ledger_mismatches(r),
+            "frames": {"tx": r.frames_tx, "rx": r.frames_rx, "error": r.error_frames},
+            "run_end": r.run_end, "dbc": r.dbc,
+            "bus": [{**asdict(s), "mean_ms": s.mean_ms, "min_ms": s.min_ms, "max_ms": s.max_ms}
+                    for s in r.bus],
+            "e2e": {m: dict(c) for m, c in r.e2e.items()},
+            "events": r.events,
+        })
+    return {"runs": out}
+
+
+def _markdown(runs, names, tables, figs, fig7, opt: ReportOptions) -> str:
+    plans = sorted({r.plan for r in runs if r.plan})
+    title = f"Run report: {', '.join(plans)}" if plans else "Run report"
+    md = [f"# {title}", "",
+          f"{len(runs)} run{'s' if len(runs) != 1 else ''}: " + ", ".join(f"`{r.path.name}`" for r in runs)
+          + ". Figures follow section 4 of the paper; tables give the values as logged. Exact values "
+          "are in [report.json](report.json).", ""]
+    for r in runs:
+        if r.truncated:
+            md += [f"> **Truncated log.** `{r.path.name}`: {r.problem()}.", ""]
+    md += ["## Runs", "", tables["runs"].markdown(), ""]
+    md += ["## Verdict and assertions", ""]
+    if tables["assertions"].rows:
+        md += [tables["assertions"].markdown(), ""]
+    else:
+        md += ["No assertion results in the logs (/events).", ""]
+    e = tables["energy"]
+    md += ["## Energy accounting", "",
+           "Final `/plant/ledger` record of each run (J; eta and capture in %). The balance closes as "
+           "`E_SAT_ava - E_SAT_abs = dE_C + E_bat + E_L + E_cu + E_Fe + E_inv + E_mech + E_R + dE_kin "
+           "+ dE_mag + E_dist + residual` (eq (16) with the terms it omits; docs/model.md).", ""]
+    if e.note:
+        md += [f"*{e.note}.*", ""]
+    md += [e.markdown(), ""]
+    m = tables["metrics"]
+    if m.rows:
+        md += ["### Run metrics", "",
+               "The `metrics` of each run's `verdict` event: what `hil run --json` printed.", ""]
+        for n, r in zip(names, runs):
+            bad = ledger_mismatches(r)
+            if bad:
+                md += [f"> **{n}: metrics and final ledger disagree:** " + "; ".join(bad) + ".", ""]
+        md += [m.markdown(), ""]
+    md += ["## Figures", ""]
+    if not any(figs.values()):
+        md += ["No `/plant/truth` records: nothing to plot.", ""]
+    for stem, caption in FIGURES:
+        p = figs.get(stem)
+        if p is not None:
+            md += [f"**{caption}**", "", f"![{stem}]({p.name})", ""]
+        elif stem == "fig5d_leso" and figs.get("fig5a_u_dc"):
+            md += ["*Fig. 5d: no `/ecu/status` or decoded EcuStatus records in the logs.*", ""]
+    for n, p in fig7:
+        md += [f"**Long-duration cyclic steering, {n}: speed, steering angle, regeneration flag and "
+               f"regenerative power (Fig. 7)**", "", f"![fig7 {n}]({p.name})", ""]
+    decimated = [n for r, n in zip(runs, names) if r.truth.binned]
+    if decimated:
+        md += [f"*Traces of {', '.join(decimated)} are drawn as min/max envelopes over {opt.bins} time "
+               f"columns (more than {opt.raw_limit} samples).*", ""]
+    md += ["## Bus", "", tables["bus"].markdown(), "",
+           "Cycle times: from the `/can/frames` timestamps against the DBC's GenMsgCycleTime ("
+           + "; ".join(sorted({r.dbc for r in runs})) + "). E2E errors: decoded frames whose E2E "
+           "status is not OK, INITIAL or OKSOMELOST, i.e. as they crossed the bus; faults injected at "
+           "a receiver show only in its count (Pacing: metric e2e_errors).", ""]
+    md += ["## Pacing", "", tables["pacing"].markdown(), ""]
+    md += ["## Events", ""]
+    for n, r in zip(names, runs):
+        evs = [ev for ev in r.events if ev.get("kind") not in ASSERTION_KINDS]
+        md += [f"### {n}", ""]
+        if not evs:
+            md += ["No events.", ""]
+            continue
+        kinds = Counter(str(ev.get("kind")) for ev in evs)
+        md += [", ".join(f"{k}: {c}" for k, c in sorted(kinds.items())), ""]
+        shown = Table("events", ["t s", "kind", "detail"],
+                      [[_number(ev.get("t")) - r.t_offset, ev.get("kind"), ev.get("detail", "")]
+                       for ev in evs[: opt.max_events]])
+        md += [shown.markdown(), ""]
+        if len(evs) > opt.max_events:
+            md += [f"*{len(evs) - opt.max_events} more in report.json.*", ""]
+    return "\n".join(md)

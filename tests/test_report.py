@@ -1,0 +1,470 @@
+"""hil report / hil export: reports from synthetic run logs written with RunLogger (one run, two
+runs overlaid, a long run, a truncated log), the min/max decimation, and the CLI's error paths.
+No assertion depends on wall time."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+import subprocess
+import sys
+import tracemalloc
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from hil.cli import main
+from hil.e2e import E2EStatus
+from hil.logread import open_log
+from hil.mcaplog import RunLogger
+from hil.report import (
+    ENERGY_ROWS,
+    ReportError,
+    ReportOptions,
+    Trace,
+    fmt,
+    ledger_mismatches,
+    make_report,
+    read_run,
+)
+from plant_rt.plant import Ledger, Plant
+
+TRUTH_KEYS = tuple(Plant(jit=False).truth())
+LEDGER_KEYS = tuple(Ledger.__dataclass_fields__)
+PNG = b"\x89PNG\r\n\x1a\n"
+CYCLE_MS = {0x100: 1, 0x101: 1, 0x200: 10, 0x201: 10, 0x300: 100}  # dbc/sbw_hil.dbc
+
+
+@dataclass
+class Written:
+    """What a synthetic run wrote, to compare the report against."""
+
+    path: Path
+    final: dict[str, float] = field(default_factory=dict)
+    frames_tx: int = 0
+    frames_rx: int = 0
+    e2e_errors: int = 0
+    assertions: list[dict] = field(default_factory=list)
+    logger: RunLogger | None = None  # still open (close=False): the test closes it
+    metrics: dict[str, float] = field(default_factory=dict)  # of the verdict event
+
+
+def write_run(path: Path, controller: str, *, duration: float = 3.0, dt: float = 1e-3, gain: float = 1.0,
+              frames: bool = True, drop_fast_at: int | None = 1200, wrongcrc_at: tuple[int, ...] = (700, 701, 1900),
+              chunk_size: int = 256 * 1024, close: bool = True, runner_style: bool = False) -> Written:
+    """A return-to-centre-like run: steer out, hold, return (cyclic every 6 s). Truth each dt,
+    the DBC schedule on /can/frames each 1 ms (when frames), ledger and /ecu/status each 10 ms."""
+    meta = {"run": {"plan": "synthetic_return", "controller": controller, "controller_name": controller.split("_")[0]},
+            "parameters": {"bus.U_br": 13.6, "bus.u_dc_ref": 12.0}}
+    w = Written(path)
+    log = RunLogger(path, metadata=meta, chunk_size=chunk_size)
+    n = round(duration / dt)
+    per_ms = round(dt / 1e-3)
+    E = dict.fromkeys(LEDGER_KEYS, 0.0)
+    for k in range(n):
+        t = (k + 1) * dt
+        phase = math.fmod(t, 6.0)
+        ret = 2.2 <= phase < 2.8  # the return-to-centre interval: SAT drives the PMSM
+        delta = math.radians(9.0) * (min(max((phase - 0.2) / 1.0, 0.0), 1.0) if phase < 2.2
+                                     else max(1.0 - (phase - 2.2) / 0.6, 0.0))
+        p_ava = 25.0 * (1.0 - (phase - 2.2) / 0.6) if ret else 0.0
+        p_rec = 0.7 * gain * p_ava
+        rec = dict.fromkeys(TRUTH_KEYS, 0.0)
+        rec.update(t=t, u_dc=12.0 + 0.8 * gain * p_ava / 25.0, i_q=-4.0 * p_ava / 25.0 if ret else 1.5,
+                   omega_m=-25.0 if ret else 0.0, delta_f=delta, P_SAT_ava=p_ava, P_SAT=1.1 * p_ava,
+                   P_rec=p_rec, P_R=0.0, v=30 / 3.6, stage=3 if ret else 1, quadrant=2 if ret else 1,
+                   regen=int(ret), u_q=-3.0 if ret else 2.0, T_e=0.3 if ret else 0.2)
+        rec["delta_cmd"] = delta
+        log.truth(t, rec)
+        E["E_rec_gross"] += p_rec * dt
+        E["E_SAT_ava"] += p_ava * dt
+        E["E_steer"] += 5.0 * dt
+        E["E_rec_net"] = E["E_rec_gross"]
+        E["t"] = t
+        if frames:
+            for j in range(per_ms):
+                ms = k * per_ms + j
+                ts = ms * 1e-3
+                if ms % 10 == 0:
+                    log.frame(ts, 0x200, bytes(8), "tx", "vcan0")
+                    w.frames_tx += 1
+                if ms != drop_fast_at:
+                    log.frame(ts, 0x100, bytes([ms & 0xFF] * 8), "tx", "vcan0")
+                    w.frames_tx += 1
+                if ms % 100 == 2:
+                    log.frame(ts, 0x300, bytes(8), "tx", "vcan0")
+                    w.frames_tx += 1
+                log.frame(ts + 2e-4, 0x101, bytes(7), "rx", "vcan0")
+                w.frames_rx += 1
+                status = E2EStatus.WRONGCRC if ms in wrongcrc_at else E2EStatus.OK
+                w.e2e_errors += status is E2EStatus.WRONGCRC
+                log.decoded(ts + 2e-4, "EcuCommand", {"VoltageQRef": rec["u_q"]}, status)
+                if ms % 10 == 5:
+                    log.frame(ts + 2e-4, 0x201, bytes(8), "rx", "vcan0")
+                    w.frames_rx += 1
+        if k % max(1, round(0.01 / dt)) == 0:
+            log.ledger(t, {**E, "eta_rec": 100 * E["E_rec_net"] / E["E_SAT_ava"] if E["E_SAT_ava"] else 0.0})
+            log.ecu_status(t, {"leso_disturbance": 1e4 * gain * p_ava, "derating": 0, "state": "RUN"})
+        if k == n // 3:
+            log.event(t, "fault_injected", "PlantFast dropped for 1 ms", fault="drop")
+    if not close:
+        log.flush()  # what a killed writer leaves: chunks on disk, no summary
+        w.logger = log
+        return w
+    # Final ledger: values unrelated to the traces, with all 12 logged digits significant, so a
+    # report that integrates the traces itself (or rounds) cannot match.
+    w.final = {key: (i + 1) * math.pi * 1.1 * gain + 1e-9 * i for i, key in enumerate(LEDGER_KEYS)}
+    w.final["E_R"] = 0.0
+    log.ledger(duration, w.final, final=True)
+    log.ledger(duration, {**w.final, "E_rec_gross": -1.0})  # a periodic record after the final one
+    log.pacing(duration, {"ticks": n, "deadline_misses": 0, "lateness_p99_us": 0.0, "mode": "lockstep",
+                          "catch_up": "none"}, final=True)
+    w.assertions = [
+        dict(name="max(u_dc) < 13.6 V", passed=True, value=12.0 + 0.8 * gain, limit=13.6, unit="V", op="<",
+             controller=controller, detail=""),
+        dict(name="E_R = 0 J", passed=gain < 1.1, value=0.0, limit=0.0, unit="J", op="=",
+             controller=controller, detail="" if gain < 1.1 else "E_R too high"),
+    ]
+    for a in w.assertions:
+        if runner_style:  # as hil/runner.py logs them: the name as detail, no unit/op/controller
+            log.event(duration, "assertion", a["name"], passed=a["passed"], value=a["value"], limit=a["limit"])
+        else:
+            log.event(duration, "assertion", a["detail"], **{k: v for k, v in a.items() if k != "detail"})
+    ok = all(a["passed"] for a in w.assertions)
+    w.metrics = {k: w.final[k] for k in ("E_SAT_ava", "E_rec_gross", "E_rec_net", "E_R", "eta_rec")}
+    w.metrics.update(ledger_residual=w.final["residual"], u_dc_max=12.0 + 0.8 * gain, e2e_errors=5)
+    if runner_style:
+        log.event(duration, "verdict", "pass" if ok else "fail", metrics=w.metrics)
+    else:
+        log.event(duration, "verdict", "PASS" if ok else "FAIL", passed=ok, metrics=w.metrics)
+    log.close()
+    return w
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Written, Written]:
+    d = tmp_path_factory.mktemp("runs")
+    return write_run(d / "ladrc.mcap", "ladrc"), write_run(d / "pi.mcap", "pi", gain=1.2, runner_style=True)
+
+
+@pytest.fixture(scope="module")
+def report2(two_runs, tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    return make_report([w.path for w in two_runs], out)
+
+
+def md_table(md: str, first_header: str) -> list[list[str]]:
+    """Rows (cells as text) of the Markdown table whose header starts with first_header."""
+    lines = md.splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith(f"| {first_header} |"))
+    rows = []
+    for ln in lines[start + 2:]:
+        if not ln.startswith("|"):
+            break
+        rows.append([c.strip() for c in ln.strip().strip("|").split(" | ")])
+    return rows
+
+
+# ---------------------------------------------------------------------------- files and Markdown
+
+
+def test_report_files_exist_and_markdown_links_every_image(report2) -> None:
+    pngs = [f for f in report2.files if f.suffix == ".png"]
+    stems = {p.stem for p in pngs}
+    assert {"fig5a_u_dc", "fig5b_i_q", "fig5c_power", "fig5d_leso", "fig6_profile", "fig9b_energy"} <= stems
+    assert not any(s.startswith(("fig7", "fig8")) for s in stems)  # 3 s runs are not long
+    for p in pngs:
+        data = p.read_bytes()
+        assert data[:8] == PNG and len(data) > 10_000, p
+    md = report2.markdown_path.read_text()
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert sorted(links) == sorted(p.name for p in pngs)  # every image, relative, nothing dangling
+    assert all((report2.markdown_path.parent / link).is_file() for link in links)
+    assert report2.markdown_path in report2.files and all(f.is_file() for f in report2.files)
+
+
+def test_energy_table_is_the_logged_final_ledger(two_runs, report2) -> None:
+    table = report2.tables["energy"]
+    assert table.columns[3:] == ["ladrc", "pi"]
+    md_rows = {r[0]: r for r in md_table(report2.markdown_path.read_text(), "term")}
+    for col, w in enumerate(two_runs):
+        logged = open_log(w.path).ledger_final()
+        assert logged["final"] == 1
+        for key, _, _ in ENERGY_ROWS:
+            value = table.row(key)[3 + col]
+            assert value == logged[key]  # exact, as logged
+            assert value == pytest.approx(w.final[key], rel=1e-11)  # and it is the final record
+            assert md_rows[key][3 + col] == fmt(value)
+    assert table.row("E_rec_gross")[3:] != [-1.0, -1.0]  # not the periodic record after it
+    exact = json.loads((report2.markdown_path.parent / "report.json").read_text())
+    for run, w in zip(exact["runs"], two_runs):
+        assert run["ledger"] == open_log(w.path).ledger_final()
+
+
+def test_bus_statistics_against_the_dbc(two_runs, report2) -> None:
+    bus = report2.tables["bus"]
+    rows = {(r[0], r[1], r[3]): r for r in bus.rows}
+    cols = {c: i for i, c in enumerate(bus.columns)}
+    fast = rows[("ladrc", "PlantFast", "tx")]
+    assert fast[cols["DBC cycle ms"]] == 1
+    assert fast[cols["frames"]] == 2999  # one dropped
+    assert fast[cols["min ms"]] == pytest.approx(1.0, abs=1e-9)
+    assert fast[cols["max ms"]] == pytest.approx(2.0, abs=1e-9)
+    assert fast[cols["gaps > 1.5 cycles"]] == 1
+    assert fast[cols["period mean ms"]] == pytest.approx(2999 / 2998, abs=1e-9)  # 0..2999 ms, one frame missing
+    for name, direction, cycle in (("EcuStatus", "rx", 10), ("PlantSlow", "tx", 10), ("PlantStatus", "tx", 100)):
+        r = rows[("pi", name, direction)]
+        assert r[cols["DBC cycle ms"]] == cycle
+        assert r[cols["period mean ms"]] == pytest.approx(cycle, abs=1e-9)
+        assert r[cols["max ms"]] == pytest.approx(cycle, abs=1e-9) and r[cols["gaps > 1.5 cycles"]] == 0
+    cmd = rows[("ladrc", "EcuCommand", "rx")]
+    assert cmd[cols["E2E errors"]] == two_runs[0].e2e_errors == 3
+    assert cmd[cols["E2E statuses"]] == "WRONGCRC 3"
+    pacing = report2.tables["pacing"]
+    assert pacing.row("frames tx")[1:] == [w.frames_tx for w in two_runs]
+    assert pacing.row("frames rx")[1:] == [w.frames_rx for w in two_runs]
+    assert pacing.row("E2E errors on the bus (decoded frames)")[1:] == [3, 3]
+    assert pacing.row("E2E errors at the receiver (metric e2e_errors)")[1:] == [5, 5]
+    assert pacing.row("ticks")[1:] == [3000, 3000]
+
+
+def test_assertions_and_verdict_from_events(two_runs, report2) -> None:
+    runs = {r[0]: r for r in report2.tables["runs"].rows}
+    assert runs["ladrc"][6] == "PASS" and runs["pi"][6] == "FAIL"
+    assert runs["ladrc"][7] == "2/2" and runs["pi"][7] == "1/2"
+    rows = report2.tables["assertions"].rows
+    assert [(r[0], r[1], r[7]) for r in rows] == [
+        ("ladrc", "max(u_dc) < 13.6 V", "PASS"), ("ladrc", "E_R = 0 J", "PASS"),
+        ("pi", "max(u_dc) < 13.6 V", "PASS"), ("pi", "E_R = 0 J", "FAIL")]
+    assert rows[0][3:7] == [pytest.approx(12.8), "<", 13.6, "V"]
+    assert rows[2][3:7] == [pytest.approx(12.96), "", 13.6, ""]  # runner style: no op, no unit
+    assert rows[2][8] == ""  # and its detail (the name) is not repeated
+    md = report2.markdown_path.read_text()
+    assert "fault_injected" in md and "PlantFast dropped for 1 ms" in md
+
+
+def test_metrics_table_is_the_verdict_event(two_runs, report2) -> None:
+    m = report2.tables["metrics"]
+    for col, w in enumerate(two_runs, start=1):
+        logged = next(e for e in open_log(w.path).events() if e["kind"] == "verdict")["metrics"]
+        assert {r[0]: r[col] for r in m.rows} == logged == w.metrics  # exact: events keep 17 digits
+    run = report2.runs[0]
+    assert ledger_mismatches(run) == []  # 17-digit metrics agree with the 12-digit ledger
+    bad = replace(run, metrics={**run.metrics, "E_rec_gross": run.metrics["E_rec_gross"] * (1 + 1e-9)})
+    assert [s.split()[0] for s in ledger_mismatches(bad)] == ["E_rec_gross"]
+
+
+def test_overlay_names_repeat_labels_with_the_log(tmp_path) -> None:
+    a = write_run(tmp_path / "a.mcap", "ladrc", duration=0.5, frames=False)
+    b = write_run(tmp_path / "b.mcap", "ladrc", duration=0.5, frames=False)
+    res = make_report([a.path, b.path], tmp_path / "out")
+    assert res.tables["energy"].columns[3:] == ["ladrc (a)", "ladrc (b)"]
+
+
+# ---------------------------------------------------------------------------- long runs, decimation
+
+
+def test_trace_envelope_keeps_extremes_and_stays_small() -> None:
+    n, bins = 400_000, 1000
+    t = np.arange(n) * 1e-3
+    y = np.sin(t)
+    y[234_567] = 50.0  # a one-sample pulse must survive decimation
+    y[777] = -7.0
+    tr = Trace(("y",), 0.0, t[-1], bins, 8000)
+    rows = list(zip(t.tolist(), y.tolist()))
+    tracemalloc.start()
+    for row in rows:
+        tr.add(row)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert peak < 4_000_000  # kept as tuples the samples would take ~40 MB
+    ts, ys = tr.series()
+    assert tr.binned and len(ts) == 2 * bins
+    assert ys["y"].max() == 50.0 and ys["y"].min() == -7.0
+    # each column's min/max is that of its samples
+    col = np.clip(((t - 0.0) * (bins / t[-1])).astype(np.int64), 0, bins - 1)
+    j = 345
+    assert ys["y"][2 * j] == y[col == j].min() and ys["y"][2 * j + 1] == y[col == j].max()
+
+
+def test_short_trace_is_kept_sample_by_sample() -> None:
+    tr = Trace(("a", "b"), 0.0, 1.0, 100, 500)
+    for k in range(400):
+        tr.add((k / 400, k, None if k == 3 else "x" if k == 4 else 2 * k))
+    ts, ys = tr.series()
+    assert not tr.binned and len(ts) == 400
+    np.testing.assert_array_equal(ys["a"], np.arange(400))
+    assert math.isnan(ys["b"][3]) and math.isnan(ys["b"][4]) and ys["b"][5] == 10
+
+
+def test_long_run_gets_fig7_and_fig8(tmp_path) -> None:
+    long_ladrc = write_run(tmp_path / "long_ladrc.mcap", "ladrc", duration=70.0, dt=0.01, frames=False)
+    long_pi = write_run(tmp_path / "long_pi.mcap", "pi", duration=70.0, dt=0.01, frames=False, gain=0.5)
+    opt = ReportOptions(bins=400, raw_limit=1000)
+    res = make_report([long_ladrc.path, long_pi.path], tmp_path / "out", opt)
+    stems = {p.stem for p in res.files if p.suffix == ".png"}
+    assert {"fig7_ladrc", "fig7_pi", "fig8_recovered_power", "fig8_cumulative_energy"} <= stems
+    assert all(r.truth.binned and r.t_end == pytest.approx(70.0) for r in res.runs)
+    _, ys = res.runs[0].truth.series()
+    assert np.nanmax(ys["P_rec"]) == pytest.approx(0.7 * 25.0)  # the pulse peaks survive
+    _, led = res.runs[0].ledger.series()
+    assert np.nanmax(led["E_rec_gross"]) == pytest.approx(open_log(long_ladrc.path).ledger()["E_rec_gross"][-3])
+    md = res.markdown_path.read_text()
+    assert "fig7_ladrc.png" in md and "fig8_cumulative_energy.png" in md and "min/max envelopes" in md
+
+
+# ---------------------------------------------------------------------------- truncated logs
+
+
+def test_truncated_log_still_reports(tmp_path, capsys) -> None:
+    w = write_run(tmp_path / "killed_full.mcap", "ladrc", chunk_size=16 * 1024, close=False)
+    cut = tmp_path / "killed.mcap"
+    data = w.path.read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.6)])  # mid-record, like a SIGKILL
+    w.logger.close()
+    log = open_log(cut)
+    assert not log.complete and log.chunks
+    run = read_run(cut)
+    assert run.truncated and "truncated" in run.problem()
+    assert 0.5 < run.t_end < 3.0
+    out = tmp_path / "rep"
+    res = make_report([cut], out)
+    assert res.warnings and str(cut) in res.warnings[0]
+    energy = res.tables["energy"]
+    logged = log.ledger_final()  # no final record: the last periodic one
+    assert not logged["final"] and energy.row("E_rec_gross")[3] == logged["E_rec_gross"]
+    md = res.markdown_path.read_text()
+    assert "Truncated log" in md and "no final one" in md and "fig5a_u_dc.png" in md
+    assert md_table(md, "run")[0][5] == "NO (truncated)"
+
+    rc = main(["report", str(cut), "--out", str(tmp_path / "rep_cli")])
+    cap = capsys.readouterr()
+    err = cap.err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and str(cut) in err[0] and "truncated" in err[0]
+    assert cap.out.splitlines()[0] == str(tmp_path / "rep_cli" / "report.md")
+
+
+# ---------------------------------------------------------------------------- CLI
+
+
+def test_cli_report_default_out_and_listing(two_runs, capsys) -> None:
+    rc = main(["report", str(two_runs[0].path), str(two_runs[1].path)])
+    lines = capsys.readouterr().out.splitlines()
+    out = two_runs[0].path.parent / "ladrc-report"
+    assert rc == 0 and lines[0] == str(out / "report.md")
+    listed = {Path(ln.strip()) for ln in lines[1:]}
+    assert out / "fig5a_u_dc.png" in listed and out / "report.json" in listed
+    assert all(p.is_file() for p in listed)
+
+
+@pytest.mark.parametrize("fmt_name", ["candump", "asc"])
+def test_cli_export_round_trip(two_runs, tmp_path, capsys, fmt_name) -> None:
+    out = tmp_path / f"run.{fmt_name}"
+    rc = main(["export", str(two_runs[0].path), "--format", fmt_name, "--out", str(out)])
+    assert rc == 0
+    n = two_runs[0].frames_tx + two_runs[0].frames_rx
+    assert capsys.readouterr().out.strip() == f"{n} frames -> {out}"
+    reader = can.CanutilsLogReader(str(out)) if fmt_name == "candump" else can.ASCReader(str(out))
+    back = list(reader)
+    logged = open_log(two_runs[0].path).frames()
+    assert len(back) == len(logged) == n
+    assert [m.arbitration_id for m in back] == logged["id"].tolist()
+    assert [m.is_rx for m in back] == (logged["direction"] == "rx").tolist()
+    assert bytes(back[5].data) == bytes(logged["data"][5][: logged["dlc"][5]])
+
+
+def test_cli_export_format_from_suffix(two_runs, tmp_path, capsys) -> None:
+    out = tmp_path / "x.csv"
+    assert main(["export", str(two_runs[1].path), "--out", str(out)]) == 0
+    assert out.read_text().startswith("timestamp,")
+    capsys.readouterr()
+
+
+def _one_error(capsys, argv: list[str]) -> str:
+    rc = main(argv)
+    cap = capsys.readouterr()
+    lines = cap.err.strip().splitlines()
+    assert rc == 2, cap
+    assert len(lines) == 1 and "Traceback" not in cap.err, cap.err
+    return lines[0]
+
+
+def test_cli_error_paths(two_runs, tmp_path, capsys) -> None:
+    missing = tmp_path / "nope.mcap"
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a log\n")
+    for argv in (["report", str(missing)], ["export", str(missing), "--format", "asc"]):
+        assert f"{missing}: no such file" in _one_error(capsys, argv)
+    for argv in (["report", str(text)], ["export", str(text), "--format", "csv"]):
+        assert f"{text}: not an MCAP file" in _one_error(capsys, argv)
+    line = _one_error(capsys, ["export", str(two_runs[0].path), "--format", "cnadump"])
+    assert "'cnadump'" in line and "did you mean 'candump'?" in line
+    line = _one_error(capsys, ["export", str(two_runs[0].path), "--format", "pcap"])
+    assert "'pcap'" in line and "candump, asc, blf, csv" in line
+    assert "--format is required" in _one_error(capsys, ["export", str(two_runs[0].path)])
+    # several logs, one bad: nothing is written
+    out = tmp_path / "never"
+    assert str(missing) in _one_error(capsys, ["report", str(two_runs[0].path), str(missing), "--out", str(out)])
+    assert not out.exists()
+
+
+def test_make_report_raises_report_error(tmp_path) -> None:
+    with pytest.raises(ReportError, match="no such file"):
+        make_report([tmp_path / "gone.mcap"], tmp_path / "out")
+    with pytest.raises(ReportError, match="no logs"):
+        make_report([], tmp_path / "out")
+    shutil.rmtree(tmp_path / "out", ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------- a real run
+
+
+REAL_PLAN = """\
+name: report_check
+duration: 1.2 s
+seed: 3
+scenario:
+  speed: 30 km/h
+  steering:
+    - {ramp_to: 5 deg, over: 0.4 s}
+    - {hold: 0.3 s}
+    - {return_to: 0 deg, over: 0.3 s}
+    - {hold: 0.2 s}
+controllers: [ladrc, {name: pi, label: pi_slow, overrides: {}}]
+assertions:
+  - {max: u_dc_max, below: 13.6 V}
+"""
+
+
+@pytest.mark.slow
+def test_report_of_real_runner_logs_matches_its_json(tmp_path) -> None:
+    """hil run writes the logs; the report's tables are what it logged and what --json printed."""
+    plan = tmp_path / "report_check.yaml"
+    plan.write_text(REAL_PLAN)
+    logs = tmp_path / "logs"
+    proc = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(plan), "--json", "--log-dir", str(logs)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode in (0, 1), proc.stderr
+    runs = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
+    assert [r["controller"] for r in runs] == ["ladrc", "pi_slow"]
+    res = make_report([Path(r["log"]) for r in runs], tmp_path / "rep")
+    assert res.tables["energy"].columns[3:] == ["ladrc", "pi_slow"]
+    assert [r.plan for r in res.runs] == ["report_check"] * 2
+    assert [r.controller for r in res.runs] == ["ladrc", "pi"]
+    metrics = res.tables["metrics"]
+    for col, (r, run) in enumerate(zip(runs, res.runs), start=1):
+        assert {row[0]: row[col] for row in metrics.rows} == r["metrics"]  # exactly what --json printed
+        assert res.tables["energy"].row("E_rec_gross")[2 + col] == open_log(r["log"]).ledger_final()["E_rec_gross"]
+        assert ledger_mismatches(run) == []
+        assert run.verdict == r["verdict"].upper()
+    pacing = res.tables["pacing"]
+    assert pacing.row("frames tx")[1:] == [r["metrics"]["frames_tx"] for r in runs]
+    assert pacing.row("frames rx")[1:] == [r["metrics"]["frames_rx"] for r in runs]
+    bus = {(row[0], row[1], row[3]): row for row in res.tables["bus"].rows}
+    assert bus[("ladrc", "PlantFast", "tx")][6] == pytest.approx(1.0, abs=1e-9)  # lockstep: exactly 1 ms
+    assert {p.stem for p in res.files} >= {"fig5a_u_dc", "fig5d_leso", "fig6_profile"}
