@@ -376,7 +376,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
                 restore = _apply_fault(node, f)
                 fault_onsets.setdefault(f.kind, []).append(node.t)
                 if logger is not None:
-                    logger.event(node.t, "fault_start", f.label, kind=f.kind, index=f.index)
+                    logger.event(node.t, "fault_start", f.label, fault_kind=f.kind, index=f.index)
                 ends.append((stop_tick, f, restore))
                 k_timed += 1
             if ends:
@@ -384,7 +384,8 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
                     item[2]()
                     ends.remove(item)
                     if logger is not None:
-                        logger.event(node.t, "fault_end", item[1].label, kind=item[1].kind, index=item[1].index)
+                        logger.event(node.t, "fault_end", item[1].label, fault_kind=item[1].kind,
+                                     index=item[1].index)
             if poll is not None:
                 poll(0.0)
                 ok = node.step(0.0, poll) if lockstep else node.step()
@@ -433,6 +434,10 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
         verdict_abort = "aborted"
     except _Aborted:
         verdict_abort = "aborted"
+    except BaseException as e:
+        if logger is not None:  # never lose what the log already holds
+            logger.close(error=e)
+        raise
     finally:
         for b in buses:
             try:

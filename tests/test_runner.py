@@ -198,3 +198,14 @@ def test_ctrl_c_finalises_the_log_and_says_aborted(tmp_path):
 
     log = open_log(obj["log"])
     assert log.complete and log.frame_count > 0
+
+
+def test_fault_plans_pass_and_log_their_faults(tmp_path):
+    from hil.logread import open_log
+
+    for f in sorted((ROOT / "test_plans" / "faults").glob("*.yaml")):
+        res = run_plan(load_plan(f), RunOptions(log_dir=tmp_path))
+        (out,) = res.runs
+        assert out.verdict == "pass", (f.name, [r for r in out.results if not r.passed])
+        kinds = [e["kind"] for e in open_log(out.log).events()]
+        assert "fault_start" in kinds and "verdict" in kinds, f.name
