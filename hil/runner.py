@@ -326,6 +326,8 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     timed_sorted = sorted(timed, key=lambda x: x[0])
     ends: list[tuple[int, Any, Any]] = []  # (stop tick, fault, restore)
     lv = [(ev.tick, ev.lv) for ev in comp.events if ev.kind == "lv" and ev.lv is not None]
+    edges = [ev for ev in comp.events if ev.kind in ("fault_start", "fault_end") and ev.fault is not None]
+    k_edge = 0
     wall0 = time.perf_counter()
     verdict_abort = None
     buses: list[can.BusABC] = []
@@ -374,18 +376,19 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             while k_timed < len(timed_sorted) and timed_sorted[k_timed][0] <= k:
                 _, stop_tick, f = timed_sorted[k_timed]
                 restore = _apply_fault(node, f)
-                fault_onsets.setdefault(f.kind, []).append(node.t)
-                if logger is not None:
-                    logger.event(node.t, "fault_start", f.label, fault_kind=f.kind, index=f.index)
                 ends.append((stop_tick, f, restore))
                 k_timed += 1
             if ends:
                 for item in [e for e in ends if e[0] <= k]:
                     item[2]()
                     ends.remove(item)
-                    if logger is not None:
-                        logger.event(node.t, "fault_end", item[1].label, fault_kind=item[1].kind,
-                                     index=item[1].index)
+            while k_edge < len(edges) and edges[k_edge].tick <= k:  # every fault's edges, for the log
+                ev = edges[k_edge]
+                if ev.kind == "fault_start":
+                    fault_onsets.setdefault(ev.fault.kind, []).append(node.t)
+                if logger is not None:
+                    logger.event(node.t, ev.kind, ev.fault.label, fault_kind=ev.fault.kind, index=ev.fault.index)
+                k_edge += 1
             if poll is not None:
                 poll(0.0)
                 ok = node.step(0.0, poll) if lockstep else node.step()
