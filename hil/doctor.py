@@ -1,0 +1,273 @@
+"""`hil doctor`: can this machine run a realtime plan at a given rate, on a given bus?
+
+Four checks, each one line, then a verdict:
+
+1. bus: the bus opens (python-can configuration fills what --interface/--channel leave out);
+2. realtime: what configure_realtime may do here (SCHED_FIFO, mlockall, timer slack), probed in a
+   throw-away thread so the measurement below runs as a node would without --fifo; with
+   --fifo/--cpu, applied to the measurement instead (as `hil plant --fifo P --cpu N`);
+3. pacing: the wake-up lateness of hil.pacing.RealtimePacer at --rate for --seconds (like
+   cyclictest: p50/p99/max, deadline misses, skipped ticks, longest stall between two wakes);
+4. ecu: if an ECU answers on the bus, the round trip PlantFast -> EcuCommand with SeqEcho = the
+   probe's counter (32 probes, a multiple of 16 so an ECU in lockstep expects counter 0 next).
+   Skipped when a plant is already talking on the bus: a second plant would disturb the run.
+
+Verdict (docs/bench.md): a realtime plan at period T is trusted when the bus opened, the lateness
+p99 < 20 % of T, the worst lateness < T (no stall longer than a period, no skipped tick) and, if an
+ECU answered, its worst round trip < T/2. Otherwise: use --pacing lockstep. Exit 0 trusted, 1 not,
+2 bad arguments. The sample is short; a trusted verdict says nothing about rare stalls beyond it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import math
+import statistics
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+P99_LIMIT = 0.2  # of the period
+RTT_LIMIT = 0.5  # of the period
+N_PROBES = 32  # a multiple of 16: the ECU's E2E receiver expects counter 0 afterwards
+PROBE_TIMEOUT_S = 0.25
+LISTEN_S = 0.3  # quiet time before probing: is a plant already on the bus?
+
+
+@dataclass
+class Rtt:
+    """Round trips to an answering ECU. `answered` 0: nobody answered (not an error)."""
+
+    sent: int = 0
+    answered: int = 0
+    samples_ms: list[float] = field(default_factory=list)
+    skipped: str | None = None  # why no probe was sent
+    timeout_s: float = PROBE_TIMEOUT_S  # per probe
+
+    @property
+    def max_ms(self) -> float:
+        return max(self.samples_ms) if self.samples_ms else math.nan
+
+    def line(self) -> str:
+        if self.skipped:
+            return f"not probed: {self.skipped}"
+        if not self.answered:
+            return f"no answering ECU (no EcuCommand within {self.timeout_s * 1e3:.0f} ms of a PlantFast)"
+        s = sorted(self.samples_ms)
+        return (f"round trip PlantFast -> EcuCommand over {self.answered}/{self.sent} probes: "
+                f"min {s[0]:.3f} ms, p50 {statistics.median(s):.3f} ms, max {s[-1]:.3f} ms")
+
+
+@dataclass
+class Verdict:
+    trusted: bool
+    reasons: list[str]  # why not (empty when trusted)
+    passed: list[str]  # criteria met
+
+
+def verdict(rate_hz: float, bus_ok: bool, pacing: Any, rtt: Rtt | None) -> Verdict:
+    """The criteria of the module docstring. `pacing` is a hil.pacing.PacingStats."""
+    period_us = 1e6 / rate_hz
+    bad, good = [], []
+    if bus_ok:
+        good.append("bus opens")
+    else:
+        bad.append("the bus does not open")
+    p99, worst = pacing.lateness_p99_us, pacing.lateness_max_us
+    limit = P99_LIMIT * period_us
+    (good if p99 < limit else bad).append(
+        f"lateness p99 {p99:.0f} us {'<' if p99 < limit else '>='} {limit:.0f} us (20 % of the period)")
+    if worst < period_us and pacing.skipped_ticks == 0:
+        good.append(f"worst lateness {worst:.0f} us < one period")
+    else:
+        bad.append(f"a stall of {worst / 1e3:.1f} ms ({pacing.skipped_ticks} ticks skipped, longest gap "
+                   f"{pacing.longest_stall_ms:.1f} ms) exceeds one period ({period_us / 1e3:g} ms)")
+    if rtt is not None and rtt.answered:
+        lim_ms = RTT_LIMIT * period_us / 1e3
+        ok = rtt.max_ms < lim_ms and rtt.answered == rtt.sent
+        (good if ok else bad).append(
+            f"ECU round trip max {rtt.max_ms:.3f} ms {'<' if ok else '>='} {lim_ms:.3f} ms (half a period)"
+            + ("" if rtt.answered == rtt.sent else f", {rtt.sent - rtt.answered} probes unanswered"))
+    return Verdict(not bad, bad, good)
+
+
+# ------------------------------------------------------------------------------------ checks
+
+
+def probe_realtime(priority: int = 80) -> list[str]:
+    """configure_realtime's report for SCHED_FIFO + mlockall + 1 ns timer slack, tried in a thread
+    that then ends (scheduling policy and slack are per thread; memory is unlocked again)."""
+    from hil.pacing import configure_realtime
+
+    out: list[str] = []
+
+    def probe() -> None:
+        try:
+            rep = configure_realtime(priority=priority, timer_slack_ns=1, lock_memory=True)
+            out.extend(rep.lines())
+            if rep.step("mlockall").ok:
+                ctypes.CDLL(None).munlockall()
+        except (ValueError, OSError) as e:
+            out.append(f"realtime probe failed: {e}")
+
+    t = threading.Thread(target=probe, name="hil-doctor-rt-probe")
+    t.start()
+    t.join()
+    return out
+
+
+def measure_lateness(rate_hz: float, seconds: float) -> Any:
+    """RealtimePacer at rate_hz for `seconds` of schedule, no work per tick (hil.pacing defaults,
+    as a node uses them); returns PacingStats."""
+    from hil.pacing import RealtimePacer
+
+    pacer = RealtimePacer(1.0 / rate_hz)
+    last = max(1, round(seconds * rate_hz)) - 1
+    while True:  # on schedule time, not tick count: under "skip" a stall drops ticks
+        tick = pacer.wait_next()
+        pacer.tick_done()
+        if tick.index >= last:
+            return pacer.stats()
+
+
+def measure_rtt(bus: Any, contract: Any, n: int = N_PROBES, timeout_s: float = PROBE_TIMEOUT_S,
+                listen_s: float = LISTEN_S) -> Rtt:
+    """Send PlantFast probes (counters 0..n-1 mod 16) and time each EcuCommand that echoes one."""
+    import can
+
+    from hil.dbc import Codec
+    from hil.e2e import crc_ok
+
+    codec = Codec(contract)
+    fast_id, slow_id = codec.frame_id("PlantFast"), codec.frame_id("PlantSlow")
+    cmd = codec.messages["EcuCommand"].spec
+    end = time.monotonic() + listen_s
+    while (left := end - time.monotonic()) > 0:  # is somebody else the plant?
+        msg = bus.recv(left)
+        if msg is not None and msg.arbitration_id == fast_id and not msg.is_extended_id:
+            return Rtt(skipped="a plant is already sending PlantFast on this bus")
+    res = Rtt(timeout_s=timeout_s)
+
+    def send(fid: int, data: bytes) -> None:
+        bus.send(can.Message(arbitration_id=fid, is_extended_id=False, data=data))
+
+    # a PlantSlow first, as a plant's tick 0, so the ECU holds sane slow values
+    send(slow_id, codec.encode("PlantSlow", {"PlantState": 0, "VehicleSpeed": 0.0}))
+    for k in range(n):
+        data = codec.encode("PlantFast", {"PlantFast_State": 0, "BusVoltage": 12.0}, counter=k & 15)
+        t0 = time.perf_counter()
+        send(fast_id, data)
+        res.sent += 1
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            msg = bus.recv(left)
+            if msg is None:
+                break
+            d = bytes(msg.data)
+            if (msg.arbitration_id == cmd.frame_id and len(d) == cmd.dlc and crc_ok(d, cmd.data_id_list)
+                    and d[1] >> 4 == k & 15):
+                res.samples_ms.append((time.perf_counter() - t0) * 1e3)
+                res.answered += 1
+                break
+        if res.answered == 0:
+            break  # nobody answers the first probe: do not wait n timeouts
+    return res
+
+
+# ------------------------------------------------------------------------------------ command
+
+
+def doctor_command(args: argparse.Namespace) -> int:
+    from hil.errors import UsageError
+
+    if not args.rate > 0 or not args.seconds > 0 or not args.probe_timeout > 0:
+        raise UsageError(f"--rate, --seconds and --probe-timeout must be > 0, got {args.rate}, "
+                         f"{args.seconds} and {args.probe_timeout}")
+    period_ms = 1e3 / args.rate
+    print(f"hil doctor: realtime pacing at {args.rate:g} Hz ({period_ms:g} ms), {args.seconds:g} s sample")
+
+    from hil.bus import BusError, open_bus
+
+    bus = None
+    try:
+        bus = open_bus(args.interface, args.channel, bitrate=args.bitrate)
+        print(f"bus       ok: {bus.channel_info}")
+    except BusError as e:
+        print(f"bus       FAILED: {e}")
+    try:
+        if args.fifo is None and args.cpu is None:
+            lines = probe_realtime()  # may it? the sample below runs as a node without --fifo
+        else:
+            from hil.pacing import configure_realtime
+
+            try:  # measure as `hil plant --fifo P --cpu N` would run
+                lines = configure_realtime(priority=args.fifo,
+                                           cpus=None if args.cpu is None else {args.cpu}).lines()
+            except ValueError as e:
+                raise UsageError(str(e)) from None
+        for line in lines:
+            if ": skipped:" not in line:  # steps nobody asked for
+                print(f"realtime  {line.removeprefix('realtime ')}")
+        stats = measure_lateness(args.rate, args.seconds)
+        print(f"pacing    {stats.summary()}")
+        rtt = None
+        if bus is not None:
+            from hil.dbc import ContractError, load_contract
+
+            try:
+                rtt = measure_rtt(bus, load_contract(args.dbc), timeout_s=args.probe_timeout)
+            except ContractError as e:
+                raise UsageError(str(e)) from None
+            print(f"ecu       {rtt.line()}")
+    finally:
+        if bus is not None:
+            bus.shutdown()
+    v = verdict(args.rate, bus is not None, stats, rtt)
+    for line in v.passed:
+        print(f"  ok      {line}")
+    for line in v.reasons:
+        print(f"  NOT OK  {line}")
+    if v.trusted:
+        print(f"verdict   TRUSTED: a realtime plan at {args.rate:g} Hz can be trusted here (within this sample)")
+        return 0
+    print(f"verdict   NOT TRUSTED: a realtime plan at {args.rate:g} Hz cannot be trusted here; "
+          f"use --pacing lockstep (docs/bench.md)")
+    return 1
+
+
+def register(sub: Any) -> None:
+    d = sub.add_parser("doctor", help="check bus, host timing and ECU round trip for a realtime plan")
+    d.add_argument("--interface", default=None, help="python-can interface (default: python-can's configuration)")
+    d.add_argument("--channel", default=None, help="e.g. can0, vcan0 (default: python-can's configuration)")
+    d.add_argument("--bitrate", type=int, default=None, help="bit/s, for interfaces that set it")
+    d.add_argument("--dbc", default=None, help="DBC file (default: the packaged dbc/sbw_hil.dbc)")
+    d.add_argument("--rate", type=float, default=1000.0, help="tick rate of the plan, Hz (default 1000)")
+    d.add_argument("--seconds", type=float, default=5.0, help="length of the lateness sample (default 5)")
+    d.add_argument("--fifo", type=int, default=None, metavar="PRIO",
+                   help="measure under SCHED_FIFO PRIO, as hil plant --fifo (default: only test "
+                        "whether priority 80 would be allowed)")
+    d.add_argument("--cpu", type=int, default=None, metavar="N", help="measure pinned to CPU N, as hil plant --cpu")
+    d.add_argument("--probe-timeout", type=float, default=PROBE_TIMEOUT_S, metavar="S",
+                   help=f"wait this long for each EcuCommand (default {PROBE_TIMEOUT_S:g})")
+    d.set_defaults(func=doctor_command)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from hil.errors import UsageError
+
+    ap = argparse.ArgumentParser(prog="python -m hil.doctor")
+    sub = ap.add_subparsers(dest="command", required=True)
+    register(sub)
+    args = ap.parse_args(["doctor", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return args.func(args)
+    except UsageError as e:
+        print(f"hil doctor: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
