@@ -363,6 +363,9 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             _wait_alive(node, opts, where, plan)
         plant = node.plant
         poll = ecu_node.poll if ecu_node is not None else None
+        # in-process ECU: on python-can's virtual bus its answer is queued when poll() returns; on a
+        # kernel bus (SocketCAN) the loop-back to the plant's socket may lag, so wait (bounded)
+        pump_wait = 0.0 if where.startswith("virtual:") else opts.lockstep_timeout_s
         ledger_every = max(1, int(round(0.01 / T)))
         k_lv = 0
         k_timed = 0
@@ -391,7 +394,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
                 k_edge += 1
             if poll is not None:
                 poll(0.0)
-                ok = node.step(0.0, poll) if lockstep else node.step()
+                ok = node.step(pump_wait, poll) if lockstep else node.step()
             else:
                 ok = node.step()
             if not ok:

@@ -458,3 +458,42 @@ def test_doctor_names_a_missing_channel():
     rc, out = _doctor("--interface", "socketcan", "--channel", "sbwnone9", "--seconds", "0.05")
     assert rc == 1
     assert "bus       FAILED: cannot open CAN bus interface=socketcan channel=sbwnone9: no such device sbwnone9" in out
+
+
+# ------------------------------------------------------------------------------ hil run on SocketCAN
+
+ROOT = Path(__file__).resolve().parents[1]
+MAIN_PLAN = ROOT / "test_plans" / "return_to_center.yaml"
+
+
+def _run_json(tmp: Path, procs: list, *args: str) -> dict:
+    import json
+
+    run = Proc(_hil("run", *args, "--interface", "socketcan", "--channel", CHANNEL, "--no-log", "--json"),
+               tmp, "hil-run")
+    procs.append(run)
+    rc = run.wait()
+    lines = [line for line in run.stdout().splitlines() if line.startswith("{")]
+    assert rc == 0 and len(lines) == 1, run.read_all()
+    return json.loads(lines[0])
+
+
+def test_hil_run_main_plan_over_socketcan(tmp_path, procs):
+    """The README's main job with --interface socketcan: plant and the Python LADRC as two
+    SocketCAN sockets on vcan0 (the kernel loops each node's frames to the other)."""
+    out = _run_json(tmp_path, procs, str(MAIN_PLAN))
+    assert out["verdict"] == "pass" and out["controller"] == "ladrc", out
+    assert out["metrics"]["u_dc_max"] < 13.6 and out["metrics"]["E_R"] == 0.0
+    assert out["metrics"]["e2e_errors"] == 0
+
+
+def test_hil_run_external_firmware_meets_the_main_plan(tmp_path, procs, firmware):
+    """`controller: external` against the C firmware: the same return-to-center assertions as the
+    Python LADRC (their traces agree bit for bit: tests/test_firmware_host.py)."""
+    plan = tmp_path / "return_to_center_external.yaml"
+    text = MAIN_PLAN.read_text().replace("name: return_to_center", "name: return_to_center_external")
+    plan.write_text(text.replace("controllers: ladrc", "controllers: external"))
+    _start_firmware(firmware, tmp_path, procs)
+    out = _run_json(tmp_path, procs, str(plan))
+    assert out["verdict"] == "pass" and out["controller"] == "external", out
+    assert out["metrics"]["u_dc_max"] < 13.6 and out["metrics"]["E_R"] == 0.0
