@@ -4,10 +4,10 @@ Two nodes on two python-can virtual bus instances of one channel, driven from on
 (hil.loop.run_closed_loop): 1 kHz over CAN, the 10 kHz plant inside, E2E on every frame, the
 30 km/h return-to-center manoeuvre cycled for --duration simulated seconds (default 60).
 
-    python bench/lockstep_speed.py [--duration 60] [--repeat 3] [--controller ladrc] [--record] [--profile]
+    python bench/lockstep_speed.py [--duration 60] [--repeat 3] [--median] [--controller ladrc] [--record] [--profile]
 
 The figure is the best of --repeat runs: the machine is shared, and the best run is the one
-least disturbed by other load.
+least disturbed by other load (--median: the median run instead).
 
 --profile adds a cProfile run and groups its own time by component (python-can, codec and E2E,
 controller, plant kernel, nodes, driver). cProfile inflates call-heavy code, so read the shares,
@@ -20,6 +20,7 @@ import argparse
 import cProfile
 import platform
 import pstats
+import statistics
 import sys
 import time
 from collections import Counter
@@ -73,6 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
     ap.add_argument("--controller", default="ladrc")
     ap.add_argument("--repeat", type=int, default=3, help="runs; the best one is reported (default 3)")
+    ap.add_argument("--median", action="store_true", help="report the median run, not the best")
     ap.add_argument("--record", action="store_true", help="also record the 1 kHz traces (the tests do)")
     ap.add_argument("--profile", action="store_true", help="cProfile breakdown by component (10 s run)")
     args = ap.parse_args(argv)
@@ -86,13 +88,13 @@ def main(argv: list[str] | None = None) -> int:
         res = run_closed_loop(MANOEUVRE, args.controller, duration=args.duration, repeat=True,
                               contract=contract, record=args.record)
         walls.append(time.perf_counter() - t0)
-    wall = min(walls)
+    wall = statistics.median(walls) if args.median else min(walls)
     ps, es = res.plant_stats, res.ecu_stats
     assert res.fault is None and ps.cmd_missed == 0 and ps.e2e_error_count == 0
     print(f"python {platform.python_version()} on {platform.machine()}, {platform.processor() or 'cpu ?'}")
     print(f"{args.controller}, lockstep, virtual bus, E2E on, {'traces recorded' if args.record else 'no traces'}")
     print(f"simulated {ps.periods * 1e-3:.1f} s = {ps.periods} periods x 10 plant steps in {wall:.2f} s wall "
-          f"(best of {len(walls)}: {', '.join(f'{w:.2f}' for w in walls)} s)")
+          f"({'median' if args.median else 'best'} of {len(walls)}: {', '.join(f'{w:.2f}' for w in walls)} s)")
     print(f"frames: plant tx {ps.frames_tx} rx {ps.frames_rx}, ecu tx {es.frames_tx} rx {es.frames_rx}")
     print(f"per period: {wall / ps.periods * 1e6:.1f} us")
     if args.profile:

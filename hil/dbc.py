@@ -9,16 +9,21 @@ docs/can.md for the measured timings (python -m hil.dbc --bench).
 from __future__ import annotations
 
 import argparse
+import copy
 import enum
+import inspect
 import math
 import sys
 import time
 import timeit
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+import can
 import cantools
+from e2e.crc import calculate_crc8_h2f
 from e2e.p02 import e2e_p02_check, e2e_p02_protect
 
 from hil.e2e import DATA_ID_LIST_LEN, E2EReceiver, E2EStatus
@@ -427,8 +432,12 @@ class MessageCodec:
         self._next_counter = 0
         self._owned = frozenset((spec.crc_signal, spec.counter_signal))
         self._names = frozenset(s.name for s in spec.signals) - self._owned
+        self.payload = tuple(s.name for s in spec.signals if s.name not in self._owned)
         self.source = _encoder_source(spec, self._owned) + "\n" + _decoder_source(spec)
         namespace: dict[str, object] = {
+            "_codec": self,
+            "_crc8h2f": calculate_crc8_h2f,
+            "_did": tuple(b << (8 * (spec.dlc - 1)) for b in spec.data_id_list),  # after the payload
             "_protect": e2e_p02_protect,
             "_ids": spec.data_id_list,
             "_sat_enc": self._saturated_encode,
@@ -440,8 +449,38 @@ class MessageCodec:
             },
         }
         exec(compile(self.source, f"<codec {spec.name}>", "exec"), namespace)
+        self._namespace = namespace
         self._encode = namespace["encode"]
         self.decode_values = namespace["decode"]
+        self._generated: dict[tuple[str, tuple[str, ...]], Callable[..., object]] = {}
+        # the per-frame fast path of the nodes: encode / decode_values with the payload signals
+        # positional, in DBC order (self.payload); the same frames, counters and saturation counts
+        self.pack = self.packer(self.payload)
+        self.unpack = self.unpacker(self.payload)
+
+    def packer(self, names: Sequence[str]) -> Callable[..., bytes]:
+        """pack(x0, ..., counter=None) -> frame, the signals `names` positional: the frame,
+        counter and saturation counts of encode(dict(zip(names, xs)), counter), without the dict,
+        the unknown-key check and e2e_p02_protect's bytearray (its CRC computed on the integer)."""
+        return self._generate("pack", names, _packer_source)
+
+    def unpacker(self, names: Sequence[str]) -> Callable[[bytes], tuple]:
+        """unpack(data) -> the values of the signals `names`, as decode_values(data) has them."""
+        return self._generate("unpack", names, _unpacker_source)
+
+    def _generate(self, kind: str, names: Sequence[str], source: Callable[..., str]) -> Callable[..., Any]:
+        names = tuple(names)
+        fn = self._generated.get((kind, names))
+        if fn is None:
+            known = self._names if kind == "pack" else self._names | self._owned
+            unknown = [n for n in names if n not in known]
+            if unknown or len(set(names)) != len(names):
+                raise KeyError(f"message {self.spec.name}: cannot {kind} {', '.join(unknown or names)}")
+            text = source(self.spec, names)
+            exec(compile(text, f"<codec {self.spec.name} {kind}>", "exec"), self._namespace)
+            fn = self._generated[(kind, names)] = self._namespace.pop(kind)
+            self.source += "\n" + text
+        return fn
 
     def _saturated_encode(self, name: str, x: float, lo: float, hi: float, default: float) -> float:
         counts = self.saturation.encode
@@ -486,22 +525,11 @@ def _encoder_source(spec: MessageSpec, owned: frozenset[str]) -> str:
             continue
         mask = (1 << s.length) - 1
         default_raw = s.to_raw(0.0)
-        default_phys = default_raw * s.scale + s.offset
-        conv = f"x / {s.scale!r}" if s.offset == 0 else f"(x - {s.offset!r}) / {s.scale!r}"
-        if s.is_integer:
-            conv = "x"
         lines.append(f"    x = values.get({s.name!r})")
         if default_raw:
             lines += ["    if x is None:", f"        raw |= {(default_raw & mask) << s.start}"]
         lines += ["    if x is not None:", "        used += 1"]
-        if s.choices:
-            lines += ["        if type(x) is str:", f"            x = _labels[{s.name!r}][x]"]
-        lines += [
-            f"        if not {s.minimum!r} <= x <= {s.maximum!r}:",
-            f"            x = _sat_enc({s.name!r}, x, {s.minimum!r}, {s.maximum!r}, "
-            f"{default_phys!r})",
-            f"        raw |= (round({conv}) & {mask}) << {s.start}",
-        ]
+        lines += _signal_encode_lines(s, "x", "        ")
     lines += [
         f"    buf = bytearray(raw.to_bytes({spec.dlc}, 'little'))",
         "    _protect(buf, _ids, increment_counter=False)",
@@ -532,6 +560,118 @@ def _decoder_source(spec: MessageSpec) -> str:
             r = f"{r} * {s.scale!r}" + (f" + {s.offset!r}" if s.offset else "")
         items.append(f"        {s.name!r}: {r},")
     return "\n".join([*pre, "    return {", *items, "    }"]) + "\n"
+
+
+def _signal_encode_lines(s: SignalSpec, x: str, indent: str) -> list[str]:
+    """Clamp and pack one signal value held in variable `x` (as _encoder_source does)."""
+    mask = (1 << s.length) - 1
+    default_phys = s.to_raw(0.0) * s.scale + s.offset
+    conv = f"{x} / {s.scale!r}" if s.offset == 0 else f"({x} - {s.offset!r}) / {s.scale!r}"
+    if s.is_integer:
+        conv = x
+    lines = []
+    if s.choices:
+        lines += [f"{indent}if type({x}) is str:", f"{indent}    {x} = _labels[{s.name!r}][{x}]"]
+    return lines + [
+        f"{indent}if not {s.minimum!r} <= {x} <= {s.maximum!r}:",
+        f"{indent}    {x} = _sat_enc({s.name!r}, {x}, {s.minimum!r}, {s.maximum!r}, {default_phys!r})",
+        f"{indent}raw |= (round({conv}) & {mask}) << {s.start}",
+    ]
+
+
+def _packer_source(spec: MessageSpec, names: tuple[str, ...]) -> str:
+    """pack(x0, x1, ..., counter=None) -> frame: encode() with the signals `names` positional (any
+    payload signal not named is missing, as a key left out of encode's dict), counter included."""
+    args = [f"x{i}" for i in range(len(names))]
+    lines = [f"def pack({', '.join(args + ['counter=None'])}):",
+             "    c = _codec._next_counter if counter is None else counter & 15",
+             "    raw = c << 8"]
+    for s in spec.signals:  # DBC order, as encode (saturation counts in the same order)
+        if s.name in names:
+            lines += _signal_encode_lines(s, args[names.index(s.name)], "    ")
+        elif s.name not in (spec.crc_signal, spec.counter_signal):
+            default_raw = s.to_raw(0.0)
+            if default_raw:
+                lines.append(f"    raw |= {(default_raw & ((1 << s.length) - 1)) << s.start}")
+    # E2E Profile 2 CRC as e2e_p02_protect computes it (CRC8H2F over bytes 1..DLC-1, then
+    # DataIDList[counter]), on one little-endian integer: no bytearray, no keyword call
+    lines += [
+        "    _codec.last_counter = c",
+        "    _codec._next_counter = (c + 1) & 15",
+        f"    crc = _crc8h2f(((raw >> 8) | _did[c]).to_bytes({spec.dlc}, 'little'))",
+        f"    return (raw | crc).to_bytes({spec.dlc}, 'little')",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _unpacker_source(spec: MessageSpec, names: tuple[str, ...]) -> str:
+    """unpack(data) -> tuple of the signals `names`: decode() without the dict (the clamps of the
+    signals left out are still evaluated, so the saturation counts match decode's)."""
+    lines = ["def unpack(data):", "    v = int.from_bytes(data, 'little')"]
+    value = {}
+    for i, s in enumerate(spec.signals):
+        r = f"((v >> {s.start}) & {(1 << s.length) - 1})"
+        if s.signed:
+            sign = 1 << (s.length - 1)
+            r = f"(({r} ^ {sign}) - {sign})"
+        lo, hi = s.raw_limits()
+        if lo > s.raw_min or hi < s.raw_max:
+            lines += [
+                f"    r{i} = {r}",
+                f"    if not {lo} <= r{i} <= {hi}:",
+                f"        r{i} = _sat_dec({s.name!r}, r{i}, {lo}, {hi})",
+            ]
+            r = f"r{i}"
+        if not s.is_integer:
+            r = f"{r} * {s.scale!r}" + (f" + {s.offset!r}" if s.offset else "")
+        value[s.name] = r
+    return "\n".join([*lines, "    return (", *(f"        {value[n]}," for n in names), "    )"]) + "\n"
+
+
+class TxFrame(can.Message):
+    """A can.Message a node reuses for every send of one frame ID (data always `bytes`).
+
+    python-can's VirtualBus deep-copies each frame it sends; can.Message.__deepcopy__ passes
+    12 keywords and deep-copies data and channel. This one builds the same copy (every field,
+    data and channel copied where they are mutable) with positional arguments, ~1 us less per
+    send. Other interfaces just read the fields.
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict | None) -> can.Message:
+        if memo is not None:
+            # copy.deepcopy keeps the original alive in memo[id(memo)], a list it creates on
+            # the first copy through a caught KeyError; having the list spares that exception
+            memo.setdefault(id(memo), [])
+        data, channel = self.data, self.channel
+        if type(data) is not bytes:
+            data = copy.deepcopy(data, memo)
+        if channel is not None and type(channel) is not str:
+            channel = copy.deepcopy(channel, memo)
+        if _MESSAGE_POSITIONAL:
+            return can.Message(self.timestamp, self.arbitration_id, self.is_extended_id,
+                               self.is_remote_frame, self.is_error_frame, channel, self.dlc, data,
+                               self.is_fd, self.is_rx, self.bitrate_switch, self.error_state_indicator)
+        return can.Message(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+                           is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
+                           is_error_frame=self.is_error_frame, channel=channel, dlc=self.dlc,
+                           data=data, is_fd=self.is_fd, is_rx=self.is_rx,
+                           bitrate_switch=self.bitrate_switch,
+                           error_state_indicator=self.error_state_indicator)
+
+
+# can.Message's parameter order, as TxFrame.__deepcopy__ passes them (else it uses keywords)
+_MESSAGE_POSITIONAL = list(inspect.signature(can.Message.__init__).parameters)[1:13] == [
+    "timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame",
+    "channel", "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator"]
+
+
+def tx_frame(frame_id: int, dlc: int) -> TxFrame:
+    """A reusable standard-ID frame of `dlc` zero bytes (a node assigns .data before each send)."""
+    msg = TxFrame(arbitration_id=frame_id, is_extended_id=False, dlc=dlc)
+    msg.data = bytes(dlc)  # bytes, not the bytearray can.Message makes: copied for free
+    return msg
 
 
 class Codec:

@@ -135,7 +135,7 @@ class E2EReceiver:
     def check(self, data: bytes, now: float) -> E2EStatus:
         """Check one received frame (full DLC, CRC in byte 0) at time `now` [s]."""
         counts = self.counts
-        if not e2e_p02_check(data, self.data_id_list, length=0):
+        if not e2e_p02_check(data, self.data_id_list):  # length 0 (the default): the whole frame
             counts.wrong_crc += 1
             self.status = E2EStatus.WRONGCRC
             return E2EStatus.WRONGCRC

@@ -16,12 +16,13 @@ from typing import Callable
 import can
 
 from hil.controllers.base import Controller, Measurement
-from hil.dbc import Codec, Contract, ControllerType, MessageCodec, PlantState
+from hil.dbc import Codec, Contract, ControllerType, MessageCodec, PlantState, tx_frame
 from hil.e2e import E2ECounts, E2EStatus
 
 _VALID = frozenset((E2EStatus.OK, E2EStatus.OKSOMELOST, E2EStatus.INITIAL))
 _DEG = math.pi / 180.0
 _SAFE = int(PlantState.SAFE_STATE)
+_FAST_SIGNALS = ("PlantFast_State", "BusVoltage", "CurrentQ", "CurrentD", "MotorSpeed")
 
 
 @dataclass
@@ -100,9 +101,12 @@ class EcuNode:
             m.frame_id: self.codec.messages[m.name] for m in contract.messages
             if "ECU" in m.receivers and m.sender != "ECU"
         }
-        self._rx_entry = {fid: (mc.spec.dlc, mc.receiver.check, mc.decode_values)
-                          for fid, mc in self._rx.items()}
         self._fast_id = contract.message("PlantFast").frame_id
+        # per received ID: (dlc, E2E check, decoder); PlantFast decodes straight to the tuple
+        # _answer takes (the values decode_values has, without the dict)
+        self._rx_entry = {fid: (mc.spec.dlc, mc.receiver.check,
+                                mc.unpacker(_FAST_SIGNALS) if fid == self._fast_id else mc.decode_values)
+                          for fid, mc in self._rx.items()}
         self._slow_id = contract.message("PlantSlow").frame_id
         self._status_id = contract.message("PlantStatus").frame_id
         self._cmd = self.codec.messages["EcuCommand"]
@@ -112,12 +116,11 @@ class EcuNode:
         self._stat_cycle = max(1, round(spec.cycle_ms / ms)) if spec.cycle_ms else 0
         self._stat_offset = round(spec.offset_ms / ms) % self._stat_cycle if self._stat_cycle else 0
         self._type = int(status_type if status_type is not None else controller_type(controller.name))
-        self._cmd_msg = can.Message(arbitration_id=self._cmd.spec.frame_id, is_extended_id=False,
-                                    dlc=self._cmd.spec.dlc, data=bytes(self._cmd.spec.dlc))
-        self._stat_msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=False,
-                                     dlc=spec.dlc, data=bytes(spec.dlc))
-        self._cmd_vals = {"SeqEcho": 0, "VoltageDRef": 0.0, "VoltageQRef": 0.0, "CurrentQRef": 0.0,
-                          "CommandMode": 0}
+        self._cmd_msg = tx_frame(self._cmd.spec.frame_id, self._cmd.spec.dlc)
+        self._stat_msg = tx_frame(spec.frame_id, spec.dlc)
+        # EcuCommand positional: the frame encode({"SeqEcho": ..., ...}) gives
+        self._cmd_pack = self._cmd.packer(("SeqEcho", "VoltageDRef", "VoltageQRef", "CurrentQRef",
+                                           "CommandMode"))
         self.counters = EcuStats()
         self.ticks = 0
         # slow-frame values, held between PlantSlow frames (SI)
@@ -213,24 +216,29 @@ class EcuNode:
             st.plant_fault_flags |= v["FaultFlags"]
         return False
 
-    def _answer(self, seq: int, v: dict) -> None:
+    def _answer(self, seq: int, v: tuple) -> None:
+        """v: the PlantFast values of _FAST_SIGNALS."""
         st = self.counters
-        state = v["PlantFast_State"]
+        state, u_dc, i_q, i_d, omega_m = v
         self.plant_state = state
         if state == _SAFE:
             st.plant_safe_state_frames += 1
-        m = Measurement(self.ticks * self.period, v["BusVoltage"], v["CurrentQ"], v["CurrentD"],
-                        v["MotorSpeed"], self.delta_f, self.delta_cmd, self.v)
+        tick = self.ticks
+        m = Measurement(tick * self.period, u_dc, i_q, i_d, omega_m, self.delta_f, self.delta_cmd, self.v)
         cmd = self.controller.step(m)
         self.last_command = cmd
-        vals = self._cmd_vals
-        vals["SeqEcho"] = seq
-        vals["VoltageDRef"] = cmd.u_d
-        vals["VoltageQRef"] = cmd.u_q
-        vals["CurrentQRef"] = cmd.i_q
-        vals["CommandMode"] = cmd.mode
-        self._send(self._cmd_msg, self._cmd.encode(vals))
-        tick = self.ticks
+        data = self._cmd_pack(seq, cmd.u_d, cmd.u_q, cmd.i_q, cmd.mode)
+        if self.frame_hook is None:  # _send, inlined
+            msg = self._cmd_msg
+            msg.data = data
+            try:
+                self.bus.send(msg)
+            except can.CanError:
+                st.tx_errors += 1
+            else:
+                st.frames_tx += 1
+        else:
+            self._send(self._cmd_msg, data)
         self.ticks = tick + 1
         st.answered += 1
         if self._stat_cycle and tick % self._stat_cycle == self._stat_offset:

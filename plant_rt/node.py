@@ -18,7 +18,7 @@ from typing import Callable
 
 import can
 
-from hil.dbc import Codec, Contract, FaultFlag, MessageCodec, PlantState
+from hil.dbc import Codec, Contract, FaultFlag, MessageCodec, PlantState, tx_frame
 from hil.e2e import E2ECounts, E2EStatus
 from hil.pacing import LockstepPacer, PacingStats, Pacer, make_pacer
 
@@ -32,6 +32,7 @@ FAULT_ACTIONS = ("drop", "delay", "duplicate", "corrupt")
 SENSOR_INDEX = {"u_dc": S_UDC, "i_q": S_IQ, "i_d": S_ID, "omega_m": S_OMEGA,
                 "delta_deg": S_DELTA_DEG, "v_kmh": S_V_KMH}
 _VALID = frozenset((E2EStatus.OK, E2EStatus.OKSOMELOST, E2EStatus.INITIAL))
+_CMD_SIGNALS = ("SeqEcho", "CommandMode", "VoltageDRef", "VoltageQRef", "CurrentQRef")
 _U16 = 0xFFFF
 _NEVER = 1 << 62
 _INIT, _RUN, _SAFE, _FAULT = PlantState.INIT, PlantState.RUN, PlantState.SAFE_STATE, PlantState.FAULT
@@ -286,8 +287,11 @@ class PlantNode:
         self._cmd_id = self._cmd_codec.spec.frame_id
         self._cmd_rx = self._cmd_codec.receiver
         self._ecu_status_id = contract.message("EcuStatus").frame_id
-        # per received ID: (dlc, E2E check, decoder, is EcuCommand), bound once for the hot path
-        self._rx_entry = {fid: (mc.spec.dlc, mc.receiver.check, mc.decode_values, fid == self._cmd_id)
+        # per received ID: (dlc, E2E check, decoder, is EcuCommand), bound once for the hot path;
+        # EcuCommand decodes straight to the tuple of _CMD_SIGNALS (decode_values without the dict)
+        self._rx_entry = {fid: (mc.spec.dlc, mc.receiver.check,
+                                mc.unpacker(_CMD_SIGNALS) if fid == self._cmd_id else mc.decode_values,
+                                fid == self._cmd_id)
                           for fid, mc in self._rx.items()}
         # slow frames due in tick k: k % cycle == offset (DBC cycle time and GenMsgStartDelayTime)
         self._slow: list[tuple[int, int, MessageCodec, Callable[[], dict]]] = []
@@ -298,10 +302,12 @@ class PlantNode:
             self._slow.append((cyc, off % cyc, mc, build))
         # reused frames: VirtualBus.send copies, SocketCAN packs at once; with a frame_hook every
         # send gets a fresh Message, because a hook may keep it
-        self._tx_msg = {m.frame_id: can.Message(arbitration_id=m.frame_id, is_extended_id=False,
-                                                dlc=m.dlc, data=bytes(m.dlc)) for m in tx}
-        self._fast_vals = {"PlantFast_State": 0, "BusVoltage": 0.0, "CurrentQ": 0.0,
-                           "CurrentD": 0.0, "MotorSpeed": 0.0}
+        self._tx_msg = {m.frame_id: tx_frame(m.frame_id, m.dlc) for m in tx}
+        # PlantFast positional: the frame encode({"PlantFast_State": ..., ...}, counter) gives
+        self._fast_pack = self._fast.packer(("PlantFast_State", "BusVoltage", "CurrentQ", "CurrentD",
+                                             "MotorSpeed"))
+        self._fast_id = self._fast.spec.frame_id
+        self._fast_msg = self._tx_msg[self._fast_id]
 
         # faults
         self._tx_faults: dict[int, list[_ArmedFault]] | None = None
@@ -531,14 +537,14 @@ class PlantNode:
             else:
                 self.harness_control = v
             return False
-        seq = v["SeqEcho"]
+        seq = v[0]  # v: the values of _CMD_SIGNALS
         if self.lockstep:
             if seq != self._expect:
                 self.counters.stale_commands += 1
                 return False
         else:
             self._latency[(self.k - seq) & 0x0F] += 1
-        self._cmd = (v["CommandMode"], v["VoltageDRef"], v["VoltageQRef"], v["CurrentQRef"])
+        self._cmd = v[1:]  # (CommandMode, VoltageDRef, VoltageQRef, CurrentQRef)
         self._fresh = True
         return True
 
@@ -671,13 +677,18 @@ class PlantNode:
             self._release_delayed(k, "tx")
         if k >= self._next_slow:
             self._publish_slow(k)
-        vals = self._fast_vals
-        vals["PlantFast_State"] = self.state
-        vals["BusVoltage"] = m[S_UDC]
-        vals["CurrentQ"] = m[S_IQ]
-        vals["CurrentD"] = m[S_ID]
-        vals["MotorSpeed"] = m[S_OMEGA]
-        self._send(self._fast, vals, k & 0x0F)
+        data = self._fast_pack(self.state, m[S_UDC], m[S_IQ], m[S_ID], m[S_OMEGA], counter=k & 0x0F)
+        if self._tx_faults is None and self.frame_hook is None:  # _transmit and _send_raw, inlined
+            msg = self._fast_msg
+            msg.data = data
+            try:
+                self.bus.send(msg)
+            except can.CanError:
+                self.counters.tx_errors += 1
+            else:
+                self.counters.frames_tx += 1
+        else:
+            self._transmit(self._fast_id, data)
 
     def _publish_slow(self, k: int) -> None:
         """The slow frames due in tick k, in DBC order (PlantSlow, PlantStatus), before PlantFast.
@@ -694,8 +705,10 @@ class PlantNode:
         self._next_slow = nxt
 
     def _send(self, mc: MessageCodec, values: dict, counter: int | None = None) -> None:
-        data = mc.encode(values, counter)
-        fid = mc.spec.frame_id
+        self._transmit(mc.spec.frame_id, mc.encode(values, counter))
+
+    def _transmit(self, fid: int, data: bytes) -> None:
+        """One encoded frame: tx faults, then the bus."""
         if self._tx_faults is not None and fid in self._tx_faults:
             for af in self._tx_faults[fid]:
                 if af.hits(self.k):

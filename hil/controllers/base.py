@@ -205,6 +205,7 @@ class ReferenceEcu:
         self.K_pq = n.L_q * params.omega_ci
         self.K_id = self.K_pd * params.ci_integral_ratio * params.omega_ci
         self.K_iq = self.K_pq * params.ci_integral_ratio * params.omega_ci
+        self._precompute()
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -259,28 +260,11 @@ class ReferenceEcu:
         A PI on the motor speed designed on the reflected inertia (poles at -omega_w); it starts
         from the braking applied now (bumpless) and lets go when it is no longer needed.
         """
-        n, p = self.nom, self.par
-        J_m = n.J / n.kappa**2  # inertia seen at the motor shaft
-        k_p = 2.0 * p.omega_w * J_m / n.K_t
-        k_i = p.omega_w**2 * J_m / n.K_t
-        w_lim = p.speed_limit * n.m_svpwm * u_dc / (n.P_n * n.psi_f)
-        e = w - w_lim
         if not active:
             self.w_active = False
             self.x_w = 0.0
             return 0.0
-        if not self.w_active:
-            if e <= 0.0:
-                return 0.0
-            self.w_active = True
-            self.x_w = i_now  # bumpless: hold the braking applied now, then add
-        out = k_p * e + self.x_w
-        if out <= 0.0 and e < 0.0:
-            self.w_active = False  # well below the limit and no braking needed: release
-            self.x_w = 0.0
-            return 0.0
-        self.x_w = max(self.x_w + self.T * k_i * e, 0.0)
-        return max(out, 0.0)
+        return self._speed_limiter_on(w, u_dc, i_now)
 
     # ------------------------------------------------------------------ step
     def _faulty(self, m: Measurement) -> bool:
@@ -290,108 +274,198 @@ class ReferenceEcu:
             return True
         return not (p.U_fault_min <= m.u_dc <= p.U_fault_max) or max(abs(m.i_q), abs(m.i_d)) > p.I_fault
 
-    def step(self, m: Measurement) -> Command:
+    def _precompute(self) -> None:
+        """Per-period constants of step(), each computed exactly as step() used to (same operands,
+        same association), so the results are bit-for-bit those of the unfolded expressions."""
         n, p, T = self.nom, self.par, self.T
-        if self.fault or self._faulty(m):
+        self._T_tau = T / p.tau_angle  # complementary-filter gain
+        w = p.omega_ref
+        self._w_sq, self._w_2 = w * w, 2.0 * w  # tracking filter: w*w*(...) - 2.0*w*dr_f
+        self._ulim_k = p.u_margin * n.m_svpwm  # u_lim = u_margin * m_svpwm * u_dc, eq (40)
+        self._pmax_k = 1.5 * n.psi_f  # P_max on 1.5 psi_f omega_r i_q
+        self._r15 = 1.5 * n.R_s  # copper loss 1.5 R_s i^2
+        self._imax_sq = n.I_max**2
+        self._T_Kid = T * self.K_id
+        self._T_Kiq = T * self.K_iq
+        # both ramps have x1 > x0 (checked in __init__ / EcuParams): (x - x0) / (x1 - x0)
+        self._warn_span = p.U_warn_zero - p.U_warn
+        self._loss_span = p.U_loss - self.u_dc_ref
+        # speed limiter: a PI on the motor speed designed on the inertia at the motor shaft
+        J_m = n.J / n.kappa**2
+        self._w_kp = 2.0 * p.omega_w * J_m / n.K_t
+        self._w_Tki = T * (p.omega_w**2 * J_m / n.K_t)
+        self._w_lim_num = p.speed_limit * n.m_svpwm  # w_lim = speed_limit m_svpwm u_dc / (P_n psi_f)
+        self._w_lim_den = n.P_n * n.psi_f
+        # step() skips the bus-law hooks a controller leaves as ReferenceEcu's no-ops
+        cls = type(self)
+        self._has_observe = cls._bus_observe is not ReferenceEcu._bus_observe
+        self._has_applied = cls._bus_applied is not ReferenceEcu._bus_applied
+
+    def _speed_limiter_on(self, w: float, u_dc: float, i_now: float) -> float:
+        """_speed_limiter while active, on the gains of _precompute: J_m = J / kappa^2,
+        k_p = 2 omega_w J_m / K_t, k_i = omega_w^2 J_m / K_t, w_lim = speed_limit m_svpwm u_dc
+        / (P_n psi_f)."""
+        e = w - self._w_lim_num * u_dc / self._w_lim_den
+        if not self.w_active:
+            if e <= 0.0:
+                return 0.0
+            self.w_active = True
+            self.x_w = i_now  # bumpless: hold the braking applied now, then add
+        out = self._w_kp * e + self.x_w
+        if out <= 0.0 and e < 0.0:
+            self.w_active = False  # well below the limit and no braking needed: release
+            self.x_w = 0.0
+            return 0.0
+        x = self.x_w + self._w_Tki * e
+        self.x_w = 0.0 if 0.0 > x else x  # max(x, 0.0)
+        return 0.0 if 0.0 > out else out  # max(out, 0.0)
+
+    def step(self, m: Measurement) -> Command:
+        # Hot path (once per period): locals instead of attribute chains, the constants of
+        # _precompute, and `b if b < a else a` for builtins min(a, b) / max(a, b) (`b if b > a
+        # else a`): the same operand chosen in every case, NaN and signed zeros included.
+        t, u_dc, i_q, i_d, omega_m = m.t, m.u_dc, m.i_q, m.i_d, m.omega_m
+        delta_f, delta_cmd = m.delta_f, m.delta_cmd
+        p = self.par
+        # _faulty, faster: a finite sum means every value is finite (otherwise the per-value test)
+        if self.fault:
+            faulty = True
+        elif math.isfinite(t + u_dc + i_q + i_d + omega_m + delta_f + delta_cmd + m.v):
+            faulty = (not (p.U_fault_min <= u_dc <= p.U_fault_max) or abs(i_q) > p.I_fault
+                      or abs(i_d) > p.I_fault)  # max(|i_q|, |i_d|) > I_fault for finite values
+        else:
+            faulty = self._faulty(m)
+        if faulty:
             self.fault = True
             self.state = STATE_FAULT
             self.regen = self.derating = False
             return Command(MODE_OFF)
         if not self.started:
             self.started = True
-            self.delta_hat = m.delta_f
-            self.r_f = m.delta_cmd
+            self.delta_hat = delta_f
+            self.r_f = delta_cmd
             self.dr_f = 0.0
             self._bus_start(m)
-        self.u_dc_last = m.u_dc
-        ddelta = m.omega_m / n.kappa  # road-wheel rate from the 1 ms speed frame
+        n, T = self.nom, self.T
+        self.u_dc_last = u_dc
+        ddelta = omega_m / n.kappa  # road-wheel rate from the 1 ms speed frame
         # complementary filter: integrate the fast rate, pull towards the (held, 10 ms) angle
-        self.delta_hat += T * ddelta + (T / p.tau_angle) * (m.delta_f - self.delta_hat)
+        delta_hat = self.delta_hat
+        delta_hat += T * ddelta + self._T_tau * (delta_f - delta_hat)
+        self.delta_hat = delta_hat
         # critically damped tracking filter: the rate of SteerAngleCmd for the servo's feed-forward
-        w = p.omega_ref
-        self.dr_f += T * (w * w * (m.delta_cmd - self.r_f) - 2.0 * w * self.dr_f)
-        self.r_f += T * self.dr_f
-        i_steer = self.servo.step(m.delta_cmd, self.delta_hat, ddelta, T, self.dr_f)
+        dr_f = self.dr_f
+        dr_f += T * (self._w_sq * (delta_cmd - self.r_f) - self._w_2 * dr_f)
+        self.dr_f = dr_f
+        self.r_f += T * dr_f
+        i_steer = self.servo.step(delta_cmd, delta_hat, ddelta, T, dr_f)
         self.i_steer = i_steer
 
-        omega_r = n.P_n * m.omega_m
+        omega_r = n.P_n * omega_m
         wr = abs(omega_r)
-        u_lim = p.u_margin * n.m_svpwm * m.u_dc
+        u_lim = self._ulim_k * u_dc
         iq_max = n.I_max
-        ff_d = n.R_s * m.i_d - omega_r * n.L_q * m.i_q  # eq (26), d axis
-        ff_q = n.R_s * m.i_q + omega_r * n.L_d * m.i_d + n.psi_f * omega_r  # eq (26)/(37), q axis
+        R_s = n.R_s
+        ff_d = R_s * i_d - omega_r * n.L_q * i_q  # eq (26), d axis
+        ff_q = R_s * i_q + omega_r * n.L_d * i_d + n.psi_f * omega_r  # eq (26)/(37), q axis
 
         # stage III: wheel moving towards centre while the steering demand brakes (T_e*omega_m < 0)
-        braking = i_steer * m.omega_m < 0.0 and abs(i_steer) > p.i_regen_on
-        towards = self.delta_hat * m.omega_m < 0.0
+        a_steer = abs(i_steer)
+        braking = i_steer * omega_m < 0.0 and a_steer > p.i_regen_on
+        towards = delta_hat * omega_m < 0.0
         w_on = p.omega_regen_off if self.regen else p.omega_regen_on
-        in_stage3 = braking and towards and abs(m.omega_m) > w_on
+        in_stage3 = braking and towards and abs(omega_m) > w_on
         stage3 = self.has_bus_loop and in_stage3  # the bus loop owns the q axis
 
         # q-current bounds (eq (40) and section 2.4), in the braking direction s = sign(i_steer)
         s = 1.0 if i_steer > 0 else -1.0
-        mag_steer = min(abs(i_steer), iq_max)
-        f_warn = 1.0 - _ramp(m.u_dc, p.U_warn, p.U_warn_zero)  # U_warn derating
-        mag_p = p.P_max / (1.5 * n.psi_f * wr) if wr > 1e-6 else math.inf  # P_max on 1.5 psi_f omega_r i_q
+        mag_steer = iq_max if iq_max < a_steer else a_steer  # min(|i_steer|, I_max)
+        r = (u_dc - p.U_warn) / self._warn_span  # U_warn derating: 1 - ramp(u_dc, U_warn, U_warn_zero)
+        f_warn = 1.0 - (0.0 if r < 0.0 else 1.0 if r > 1.0 else r)
+        mag_p = p.P_max / (self._pmax_k * wr) if wr > 1e-6 else math.inf  # P_max on 1.5 psi_f omega_r i_q
         limited = f_warn < 1.0 or mag_p < mag_steer
-        mag_hi = min(mag_steer * f_warn, mag_p)  # never brake harder than the steering loop asks
+        mag_hi = mag_steer * f_warn
+        if mag_p < mag_hi:  # never brake harder than the steering loop asks
+            mag_hi = mag_p
         # speed boundary e_pk = P_n psi_f |omega_m| < U_dc,available: running faster would take the
         # bridge out of control, so near it a speed limiter sets the least braking (safety first)
-        mag_w = self._speed_limiter(abs(m.omega_m), m.u_dc, abs(m.i_q) if stage3 else 0.0, stage3)
+        if stage3:
+            mag_w = self._speed_limiter_on(abs(omega_m), u_dc, abs(i_q))
+        else:
+            self.w_active = False
+            self.x_w = 0.0
+            mag_w = 0.0
         # the bus loop's q authority is a band below the steering demand (never motoring): every amp
         # of braking it takes away accelerates the wheel by kappa K_t / J (~880 rad/s^2 at the
         # motor), so a wider band runs the wheel into the speed boundary within milliseconds
-        band = max(mag_steer - p.dI_bus, 0.0)
-        mag_lo = min(max(mag_w, band), iq_max)
+        band = mag_steer - p.dI_bus
+        if 0.0 > band:
+            band = 0.0
+        mag_lo = band if band > mag_w else mag_w  # min(max(mag_w, band), I_max)
+        if iq_max < mag_lo:
+            mag_lo = iq_max
         if mag_lo > mag_hi:
             mag_hi = mag_lo  # safety before the bus
-        u_less = self.K_pq * (s * mag_lo - m.i_q) + self.x_q  # the current law's u at each bound
-        u_more = self.K_pq * (s * mag_hi - m.i_q) + self.x_q
+        K_pq, x_q = self.K_pq, self.x_q
+        u_less = K_pq * (s * mag_lo - i_q) + x_q  # the current law's u at each bound
+        u_more = K_pq * (s * mag_hi - i_q) + x_q
         # copper-loss authority: none while the bus is at or below u_dc* (the source is delivering,
         # burning would only draw more from it), all of it from U_loss up; within the current circle
-        P_loss_max = min(p.P_loss_max, 1.5 * n.R_s * max(n.I_max**2 - m.i_q**2, 0.0))
-        P_loss_max *= _ramp(m.u_dc, self.u_dc_ref, p.U_loss)
-        op = Operating(u_dc=m.u_dc, i_q=m.i_q, i_d=m.i_d, omega_r=omega_r, ff_q=ff_q,
-                       u_less=u_less, u_more=u_more, i_less=s * mag_lo, i_more=s * mag_hi,
-                       P_loss_max=P_loss_max)
-        self._bus_observe(m.u_dc * m.u_dc, op)
+        room = self._imax_sq - i_q**2
+        P_loss_max = self._r15 * (0.0 if 0.0 > room else room)
+        if not P_loss_max < p.P_loss_max:  # min(p.P_loss_max, ...)
+            P_loss_max = p.P_loss_max
+        r = (u_dc - self.u_dc_ref) / self._loss_span  # ramp(u_dc, u_dc*, U_loss)
+        P_loss_max *= 0.0 if r < 0.0 else 1.0 if r > 1.0 else r
+        op = None
+        if self._has_observe or stage3 or self._has_applied:
+            op = Operating(u_dc, i_q, i_d, omega_r, ff_q, u_less, u_more, s * mag_lo, s * mag_hi, P_loss_max)
+            if self._has_observe:
+                self._bus_observe(u_dc * u_dc, op)
 
+        i_sat = -iq_max if i_steer < -iq_max else iq_max if i_steer > iq_max else i_steer
         if stage3:
             u, P_req = self._bus_law(op)
-            u = _clip(u, min(u_less, u_more), max(u_less, u_more))
-            P_req = _clip(P_req, 0.0, op.P_loss_max)
+            lo = u_more if u_more < u_less else u_less  # min(u_less, u_more)
+            hi = u_more if u_more > u_less else u_less  # max(u_less, u_more)
+            u = lo if u < lo else hi if u > hi else u
+            P_req = 0.0 if P_req < 0.0 else P_loss_max if P_req > P_loss_max else P_req
         else:
-            u = self.K_pq * (_clip(i_steer, -iq_max, iq_max) - m.i_q) + self.x_q
+            u = K_pq * (i_sat - i_q) + self.x_q
             P_req = 0.0
         # d axis: i_d* = 0, field weakening where the steady-state voltage would exceed the limit,
         # or the copper-loss current the bus law asks for (both negative: the loss also weakens)
         i_d_ref = 0.0
         if wr > 1.0:
-            rad = (p.fw_margin * u_lim / wr) ** 2 - (n.L_q * m.i_q) ** 2
-            i_fw = (math.sqrt(rad) - n.psi_f) / n.L_d if rad > 0 else -n.I_max
-            i_d_ref = min(i_fw, 0.0)
+            rad = (p.fw_margin * u_lim / wr) ** 2 - (n.L_q * i_q) ** 2
+            i_fw = (math.sqrt(rad) - n.psi_f) / n.L_d if rad > 0 else -iq_max
+            i_d_ref = 0.0 if 0.0 < i_fw else i_fw  # min(i_fw, 0.0)
         if P_req > 0.0:
-            i_d_ref = min(i_d_ref, -math.sqrt(P_req / (1.5 * n.R_s)))
-        i_d_ref = max(i_d_ref, -n.I_max)
+            i_loss = -math.sqrt(P_req / self._r15)
+            if i_loss < i_d_ref:
+                i_d_ref = i_loss
+        if -iq_max > i_d_ref:
+            i_d_ref = -iq_max
         self.i_d_ref = i_d_ref
         # what the d axis really burns (field weakening included) is what the bus laws are told
-        P_loss = 1.5 * n.R_s * i_d_ref * i_d_ref
-        u_d = ff_d + self.K_pd * (i_d_ref - m.i_d) + self.x_d
+        P_loss = self._r15 * i_d_ref * i_d_ref
+        u_d = ff_d + self.K_pd * (i_d_ref - i_d) + self.x_d
         # voltage limit (40): |u_dq| <= u_lim, d axis first (it carries the field weakening)
-        u_d = _clip(u_d, -u_lim, u_lim)
-        uq_lim = math.sqrt(max(u_lim * u_lim - u_d * u_d, 0.0))
+        u_d = -u_lim if u_d < -u_lim else u_lim if u_d > u_lim else u_d
+        room = u_lim * u_lim - u_d * u_d
+        uq_lim = math.sqrt(0.0 if 0.0 > room else room)
         u_q_raw = ff_q + u
-        u_q = _clip(u_q_raw, -uq_lim, uq_lim)
-        u_applied = u_q - ff_q
+        u_q = -uq_lim if u_q_raw < -uq_lim else uq_lim if u_q_raw > uq_lim else u_q_raw
         # integrators: only while the current loop acts and the voltage is not saturated (no windup)
         if abs(u_d) < u_lim:
-            self.x_d += T * self.K_id * (i_d_ref - m.i_d)
+            self.x_d += self._T_Kid * (i_d_ref - i_d)
         if not stage3 and u_q == u_q_raw:
-            self.x_q += T * self.K_iq * (_clip(i_steer, -iq_max, iq_max) - m.i_q)
-        self._bus_applied(u_applied, P_loss, op, stage3)
+            self.x_q += self._T_Kiq * (i_sat - i_q)
+        if self._has_applied:
+            self._bus_applied(u_q - ff_q, P_loss, op, stage3)
 
         self.regen = in_stage3
         self.P_loss = P_loss
-        self.derating = stage3 and (limited or mag_w > band or P_req > 0.0)
-        self.state = STATE_DERATING if self.derating else STATE_REGEN if in_stage3 else STATE_RUN
-        return Command(MODE_VOLTAGE, u_d=u_d, u_q=u_q)
+        derating = self.derating = stage3 and (limited or mag_w > band or P_req > 0.0)
+        self.state = STATE_DERATING if derating else STATE_REGEN if in_stage3 else STATE_RUN
+        return Command(MODE_VOLTAGE, u_d, u_q)

@@ -71,13 +71,21 @@ class PiController(ReferenceEcu):
         self.u_prev = m.u_dc
 
     def _bus_observe(self, y: float, op: Operating) -> None:
-        n, T = self.nom, self.T
-        self.e = self.u_dc_ref - op.u_dc
-        self.e_loss = self.par.U_loss - op.u_dc
-        self.b = voltage_gain(n, op.omega_r, op.i_q, op.i_d, op.u_dc, self.par.u_b_floor)
+        u_dc = op.u_dc
+        self.e = self.u_dc_ref - u_dc
+        self.e_loss = self.par.U_loss - u_dc
+        # voltage_gain(n, op.omega_r, op.i_q, op.i_d, u_dc, u_b_floor), inlined (same expressions)
+        n = self.nom
+        omega_r = op.omega_r
+        a = n.psi_f * omega_r + omega_r * n.L_d * op.i_d + 2.0 * n.R_s * op.i_q
+        u_floor = self.par.u_b_floor
+        if abs(a) < u_floor:
+            a = u_floor if (omega_r if omega_r != 0.0 else a) >= 0.0 else -u_floor
+        self.b = -1.5 * a / (n.C_dc * (1.0 if 1.0 > u_dc else u_dc))  # max(u_dc, 1.0)
         if self.tau_f > 0:  # derivative on the measurement (no kick from the reference)
-            self.d_f += (T / (self.tau_f + T)) * ((op.u_dc - self.u_prev) / T - self.d_f)
-        self.u_prev = op.u_dc
+            T = self.T
+            self.d_f += (T / (self.tau_f + T)) * ((u_dc - self.u_prev) / T - self.d_f)
+        self.u_prev = u_dc
 
     def _v(self, e: float, s: float) -> float:
         return self.k_p * e + s - self.k_d * self.d_f
@@ -93,18 +101,20 @@ class PiController(ReferenceEcu):
         return self.K_pq * (i_ref - op.i_q) + self.x_q, max(P_loss, 0.0)
 
     def _bus_applied(self, u: float, P_loss: float, op: Operating, owned: bool) -> None:
-        v_q = self.b * self._i_target(u, op)
+        b, e, e_loss, k_p, k_d, d_f = self.b, self.e, self.e_loss, self.k_p, self.k_d, self.d_f
+        v_q = b * (op.i_q + (u - self.x_q) / self.K_pq)  # b * self._i_target(u, op)
         v_total = v_q - P_loss / (self.nom.C_dc * op.u_dc)
         tol = 1e-6 * (1.0 + abs(v_q))
-        # integrate only what is applied; otherwise track it (bumpless entry, no windup)
-        if owned and abs(self._v(self.e, self.s) - v_q) < tol:
-            self.s += self.T * self.k_i * self.e
+        # integrate only what is applied; otherwise track it (bumpless entry, no windup);
+        # k_p * e + s - k_d * d_f is self._v(e, s)
+        if owned and abs(k_p * e + self.s - k_d * d_f - v_q) < tol:
+            self.s += self.T * self.k_i * e
         else:
-            self.s = v_q - self.k_p * self.e + self.k_d * self.d_f
-        if owned and P_loss > 0.0 and abs(self._v(self.e_loss, self.s_loss) - v_total) < tol:
-            self.s_loss += self.T * self.k_i * self.e_loss
+            self.s = v_q - k_p * e + k_d * d_f
+        if owned and P_loss > 0.0 and abs(k_p * e_loss + self.s_loss - k_d * d_f - v_total) < tol:
+            self.s_loss += self.T * self.k_i * e_loss
         else:
-            self.s_loss = v_total - self.k_p * self.e_loss + self.k_d * self.d_f
+            self.s_loss = v_total - k_p * e_loss + k_d * d_f
 
 
 class PidController(PiController):

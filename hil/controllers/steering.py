@@ -23,22 +23,44 @@ class SteeringServoParams:
 
 
 class SteeringServo:
+    """The servo; its gains are derived from `p` when it is set (assign a new params object to
+    retune, the dataclass fields are not watched)."""
+
     def __init__(self, params: SteeringServoParams | None = None):
         self.p = params or SteeringServoParams()
         self.integ = 0.0
+
+    @property
+    def p(self) -> SteeringServoParams:
+        return self._p
+
+    @p.setter
+    def p(self, p: SteeringServoParams) -> None:
+        self._p = p
+        k_p = p.J * p.omega_s**2
+        self._k_p = k_p
+        self._k_d = 2.0 * p.zeta * p.omega_s * p.J
+        self._k_i = k_p * p.k_i_ratio * p.omega_s
+        self._kt = p.kappa * p.K_t  # road-wheel torque per amp
+        self._i_max = p.I_max
+        self._int_limit = p.int_limit
 
     def reset(self) -> None:
         self.integ = 0.0
 
     def step(self, delta_ref: float, delta: float, ddelta: float, dt: float, ddelta_ref: float = 0.0) -> float:
         """One control period. Angles in rad, rates in rad/s at the road wheel; returns i_q* in A."""
-        p = self.p
-        k_p = p.J * p.omega_s**2
-        k_d = 2.0 * p.zeta * p.omega_s * p.J
-        k_i = k_p * p.k_i_ratio * p.omega_s
         e = delta_ref - delta
-        tau = k_p * e + k_d * (ddelta_ref - ddelta) + self.integ
-        i_q = tau / (p.kappa * p.K_t)
-        if abs(i_q) < p.I_max:  # conditional integration: no windup in current saturation
-            self.integ = min(max(self.integ + k_i * e * dt, -p.int_limit), p.int_limit)
-        return max(-p.I_max, min(p.I_max, i_q))
+        integ = self.integ
+        tau = self._k_p * e + self._k_d * (ddelta_ref - ddelta) + integ
+        i_q = tau / self._kt
+        i_max = self._i_max
+        if abs(i_q) < i_max:  # conditional integration: no windup in current saturation
+            lim = self._int_limit
+            x = integ + self._k_i * e * dt
+            if -lim > x:  # min(max(x, -lim), lim)
+                x = -lim
+            self.integ = lim if lim < x else x
+        # max(-I_max, min(I_max, i_q))
+        lo = i_q if i_q < i_max else i_max
+        return lo if lo > -i_max else -i_max

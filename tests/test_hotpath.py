@@ -1,0 +1,209 @@
+"""The per-frame fast paths agree with the plain ones they replace, bit for bit.
+
+* LadrcController (the period compiled by numba) against LadrcReference (plain Python);
+* MessageCodec.packer / unpacker against encode / decode_values;
+* hil.dbc.TxFrame's deep copy (what python-can's VirtualBus sends) against can.Message's.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import random
+
+import can
+import numpy as np
+import pytest
+
+import hil.loop as loop
+from hil.controllers.base import Measurement, Nominal
+from hil.controllers.ladrc import LadrcController, LadrcParams, LadrcReference
+from hil.dbc import Codec, TxFrame, load_contract, tx_frame
+from plant_rt.params import PlantParams
+from plant_rt.simulate import Manoeuvre
+
+SHORT = Manoeuvre(v_kmh=30.0, delta_deg=12.0, t_start=0.05, t_steer=0.2, t_hold=0.1, t_return=0.25,
+                  t_after=0.1)
+STATE = ("fault", "started", "x_d", "x_q", "delta_hat", "r_f", "dr_f", "regen", "derating", "state",
+         "u_dc_last", "i_steer", "i_d_ref", "P_loss", "x_w", "w_active", "g", "P_hat", "_pending")
+
+
+@pytest.fixture(scope="module")
+def contract():
+    return load_contract()
+
+
+@pytest.fixture(scope="module")
+def stream(contract) -> list[tuple]:
+    """The Measurements the ECU saw in a closed-loop return-to-center (stage III included)."""
+    seen: list[tuple] = []
+    orig = loop.make_controller
+
+    def recording(*a, **k):
+        c = orig(*a, **k)
+        step = c.step
+
+        def wrapped(m):
+            seen.append(dataclasses.astuple(m))
+            return step(m)
+
+        c.step = wrapped
+        return c
+
+    loop.make_controller = recording
+    try:
+        loop.run_closed_loop(SHORT, "ladrc", contract=contract, record=False)
+    finally:
+        loop.make_controller = orig
+    return seen
+
+
+def _perturbed(stream: list[tuple], seed: int) -> list[tuple]:
+    """The stream with branches forced: bus voltages near the protections, odd speeds and
+    currents, non-finite and out-of-range values (faults)."""
+    rng = random.Random(seed)
+    out = []
+    for m in stream:
+        m = list(m)
+        r = rng.random()
+        if r < 0.05:
+            m[rng.randrange(2, 8)] *= rng.uniform(-1.5, 1.5)
+        elif r < 0.08:
+            m[1] = rng.uniform(11.5, 13.8)
+        elif r < 0.083:
+            m[rng.randrange(1, 8)] = rng.choice([math.nan, math.inf, -math.inf, 25.0, -40.0, 1e308])
+        elif r < 0.09:
+            m[4] = rng.uniform(-400, 400)
+            m[2] = rng.uniform(-16, 16)
+        out.append(tuple(m))
+    return out
+
+
+def _bits(x) -> tuple:
+    """Equality that is bit-exact for floats (-0.0 is not 0.0) and takes every NaN as one value."""
+    if isinstance(x, (list, tuple)):
+        return tuple(_bits(v) for v in x)
+    return (type(x).__name__, repr(x))
+
+
+def _snapshot(c) -> tuple:
+    st = c.status()
+    return (tuple(getattr(c, k) for k in STATE), c.servo.integ, c.leso.z1, c.leso.z2, c.leso.z3,
+            st.leso_disturbance, st.leso_u_dc, st.derating, st.state)
+
+
+def _run_pair(stream, overrides: dict, seed: int) -> int:
+    nom = Nominal.from_plant(PlantParams())
+    par = dataclasses.replace(LadrcParams(), **overrides)
+    ref, fast = LadrcReference(nom, par), LadrcController(nom, par)
+    assert fast.jit
+    rng = random.Random(seed)
+    regen = 0
+    for i, values in enumerate(stream):
+        m = Measurement(*values)
+        a, b = ref.step(m), fast.step(m)
+        assert _bits((a.mode, a.u_d, a.u_q, a.i_q)) == _bits((b.mode, b.u_d, b.u_q, b.i_q)), (i, values)
+        assert _bits(_snapshot(ref)) == _bits(_snapshot(fast)), (i, values)
+        regen += ref.state in (2, 3)
+        if ref.fault and rng.random() < 0.3:
+            ref.reset()
+            fast.reset()
+    return regen
+
+
+@pytest.mark.parametrize("overrides", [{}, {"delay": 0}, {"delay": 2, "omega_c": 60.0}, {"P_max": 20.0}])
+def test_compiled_ladrc_equals_the_reference_bit_for_bit(stream, overrides):
+    assert _run_pair(stream, overrides, 1) > 20  # stage III was exercised
+    _run_pair(_perturbed(stream, 7), overrides, 2)
+
+
+def test_compiled_ladrc_jit_off_runs_the_reference_on_its_state(stream):
+    nom = Nominal.from_plant(PlantParams())
+    ref, slow = LadrcReference(nom), LadrcController(nom, jit=False)
+    assert not slow.jit
+    for values in _perturbed(stream, 3):
+        a, b = ref.step(Measurement(*values)), slow.step(Measurement(*values))
+        assert _bits((a.mode, a.u_d, a.u_q)) == _bits((b.mode, b.u_d, b.u_q))
+        assert _bits(_snapshot(ref)) == _bits(_snapshot(slow))
+
+
+def _random_value(rng: random.Random, s):
+    r = rng.random()
+    if r < 0.05:
+        return math.nan
+    if r < 0.15:
+        return s.maximum + rng.uniform(0, 50)
+    if r < 0.25:
+        return s.minimum - rng.uniform(0, 50)
+    if r < 0.35 and s.choices:
+        return rng.choice(list(s.choices))
+    if r < 0.45:  # exactly half an LSB: round half to even
+        return (rng.randint(int(s.minimum / s.scale), int(s.maximum / s.scale) - 1) + 0.5) * s.scale
+    if s.is_integer:
+        return rng.randint(int(s.minimum), int(s.maximum))
+    return rng.uniform(s.minimum, s.maximum)
+
+
+def test_packer_and_unpacker_equal_encode_and_decode(contract):
+    rng = random.Random(5)
+    a, b = Codec(contract), Codec(contract)
+    for spec in contract.messages:
+        ma, mb = a.messages[spec.name], b.messages[spec.name]
+        orders = [ma.payload, tuple(reversed(ma.payload)), ma.payload[1:], ()]
+        for i in range(1200):
+            names = orders[i % len(orders)]
+            values = [_random_value(rng, spec.signal(n)) for n in names]
+            counter = rng.choice([None, rng.randrange(40)])
+            expected = ma.encode(dict(zip(names, values)), counter)
+            assert mb.packer(names)(*values, counter=counter) == expected, (spec.name, names, values)
+            assert (ma.last_counter, ma._next_counter) == (mb.last_counter, mb._next_counter)
+            data = bytes(rng.randrange(256) for _ in range(spec.dlc))
+            decoded = ma.decode_values(data)
+            every = tuple(decoded)
+            got = mb.unpacker(every)(data)
+            assert list(got) == [decoded[n] for n in every]
+            assert [type(x) for x in got] == [type(decoded[n]) for n in every]
+            assert mb.unpack(data) == tuple(decoded[n] for n in mb.payload)
+            mb.decode_values(data)  # three decodes of each frame on both sides
+            ma.decode_values(data)
+            ma.decode_values(data)
+        assert ma.saturation == mb.saturation, spec.name
+    with pytest.raises(KeyError):
+        b.messages["EcuCommand"].packer(("NoSuchSignal",))
+
+
+def test_tx_frame_deep_copy_is_a_plain_message_with_every_field():
+    msg = tx_frame(0x101, 7)
+    assert isinstance(msg, can.Message) and type(msg.data) is bytes and msg.dlc == 7
+    msg.data = bytes(range(7))
+    msg.timestamp = 12.5
+    msg.channel = "vc0"
+    for data in (bytes(range(7)), bytearray(range(7))):
+        msg.data = data
+        dup = copy.deepcopy(msg)
+        ref = can.Message.__deepcopy__(msg, {})
+        assert type(dup) is can.Message
+        assert all(getattr(dup, f) == getattr(ref, f) for f in can.Message.__slots__ if f != "__weakref__")
+        assert dup.data == bytearray(range(7)) and dup.data is not msg.data
+    msg.channel = ["list", "channel"]  # mutable channels are deep-copied too
+    dup = copy.deepcopy(msg)
+    assert dup.channel == msg.channel and dup.channel is not msg.channel
+    assert isinstance(tx_frame(1, 8), TxFrame)
+
+
+def test_virtual_bus_delivers_the_same_frames_from_a_tx_frame():
+    a = can.Bus(interface="virtual", channel="hotpath-test")
+    b = can.Bus(interface="virtual", channel="hotpath-test")
+    try:
+        msg = tx_frame(0x100, 8)
+        for i in range(3):
+            msg.data = bytes([i] * 8)
+            a.send(msg)
+        got = [b.recv(0.0) for _ in range(3)]
+        assert [bytes(m.data) for m in got] == [bytes([i] * 8) for i in range(3)]
+        assert all(type(m) is can.Message and m.is_rx and m.channel == "hotpath-test" for m in got)
+        assert np.all([m.arbitration_id == 0x100 and not m.is_extended_id for m in got])
+    finally:
+        a.shutdown()
+        b.shutdown()
