@@ -35,6 +35,10 @@ class E2EStatus(enum.IntEnum):
 
 
 _VALID = frozenset((E2EStatus.OK, E2EStatus.OKSOMELOST, E2EStatus.INITIAL))
+# the members as module constants for check(): E2EStatus.OK costs a class-attribute lookup
+# through the enum machinery (~70 ns) on every frame
+_OK, _INITIAL, _REPEATED = E2EStatus.OK, E2EStatus.INITIAL, E2EStatus.REPEATED
+_OKSOMELOST, _WRONGSEQUENCE, _WRONGCRC = E2EStatus.OKSOMELOST, E2EStatus.WRONGSEQUENCE, E2EStatus.WRONGCRC
 
 
 def _check_data_id_list(data_id_list: bytes) -> bytes:
@@ -137,8 +141,8 @@ class E2EReceiver:
         counts = self.counts
         if not e2e_p02_check(data, self.data_id_list):  # length 0 (the default): the whole frame
             counts.wrong_crc += 1
-            self.status = E2EStatus.WRONGCRC
-            return E2EStatus.WRONGCRC
+            self.status = _WRONGCRC
+            return _WRONGCRC
         timeout_s = self.timeout_s
         last_rx = self._last_rx
         # A gap the caller never polled for still counts as a timeout episode.
@@ -157,22 +161,22 @@ class E2EReceiver:
         if last < 0 or self._timed_out:
             self._timed_out = False
             counts.initial += 1
-            status = E2EStatus.INITIAL
+            status = _INITIAL
         else:
             delta = (counter - last) & 0x0F
             if delta == 1:
                 counts.ok += 1
-                status = E2EStatus.OK
+                status = _OK
             elif delta == 0:
                 counts.repeated += 1
-                status = E2EStatus.REPEATED
+                status = _REPEATED
             elif delta <= self.max_delta_counter:
                 counts.ok_some_lost += 1
                 counts.lost += delta - 1
-                status = E2EStatus.OKSOMELOST
+                status = _OKSOMELOST
             else:
                 counts.wrong_sequence += 1
-                status = E2EStatus.WRONGSEQUENCE
+                status = _WRONGSEQUENCE
         self.status = status
         return status
 
