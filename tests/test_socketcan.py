@@ -466,10 +466,11 @@ ROOT = Path(__file__).resolve().parents[1]
 MAIN_PLAN = ROOT / "test_plans" / "return_to_center.yaml"
 
 
-def _run_json(tmp: Path, procs: list, *args: str) -> dict:
+def _run_json(tmp: Path, procs: list, *args: str, log_dir: Path | None = None) -> dict:
     import json
 
-    run = Proc(_hil("run", *args, "--interface", "socketcan", "--channel", CHANNEL, "--no-log", "--json"),
+    log = ["--log-dir", str(log_dir)] if log_dir is not None else ["--no-log"]
+    run = Proc(_hil("run", *args, "--interface", "socketcan", "--channel", CHANNEL, *log, "--json"),
                tmp, "hil-run")
     procs.append(run)
     rc = run.wait()
@@ -480,11 +481,23 @@ def _run_json(tmp: Path, procs: list, *args: str) -> dict:
 
 def test_hil_run_main_plan_over_socketcan(tmp_path, procs):
     """The README's main job with --interface socketcan: plant and the Python LADRC as two
-    SocketCAN sockets on vcan0 (the kernel loops each node's frames to the other)."""
-    out = _run_json(tmp_path, procs, str(MAIN_PLAN))
+    SocketCAN sockets on vcan0 (the kernel loops each node's frames to the other); a candump
+    capture of the run equals the frames in the MCAP log, message by message and in order."""
+    from hil.logread import open_log
+
+    dump = Candump(tmp_path, procs)
+    out = _run_json(tmp_path, procs, str(MAIN_PLAN), log_dir=tmp_path / "logs")
+    wire = dump.stop()
     assert out["verdict"] == "pass" and out["controller"] == "ladrc", out
     assert out["metrics"]["u_dc_max"] < 13.6 and out["metrics"]["E_R"] == 0.0
     assert out["metrics"]["e2e_errors"] == 0
+    logged = open_log(out["log"]).frames()
+    # the plant's log holds what it sent and what it received: every frame on the wire once
+    assert len(logged) == out["metrics"]["frames_tx"] + out["metrics"]["frames_rx"] == len(wire)
+    for fid in PLANT_IDS | ECU_IDS:
+        on_wire = [data for f, data in wire if f == fid]
+        in_log = [bytes(r["data"][: r["dlc"]]) for r in logged if r["id"] == fid]
+        assert on_wire == in_log, hex(fid)
 
 
 def test_hil_run_external_firmware_meets_the_main_plan(tmp_path, procs, firmware):
