@@ -98,7 +98,7 @@ def _register_optional(sub: Any) -> None:
     """Subcommands that live in their own modules register here (nodes, runner, reports)."""
     import importlib
 
-    for name in ("hil.nodes_cli", "hil.runner_cli", "hil.report_cli", "hil.doctor"):
+    for name in ("hil.nodes_cli", "hil.runner_cli", "hil.report_cli", "hil.doctor", "hil.sweep"):
         try:
             mod = importlib.import_module(name)
         except ModuleNotFoundError as e:

@@ -1,0 +1,58 @@
+name: fig8_cyclic_1800s
+description: >
+  Section 4.3, Figs. 7 and 8: 1800 s of low-speed cyclic steering (vehicle 3.5-6.5 km/h, command
+  within +-25 deg, repeated steer / hold / return) under the dissipation baseline, PI, PID and LADRC.
+  Not run by CI: ~25 min in lockstep without logs, ~35 min and 2.8 GB of MCAP logs with them
+  (docs/paper-comparison.md). CI runs fig8_cyclic_60s.yaml, the first minute of this scenario,
+  through tests/test_paper_plans.py. Run: hil run test_plans/paper/fig8_cyclic_1800s.yaml
+duration: 1800 s
+seed: 1
+pacing: lockstep
+control_period: 1 ms
+plant:
+  set: paper
+scenario:
+  # 3.5-6.5 km/h, one speed period per three steering cycles: the 60 s pattern repeats exactly
+  speed:
+    - {at: 0 s, sine: {amplitude: 1.5 km/h, period: 60 s, cycles: 30, offset: 5 km/h}}
+  # repeated steer / hold / return within +-25 deg; returns at the steer-out rate (8.3 deg/s),
+  # well inside the actuator's ~27 deg/s base speed (docs/paper-comparison.md, Fig. 7/8)
+  steering:
+    - repeat: 90
+      segments:
+        - {ramp_to: 25 deg, over: 3 s}
+        - {hold: 2 s}
+        - {return_to: 0 deg, over: 3 s}
+        - {hold: 2 s}
+        - {ramp_to: -25 deg, over: 3 s}
+        - {hold: 2 s}
+        - {return_to: 0 deg, over: 3 s}
+        - {hold: 2 s}
+controllers: [dissipation, pi, pid, ladrc]
+assertions:
+  # the recovered power never exceeds what the 20 W LV load takes: the bus stays at the supply's
+  # 12 V, no bus law has anything to do and the chopper never fires
+  - {max: u_dc_max, below: 12.2 V}
+  - {metric: E_R, equals: 0 J, tol: 1e-9 J}
+  - {event: braking, at_most: 0}
+  # Fig. 8: pulses of gross recovered power, all below the paper's 10 W "secondary" level
+  # (model peak ~5 W; the paper's 50 W pulses are out of reach at 5 km/h, see the comparison)
+  - {max: P_rec, below: 10 W}
+  - {max: P_rec, above: 2 W}
+  # pulses, not a continuous flow: DC-side recovery in 270-450 s of the 1800 s (model: 20 % of the time)
+  - {time_above: P_rec, threshold: 0 W, at_least: 270 s}
+  - {time_above: P_rec, threshold: 0 W, at_most: 450 s}
+  - {event: regen, at_least: 180}
+  # cumulative gross recovered energy (model: 20.2 J per 60 s), the same for all four strategies:
+  # with nothing to regulate, the bus laws and the dissipation baseline recover alike
+  - {metric: E_rec_gross, above: 450 J}
+  - {compare: E_rec_gross, equals: dissipation, tol: 10 J}
+  # the pulses repeat to the end: recovery in the last minute as in the first
+  - {time_above: P_rec, threshold: 1 W, window: [0 s, 60 s], at_least: 5 s}
+  - {time_above: P_rec, threshold: 1 W, window: [1740 s, end], at_least: 5 s}
+  # the wheel follows the +-25 deg command; the ledger of eq (16) closes
+  - {max: SteerAngle, below: 26 deg}
+  - {min: SteerAngle, above: -26 deg}
+  - {metric: ledger_residual_rel, below: 0.1 %}
+  - {metric: e2e_errors, equals: 0}
+  - {metric: cmd_timeouts, equals: 0}

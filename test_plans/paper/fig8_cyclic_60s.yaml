@@ -1,0 +1,54 @@
+name: fig8_cyclic_60s
+description: >
+  The first minute of fig8_cyclic_1800s.yaml (one period of its speed profile, three steering
+  cycles; the 1800 s scenario is this minute 30 times). Run by CI through tests/test_paper_plans.py,
+  which also checks that the two scenarios agree over this minute.
+duration: 60 s
+seed: 1
+pacing: lockstep
+control_period: 1 ms
+plant:
+  set: paper
+scenario:
+  # 3.5-6.5 km/h, one speed period per three steering cycles: the 60 s pattern repeats exactly
+  speed:
+    - {at: 0 s, sine: {amplitude: 1.5 km/h, period: 60 s, cycles: 1, offset: 5 km/h}}
+  # repeated steer / hold / return within +-25 deg; returns at the steer-out rate (8.3 deg/s),
+  # well inside the actuator's ~27 deg/s base speed (docs/paper-comparison.md, Fig. 7/8)
+  steering:
+    - repeat: 3
+      segments:
+        - {ramp_to: 25 deg, over: 3 s}
+        - {hold: 2 s}
+        - {return_to: 0 deg, over: 3 s}
+        - {hold: 2 s}
+        - {ramp_to: -25 deg, over: 3 s}
+        - {hold: 2 s}
+        - {return_to: 0 deg, over: 3 s}
+        - {hold: 2 s}
+controllers: [dissipation, pi, pid, ladrc]
+assertions:
+  # the recovered power never exceeds what the 20 W LV load takes: the bus stays at the supply's
+  # 12 V, no bus law has anything to do and the chopper never fires
+  - {max: u_dc_max, below: 12.2 V}
+  - {metric: E_R, equals: 0 J, tol: 1e-9 J}
+  - {event: braking, at_most: 0}
+  # Fig. 8: pulses of gross recovered power, all below the paper's 10 W "secondary" level
+  # (model peak ~5 W; the paper's 50 W pulses are out of reach at 5 km/h, see the comparison)
+  - {max: P_rec, below: 10 W}
+  - {max: P_rec, above: 2 W}
+  # pulses, not a continuous flow: DC-side recovery in 9-15 s of the 60 s (model: 20 % of the time)
+  - {time_above: P_rec, threshold: 0 W, at_least: 9 s}
+  - {time_above: P_rec, threshold: 0 W, at_most: 15 s}
+  - {event: regen, at_least: 6}
+  # cumulative gross recovered energy (model: 20.2 J per 60 s), the same for all four strategies:
+  # with nothing to regulate, the bus laws and the dissipation baseline recover alike
+  - {metric: E_rec_gross, above: 15 J}
+  - {compare: E_rec_gross, equals: dissipation, tol: 0.5 J}
+  - {time_above: P_rec, threshold: 1 W, window: [0 s, 60 s], at_least: 5 s}
+  # the wheel follows the +-25 deg command; the ledger of eq (16) closes
+  - {max: SteerAngle, below: 26 deg}
+  - {min: SteerAngle, above: -26 deg}
+  - {metric: ledger_residual_rel, below: 0.1 %}
+  - {metric: e2e_errors, equals: 0}
+  - {metric: cmd_timeouts, equals: 0}
