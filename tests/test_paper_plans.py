@@ -136,3 +136,22 @@ def test_sweep_reports_a_run_that_cannot_start(tmp_path):
     plan.write_text("duration: 0.1 s\ncontrollers:\n  - {name: ladrc, overrides: {omega_o: 400.0}}\n")
     with pytest.raises(SweepError, match=r"variant p-omega_o1000000000.0: .*/p.yaml: controller 'ladrc': .*omega_o"):
         sweep(plan, [Param("controllers.0.overrides.omega_o", (1e9,))], jobs=1)
+
+
+def test_hil_sweep_command_json_and_exit_status(tmp_path, capsys):
+    import json
+
+    from hil.cli import main
+
+    plan = tmp_path / "tiny.yaml"
+    plan.write_text("duration: 0.3 s\nscenario: {speed: 30 km/h}\ncontrollers: [dissipation]\n"
+                    "assertions:\n  - {max: u_dc_max, below: 13.6 V}\n")
+    assert main(["sweep", str(plan), "--param", "seed=1,2", "--jobs", "1", "--json"]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert [(d["params"], d["controller"], d["verdict"]) for d in lines] == [
+        ({"seed": 1}, "dissipation", "pass"), ({"seed": 2}, "dissipation", "pass")]
+    assert main(["sweep", str(plan), "--param", "plant.overrides.bus.U_src=12,14", "V", "--jobs", "1"]) == 1
+    out = capsys.readouterr()
+    assert "U_src" in out.out and "1 of 2 runs passed" in out.err
+    assert main(["sweep", str(plan), "--param", "speed=fast"]) == 2
+    assert "with scenario.speed=fast" in capsys.readouterr().err
