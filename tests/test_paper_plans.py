@@ -1,7 +1,7 @@
 """The paper's results as test plans (test_plans/paper/, docs/paper-comparison.md) and `hil sweep`.
 
 The plans must load; the short ones run here and must pass (fig5, chopper_stress, fig9 single,
-the 60 s cyclic variant); the 1800 s cyclic plan is only validated here (about 25 min in lockstep:
+the 60 s cyclic variant); the 1800 s cyclic plan is only validated here (about 7 min in lockstep without logs:
 `hil run test_plans/paper/fig8_cyclic_1800s.yaml`), and its first minute must be the 60 s plan.
 The sweep runs fig9 at two speeds on two worker processes and must return per-speed results.
 """

@@ -2,8 +2,8 @@ name: fig8_cyclic_1800s
 description: >
   Section 4.3, Figs. 7 and 8: 1800 s of low-speed cyclic steering (vehicle 3.5-6.5 km/h, command
   within +-25 deg, repeated steer / hold / return) under the dissipation baseline, PI, PID and LADRC.
-  Not run by CI: ~25 min in lockstep without logs, ~35 min and 2.8 GB of MCAP logs with them
-  (docs/paper-comparison.md). CI runs fig8_cyclic_60s.yaml, the first minute of this scenario,
+  Not run by CI: ~7 min in lockstep without logs (4 x 1800 s), ~18.5 min and 2.8 GB of MCAP logs
+  with them (docs/paper-comparison.md). CI runs fig8_cyclic_60s.yaml, the first minute of this scenario,
   through tests/test_paper_plans.py. Run: hil run test_plans/paper/fig8_cyclic_1800s.yaml
 duration: 1800 s
 seed: 1
