@@ -291,9 +291,9 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
         except OSError as e:
             raise RunError(f"log {log_path}: {e.strerror or e}") from None
         if opts.also:
-            from hil.export import TeeWriter
+            from hil.export import SUFFIXES, TeeWriter
 
-            tee = TeeWriter(logger, {fmt: log_path.with_suffix("." + _EXT.get(fmt, fmt)) for fmt in opts.also})
+            tee = TeeWriter(logger, {fmt: log_path.with_suffix(SUFFIXES[fmt]) for fmt in opts.also})
 
     clock0 = time.monotonic()
     lockstep = plan.pacing.mode == "lockstep"
@@ -352,7 +352,8 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             buses.append(ecu_bus)
             ecu_node = EcuNode(ecu_bus, contract, controller, period=T,
                                max_delta_counter=node.codec.messages["EcuCommand"].receiver.max_delta_counter)
-        ev_names, ev_fns = zip(*_event_flags(node, params))
+        e2e_up = [False]
+        ev_names, ev_fns = zip(*_event_flags(node, params, e2e_up))
         n_ev = len(ev_names)
         ev_prev = [False] * n_ev
         onsets: dict[str, list[float]] = {k: [] for k in ev_names}
@@ -413,6 +414,13 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
                     peaks[j] = v
             if plant.x[M.X_IQ] < peaks[5]:
                 peaks[5] = plant.x[M.X_IQ]
+            e2e_up[0] = False
+            for name, counts in rx_counts:
+                errs = counts.errors
+                if errs > e2e_prev[name]:
+                    e2e_times.setdefault(name, []).extend([t] * (errs - e2e_prev[name]))
+                    e2e_prev[name] = errs
+                    e2e_up[0] = True
             for j in range(n_ev):
                 on = ev_fns[j](node)
                 if on and not ev_prev[j]:
@@ -426,11 +434,6 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
                     logger.ledger(t, plant.ledger())
                     if node.ecu_status:
                         logger.ecu_status(t, dict(node.ecu_status))
-            for name, counts in rx_counts:
-                errs = counts.errors
-                if errs > e2e_prev[name]:
-                    e2e_times.setdefault(name, []).extend([t] * (errs - e2e_prev[name]))
-                    e2e_prev[name] = errs
             if progress is not None and t >= next_progress:
                 progress(label, t, plan.duration)
                 next_progress = t + 0.05 * plan.duration
@@ -505,20 +508,13 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     return rec, out
 
 
-_EXT = {"candump": "log", "asc": "asc", "blf": "blf", "csv": "csv"}
-
-
-def _event_flags(node: PlantNode, params: PlantParams) -> list[tuple[str, Callable[[PlantNode], bool]]]:
-    """RunRecord.events: each flag's rising edges are recorded as onset times."""
+def _event_flags(node: PlantNode, params: PlantParams, e2e_up: list[bool]
+                 ) -> list[tuple[str, Callable[[PlantNode], bool]]]:
+    """RunRecord.events: each flag's rising edges are recorded as onset times. e2e_up[0] is set by
+    the run loop when an E2E error count rose this tick (it counts them per message anyway)."""
     aux, u, counters = node.plant.aux, node.plant.u, node.counters
     U_br, n_to = params.bus.U_br, node.cmd_timeout_periods
-    e2e = [mc.receiver.counts for mc in node._rx.values()]
-    last = {"e2e": 0, "lockstep": 0}
-
-    def e2e_error(_n: PlantNode) -> bool:
-        tot = sum(c.errors for c in e2e)
-        up, last["e2e"] = tot > last["e2e"], tot
-        return up
+    last = {"lockstep": 0}
 
     def lockstep_timeout(_n: PlantNode) -> bool:
         tot = counters.lockstep_timeouts
@@ -528,7 +524,7 @@ def _event_flags(node: PlantNode, params: PlantParams) -> list[tuple[str, Callab
     return [
         ("safe_state", lambda n: n.state == _SAFE),
         ("cmd_timeout", lambda n: n._missed >= n_to),
-        ("e2e_error", e2e_error),
+        ("e2e_error", lambda n: e2e_up[0]),
         ("overvoltage", lambda n: aux[M.A_UDC_MAX] > U_br),
         ("overspeed", lambda n: aux[M.A_OVERSPEED] > 0.5),
         ("lockstep_timeout", lockstep_timeout),
@@ -548,10 +544,7 @@ def _apply_lv(node: PlantNode, ev: Any) -> None:
     elif ev.kind == "source":
         plant.set_source(ev.value > 0.5)
     elif ev.kind == "source_kind":
-        from plant_rt.plant import _SRC_CODE
-
-        plant.p[M.P_SRC] = _SRC_CODE[ev.text]
-        plant.set_source(ev.text != "none")
+        plant.set_source_kind(ev.text)
 
 
 def _apply_fault(node: PlantNode, f: Any) -> Callable[[], None]:
@@ -584,23 +577,11 @@ def _apply_fault(node: PlantNode, f: Any) -> Callable[[], None]:
 
 def _wait_alive(node: PlantNode, opts: RunOptions, where: str, plan: Plan) -> None:
     """External ECU: the first command must arrive within alive_timeout_s, else the run cannot start."""
-    if node.lockstep:
-        ok = node._collect(0, opts.alive_timeout_s)
-        if ok:
-            node._fresh = True  # the answer stays valid for tick 0's command
-            return
-    else:
-        deadline = time.monotonic() + opts.alive_timeout_s
-        cmd_id = node._cmd_id
-        while time.monotonic() < deadline:
-            msg = node.bus.recv(0.05)
-            if msg is not None and msg.arbitration_id == cmd_id:
-                node._receive(msg)
-                return
-    raise RunError(
-        f"{plan.path}: controller 'external': no EcuCommand answered PlantFast on {where} within "
-        f"{opts.alive_timeout_s:g} s; is the ECU powered, on this bus and bitrate, and running?"
-    )
+    if not node.wait_for_ecu(opts.alive_timeout_s):
+        raise RunError(
+            f"{plan.path}: controller 'external': no EcuCommand answered PlantFast on {where} within "
+            f"{opts.alive_timeout_s:g} s; is the ECU powered, on this bus and bitrate, and running?"
+        )
 
 
 def _metadata(plan: Plan, spec: ControllerSpec, params: PlantParams, contract: Contract, where: str) -> dict[str, Any]:

@@ -446,6 +446,22 @@ class PlantNode:
             self.pacer.tick_done()
         return True
 
+    def wait_for_ecu(self, timeout_s: float) -> bool:
+        """After start(): True once an ECU has answered (lockstep: the command answering tick 0,
+        kept for tick 0's period; realtime: any EcuCommand), False after timeout_s of silence."""
+        if self.lockstep:
+            if self._collect(0, timeout_s):
+                self._fresh = True
+                return True
+            return False
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.bus.recv(0.05)
+            if msg is not None and msg.arbitration_id == self._cmd_id:
+                self._receive(msg)
+                return True
+        return False
+
     def run(self, duration: float | None = None, stop_event: object = None,
             raise_on_fault: bool = False) -> PlantStats:
         """start() (if needed) and step until `duration` of simulated time, stop_event.is_set(),

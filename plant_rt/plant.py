@@ -213,6 +213,11 @@ class Plant:
     def set_source(self, on: bool) -> None:
         self.u[M.U_SRCON] = 1.0 if on else 0.0
 
+    def set_source_kind(self, kind: str) -> None:
+        """Switch the LV source model ("bench" | "battery" | "none") during a run."""
+        self.p[M.P_SRC] = _SRC_CODE[kind]
+        self.set_source(kind != "none")
+
     def set_disturbance(self, tau_d: float) -> None:
         self.u[M.U_TAUD] = tau_d
 
