@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
 from typing import Any
 
 from hil.cli import _parse_set, plant_params_from_args
 from hil.errors import UsageError
+from hil.interrupt import stop_on_signals
 
 PACINGS = ("lockstep", "realtime")
 
@@ -85,11 +85,9 @@ def cmd_plant(args: argparse.Namespace) -> int:
                          lockstep_timeout_s=args.lockstep_timeout, silence_abort_periods=args.abort_after)
         print(f"hil plant: {bus.channel_info}, {args.pacing}, "
               f"{'until Ctrl-C' if duration is None else f'{duration:g} s simulated'}", file=sys.stderr)
-        interrupted = False
-        try:
-            node.run(duration)
-        except KeyboardInterrupt:
-            interrupted = True
+        with stop_on_signals() as stop:  # Ctrl-C/SIGTERM end the loop at a period boundary
+            node.run(duration, stop_event=stop)
+            interrupted = stop.is_set()
         stats = node.stats()
         print(stats.summary())
         print(f"plant state {node.state.name.lower()} at t = {node.t:.3f} s"
@@ -128,11 +126,9 @@ def cmd_ecu(args: argparse.Namespace) -> int:
     try:
         ecu = EcuNode(bus, contract, controller, max_delta_counter=1 if args.pacing == "lockstep" else 3)
         print(f"hil ecu: {controller.name} on {bus.channel_info}", file=sys.stderr)
-        interrupted = False
-        try:
-            ecu.run(threading.Event(), duration=args.duration, idle_timeout=args.idle_timeout)
-        except KeyboardInterrupt:
-            interrupted = True
+        with stop_on_signals() as stop:
+            ecu.run(stop, duration=args.duration, idle_timeout=args.idle_timeout)
+            interrupted = stop.is_set()
         print(ecu.stats().summary())
     finally:
         bus.shutdown()

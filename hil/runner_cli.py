@@ -10,11 +10,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from hil.interrupt import stop_on_signals
 
 DEFAULT_PLAN_DIR = Path("test_plans")
 
@@ -131,14 +132,17 @@ def cmd_run(args: argparse.Namespace) -> int:
                       also=tuple(args.also), progress=progress)
     if opts.interface is not None and opts.interface != "virtual" and opts.channel is None:
         raise _usage(f"--interface {opts.interface} needs --channel (e.g. can0, vcan0)")
-    # SIGTERM ends the run like Ctrl-C does: the log is closed properly
-    prev = signal.signal(signal.SIGTERM, _raise_interrupt) if hasattr(signal, "SIGTERM") else None
+    # Ctrl-C and SIGTERM set a flag the loop polls every period: the run ends "aborted" with
+    # its log closed, even when the signal lands inside a C callback (see hil.interrupt)
     results = []
     interrupted = False
-    try:
+    with stop_on_signals() as stop:
         for plan in plans:
+            if stop.is_set():
+                interrupted = True
+                break
             try:
-                res = run_plan(plan, opts)
+                res = run_plan(plan, opts, stop=stop.is_set)
             except RunError as e:
                 raise _usage(str(e)) from None
             progress.done()
@@ -151,9 +155,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             if any(o.verdict == "aborted" for o in res.runs):
                 interrupted = True
                 break
-    finally:
-        if prev is not None:
-            signal.signal(signal.SIGTERM, prev)
+        interrupted = interrupted or stop.is_set()
     if args.junit:
         _write_junit(Path(args.junit), results)
     runs = [o for r in results for o in r.runs]
@@ -162,10 +164,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     if interrupted:
         return 130
     return 0 if runs and all(o.verdict == "pass" for o in runs) else 1
-
-
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
 
 
 def _print_run(out: Any, format_table: Any) -> None:
