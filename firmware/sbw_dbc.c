@@ -31,6 +31,7 @@ static const struct sbw_signal plant_slow[PS_N] = {
     {"SteerAngleCmd", 28, 12, 1, 0.05, -102.4, 102.35},
     {"VehicleSpeed", 40, 12, 0, 0.05, 0, 204.75},
     {"BrakeDuty", 52, 8, 0, 0.004, 0, 1},
+    {"DriverHandsOff", 60, 1, 0, 1, 0, 1},
 };
 static const struct sbw_signal ecu_status[ES_N] = {
     {"ControllerState", 12, 3, 0, 1, 0, 4},

@@ -47,7 +47,7 @@ int sbw_ctrl_init(struct sbw_ctrl *c, const struct sbw_nominal *n, const struct 
 {
     if (!(T > 0))
         return -1;
-    double pos[] = {p->omega_ci, p->omega_s, p->tau_angle, p->omega_ref, p->omega_w, p->P_max,
+    double pos[] = {p->omega_ci, p->omega_s, p->tau_angle, p->omega_ref, p->return_rate, p->omega_w, p->P_max,
                     p->I_fault, p->omega_c, p->omega_o, p->zeta, p->u_g_floor};
     for (unsigned i = 0; i < sizeof pos / sizeof pos[0]; i++)
         if (!(pos[i] > 0))
@@ -100,6 +100,8 @@ void sbw_ctrl_reset(struct sbw_ctrl *c)
     c->state = SBW_STATE_INIT;
     c->x_d = c->x_q = c->delta_hat = c->r_f = c->dr_f = 0.0;
     c->u_dc_last = c->i_steer = c->i_d_ref = c->P_loss = c->x_w = 0.0;
+    c->r_ret = 0.0;
+    c->hands_off = 0;
     c->z1 = c->z2 = c->z3 = 0.0;
     for (int i = 0; i <= SBW_MAX_DELAY; i++)
         c->pend_gu[i] = c->pend_P[i] = 0.0;
@@ -227,11 +229,23 @@ struct sbw_command sbw_ctrl_step(struct sbw_ctrl *c, const struct sbw_measuremen
     double ddelta = m->omega_m / n->kappa; /* road-wheel rate from the 1 ms speed frame */
     /* complementary filter: integrate the fast rate, pull towards the held 10 ms angle */
     c->delta_hat += T * ddelta + (T / p->tau_angle) * (m->delta_f - c->delta_hat);
+    /* hands off: the demand is the active return, from the demand at the release towards 0 */
+    double delta_cmd = m->delta_cmd;
+    if (m->hands_off) {
+        if (c->hands_off) {
+            double r = c->r_ret, step = T * p->return_rate;
+            c->r_ret = r > step ? r - step : r < -step ? r + step : 0.0;
+        } else {
+            c->r_ret = c->r_f; /* bumpless: from the demand the servo was holding */
+        }
+        delta_cmd = c->r_ret;
+    }
+    c->hands_off = m->hands_off != 0;
     /* critically damped tracking filter: the rate of SteerAngleCmd for the servo feed-forward */
     double w = p->omega_ref;
-    c->dr_f += T * (w * w * (m->delta_cmd - c->r_f) - 2.0 * w * c->dr_f);
+    c->dr_f += T * (w * w * (delta_cmd - c->r_f) - 2.0 * w * c->dr_f);
     c->r_f += T * c->dr_f;
-    double i_steer = servo_step(c, m->delta_cmd, c->delta_hat, ddelta, T, c->dr_f);
+    double i_steer = servo_step(c, delta_cmd, c->delta_hat, ddelta, T, c->dr_f);
     c->i_steer = i_steer;
 
     double omega_r = n->P_n * m->omega_m;

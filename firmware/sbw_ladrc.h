@@ -25,7 +25,7 @@ enum { SBW_STATE_INIT, SBW_STATE_RUN, SBW_STATE_REGEN, SBW_STATE_DERATING, SBW_S
 #define SBW_PARAMS(X) \
     X(delay, 1.0) X(omega_ci, 300.0) X(ci_integral_ratio, 0.1) X(u_margin, 0.98) \
     X(fw_margin, 0.9) X(omega_s, 30.0) X(servo_zeta, 1.0) X(servo_k_i_ratio, 0.3) \
-    X(tau_angle, 0.03) X(omega_ref, 40.0) X(omega_regen_on, 5.0) X(omega_regen_off, 3.0) \
+    X(tau_angle, 0.03) X(omega_ref, 40.0) X(return_rate, 0.35) X(omega_regen_on, 5.0) X(omega_regen_off, 3.0) \
     X(i_regen_on, 0.2) X(U_warn, 13.0) X(U_warn_zero, 13.4) X(P_max, 100.0) X(dI_bus, 0.5) \
     X(speed_limit, 0.85) X(omega_w, 60.0) X(U_loss, 12.6) X(P_loss_max, 40.0) \
     X(U_fault_min, 6.0) X(U_fault_max, 20.0) X(I_fault, 30.0) \
@@ -46,6 +46,7 @@ struct sbw_params {
 struct sbw_measurement {
     double t, u_dc, i_q, i_d, omega_m; /* 1 ms frame, SI */
     double delta_f, delta_cmd, v;      /* 10 ms frame, held */
+    int hands_off;                     /* 10 ms frame: DriverHandsOff, the driver let go */
 };
 
 struct sbw_command {
@@ -65,6 +66,8 @@ struct sbw_ctrl {
     double servo_integ;
     int started, fault, regen, derating, state, w_active;
     double x_d, x_q, delta_hat, r_f, dr_f, u_dc_last, i_steer, i_d_ref, P_loss, x_w;
+    double r_ret;  /* hands off: the active-return reference */
+    int hands_off; /* the previous period's measurement hands_off */
     double z1, z2, z3, g, P_hat;
     double pend_gu[SBW_MAX_DELAY + 1], pend_P[SBW_MAX_DELAY + 1]; /* oldest first */
 };

@@ -77,7 +77,7 @@ static int answer(struct sbw_node *n, unsigned seq, const double *v, struct sbw_
         c->plant_safe_state_frames++;
     struct sbw_measurement m = {
         (double)n->ticks * n->period, v[PF_BUS_VOLTAGE], v[PF_CURRENT_Q], v[PF_CURRENT_D],
-        v[PF_MOTOR_SPEED], n->delta_f, n->delta_cmd, n->v,
+        v[PF_MOTOR_SPEED], n->delta_f, n->delta_cmd, n->v, n->hands_off,
     };
     struct sbw_command cmd = sbw_ctrl_step(&n->ctrl, &m);
     n->last_command = cmd;
@@ -145,6 +145,7 @@ int sbw_node_rx(struct sbw_node *n, uint32_t id, unsigned flags, const uint8_t *
     case SBW_MSG_PLANT_SLOW:
         n->delta_f = v[PS_STEER_ANGLE] * DEG;
         n->delta_cmd = v[PS_STEER_ANGLE_CMD] * DEG;
+        n->hands_off = v[PS_DRIVER_HANDS_OFF] != 0.0;
         n->v = v[PS_VEHICLE_SPEED] / 3.6;
         n->plant_state = (int)v[PS_PLANT_STATE];
         n->since_slow = 0;

@@ -43,6 +43,7 @@ struct sbw_node {
     uint64_t ticks;
     uint64_t since_slow; /* PlantFast answered since the last valid PlantSlow */
     double delta_f, delta_cmd, v;
+    int hands_off;
     int plant_state;
     struct sbw_command last_command;
     struct sbw_node_counters c;

@@ -37,7 +37,7 @@ REQUIRED_SIGNALS: Mapping[str, tuple[str, ...]] = {
     "HarnessControl": ("RunControl", "Pacing", "Seed", "ProtocolVersion"),
     "PlantFast": ("PlantFast_State", "BusVoltage", "CurrentQ", "CurrentD", "MotorSpeed"),
     "EcuCommand": ("SeqEcho", "VoltageDRef", "VoltageQRef", "CurrentQRef", "CommandMode"),
-    "PlantSlow": ("SteerAngle", "SteerAngleCmd", "VehicleSpeed", "BrakeDuty", "PlantState"),
+    "PlantSlow": ("SteerAngle", "SteerAngleCmd", "VehicleSpeed", "BrakeDuty", "PlantState", "DriverHandsOff"),
     "EcuStatus": (
         "LesoDisturbance",
         "LesoBusVoltage",

@@ -126,6 +126,7 @@ class EcuNode:
         # slow-frame values, held between PlantSlow frames (SI)
         self.delta_f = 0.0
         self.delta_cmd = 0.0
+        self.hands_off = False
         self.v = 0.0
         self.plant_state = PlantState.INIT
         self.last_command = None
@@ -210,6 +211,7 @@ class EcuNode:
         if fid == self._slow_id:
             self.delta_f = v["SteerAngle"] * _DEG
             self.delta_cmd = v["SteerAngleCmd"] * _DEG
+            self.hands_off = v["DriverHandsOff"] != 0
             self.v = v["VehicleSpeed"] / 3.6
             self.plant_state = v["PlantState"]
         elif fid == self._status_id:
@@ -224,7 +226,8 @@ class EcuNode:
         if state == _SAFE:
             st.plant_safe_state_frames += 1
         tick = self.ticks
-        m = Measurement(tick * self.period, u_dc, i_q, i_d, omega_m, self.delta_f, self.delta_cmd, self.v)
+        m = Measurement(tick * self.period, u_dc, i_q, i_d, omega_m, self.delta_f, self.delta_cmd, self.v,
+                        self.hands_off)
         cmd = self.controller.step(m)
         self.last_command = cmd
         data = self._cmd_pack(seq, cmd.u_d, cmd.u_q, cmd.i_q, cmd.mode)

@@ -50,13 +50,19 @@ def virtual_bus_factory(channel: str | None = None) -> BusFactory:
     return lambda: can.Bus(interface="virtual", channel=name)
 
 
-def manoeuvre_demand(man: Manoeuvre, repeat: bool = False) -> Callable[[float], tuple[float, float]]:
-    """t -> (road-wheel angle demand [rad], vehicle speed [m/s]); repeat: the manoeuvre cycles."""
+def manoeuvre_demand(man: Manoeuvre, repeat: bool = False) -> Callable[[float], tuple[float, float, bool]]:
+    """t -> (road-wheel angle demand [rad], vehicle speed [m/s], hands off); repeat: the
+    manoeuvre cycles. return_mode "free": the driver lets go at t_release (hands off)."""
     v = man.v_kmh / 3.6
     period = man.duration
-    if repeat:
-        return lambda t: (man.delta_ref(math.fmod(t, period))[0], v)
-    return lambda t: (man.delta_ref(t)[0], v)
+    free = man.return_mode == "free"
+
+    def demand(t: float) -> tuple[float, float, bool]:
+        if repeat:
+            t = math.fmod(t, period)
+        return man.delta_ref(t)[0], v, free and t >= man.t_release
+
+    return demand
 
 
 @dataclass

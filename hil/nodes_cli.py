@@ -83,9 +83,9 @@ def cmd_plant(args: argparse.Namespace) -> int:
         node = PlantNode(bus, contract, params, pacing=args.pacing, seed=args.seed,
                          demand=manoeuvre_demand(man, args.repeat), cmd_timeout_periods=args.cmd_timeout,
                          lockstep_timeout_s=args.lockstep_timeout, silence_abort_periods=args.abort_after)
-        print(f"hil plant: {bus.channel_info}, {args.pacing}, "
-              f"{'until Ctrl-C' if duration is None else f'{duration:g} s simulated'}", file=sys.stderr)
         with stop_on_signals() as stop:  # Ctrl-C/SIGTERM end the loop at a period boundary
+            print(f"hil plant: {bus.channel_info}, {args.pacing}, "
+                  f"{'until Ctrl-C' if duration is None else f'{duration:g} s simulated'}", file=sys.stderr)
             node.run(duration, stop_event=stop)
             interrupted = stop.is_set()
         stats = node.stats()
@@ -125,8 +125,8 @@ def cmd_ecu(args: argparse.Namespace) -> int:
     bus = _open(args)
     try:
         ecu = EcuNode(bus, contract, controller, max_delta_counter=1 if args.pacing == "lockstep" else 3)
-        print(f"hil ecu: {controller.name} on {bus.channel_info}", file=sys.stderr)
         with stop_on_signals() as stop:
+            print(f"hil ecu: {controller.name} on {bus.channel_info}", file=sys.stderr)
             ecu.run(stop, duration=args.duration, idle_timeout=args.idle_timeout)
             interrupted = stop.is_set()
         print(ecu.stats().summary())

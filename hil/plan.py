@@ -39,7 +39,8 @@ CONTROLLERS = REFERENCE_CONTROLLERS + ("external",)  # external: an ECU already 
 TRUTH_SIGNALS: dict[str, Native] = {
     "t": Native("time"), "u_dc": Native("voltage"), "u_dc_max": Native("voltage"),
     "i_q": Native("current"), "i_d": Native("current"), "omega_m": Native("angular_rate"),
-    "delta_f": Native("angle"), "delta_cmd": Native("angle"), "P_SAT": Native("power"),
+    "delta_f": Native("angle"), "delta_cmd": Native("angle"),
+    "hands_off": Native("dimensionless"), "P_SAT": Native("power"),
     "P_SAT_ava": Native("power"), "P_rec": Native("power"), "P_R": Native("power"),
     "P_dc": Native("power"), "duty": Native("ratio"), "T_e": Native("torque"), "tau_a": Native("torque"),
     "stage": Native("dimensionless"), "quadrant": Native("dimensionless"), "regen": Native("dimensionless"),

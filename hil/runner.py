@@ -142,7 +142,7 @@ def _x(i: int) -> Callable[[PlantNode, np.ndarray], float]:
 _TRUTH_GET: dict[str, Callable[[PlantNode, np.ndarray], float]] = {
     "u_dc": _x(M.X_UDC), "u_dc_max": _aux(M.A_UDC_MAX), "i_q": _x(M.X_IQ), "i_d": _x(M.X_ID),
     "delta_f": _x(M.X_DELTA), "omega_m": lambda n, m: n.plant.p[M.P_KAPPA] * n.plant.x[M.X_DDELTA],
-    "delta_cmd": lambda n, m: n.delta_cmd, "P_SAT": _aux(M.A_PSAT), "P_SAT_ava": _aux(M.A_PEQ14),
+    "delta_cmd": lambda n, m: n.delta_cmd, "hands_off": lambda n, m: float(n.hands_off), "P_SAT": _aux(M.A_PSAT), "P_SAT_ava": _aux(M.A_PEQ14),
     "P_rec": lambda n, m: max(-n.plant.aux[M.A_PDC], 0.0), "P_R": _aux(M.A_PR), "duty": _aux(M.A_DUTY),
     "T_e": _aux(M.A_TE), "stage": _aux(M.A_STAGE), "quadrant": _aux(M.A_QUAD), "regen": _aux(M.A_REGEN),
     "v": lambda n, m: max(n.plant.u[M.U_V], n.plant.p[M.P_VMIN]), "tau_a": _aux(M.A_TAU_A),
@@ -153,7 +153,7 @@ _DBC_GET: dict[str, Callable[[PlantNode, np.ndarray], float]] = {
     "BusVoltage": lambda n, m: m[S_UDC], "CurrentQ": lambda n, m: m[S_IQ], "CurrentD": lambda n, m: m[S_ID],
     "MotorSpeed": lambda n, m: m[S_OMEGA], "SteerAngle": lambda n, m: m[S_DELTA_DEG],
     "VehicleSpeed": lambda n, m: m[S_V_KMH], "SteerAngleCmd": lambda n, m: math.degrees(n.delta_cmd),
-    "BrakeDuty": _aux(M.A_DUTY), "PlantState": lambda n, m: float(n.state),
+    "BrakeDuty": _aux(M.A_DUTY), "DriverHandsOff": lambda n, m: float(n.hands_off), "PlantState": lambda n, m: float(n.state),
     "PlantFast_State": lambda n, m: float(n.state),
     "VoltageDRef": lambda n, m: n._cmd[1], "VoltageQRef": lambda n, m: n._cmd[2],
     "CurrentQRef": lambda n, m: n._cmd[3], "CommandMode": lambda n, m: float(n._cmd[0]),
@@ -243,12 +243,12 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     comp = plan.compile()
     external = spec.name == "external"
     faults, timed = _fault_set(plan)
-    dc, vv = comp.delta_cmd, comp.v
+    dc, vv, rel = comp.delta_cmd, comp.v, comp.released
     n_demand = len(dc)
 
-    def demand(t: float) -> tuple[float, float]:
+    def demand(t: float) -> tuple[float, float, bool]:
         k = min(int(round(t / T)), n_demand - 1)
-        return float(dc[k]), float(vv[k])
+        return float(dc[k]), float(vv[k]), bool(rel[k])
 
     controller = None
     if not external:

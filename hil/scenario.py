@@ -8,11 +8,10 @@ Steering segments run one after another; a segment with `at` starts at that abso
 gap before it holds the previous demand.  What "release" means: at the release instant the
 driver lets go of the steering wheel.  The demand delta_cmd snaps to 0 rad (a step, no ramp) and
 the `released` flag is raised; it stays raised through the holds that follow and is lowered by the
-next segment that moves the demand (ramp_to, return_to, sine).  While released, the wheel is
-returned by the self-aligning torque, not by a position servo: a runner must not treat the 0 rad
-step as a position command to track (the steering servo lets go, as plant_rt.simulate's
-return_mode "free"); the bus-voltage controller alone shapes the return.  SteerAngleCmd on the bus
-carries delta_cmd (0 while released).
+next segment that moves the demand (ramp_to, return_to, sine).  The runner hands the flag to the
+plant node, which publishes it as PlantSlow.DriverHandsOff; while it is up the ECU does not track
+the 0 rad step but returns the wheel itself (the reference controllers: an active return at
+EcuParams.return_rate from the demand they were holding, docs/controllers.md).
 
 Time base: sample k of the compiled arrays is t_k = k * period, the start of control period k,
 when the command for that period is taken.  A timed event at t takes effect at the start of the

@@ -202,7 +202,8 @@ class ControllerSilent(RuntimeError):
 
 # ------------------------------------------------------------------------------------ node
 
-Demand = Callable[[float], "tuple[float, float]"]  # t [s] -> (delta_cmd [rad road wheel], v [m/s])
+# t [s] -> (delta_cmd [rad road wheel], v [m/s], hands_off: the driver has let go of the wheel)
+Demand = Callable[[float], "tuple[float, float, bool]"]
 FrameHook = Callable[[str, can.Message], None]
 TickHook = Callable[[int, Plant, "object"], None]
 
@@ -329,6 +330,7 @@ class PlantNode:
         self.started = False
         self.stopped = False
         self.delta_cmd = 0.0
+        self.hands_off = False
         self._next_slow = 0
         self.measurement: list[float] = [0.0] * 6
         self.ecu_status: dict[str, float | int] = {}
@@ -653,8 +655,9 @@ class PlantNode:
     # ------------------------------------------------------------------ transmit
     def _set_demand(self, k: int) -> None:
         if self.demand is not None:
-            d, v = self.demand(k * self.period)
+            d, v, off = self.demand(k * self.period)
             self.delta_cmd = d
+            self.hands_off = bool(off)
             self.plant.set_vehicle_speed(v)
 
     def _apply_sensor_events(self, k: int) -> None:
@@ -670,7 +673,7 @@ class PlantNode:
         m = self.measurement
         return {"PlantState": int(self.state), "SteerAngle": m[S_DELTA_DEG],
                 "SteerAngleCmd": math.degrees(self.delta_cmd), "VehicleSpeed": m[S_V_KMH],
-                "BrakeDuty": float(self.plant.aux[_A_DUTY])}
+                "BrakeDuty": float(self.plant.aux[_A_DUTY]), "DriverHandsOff": int(self.hands_off)}
 
     def _status_values(self) -> dict:
         flags = self._window

@@ -333,3 +333,45 @@ def table() -> str:
 
 if __name__ == "__main__":
     print(table())
+
+
+# ---------------------------------------------------------------------------------- hands off
+@pytest.mark.parametrize("name", ["ladrc", "pi", "dissipation"])
+def test_hands_off_returns_from_the_held_demand_at_return_rate(name):
+    """DriverHandsOff: SteerAngleCmd (0 while released) is ignored; the reference starts at the
+    demand the servo was holding and steps towards 0 by return_rate * T, then stays at 0."""
+    rate = 0.4
+    c = make_controller(name, return_rate=rate)
+    d0 = math.radians(10.0)
+    for k in range(300):  # hold 10 deg until the tracking filter has settled on it
+        c.step(Measurement(k * T, 12.0, 0.0, 0.0, 0.0, d0, d0, 8.0))
+    r_f = c.r_f
+    refs = []
+    for k in range(300, 800):
+        c.step(Measurement(k * T, 12.0, 0.0, 0.0, 0.0, d0, 0.0, 8.0, True))
+        refs.append(c.r_ret)
+    refs = np.array(refs)
+    assert refs[0] == r_f and abs(r_f - d0) < 1e-9  # bumpless: from the held demand
+    n_ramp = int(d0 / (rate * T))  # periods to reach 0
+    assert np.allclose(np.diff(refs[: n_ramp]), -rate * T, rtol=0, atol=1e-12)
+    assert refs[n_ramp + 1 :].max() == 0.0 and refs.min() == 0.0
+    # the servo acts on the return reference, not on the 0 rad step: 10 ms after the release the
+    # reference is still 9.8 deg, so the steering current stays far below the hands-on one's
+    c2 = make_controller(name, return_rate=rate)
+    for k in range(300):
+        c2.step(Measurement(k * T, 12.0, 0.0, 0.0, 0.0, d0, d0, 8.0))
+    c3 = make_controller(name, return_rate=rate)
+    for k in range(300):
+        c3.step(Measurement(k * T, 12.0, 0.0, 0.0, 0.0, d0, d0, 8.0))
+    for k in range(300, 310):
+        c2.step(Measurement(k * T, 12.0, 0.0, 0.0, 0.0, d0, 0.0, 8.0, True))
+        c3.step(Measurement(k * T, 12.0, 0.0, 0.0, 0.0, d0, 0.0, 8.0, False))
+    assert abs(c2.i_steer) < 0.5 * abs(c3.i_steer)  # hands on: the 0 rad step is tracked hard
+    # hands on again: SteerAngleCmd is the reference again
+    c.step(Measurement(0.8, 12.0, 0.0, 0.0, 0.0, 0.0, d0, 8.0, False))
+    assert not c.hands_off
+
+
+def test_return_rate_must_be_positive():
+    with pytest.raises(ValueError, match="return_rate"):
+        make_controller("ladrc", return_rate=0.0)

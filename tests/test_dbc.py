@@ -68,7 +68,7 @@ def contract():
 def test_default_path_is_the_repo_dbc(contract) -> None:
     assert DEFAULT_DBC == DBC_PATH
     assert contract.path == DBC_PATH
-    assert contract.protocol_version == 1
+    assert contract.protocol_version == 2
     assert contract.bitrate == 500_000
 
 
@@ -271,7 +271,7 @@ def test_saturation_clamps_and_counts(contract, db) -> None:
     slow = db.get_message_by_name("PlantSlow")
     frame = slow.encode({"PlantSlow_CRC": 0, "PlantSlow_Counter": 0, "PlantState": 1,
                          "SteerAngle": 0, "SteerAngleCmd": 0, "VehicleSpeed": 0,
-                         "BrakeDuty": 255}, scaling=False, strict=False)
+                         "BrakeDuty": 255, "DriverHandsOff": 0}, scaling=False, strict=False)
     values = codec.messages["PlantSlow"].decode_values(frame)
     assert values["BrakeDuty"] == pytest.approx(1.0)
     assert codec.messages["PlantSlow"].saturation.decode == {"BrakeDuty": 1}

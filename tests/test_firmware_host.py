@@ -353,7 +353,7 @@ def _frame_stream(contract, n_ticks: int, seed: int) -> list[tuple[int, bytes, i
         if k % 10 == 0 and not 200 <= k < 260:  # PlantSlow pauses: NONEWDATA, then INITIAL
             out.append((0x200, tx.encode("PlantSlow", {"PlantState": 1, "SteerAngle": rng.uniform(-9, 9),
                                                        "SteerAngleCmd": rng.uniform(-9, 9), "VehicleSpeed": 30.0,
-                                                       "BrakeDuty": 0.0}), 0))
+                                                       "BrakeDuty": 0.0, "DriverHandsOff": int(k % 800 >= 500)}), 0))
         if k % 100 == 2:
             out.append((0x300, tx.encode("PlantStatus", {"FaultFlags": rng.choice([0, 0, 0x10, 0x21])}), 0))
         u = 12.0 + rng.uniform(-0.3, 0.6)

@@ -26,7 +26,8 @@ from plant_rt.simulate import Manoeuvre
 SHORT = Manoeuvre(v_kmh=30.0, delta_deg=12.0, t_start=0.05, t_steer=0.2, t_hold=0.1, t_return=0.25,
                   t_after=0.1)
 STATE = ("fault", "started", "x_d", "x_q", "delta_hat", "r_f", "dr_f", "regen", "derating", "state",
-         "u_dc_last", "i_steer", "i_d_ref", "P_loss", "x_w", "w_active", "g", "P_hat", "_pending")
+         "u_dc_last", "i_steer", "i_d_ref", "P_loss", "x_w", "w_active", "g", "P_hat", "r_ret", "hands_off",
+         "_pending")
 
 
 @pytest.fixture(scope="module")
@@ -61,11 +62,15 @@ def stream(contract) -> list[tuple]:
 
 def _perturbed(stream: list[tuple], seed: int) -> list[tuple]:
     """The stream with branches forced: bus voltages near the protections, odd speeds and
-    currents, non-finite and out-of-range values (faults)."""
+    currents, non-finite and out-of-range values (faults), stretches with the hands off."""
     rng = random.Random(seed)
     out = []
+    off = False
     for m in stream:
         m = list(m)
+        if rng.random() < 0.01:  # the driver lets go / takes the wheel again, in stretches
+            off = not off
+        m[8] = off
         r = rng.random()
         if r < 0.05:
             m[rng.randrange(2, 8)] *= rng.uniform(-1.5, 1.5)

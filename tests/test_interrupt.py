@@ -58,7 +58,7 @@ def test_hil_plant_ends_on_sigterm_with_its_ledger_and_status_130():
                              "--abort-after", "1000000"],
                             cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        banner = proc.stderr.readline()  # printed once the node runs
+        banner = proc.stderr.readline()  # printed once the signal handlers are in place
         assert banner.startswith("hil plant:"), banner
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=60)

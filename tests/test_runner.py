@@ -72,6 +72,14 @@ def test_main_plan_passes_and_writes_a_log(tmp_path):
     assert log.frame_count == out.metrics["frames_tx"] + out.metrics["frames_rx"]
 
 
+def test_hands_off_plan_passes_for_every_controller():
+    """A release raises DriverHandsOff; the ECU's active return regenerates (test_plans/hands_off_return.yaml)."""
+    res = run_plan(load_plan(ROOT / "test_plans" / "hands_off_return.yaml"), RunOptions(log_dir=None))
+    assert [o.controller for o in res.runs] == ["ladrc", "pi", "dissipation"]
+    for out in res.runs:
+        assert out.verdict == "pass", (out.controller, [r for r in out.results if not r.passed])
+
+
 def test_plans_that_must_fail_do_fail():
     for f in sorted(MUST_FAIL.glob("*.yaml")):
         res = run_plan(load_plan(f), RunOptions(log_dir=None))

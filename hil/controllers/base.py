@@ -38,6 +38,7 @@ class Measurement:
     delta_f: float
     delta_cmd: float
     v: float  # 10 ms frame (held between updates)
+    hands_off: bool = False  # 10 ms frame: the driver has let go of the wheel (DriverHandsOff)
 
 
 @dataclass
@@ -111,6 +112,10 @@ class EcuParams:
     servo_k_i_ratio: float = 0.3
     tau_angle: float = 0.03  # s, complementary filter: 10 ms angle frame corrected by omega_m/kappa
     omega_ref: float = 40.0  # rad/s, tracking filter that differentiates SteerAngleCmd
+    # hands off (the driver let go): the ECU returns the wheel itself, from where it is, towards
+    # centre at this road-wheel rate (active return); 0.35 rad/s = 20 deg/s, 400 deg/s at the
+    # steering wheel (i_s = 20): assumed, an active-return speed of production EPS/SbW systems
+    return_rate: float = 0.35  # rad/s
     # stage III (return-to-center regeneration) detection, motor side
     omega_regen_on: float = 5.0  # rad/s: below it |g| is too small, the steering loop keeps the q axis
     omega_regen_off: float = 3.0  # rad/s, hysteresis
@@ -132,7 +137,8 @@ class EcuParams:
     I_fault: float = 30.0  # A
 
     def __post_init__(self) -> None:
-        for name in ("omega_ci", "omega_s", "tau_angle", "omega_ref", "omega_w", "P_max", "I_fault"):
+        for name in ("omega_ci", "omega_s", "tau_angle", "omega_ref", "return_rate", "omega_w", "P_max",
+                     "I_fault"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"controller parameter {name} must be > 0, got {getattr(self, name)!r}")
         for name in ("ci_integral_ratio", "servo_k_i_ratio", "dI_bus", "P_loss_max", "i_regen_on"):
@@ -218,6 +224,8 @@ class ReferenceEcu:
         self.delta_hat = 0.0  # road-wheel angle estimate, rad
         self.r_f = 0.0  # tracking filter of SteerAngleCmd: value, rate
         self.dr_f = 0.0
+        self.r_ret = 0.0  # hands off: the active-return reference, rad
+        self.hands_off = False  # the previous period's Measurement.hands_off
         self.regen = False  # stage III detected (the bus loop, if any, owns the q axis)
         self.derating = False
         self.state = STATE_INIT
@@ -279,6 +287,7 @@ class ReferenceEcu:
         same association), so the results are bit-for-bit those of the unfolded expressions."""
         n, p, T = self.nom, self.par, self.T
         self._T_tau = T / p.tau_angle  # complementary-filter gain
+        self._T_ret = T * p.return_rate  # active-return step per period
         w = p.omega_ref
         self._w_sq, self._w_2 = w * w, 2.0 * w  # tracking filter: w*w*(...) - 2.0*w*dr_f
         self._ulim_k = p.u_margin * n.m_svpwm  # u_lim = u_margin * m_svpwm * u_dc, eq (40)
@@ -353,6 +362,17 @@ class ReferenceEcu:
         delta_hat = self.delta_hat
         delta_hat += T * ddelta + self._T_tau * (delta_f - delta_hat)
         self.delta_hat = delta_hat
+        # hands off: the steering demand is the active return, from the (filtered) demand at the
+        # release towards 0 at return_rate (stage III then regenerates exactly as on a driver's return)
+        if m.hands_off:
+            if self.hands_off:
+                r, step = self.r_ret, self._T_ret
+                r = r - step if r > step else r + step if r < -step else 0.0
+            else:
+                r = self.r_f  # bumpless: from the demand the servo was holding, not the angle
+            self.r_ret = r
+            delta_cmd = r
+        self.hands_off = m.hands_off
         # critically damped tracking filter: the rate of SteerAngleCmd for the servo's feed-forward
         dr_f = self.dr_f
         dr_f += T * (self._w_sq * (delta_cmd - self.r_f) - self._w_2 * dr_f)

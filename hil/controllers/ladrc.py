@@ -229,17 +229,18 @@ class LadrcReference(ReferenceEcu):
 
 _STATE = ("fault", "started", "x_d", "x_q", "delta_hat", "r_f", "dr_f", "regen", "derating", "state",
           "u_dc_last", "i_steer", "i_d_ref", "P_loss", "x_w", "w_active", "integ", "z1", "z2", "z3",
-          "g", "P_hat")  # then _pending: (g*u, P_loss) pairs, oldest first
-_BOOL = frozenset(("fault", "started", "regen", "derating", "w_active"))
+          "g", "P_hat", "r_ret", "hands_off")  # then _pending: (g*u, P_loss) pairs, oldest first
+_BOOL = frozenset(("fault", "started", "regen", "derating", "w_active", "hands_off"))
 (S_FAULT, S_STARTED, S_XD, S_XQ, S_DHAT, S_RF, S_DRF, S_REGEN, S_DERATING, S_STATE, S_UDC_LAST,
- S_ISTEER, S_IDREF, S_PLOSS, S_XW, S_WACTIVE, S_INTEG, S_Z1, S_Z2, S_Z3, S_G, S_PHAT) = range(len(_STATE))
+ S_ISTEER, S_IDREF, S_PLOSS, S_XW, S_WACTIVE, S_INTEG, S_Z1, S_Z2, S_Z3, S_G, S_PHAT, S_RRET,
+ S_HANDS) = range(len(_STATE))
 S_PENDING = len(_STATE)
 
 _CONST = (
     "T", "kappa", "T_tau", "w_sq", "w_2", "P_n", "ulim_k", "I_max", "R_s", "L_q", "L_d", "psi_f",
     "i_regen_on", "omega_regen_off", "omega_regen_on", "U_warn", "warn_span", "pmax_k", "P_max",
     "dI_bus", "K_pq", "K_pd", "imax_sq", "r15", "P_loss_max", "u_dc_ref", "loss_span", "fw_margin",
-    "T_Kid", "T_Kiq", "U_fault_min", "U_fault_max", "I_fault",
+    "T_Kid", "T_Kiq", "U_fault_min", "U_fault_max", "I_fault", "T_ret",
     # steering servo
     "sv_kp", "sv_kd", "sv_ki", "sv_kt", "sv_imax", "sv_lim",
     # speed limiter
@@ -250,14 +251,15 @@ _CONST = (
 )
 (K_T, K_KAPPA, K_TTAU, K_WSQ, K_W2, K_PN, K_ULIM, K_IMAX, K_RS, K_LQ, K_LD, K_PSI, K_IREGEN,
  K_WOFF, K_WON, K_UWARN, K_WARNSPAN, K_PMAXK, K_PMAX, K_DIBUS, K_KPQ, K_KPD, K_IMAXSQ, K_R15,
- K_PLOSSMAX, K_UDCREF, K_LOSSSPAN, K_FW, K_TKID, K_TKIQ, K_UFMIN, K_UFMAX, K_IFAULT,
+ K_PLOSSMAX, K_UDCREF, K_LOSSSPAN, K_FW, K_TKID, K_TKIQ, K_UFMIN, K_UFMAX, K_IFAULT, K_TRET,
  K_SVKP, K_SVKD, K_SVKI, K_SVKT, K_SVIMAX, K_SVLIM, K_WLNUM, K_WLDEN, K_WKP, K_WTKI,
  K_HTT, K_L1, K_L2, K_L3, K_AD, K_2C, K_GPSI, K_GLD, K_GRS2, K_GCL, K_UFLOOR, K_YREF, K_YLOSS,
  K_KP, K_KD, K_HALFC, K_OMCI, K_NPEND) = range(len(_CONST))
 
 
-def _ladrc_period(s, k, t, u_dc, i_q, i_d, omega_m, delta_f, delta_cmd, v):
+def _ladrc_period(s, k, t, u_dc, i_q, i_d, omega_m, delta_f, delta_cmd, v, hands_off):
     """One control period of LadrcReference.step on the arrays (s: _STATE + pending, k: _CONST).
+    hands_off: 1.0 while the driver has let go (Measurement.hands_off), else 0.0.
     Returns (mode, u_d, u_q). _pow2(x) is x**2 as CPython computes it."""
     # _faulty: a non-finite value, u_dc out of [U_fault_min, U_fault_max] or |i| > I_fault latches
     if s[S_FAULT] != 0.0 or not (
@@ -286,6 +288,16 @@ def _ladrc_period(s, k, t, u_dc, i_q, i_d, omega_m, delta_f, delta_cmd, v):
     delta_hat = s[S_DHAT]
     delta_hat += T * ddelta + k[K_TTAU] * (delta_f - delta_hat)
     s[S_DHAT] = delta_hat
+    if hands_off != 0.0:  # active return from the demand at the release, at return_rate
+        if s[S_HANDS] != 0.0:
+            r = s[S_RRET]
+            step = k[K_TRET]
+            r = r - step if r > step else r + step if r < -step else 0.0
+        else:
+            r = s[S_RF]  # bumpless: from the demand the servo was holding
+        s[S_RRET] = r
+        delta_cmd = r
+    s[S_HANDS] = hands_off
     dr_f = s[S_DRF]
     dr_f += T * (k[K_WSQ] * (delta_cmd - s[S_RF]) - k[K_W2] * dr_f)
     s[S_DRF] = dr_f
@@ -519,7 +531,7 @@ def _build_period(numba, cache: bool):
 
     _libm_pow = libm_pow
     _pow2 = numba.njit("float64(float64)", cache=cache)(_pow2_libm)
-    sig = "Tuple((int64, float64, float64))(float64[::1], float64[::1], " + ", ".join(["float64"] * 8) + ")"
+    sig = "Tuple((int64, float64, float64))(float64[::1], float64[::1], " + ", ".join(["float64"] * 9) + ")"
     return numba.njit(sig, cache=cache)(_ladrc_period)
 
 
@@ -604,7 +616,7 @@ class LadrcController(LadrcReference):
         if period is None:
             return LadrcReference.step(self, m)
         mode, u_d, u_q = period(self._s, self._k, m.t, m.u_dc, m.i_q, m.i_d, m.omega_m, m.delta_f,
-                                m.delta_cmd, m.v)
+                                m.delta_cmd, m.v, 1.0 if m.hands_off else 0.0)
         return Command(mode, u_d, u_q)
 
     @property
