@@ -155,8 +155,8 @@ _DBC_GET: dict[str, Callable[[PlantNode, np.ndarray], float]] = {
     "VehicleSpeed": lambda n, m: m[S_V_KMH], "SteerAngleCmd": lambda n, m: math.degrees(n.delta_cmd),
     "BrakeDuty": _aux(M.A_DUTY), "DriverHandsOff": lambda n, m: float(n.hands_off), "PlantState": lambda n, m: float(n.state),
     "PlantFast_State": lambda n, m: float(n.state),
-    "VoltageDRef": lambda n, m: n._cmd[1], "VoltageQRef": lambda n, m: n._cmd[2],
-    "CurrentQRef": lambda n, m: n._cmd[3], "CommandMode": lambda n, m: float(n._cmd[0]),
+    "VoltageDRef": lambda n, m: n.command[1], "VoltageQRef": lambda n, m: n.command[2],
+    "CurrentQRef": lambda n, m: n.command[3], "CommandMode": lambda n, m: float(n.command[0]),
     **{k: (lambda key: (lambda n, m: float(n.ecu_status.get(key, math.nan))))(k)
        for k in ("LesoDisturbance", "LesoBusVoltage", "Derating", "ControllerState", "ControllerType")},
 }
@@ -357,7 +357,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
         n_ev = len(ev_names)
         ev_prev = [False] * n_ev
         onsets: dict[str, list[float]] = {k: [] for k in ev_names}
-        rx_counts = [(mc.spec.name, mc.receiver.counts) for mc in node._rx.values()]
+        rx_counts = node.rx_counts()
         e2e_prev = {name: 0 for name, _ in rx_counts}
         node.start()
         if external:
@@ -523,7 +523,7 @@ def _event_flags(node: PlantNode, params: PlantParams, e2e_up: list[bool]
 
     return [
         ("safe_state", lambda n: n.state == _SAFE),
-        ("cmd_timeout", lambda n: n._missed >= n_to),
+        ("cmd_timeout", lambda n: n.missed_periods >= n_to),
         ("e2e_error", lambda n: e2e_up[0]),
         ("overvoltage", lambda n: aux[M.A_UDC_MAX] > U_br),
         ("overspeed", lambda n: aux[M.A_OVERSPEED] > 0.5),

@@ -374,6 +374,21 @@ class PlantNode:
         self._next_sensor_tick = self._sensor_events[0][0] if events else _NEVER
 
     # ------------------------------------------------------------------ public
+    @property
+    def command(self) -> tuple:
+        """(CommandMode, VoltageDRef, VoltageQRef, CurrentQRef) of the last valid EcuCommand,
+        the one the plant applies (held over missed periods)."""
+        return self._cmd
+
+    @property
+    def missed_periods(self) -> int:
+        """Consecutive periods run without a valid command for them (0 after a valid one)."""
+        return self._missed
+
+    def rx_counts(self) -> list:
+        """(message name, live E2E receive counts) per received message; the counts update in place."""
+        return [(mc.spec.name, mc.receiver.counts) for mc in self._rx.values()]
+
     def stats(self) -> PlantStats:
         """A snapshot of the counters, with E2E counts per received message and pacing stats."""
         s = replace(self.counters)
