@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba.extending import register_jitable
 
 # ---------------------------------------------------------------- parameter vector
 (P_M, P_IZ, P_LF, P_LR, P_CF, P_CR, P_VMIN,
@@ -60,6 +61,7 @@ EPS_TORQUE = 1e-3  # N m at the motor
 EPS_POWER = 0.01  # W: |T_e*omega_m| below this is neither motoring nor regenerating
 
 
+@register_jitable
 def _deriv(beta, r, delta, ddelta, i_d, i_q, u_d, u_q, v, tau_d, p):
     """Time derivatives of (beta, r, delta, ddelta, i_d, i_q) and the powers of the ledger."""
     m = p[P_M]; l_f = p[P_LF]; l_r = p[P_LR]; C_f = p[P_CF]; C_r = p[P_CR]; I_z = p[P_IZ]
@@ -120,6 +122,7 @@ def _deriv(beta, r, delta, ddelta, i_d, i_q, u_d, u_q, v, tau_d, p):
             T_e, omega_m, tau_a, M_zv, M_A, tau_f, alpha_f, a_y, P_eq14)
 
 
+@register_jitable
 def _diode_voltage(i_d, i_q, omega_e, psi, L_d, L_q, mag):
     """Average terminal voltage of an uncontrolled bridge: opposes the current at six-step amplitude."""
     i_abs = math.sqrt(i_d * i_d + i_q * i_q)
@@ -133,6 +136,7 @@ def _diode_voltage(i_d, i_q, omega_e, psi, L_d, L_q, mag):
     return e_d, e_q, 0.0  # blocking: terminal voltage equals the back-EMF, no current
 
 
+@register_jitable
 def _storage(x, p):
     C = p[P_CDC]
     kappa = p[P_KAPPA]
@@ -145,6 +149,7 @@ def _storage(x, p):
     return E_C, E_K, E_M
 
 
+@register_jitable
 def _labels(delta, ddelta, T_e, omega_m):
     """Table 1 steering stage (0 = centred/idle, 1..4) and PMSM quadrant (0 = none, 1..4)."""
     P_m = T_e * omega_m
@@ -166,200 +171,199 @@ def _labels(delta, ddelta, T_e, omega_m):
     return stage, quad, regen
 
 
-def _make(deriv, diode_voltage, storage, labels):
-    def step_n(x, u, p, n, lg, aux):
-        """Advance the plant n internal steps with inputs u held; accumulate the ledger."""
-        h = p[P_DT]
-        mode = int(u[U_MODE])
-        v = u[U_V] if u[U_V] > p[P_VMIN] else p[P_VMIN]  # eqs (1)-(3) need v > 0
-        tau_d = u[U_TAUD]
-        P_L = u[U_PL]
-        src = int(p[P_SRC]) if u[U_SRCON] > 0.5 else SRC_NONE
-        R_s = p[P_RS]; L_d = p[P_LD]; L_q = p[P_LQ]; psi = p[P_PSI]; P_n = p[P_PN]; kappa = p[P_KAPPA]
-        C = p[P_CDC]
-        I_max = p[P_IMAX]
-        udc_max = aux[A_UDC_MAX]
-        udc_min = aux[A_UDC_MIN]
-        for _k in range(n):
-            u_dc = x[X_UDC]
-            if u_dc < 1e-3:
-                u_dc = 1e-3  # guard divisions; a collapsed bus simply delivers nothing
-            i_d = x[X_ID]; i_q = x[X_IQ]
-            omega_e = P_n * kappa * x[X_DDELTA]
-            u_lim = p[P_MSV] * u_dc  # SVPWM linear range |u_dq| <= u_dc/sqrt(3)
-            vsat = 0.0
-            diode = 0.0
-            id_ref = 0.0
-            iq_ref = 0.0
-            # ---- inverter voltage for this PWM period (zero-order hold)
-            if mode == MODE_VOLTAGE:
-                u_d = u[U_UD]; u_q = u[U_UQ]
-            elif mode == MODE_CURRENT:
-                iq_ref = u[U_IQ]
-                id_ref = u[U_ID]
-                w = abs(omega_e)
-                if p[P_FWK] > 0.5 and w > 1.0:
-                    # field weakening: the i_d that keeps the steady-state voltage on u_margin*u_lim
-                    rad = (p[P_UMARG] * u_lim / w) ** 2 - (L_q * iq_ref) ** 2
-                    id_fw = (math.sqrt(rad) - psi) / L_d if rad > 0 else -psi / L_d
-                    if id_fw < id_ref:
-                        id_ref = id_fw
-                if id_ref < -I_max:
-                    id_ref = -I_max
-                iq_lim = math.sqrt(max(I_max * I_max - id_ref * id_ref, 0.0))
-                if iq_ref > iq_lim:
-                    iq_ref = iq_lim
-                elif iq_ref < -iq_lim:
-                    iq_ref = -iq_lim
-                K_p_d = L_d * p[P_WCC]; K_p_q = L_q * p[P_WCC]; K_i = R_s * p[P_WCC]
-                e_d = id_ref - i_d; e_q = iq_ref - i_q
-                u_d = K_p_d * e_d + x[X_INTD] - omega_e * L_q * i_q  # PI + decoupling of eq (26)
-                u_q = K_p_q * e_q + x[X_INTQ] + omega_e * (L_d * i_d + psi)
-                mag = math.sqrt(u_d * u_d + u_q * u_q)
-                if mag <= u_lim:
-                    x[X_INTD] += K_i * e_d * h  # integrate only when not saturated (no windup)
-                    x[X_INTQ] += K_i * e_q * h
-            else:
-                u_d, u_q, diode = diode_voltage(i_d, i_q, omega_e, psi, L_d, L_q, p[P_MDI] * u_dc)
-            if mode != MODE_OFF:
-                mag = math.sqrt(u_d * u_d + u_q * u_q)
-                if mag > u_lim:  # voltage limit: scale, keeping the vector's angle
-                    u_d *= u_lim / mag
-                    u_q *= u_lim / mag
-                    vsat = 1.0
-            # ---- explicit midpoint step of the mechanical, vehicle and current states
-            beta = x[X_BETA]; r = x[X_R]; delta = x[X_DELTA]; dd = x[X_DDELTA]
-            k1 = deriv(beta, r, delta, dd, i_d, i_q, u_d, u_q, v, tau_d, p)
-            hh = 0.5 * h
-            bm = beta + hh * k1[0]; rm = r + hh * k1[1]; dm = delta + hh * k1[2]; ddm = dd + hh * k1[3]
-            idm = i_d + hh * k1[4]; iqm = i_q + hh * k1[5]
-            u_dm = u_d; u_qm = u_q
-            if mode == MODE_OFF:
-                u_dm, u_qm, diode = diode_voltage(idm, iqm, P_n * kappa * ddm, psi, L_d, L_q, p[P_MDI] * u_dc)
-            k2 = deriv(bm, rm, dm, ddm, idm, iqm, u_dm, u_qm, v, tau_d, p)
-            x[X_BETA] = beta + h * k2[0]
-            x[X_R] = r + h * k2[1]
-            x[X_DELTA] = delta + h * k2[2]
-            x[X_DDELTA] = dd + h * k2[3]
-            x[X_ID] = i_d + h * k2[4]
-            x[X_IQ] = i_q + h * k2[5]
-            P_sat = k2[6]; P_mech = k2[7]; P_fe = k2[8]; P_cu = k2[9]; P_dist = k2[10]; P_ac = k2[11]
-            # ---- inverter losses (average model): conduction 3*R_on*I_rms^2, switching f_sw*t_sw*u_dc*|i|
-            i_abs_m = math.sqrt(idm * idm + iqm * iqm)
-            P_cond = 1.5 * p[P_RON] * i_abs_m * i_abs_m
-            P_sw = 0.0 if mode == MODE_OFF else 3.0 * p[P_FSW] * p[P_TSW] * u_dc * (2.0 / math.pi) * i_abs_m
-            P_inv = P_cond + P_sw
-            P_dc = P_ac + P_sw  # power the inverter takes from the bus (P_ac already carries P_cond)
-            if mode == MODE_OFF and x[X_ID] * i_d + x[X_IQ] * i_q < 0.0:
-                # a diode stops conducting at current zero: clamp a current that would reverse and
-                # book the magnetic energy it still held as diode loss, so the ledger stays closed
-                lg[L_INV] += 0.75 * (L_d * x[X_ID] * x[X_ID] + L_q * x[X_IQ] * x[X_IQ])
-                x[X_ID] = 0.0
-                x[X_IQ] = 0.0
-            # ---- DC bus, eq (27), advanced exactly: C du/dt = I_c - G u over the step
-            duty = p[P_KBR] * (u_dc - p[P_UBR])  # eq (17)
-            if x[X_UDC] <= p[P_UBR] or duty < 0.0:
-                duty = 0.0
-            elif duty > 1.0:
-                duty = 1.0
-            u0 = x[X_UDC]
-            i_inv = P_dc / u_dc
-            i_L = P_L / u_dc
-            G = duty / p[P_RL]
-            I_c = -i_inv - i_L
-            g_src = 0.0  # linear source conductance used this step
-            E_s = 0.0  # source EMF behind g_src
-            i_src_const = 0.0  # constant source current into the bus (current-limited regimes)
-            if src == SRC_BENCH:
-                i_src = (p[P_USRC] - u0) / p[P_RSRC]
-                if i_src > p[P_ISRC]:
-                    i_src_const = p[P_ISRC]
-                elif i_src > 0.0:
-                    # conducting unless the bus would be driven above the set point this step
-                    u_inf = (I_c + p[P_USRC] / p[P_RSRC]) / (G + 1.0 / p[P_RSRC])
-                    if u_inf < p[P_USRC]:
-                        g_src = 1.0 / p[P_RSRC]
-                        E_s = p[P_USRC]
-            elif src == SRC_BATTERY:
-                i_b = (u0 - p[P_USRC]) / p[P_RSRC]  # current into the battery
-                if i_b > p[P_ICHG]:
-                    i_src_const = -p[P_ICHG]
-                elif i_b < -p[P_ISRC]:
-                    i_src_const = p[P_ISRC]
-                else:
+@register_jitable
+def _step_n(x, u, p, n, lg, aux):
+    """Advance the plant n internal steps with inputs u held; accumulate the ledger."""
+    h = p[P_DT]
+    mode = int(u[U_MODE])
+    v = u[U_V] if u[U_V] > p[P_VMIN] else p[P_VMIN]  # eqs (1)-(3) need v > 0
+    tau_d = u[U_TAUD]
+    P_L = u[U_PL]
+    src = int(p[P_SRC]) if u[U_SRCON] > 0.5 else SRC_NONE
+    R_s = p[P_RS]; L_d = p[P_LD]; L_q = p[P_LQ]; psi = p[P_PSI]; P_n = p[P_PN]; kappa = p[P_KAPPA]
+    C = p[P_CDC]
+    I_max = p[P_IMAX]
+    udc_max = aux[A_UDC_MAX]
+    udc_min = aux[A_UDC_MIN]
+    for _k in range(n):
+        u_dc = x[X_UDC]
+        if u_dc < 1e-3:
+            u_dc = 1e-3  # guard divisions; a collapsed bus simply delivers nothing
+        i_d = x[X_ID]; i_q = x[X_IQ]
+        omega_e = P_n * kappa * x[X_DDELTA]
+        u_lim = p[P_MSV] * u_dc  # SVPWM linear range |u_dq| <= u_dc/sqrt(3)
+        vsat = 0.0
+        diode = 0.0
+        id_ref = 0.0
+        iq_ref = 0.0
+        # ---- inverter voltage for this PWM period (zero-order hold)
+        if mode == MODE_VOLTAGE:
+            u_d = u[U_UD]; u_q = u[U_UQ]
+        elif mode == MODE_CURRENT:
+            iq_ref = u[U_IQ]
+            id_ref = u[U_ID]
+            w = abs(omega_e)
+            if p[P_FWK] > 0.5 and w > 1.0:
+                # field weakening: the i_d that keeps the steady-state voltage on u_margin*u_lim
+                rad = (p[P_UMARG] * u_lim / w) ** 2 - (L_q * iq_ref) ** 2
+                id_fw = (math.sqrt(rad) - psi) / L_d if rad > 0 else -psi / L_d
+                if id_fw < id_ref:
+                    id_ref = id_fw
+            if id_ref < -I_max:
+                id_ref = -I_max
+            iq_lim = math.sqrt(max(I_max * I_max - id_ref * id_ref, 0.0))
+            if iq_ref > iq_lim:
+                iq_ref = iq_lim
+            elif iq_ref < -iq_lim:
+                iq_ref = -iq_lim
+            K_p_d = L_d * p[P_WCC]; K_p_q = L_q * p[P_WCC]; K_i = R_s * p[P_WCC]
+            e_d = id_ref - i_d; e_q = iq_ref - i_q
+            u_d = K_p_d * e_d + x[X_INTD] - omega_e * L_q * i_q  # PI + decoupling of eq (26)
+            u_q = K_p_q * e_q + x[X_INTQ] + omega_e * (L_d * i_d + psi)
+            mag = math.sqrt(u_d * u_d + u_q * u_q)
+            if mag <= u_lim:
+                x[X_INTD] += K_i * e_d * h  # integrate only when not saturated (no windup)
+                x[X_INTQ] += K_i * e_q * h
+        else:
+            u_d, u_q, diode = _diode_voltage(i_d, i_q, omega_e, psi, L_d, L_q, p[P_MDI] * u_dc)
+        if mode != MODE_OFF:
+            mag = math.sqrt(u_d * u_d + u_q * u_q)
+            if mag > u_lim:  # voltage limit: scale, keeping the vector's angle
+                u_d *= u_lim / mag
+                u_q *= u_lim / mag
+                vsat = 1.0
+        # ---- explicit midpoint step of the mechanical, vehicle and current states
+        beta = x[X_BETA]; r = x[X_R]; delta = x[X_DELTA]; dd = x[X_DDELTA]
+        k1 = _deriv(beta, r, delta, dd, i_d, i_q, u_d, u_q, v, tau_d, p)
+        hh = 0.5 * h
+        bm = beta + hh * k1[0]; rm = r + hh * k1[1]; dm = delta + hh * k1[2]; ddm = dd + hh * k1[3]
+        idm = i_d + hh * k1[4]; iqm = i_q + hh * k1[5]
+        u_dm = u_d; u_qm = u_q
+        if mode == MODE_OFF:
+            u_dm, u_qm, diode = _diode_voltage(idm, iqm, P_n * kappa * ddm, psi, L_d, L_q, p[P_MDI] * u_dc)
+        k2 = _deriv(bm, rm, dm, ddm, idm, iqm, u_dm, u_qm, v, tau_d, p)
+        x[X_BETA] = beta + h * k2[0]
+        x[X_R] = r + h * k2[1]
+        x[X_DELTA] = delta + h * k2[2]
+        x[X_DDELTA] = dd + h * k2[3]
+        x[X_ID] = i_d + h * k2[4]
+        x[X_IQ] = i_q + h * k2[5]
+        P_sat = k2[6]; P_mech = k2[7]; P_fe = k2[8]; P_cu = k2[9]; P_dist = k2[10]; P_ac = k2[11]
+        # ---- inverter losses (average model): conduction 3*R_on*I_rms^2, switching f_sw*t_sw*u_dc*|i|
+        i_abs_m = math.sqrt(idm * idm + iqm * iqm)
+        P_cond = 1.5 * p[P_RON] * i_abs_m * i_abs_m
+        P_sw = 0.0 if mode == MODE_OFF else 3.0 * p[P_FSW] * p[P_TSW] * u_dc * (2.0 / math.pi) * i_abs_m
+        P_inv = P_cond + P_sw
+        P_dc = P_ac + P_sw  # power the inverter takes from the bus (P_ac already carries P_cond)
+        if mode == MODE_OFF and x[X_ID] * i_d + x[X_IQ] * i_q < 0.0:
+            # a diode stops conducting at current zero: clamp a current that would reverse and
+            # book the magnetic energy it still held as diode loss, so the ledger stays closed
+            lg[L_INV] += 0.75 * (L_d * x[X_ID] * x[X_ID] + L_q * x[X_IQ] * x[X_IQ])
+            x[X_ID] = 0.0
+            x[X_IQ] = 0.0
+        # ---- DC bus, eq (27), advanced exactly: C du/dt = I_c - G u over the step
+        duty = p[P_KBR] * (u_dc - p[P_UBR])  # eq (17)
+        if x[X_UDC] <= p[P_UBR] or duty < 0.0:
+            duty = 0.0
+        elif duty > 1.0:
+            duty = 1.0
+        u0 = x[X_UDC]
+        i_inv = P_dc / u_dc
+        i_L = P_L / u_dc
+        G = duty / p[P_RL]
+        I_c = -i_inv - i_L
+        g_src = 0.0  # linear source conductance used this step
+        E_s = 0.0  # source EMF behind g_src
+        i_src_const = 0.0  # constant source current into the bus (current-limited regimes)
+        if src == SRC_BENCH:
+            i_src = (p[P_USRC] - u0) / p[P_RSRC]
+            if i_src > p[P_ISRC]:
+                i_src_const = p[P_ISRC]
+            elif i_src > 0.0:
+                # conducting unless the bus would be driven above the set point this step
+                u_inf = (I_c + p[P_USRC] / p[P_RSRC]) / (G + 1.0 / p[P_RSRC])
+                if u_inf < p[P_USRC]:
                     g_src = 1.0 / p[P_RSRC]
                     E_s = p[P_USRC]
-            G_t = G + g_src
-            I_t = I_c + g_src * E_s + i_src_const
-            a = G_t / C
-            if a * h > 1e-12:
-                u_inf = I_t / G_t
-                ex = math.exp(-a * h)
-                du0 = u0 - u_inf
-                u1 = u_inf + du0 * ex
-                int_u = u_inf * h + du0 * (1.0 - ex) / a
-                int_u2 = u_inf * u_inf * h + 2.0 * u_inf * du0 * (1.0 - ex) / a + du0 * du0 * (1.0 - ex * ex) / (2.0 * a)
+        elif src == SRC_BATTERY:
+            i_b = (u0 - p[P_USRC]) / p[P_RSRC]  # current into the battery
+            if i_b > p[P_ICHG]:
+                i_src_const = -p[P_ICHG]
+            elif i_b < -p[P_ISRC]:
+                i_src_const = p[P_ISRC]
             else:
-                s = I_t / C
-                u1 = u0 + s * h
-                int_u = u0 * h + 0.5 * s * h * h
-                int_u2 = u0 * u0 * h + u0 * s * h * h + s * s * h * h * h / 3.0
-            if u1 < 0.0:
-                u1 = 0.0  # an emptied capacitor: the bus cannot reverse (undervoltage; the ledger flags it)
-            x[X_UDC] = u1
-            E_R = G * int_u2  # eq (19) over the step, with D held
-            E_bat = g_src * (int_u2 - E_s * int_u) - i_src_const * int_u  # energy into the source
-            E_load = i_L * int_u
-            E_inv_bus = i_inv * int_u  # what the bus gave the inverter (vs h*P_dc: numerical mismatch)
-            # ---- ledger
-            lg[L_T] += h
-            if P_sat > 0.0:
-                lg[L_SAT_POS] += h * P_sat
-            else:
-                lg[L_SAT_NEG] -= h * P_sat
-            lg[L_MECH] += h * P_mech
-            lg[L_FE] += h * P_fe
-            lg[L_CU] += h * P_cu
-            lg[L_INV] += h * P_inv
-            lg[L_DIST] += h * P_dist
-            lg[L_R] += E_R
-            lg[L_BAT] += E_bat
-            lg[L_LOAD] += E_load
-            if P_dc < 0.0:
-                lg[L_GROSS] -= h * P_dc  # eq. after (16): u_dc * i_dc,rec
-            else:
-                lg[L_STEER] += h * P_dc
-            lg[L_EQ14] += h * k2[20]
-            lg[L_BUSMISMATCH] += E_inv_bus - h * P_dc
-            stage, quad, regen = labels(x[X_DELTA], x[X_DDELTA], k2[12], k2[13])
-            if regen > 0.5:
-                lg[L_REGEN_T] += h
-            if u1 > udc_max:
-                udc_max = u1
-            if u1 < udc_min:
-                udc_min = u1
-            # ---- auxiliary outputs of this step
-            aux[A_TE] = k2[12]; aux[A_OMEGA_M] = k2[13]; aux[A_TAU_A] = k2[14]; aux[A_MZV] = k2[15]
-            aux[A_MA] = k2[16]; aux[A_TF] = k2[17]; aux[A_ALPHA_F] = k2[18]; aux[A_AY] = k2[19]
-            aux[A_PSAT] = P_sat; aux[A_PEQ14] = k2[20]; aux[A_PAC] = P_ac; aux[A_PDC] = P_dc
-            aux[A_PINV] = P_inv; aux[A_DUTY] = duty; aux[A_PR] = E_R / h
-            aux[A_ISRC] = -(E_bat / int_u) if int_u > 0 else 0.0
-            aux[A_UD] = u_d; aux[A_UQ] = u_q; aux[A_IDREF] = id_ref; aux[A_IQREF] = iq_ref
-            aux[A_STAGE] = stage; aux[A_QUAD] = quad; aux[A_REGEN] = regen
-            aux[A_OVERSPEED] = 1.0 if abs(omega_e) * psi > u_lim else 0.0
-            aux[A_DIODE] = diode; aux[A_VSAT] = vsat; aux[A_DDDELTA] = k2[3]
-        aux[A_UDC_MAX] = udc_max
-        aux[A_UDC_MIN] = udc_min
-        E_C, E_K, E_M = storage(x, p)
-        lg[L_EC] = E_C; lg[L_EK] = E_K; lg[L_EM] = E_M
-
-    return step_n
+                g_src = 1.0 / p[P_RSRC]
+                E_s = p[P_USRC]
+        G_t = G + g_src
+        I_t = I_c + g_src * E_s + i_src_const
+        a = G_t / C
+        if a * h > 1e-12:
+            u_inf = I_t / G_t
+            ex = math.exp(-a * h)
+            du0 = u0 - u_inf
+            u1 = u_inf + du0 * ex
+            int_u = u_inf * h + du0 * (1.0 - ex) / a
+            int_u2 = u_inf * u_inf * h + 2.0 * u_inf * du0 * (1.0 - ex) / a + du0 * du0 * (1.0 - ex * ex) / (2.0 * a)
+        else:
+            s = I_t / C
+            u1 = u0 + s * h
+            int_u = u0 * h + 0.5 * s * h * h
+            int_u2 = u0 * u0 * h + u0 * s * h * h + s * s * h * h * h / 3.0
+        if u1 < 0.0:
+            u1 = 0.0  # an emptied capacitor: the bus cannot reverse (undervoltage; the ledger flags it)
+        x[X_UDC] = u1
+        E_R = G * int_u2  # eq (19) over the step, with D held
+        E_bat = g_src * (int_u2 - E_s * int_u) - i_src_const * int_u  # energy into the source
+        E_load = i_L * int_u
+        E_inv_bus = i_inv * int_u  # what the bus gave the inverter (vs h*P_dc: numerical mismatch)
+        # ---- ledger
+        lg[L_T] += h
+        if P_sat > 0.0:
+            lg[L_SAT_POS] += h * P_sat
+        else:
+            lg[L_SAT_NEG] -= h * P_sat
+        lg[L_MECH] += h * P_mech
+        lg[L_FE] += h * P_fe
+        lg[L_CU] += h * P_cu
+        lg[L_INV] += h * P_inv
+        lg[L_DIST] += h * P_dist
+        lg[L_R] += E_R
+        lg[L_BAT] += E_bat
+        lg[L_LOAD] += E_load
+        if P_dc < 0.0:
+            lg[L_GROSS] -= h * P_dc  # eq. after (16): u_dc * i_dc,rec
+        else:
+            lg[L_STEER] += h * P_dc
+        lg[L_EQ14] += h * k2[20]
+        lg[L_BUSMISMATCH] += E_inv_bus - h * P_dc
+        stage, quad, regen = _labels(x[X_DELTA], x[X_DDELTA], k2[12], k2[13])
+        if regen > 0.5:
+            lg[L_REGEN_T] += h
+        if u1 > udc_max:
+            udc_max = u1
+        if u1 < udc_min:
+            udc_min = u1
+        # ---- auxiliary outputs of this step
+        aux[A_TE] = k2[12]; aux[A_OMEGA_M] = k2[13]; aux[A_TAU_A] = k2[14]; aux[A_MZV] = k2[15]
+        aux[A_MA] = k2[16]; aux[A_TF] = k2[17]; aux[A_ALPHA_F] = k2[18]; aux[A_AY] = k2[19]
+        aux[A_PSAT] = P_sat; aux[A_PEQ14] = k2[20]; aux[A_PAC] = P_ac; aux[A_PDC] = P_dc
+        aux[A_PINV] = P_inv; aux[A_DUTY] = duty; aux[A_PR] = E_R / h
+        aux[A_ISRC] = -(E_bat / int_u) if int_u > 0 else 0.0
+        aux[A_UD] = u_d; aux[A_UQ] = u_q; aux[A_IDREF] = id_ref; aux[A_IQREF] = iq_ref
+        aux[A_STAGE] = stage; aux[A_QUAD] = quad; aux[A_REGEN] = regen
+        aux[A_OVERSPEED] = 1.0 if abs(omega_e) * psi > u_lim else 0.0
+        aux[A_DIODE] = diode; aux[A_VSAT] = vsat; aux[A_DDDELTA] = k2[3]
+    aux[A_UDC_MAX] = udc_max
+    aux[A_UDC_MIN] = udc_min
+    E_C, E_K, E_M = _storage(x, p)
+    lg[L_EC] = E_C; lg[L_EK] = E_K; lg[L_EM] = E_M
 
 
 # ---------------------------------------------------------------- sensors (sampled per control period)
 S_UDC, S_IQ, S_ID, S_OMEGA, S_DELTA_DEG, S_V_KMH, N_S = range(7)
 
 
+@register_jitable
 def _sample(x, p, u, noise, row, q, offset, stuck, out):
     """Measure the state: truth + noise[row] + offset, replaced by stuck (if not nan), quantised by q."""
     out[S_UDC] = x[X_UDC]
@@ -377,28 +381,25 @@ def _sample(x, p, u, noise, row, q, offset, stuck, out):
         out[k] = v
 
 
-def _make_period(step_n, sample):
-    def period(x, u, p, n, lg, aux, noise, row, cfg):
-        """One control period: reset the period extrema, n internal steps, then sample the sensors."""
-        aux[A_UDC_MAX] = x[X_UDC]
-        aux[A_UDC_MIN] = x[X_UDC]
-        step_n(x, u, p, n, lg, aux)
-        sample(x, p, u, noise, row, cfg[0], cfg[1], cfg[2], cfg[3])  # q, offset, stuck, out
-
-    return period
+@register_jitable
+def _period(x, u, p, n, lg, aux, noise, row, cfg):
+    """One control period: reset the period extrema, n internal steps, then sample the sensors."""
+    aux[A_UDC_MAX] = x[X_UDC]
+    aux[A_UDC_MIN] = x[X_UDC]
+    _step_n(x, u, p, n, lg, aux)
+    _sample(x, p, u, noise, row, cfg[0], cfg[1], cfg[2], cfg[3])  # q, offset, stuck, out
 
 
 def _build(jit: bool, cache: bool = True) -> tuple[object, object, object]:
     """(step_n, sample, period): compiled by numba, or the plain-Python functions."""
     if not jit:
-        step_n = _make(_deriv, _diode_voltage, _storage, _labels)
-        return step_n, _sample, _make_period(step_n, _sample)
+        return _step_n, _sample, _period
     import numba
 
+    # module-level functions (no closures), so numba's on-disk cache finds them again in the
+    # next process; the helpers they call are register_jitable, i.e. plain Python for jit=False
     nj = numba.njit(cache=cache)
-    step_n = nj(_make(nj(_deriv), nj(_diode_voltage), nj(_storage), nj(_labels)))
-    sample = nj(_sample)
-    period = nj(_make_period(step_n, sample))
+    step_n, sample, period = nj(_step_n), nj(_sample), nj(_period)
     # compile (or load from numba's on-disk cache) now, on dummy arrays with n = 0
     x, u, lg, aux = new_arrays()
     p = np.zeros(N_P)
