@@ -23,7 +23,9 @@ from hil.controllers.registry import make_controller
 from hil.dbc import Contract, load_contract
 from hil.ecu import EcuNode
 from hil.loop import virtual_bus_factory
+from hil.pacing import make_pacer
 from hil.plan import ControllerSpec, Plan
+from hil.scenario import tick_of
 from plant_rt import model as M
 from plant_rt.node import FaultSet, FrameFault, PlantNode, SensorFault
 from plant_rt.params import PlantParams, apply_overrides
@@ -175,7 +177,7 @@ def _needs_bus_log(plan: Plan) -> bool:
 def _fault_set(plan: Plan) -> tuple[FaultSet, list[tuple[int, int, Any]]]:
     """Frame and sensor faults for the node; the rest (timed plant changes) for the loop."""
     T = plan.control_period
-    tick = lambda t: int(math.ceil(t / T - 1e-9))  # noqa: E731 (first period with t_k >= t)
+    tick = lambda t: tick_of(t, T)  # noqa: E731 (the scenario's rule, as the logged fault edges)
     frames: list[FrameFault] = []
     sensors: list[SensorFault] = []
     timed: list[tuple[int, int, Any]] = []  # (start tick, stop tick, fault)
@@ -199,6 +201,8 @@ def _fault_set(plan: Plan) -> tuple[FaultSet, list[tuple[int, int, Any]]]:
                 raise RunError(f"{plan.path}:{f.line}: {f.label}: signal {f.signal!r} has no sensor")
             if f.kind == "sensor_offset":
                 sensors.append(SensorFault(sensor, start, stop, offset=float(f.value or 0.0)))
+            elif f.value is not None:
+                sensors.append(SensorFault(sensor, start, stop, stuck=float(f.value)))
             else:
                 timed.append((start, stop, f))  # stuck at the last sample needs the value at start
         else:
@@ -235,7 +239,7 @@ class _Aborted(Exception):
 def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Contract,
                    stop: Callable[[], bool] | None = None) -> tuple[A.RunRecord, RunOutcome]:
     """One controller's run of a plan. Raises RunError if it cannot start."""
-    from hil.mcaplog import RunLogger
+    from hil.mcaplog import REALTIME_OPTIONS, RunLogger
 
     params = _plant_params(plan)
     T = plan.control_period
@@ -287,7 +291,9 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             logger = RunLogger(log_path, metadata=_metadata(plan, spec, params, contract, where),
                                attachments={"plan.yaml": plan.path.read_bytes(),
                                             "sbw_hil.dbc": contract.path.read_bytes()},
-                               contract=contract)
+                               contract=contract,
+                               # realtime: smaller chunks, written in idle() in the tick's slack
+                               **({} if plan.pacing.mode == "lockstep" else REALTIME_OPTIONS))
         except OSError as e:
             raise RunError(f"log {log_path}: {e.strerror or e}") from None
         if opts.also:
@@ -295,7 +301,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
 
             tee = TeeWriter(logger, {fmt: log_path.with_suffix(SUFFIXES[fmt]) for fmt in opts.also})
 
-    clock0 = time.monotonic()
+    clock0 = time.time()  # frame timestamps (python-can, SocketCAN) are wall-clock seconds
     lockstep = plan.pacing.mode == "lockstep"
     node_holder: list[PlantNode] = []
 
@@ -304,7 +310,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
 
     def frame_hook(direction: str, msg: can.Message) -> None:
         node = node_holder[0]
-        t = node.t if lockstep else msg.timestamp - clock0 if msg.timestamp else time.monotonic() - clock0
+        t = node.t if lockstep else msg.timestamp - clock0 if msg.timestamp else time.time() - clock0
         if logger is not None:
             (tee or logger).frame_message(msg, direction=direction, t=t)
             if opts.log_decoded:
@@ -331,6 +337,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     wall0 = time.perf_counter()
     verdict_abort = None
     buses: list[can.BusABC] = []
+    restore_sched: Callable[[], None] = lambda: None  # noqa: E731
     node = None
     ecu_node = None
     try:
@@ -339,7 +346,13 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
         except BusError as e:
             raise RunError(str(e)) from None
         buses.append(plant_bus)
+        pacer = None
+        if plan.pacing.mode != "lockstep":
+            pacer = make_pacer(plan.pacing.mode, T, spin_tail_s=plan.pacing.spin_tail,
+                               catch_up=plan.pacing.catch_up)
+            restore_sched = _realtime_setup(plan, logger)
         node = PlantNode(plant_bus, contract, params, period=T, pacing=plan.pacing.mode, seed=plan.seed,
+                         pacer=pacer,
                          demand=demand, frame_hook=frame_hook, faults=faults or None,
                          lockstep_timeout_s=opts.lockstep_timeout_s if external else 0.0,
                          silence_abort_periods=10 if external else None)
@@ -377,15 +390,15 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             while k_lv < len(lv) and lv[k_lv][0] <= k:
                 _apply_lv(node, lv[k_lv][1])
                 k_lv += 1
+            if ends:  # ends before starts: a fault that follows another restores what it found
+                for item in [e for e in ends if e[0] <= k]:
+                    item[2]()
+                    ends.remove(item)
             while k_timed < len(timed_sorted) and timed_sorted[k_timed][0] <= k:
                 _, stop_tick, f = timed_sorted[k_timed]
                 restore = _apply_fault(node, f)
                 ends.append((stop_tick, f, restore))
                 k_timed += 1
-            if ends:
-                for item in [e for e in ends if e[0] <= k]:
-                    item[2]()
-                    ends.remove(item)
             while k_edge < len(edges) and edges[k_edge].tick <= k:  # every fault's edges, for the log
                 ev = edges[k_edge]
                 if ev.kind == "fault_start":
@@ -437,6 +450,8 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             if progress is not None and t >= next_progress:
                 progress(label, t, plan.duration)
                 next_progress = t + 0.05 * plan.duration
+            if logger is not None and not lockstep:
+                logger.idle()
             if stop is not None and stop():
                 raise _Aborted()
     except KeyboardInterrupt:
@@ -448,6 +463,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             logger.close(error=e)
         raise
     finally:
+        restore_sched()
         for b in buses:
             try:
                 b.shutdown()
@@ -566,13 +582,47 @@ def _apply_fault(node: PlantNode, f: Any) -> Callable[[], None]:
 
         idx = SENSOR_INDEX[_SENSOR_OF_SIGNAL[f.signal]]
         s = node.sensors
-        s.stuck[idx] = float(f.value) if f.value is not None else float(s.out[idx])
+        s.stuck[idx] = float(s.out[idx])  # a stuck fault with a value is the node's SensorFault
 
         def end() -> None:
             s.stuck[idx] = math.nan
 
         return end
     raise RunError(f"fault kind {f.kind!r} is not handled by the runner")  # pragma: no cover
+
+
+FIFO_PRIORITY = 80  # a plan's `pacing.fifo: true` (docs/pacing.md: the priority hil doctor suggests)
+
+
+def _realtime_setup(plan: Plan, logger: Any) -> Callable[[], None]:
+    """A realtime plan's fifo / cpu: best effort (hil.pacing.configure_realtime); what was and was
+    not granted goes into the log, since a verdict under refused SCHED_FIFO reads differently.
+    Returns what puts the process's scheduling and affinity back as they were (run_plan may be
+    called from a longer-lived process, pytest for one)."""
+    import os
+
+    pc = plan.pacing
+    if not pc.fifo and pc.cpu is None:
+        return lambda: None
+    from hil.pacing import configure_realtime
+
+    saved = []
+    if hasattr(os, "sched_getaffinity"):
+        saved = [os.sched_getaffinity(0), os.sched_getscheduler(0), os.sched_getparam(0)]
+    report = configure_realtime(priority=FIFO_PRIORITY if pc.fifo else None,
+                                cpus=None if pc.cpu is None else {pc.cpu})
+    if logger is not None:
+        logger.event(0.0, "realtime_setup", "; ".join(report.lines()))
+
+    def restore() -> None:
+        if saved:
+            try:
+                os.sched_setscheduler(0, saved[1], saved[2])
+                os.sched_setaffinity(0, saved[0])
+            except OSError:  # leaving the realtime settings in place is not worth failing a run
+                pass
+
+    return restore
 
 
 def _wait_alive(node: PlantNode, opts: RunOptions, where: str, plan: Plan) -> None:

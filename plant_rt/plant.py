@@ -168,11 +168,11 @@ class Plant:
         self.reset_period_extrema()
 
     def _restart_storage(self) -> None:
-        x, p = self.x, self.p
-        J = p[M.P_JEQ] + p[M.P_KAPPA] ** 2 * p[M.P_JM]
-        self.lg[M.L_EC0] = self.lg[M.L_EC] = 0.5 * p[M.P_CDC] * x[M.X_UDC] ** 2
-        self.lg[M.L_EK0] = self.lg[M.L_EK] = 0.5 * J * x[M.X_DDELTA] ** 2
-        self.lg[M.L_EM0] = self.lg[M.L_EM] = 0.75 * (p[M.P_LD] * x[M.X_ID] ** 2 + p[M.P_LQ] * x[M.X_IQ] ** 2)
+        # the kernel's own storage terms (end-stop spring included), so the ledger starts closed
+        E_C, E_K, E_M = M._storage(self.x, self.p)
+        self.lg[M.L_EC0] = self.lg[M.L_EC] = E_C
+        self.lg[M.L_EK0] = self.lg[M.L_EK] = E_K
+        self.lg[M.L_EM0] = self.lg[M.L_EM] = E_M
 
     def set_capacitance(self, C_dc: float) -> None:
         """Change C_dc (a fault). Capacitor energy is re-based so the ledger stays closed."""

@@ -264,3 +264,17 @@ def test_capacitance_change_keeps_the_ledger_closed_in_any_window():
     plant.advance(5000)
     for L in (plant.ledger(), plant.ledger(since=snap)):
         assert abs(L.residual) < 1e-3 * L.E_SAT_ava
+
+
+def test_ledger_closes_when_the_plant_starts_beyond_the_end_stop():
+    """reset() books the end-stop spring's energy like the kernel does (it once left it out:
+    a plant started at 40 deg showed a residual of the whole spring energy after one step)."""
+    pl = Plant(PlantParams())
+    pl.reset(math.radians(40.0))
+    pl.set_vehicle_speed(8.0)
+    pl.command_current(0.0)
+    pl.advance(200)
+    led = pl.ledger()
+    # what is left is integration error of the stiff end-stop spring (0.013 %); without the
+    # spring's energy in reset() it was 17 % (76 J of 444 J)
+    assert abs(led.residual_rel) < 1e-3

@@ -217,3 +217,51 @@ def test_fault_plans_pass_and_log_their_faults(tmp_path):
         assert out.verdict == "pass", (f.name, [r for r in out.results if not r.passed])
         kinds = [e["kind"] for e in open_log(out.log).events()]
         assert "fault_start" in kinds and "verdict" in kinds, f.name
+
+
+def test_back_to_back_timed_faults_restore_in_order(tmp_path, monkeypatch):
+    """A fault that starts as another ends sees the value the first one restored, and puts that
+    back at its own end (ends are applied before starts within a period)."""
+    from plant_rt.plant import Plant
+
+    calls = []
+    orig = Plant.set_load
+
+    def set_load(self, P_L):
+        calls.append((round(self.t, 4), P_L))
+        return orig(self, P_L)
+
+    monkeypatch.setattr(Plant, "set_load", set_load)
+    p = tmp_path / "loads.yaml"
+    p.write_text(SHORT.format(name="loads", controllers="ladrc", channel=f"loads-{os.getpid()}",
+                              assertions="  - {max: u_dc_max, below: 13.6 V}")
+                 + "faults:\n"
+                   "  - {at: 0.1 s, duration: 0.1 s, kind: load_step, value: 50 W}\n"
+                   "  - {at: 0.2 s, duration: 0.1 s, kind: load_step, value: 80 W}\n")
+    run_plan(load_plan(p), RunOptions(log_dir=None))
+    assert calls == [(0.1, 50.0), (0.2, 20.0), (0.2, 80.0), (0.3, 20.0)]
+
+
+def test_realtime_plan_uses_its_pacing_options_and_logs_frames_on_the_run_clock(tmp_path):
+    """pacing: {mode: realtime, catch_up, spin_tail, cpu} reaches the plant's pacer and the
+    realtime setup (reported in the log, granted or not); frame times are seconds since the start."""
+    from hil.logread import open_log
+
+    p = tmp_path / "rt.yaml"
+    text = SHORT.format(name="rt", controllers="ladrc", channel=f"rt-{os.getpid()}",
+                        assertions="  - {metric: ledger_residual_rel, below: 0.1 %}")
+    text = text.replace("duration: 1.2 s", "duration: 1.2 s\npacing: {mode: realtime, catch_up: burst, "
+                                           "spin_tail: 50 us, cpu: 0}")
+    p.write_text(text)
+    before = os.sched_getaffinity(0)
+    res = run_plan(load_plan(p), RunOptions(log_dir=tmp_path))
+    assert os.sched_getaffinity(0) == before  # the pinning lasts for the run only
+    (out,) = res.runs
+    assert out.error is None and out.sim_time_s == pytest.approx(1.2, abs=0.01)
+    log = open_log(out.log)
+    setup = [e for e in log.events() if e["kind"] == "realtime_setup"]
+    assert len(setup) == 1 and "affinity" in setup[0]["detail"]
+    ts = log.frames()["timestamp"]
+    # wall-clock run time, not an epoch offset: within the run (generous for a loaded host)
+    assert len(ts) > 1000 and ts.min() >= -0.01 and ts.max() < 120.0
+    assert log.pacing()[-1]["catch_up"] == "burst"
