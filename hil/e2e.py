@@ -31,10 +31,10 @@ class E2EStatus(enum.IntEnum):
     @property
     def valid(self) -> bool:
         """True if the frame's data may be used (AUTOSAR: OK, OKSOMELOST, INITIAL)."""
-        return self in _VALID
+        return self in VALID_STATUSES
 
 
-_VALID = frozenset((E2EStatus.OK, E2EStatus.OKSOMELOST, E2EStatus.INITIAL))
+VALID_STATUSES = frozenset((E2EStatus.OK, E2EStatus.OKSOMELOST, E2EStatus.INITIAL))  # data usable
 # the members as module constants for check(): E2EStatus.OK costs a class-attribute lookup
 # through the enum machinery (~70 ns) on every frame
 _OK, _INITIAL, _REPEATED = E2EStatus.OK, E2EStatus.INITIAL, E2EStatus.REPEATED

@@ -17,9 +17,9 @@ import can
 
 from hil.controllers.base import Controller, Measurement
 from hil.dbc import Codec, Contract, ControllerType, MessageCodec, PlantState, tx_frame
-from hil.e2e import E2ECounts, E2EStatus
+from hil.e2e import VALID_STATUSES as _VALID
+from hil.e2e import E2ECounts
 
-_VALID = frozenset((E2EStatus.OK, E2EStatus.OKSOMELOST, E2EStatus.INITIAL))
 _DEG = math.pi / 180.0
 _SAFE = int(PlantState.SAFE_STATE)
 _FAST_SIGNALS = ("PlantFast_State", "BusVoltage", "CurrentQ", "CurrentD", "MotorSpeed")

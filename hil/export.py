@@ -22,7 +22,7 @@ from typing import Any
 
 import can
 
-from hil.logread import LogReadError, open_log
+from hil.logread import open_log
 from hil.mcaplog import RunLogger
 
 FORMATS: Mapping[str, type[can.io.generic.MessageWriter]] = {
@@ -129,13 +129,7 @@ class TeeWriter:
             self._flushes = self.logger.flush_count
             self._flush_files()
 
-    def frame_message(self, msg: can.Message, direction: str | None = None,
-                      t: float | None = None) -> None:
-        self.frame(msg.timestamp if t is None else t, msg.arbitration_id, msg.data,
-                   direction or ("rx" if msg.is_rx else "tx"),
-                   msg.channel if msg.channel is not None else "can0",
-                   is_extended=msg.is_extended_id, is_fd=msg.is_fd,
-                   is_error=msg.is_error_frame, is_rtr=msg.is_remote_frame, dlc=msg.dlc)
+    frame_message = RunLogger.frame_message  # the same Message -> frame() mapping
 
     def _flush_files(self) -> None:
         for w in self.writers:
@@ -175,22 +169,18 @@ def iter_messages(path: str | Path) -> Iterator[can.Message]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m hil.export LOG FORMAT [OUT]`: the same command as `hil export LOG --format
+    FORMAT [--out OUT]` (its checks and exit codes), in the positional form."""
     parser = argparse.ArgumentParser(prog="python -m hil.export",
                                      description="Export the CAN frames of an sbw-hil MCAP log.")
-    parser.add_argument("log", type=Path)
+    parser.add_argument("log")
     parser.add_argument("format", choices=sorted(FORMATS))
-    parser.add_argument("out", type=Path, nargs="?",
+    parser.add_argument("out", nargs="?",
                         help="output file (default: the log's name with the format's suffix)")
     args = parser.parse_args(argv)
-    out = args.out or args.log.with_suffix(SUFFIXES[args.format])
-    try:
-        result = export_log(args.log, args.format, out)
-    except (OSError, LogReadError) as exc:
-        print(f"hil export: {exc}", file=sys.stderr)
-        return 2
-    note = f" ({result.backwards} timestamps went backwards)" if result.backwards else ""
-    print(f"{result.frames} frames -> {result.out}{note}")
-    return 0
+    from hil.cli import main as hil_main
+
+    return hil_main(["export", args.log, "--format", args.format, *(["--out", args.out] if args.out else [])])
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.reader import NonSeekingReader, make_reader
+from mcap.reader import make_reader
 from mcap.records import (
     Attachment,
     Channel,
@@ -498,11 +498,10 @@ def _validate(path: Path, f: io.BufferedReader) -> ValidationReport:
             problems.append(f"chunk at {ci.chunk_start_offset}: start time after end time")
 
     f.seek(0)
-    linear = sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False))
+    index_problems, linear = _check_message_indexes(f)  # one linear pass, every CRC checked
     if linear != n:
         problems.append(f"linear pass found {linear} messages, the indexed pass {n}")
-    f.seek(0)
-    problems += _check_message_indexes(f)
+    problems += index_problems
     if problems:
         raise LogValidationError(path, problems)
     return ValidationReport(
@@ -516,11 +515,13 @@ def _validate(path: Path, f: io.BufferedReader) -> ValidationReport:
     )
 
 
-def _check_message_indexes(f: io.BufferedReader) -> list[str]:
-    """Each chunk's MessageIndex records (which follow it) list exactly its messages."""
+def _check_message_indexes(f: io.BufferedReader) -> tuple[list[str], int]:
+    """Each chunk's MessageIndex records (which follow it) list exactly its messages; also the
+    number of messages the linear pass read (in chunks or not)."""
     problems: list[str] = []
     pending: dict[int, list[int]] | None = None
     n_chunk = 0
+    n_messages = 0
 
     def settle() -> None:
         if pending:
@@ -534,6 +535,9 @@ def _check_message_indexes(f: io.BufferedReader) -> list[str]:
             for m in breakup_chunk(rec, validate_crc=True):
                 if isinstance(m, Message):
                     pending.setdefault(m.channel_id, []).append(m.log_time)
+                    n_messages += 1
+        elif isinstance(rec, Message):
+            n_messages += 1
         elif isinstance(rec, MessageIndex) and pending is not None:
             expected = sorted(pending.pop(rec.channel_id, []))
             got = sorted(t for t, _ in rec.records)
@@ -541,4 +545,4 @@ def _check_message_indexes(f: io.BufferedReader) -> list[str]:
                 problems.append(f"chunk {n_chunk}: message index of channel {rec.channel_id} "
                                 f"lists {len(got)} messages, the chunk has {len(expected)}")
     settle()
-    return problems
+    return problems, n_messages

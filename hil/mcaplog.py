@@ -140,7 +140,7 @@ _NO_FLAGS = _frame_flags(False, False, False, False)
 def _json_default(value: object) -> object:
     """numpy scalars/arrays, enums, paths, bytes: what the runner may hand over."""
     if hasattr(value, "tolist"):  # numpy scalar or array
-        return _finite(value.tolist())
+        return json_safe(value.tolist())
     if isinstance(value, (bytes, bytearray, memoryview)):
         return list(bytes(value))
     if isinstance(value, Path):
@@ -151,25 +151,25 @@ def _json_default(value: object) -> object:
     raise TypeError(f"cannot log {type(value).__name__} value {value!r} as JSON")
 
 
-def _finite(value: object) -> object:
+def json_safe(value: object) -> object:
     """JSON has no NaN/inf: they become null (read back as NaN)."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, dict):
-        return {str(k): _finite(v) for k, v in value.items()}
+        return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
 
 
 def to_json(record: Mapping[str, object]) -> str:
     """The slow, general path: any JSON-able mapping, non-finite floats as null."""
-    return json.dumps(_finite(dict(record)), separators=(",", ":"), allow_nan=False,
+    return json.dumps(json_safe(dict(record)), separators=(",", ":"), allow_nan=False,
                       default=_json_default)
 
 
 def _dumps_value(value: object) -> str:
-    return json.dumps(_finite(value), separators=(",", ":"), allow_nan=False, default=_json_default)
+    return json.dumps(json_safe(value), separators=(",", ":"), allow_nan=False, default=_json_default)
 
 
 def _json_type(value: object) -> dict[str, str]:

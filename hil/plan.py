@@ -1130,9 +1130,9 @@ def load_plan(path: str | Path, vocab: Vocabulary | None = None) -> Plan:
                           _t(duration))
     elif end > 0:
         duration = end
+        _fault_starts(w, faults, duration)
     else:
         raise w.error(root, "duration", "a 'duration' (or a scenario whose end gives one)", "none")
-    _fault_starts(w, faults, duration)
     faults = tuple(replace(f, end=min(f.end, duration)) for f in faults)
 
     ctx = _Ctx(w, vocab, duration, period, tuple(s.label for s in controllers), faults)

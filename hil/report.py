@@ -31,6 +31,7 @@ from matplotlib.figure import Figure  # noqa: E402  (no pyplot: no global figure
 
 import numpy as np  # noqa: E402
 
+from hil.e2e import VALID_STATUSES  # noqa: E402
 from hil.logread import LogReadError, RunLog, open_log  # noqa: E402
 from hil.mcaplog import (  # noqa: E402
     TOPIC_DECODED_PREFIX,
@@ -40,6 +41,7 @@ from hil.mcaplog import (  # noqa: E402
     TOPIC_LEDGER,
     TOPIC_PACING,
     TOPIC_TRUTH,
+    json_safe,
 )
 
 U_BR_DEFAULT = 13.6  # V, braking threshold of Table 3 (plant_rt.params BusParams.U_br)
@@ -85,7 +87,7 @@ ENERGY_ROWS: tuple[tuple[str, str, str], ...] = (
 PACING_KEYS = ("mode", "catch_up", "ticks", "lateness_p50_us", "lateness_p99_us", "lateness_max_us",
                "deadline_misses", "overruns", "skipped_ticks", "behind_ticks", "longest_stall_ms")
 ASSERTION_KINDS = ("assertion", "assertion_result")
-E2E_OK = frozenset(("OK", "INITIAL", "OKSOMELOST"))  # AUTOSAR: data usable
+E2E_OK = frozenset(s.name for s in VALID_STATUSES)  # AUTOSAR: data usable, by name
 BATCH = 8192  # rows converted to numpy at a time
 
 
@@ -907,22 +909,9 @@ def make_report(logs: list[Path], out_dir: Path, options: ReportOptions | None =
     md_path = out_dir / "report.md"
     md_path.write_text(md)
     json_path = out_dir / "report.json"
-    json_path.write_text(json.dumps(_clean(_json(runs, names)), indent=1, default=str) + "\n")
+    json_path.write_text(json.dumps(json_safe(_json(runs, names)), indent=1, default=str) + "\n")
     files = [md_path, json_path] + [p for p in figs.values() if p is not None] + [p for _, p in fig7]
     return ReportResult(files, md_path, tables, runs, warnings)
-
-
-def _clean(v: Any) -> Any:
-    """JSON has no NaN or infinity: null, as the logger writes them."""
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {str(k): _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, Path):
-        return str(v)
-    return v
 
 
 def _json(runs: list[RunData], names: list[str]) -> dict[str, Any]:

@@ -16,9 +16,6 @@ import difflib
 from pathlib import Path
 from typing import Any
 
-FORMAT_SUFFIXES = {".log": "candump", ".asc": "asc", ".blf": "blf", ".csv": "csv"}
-
-
 def _usage_error(message: str) -> Exception:
     from hil.errors import UsageError  # lazily: hil.cli imports this module
 
@@ -70,11 +67,12 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def _format(args: argparse.Namespace) -> str:
-    from hil.export import FORMATS
+    from hil.export import FORMATS, SUFFIXES
 
     fmt = args.fmt
     if fmt is None:  # from the output's suffix, else ask for it
-        fmt = FORMAT_SUFFIXES.get(args.out.suffix.lower()) if args.out is not None else None
+        by_suffix = {suffix: name for name, suffix in SUFFIXES.items()}
+        fmt = by_suffix.get(args.out.suffix.lower()) if args.out is not None else None
         if fmt is None:
             raise _usage_error(f"--format is required: one of {', '.join(FORMATS)}")
     if fmt not in FORMATS:

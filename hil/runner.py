@@ -109,8 +109,7 @@ def _num(v: Any) -> Any:
 class _Channels:
     """Per-tick recording of only what the plan's assertions read (memory stays small on long runs)."""
 
-    def __init__(self, names: set[str], n: int, kappa: float) -> None:
-        self.kappa = kappa
+    def __init__(self, names: set[str], n: int) -> None:
         known = set(_TRUTH_GET) | set(_DBC_GET)
         self.names = sorted(n_ for n_ in names if n_ in known)
         self.data = {k: np.zeros(n) for k in self.names}
@@ -262,7 +261,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             raise RunError(f"{plan.path}: controller {spec.label!r}: {e}") from None
 
     factory, where = _open_buses(plan, opts, external)
-    chans = _Channels(_referenced_signals(plan) | {"u_dc_max"}, n, params.steering.kappa)
+    chans = _Channels(_referenced_signals(plan), n)  # u_dc_max the metric is tracked apart
     bus_log = _needs_bus_log(plan)
     rx_times: dict[str, list[float]] = {}
     unexpected: list[float] = []
@@ -353,7 +352,9 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             restore_sched = _realtime_setup(plan, logger)
         node = PlantNode(plant_bus, contract, params, period=T, pacing=plan.pacing.mode, seed=plan.seed,
                          pacer=pacer,
-                         demand=demand, frame_hook=frame_hook, faults=faults or None,
+                         demand=demand,
+                         # without a log or a bus check the hook would only cost the fast send path
+                         frame_hook=frame_hook if logger is not None or bus_log else None, faults=faults or None,
                          lockstep_timeout_s=opts.lockstep_timeout_s if external else 0.0,
                          silence_abort_periods=10 if external else None)
         node_holder.append(node)

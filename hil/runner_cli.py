@@ -18,6 +18,7 @@ from typing import Any
 from hil.interrupt import stop_on_signals
 
 DEFAULT_PLAN_DIR = Path("test_plans")
+EXPORT_FORMATS = ("candump", "asc", "blf", "csv")  # hil.export.FORMATS (imported lazily there: python-can io)
 
 
 def register(sub: Any) -> None:
@@ -30,7 +31,7 @@ def register(sub: Any) -> None:
     r.add_argument("--controller", help="run only this controller (or another one on the plan's scenario)")
     r.add_argument("--log-dir", default="logs", help="where MCAP logs go (default logs/)")
     r.add_argument("--no-log", action="store_true", help="write no MCAP log")
-    r.add_argument("--also", action="append", default=[], choices=("candump", "asc", "blf", "csv"),
+    r.add_argument("--also", action="append", default=[], choices=EXPORT_FORMATS,
                    help="also write the frames in this format next to the MCAP log")
     r.add_argument("--json", action="store_true", help="one JSON object per plan-and-controller run on stdout")
     r.add_argument("--junit", metavar="FILE", help="write a JUnit XML report")

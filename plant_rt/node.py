@@ -14,12 +14,13 @@ import bisect
 import math
 import time
 from dataclasses import dataclass, field, fields, replace
-from typing import Callable
+from typing import Callable, Iterable
 
 import can
 
 from hil.dbc import Codec, Contract, FaultFlag, MessageCodec, PlantState, tx_frame
-from hil.e2e import E2ECounts, E2EStatus
+from hil.e2e import VALID_STATUSES as _VALID
+from hil.e2e import E2ECounts
 from hil.pacing import LockstepPacer, PacingStats, Pacer, make_pacer
 
 from . import model as M
@@ -31,7 +32,6 @@ PACING_MODES = ("lockstep", "realtime")
 FAULT_ACTIONS = ("drop", "delay", "duplicate", "corrupt")
 SENSOR_INDEX = {"u_dc": S_UDC, "i_q": S_IQ, "i_d": S_ID, "omega_m": S_OMEGA,
                 "delta_deg": S_DELTA_DEG, "v_kmh": S_V_KMH}
-_VALID = frozenset((E2EStatus.OK, E2EStatus.OKSOMELOST, E2EStatus.INITIAL))
 _CMD_SIGNALS = ("SeqEcho", "CommandMode", "VoltageDRef", "VoltageQRef", "CurrentQRef")
 _U16 = 0xFFFF
 _NEVER = 1 << 62
@@ -130,6 +130,11 @@ class _ArmedFault:
 # ------------------------------------------------------------------------------------ stats
 
 
+def e2e_error_count(counts: Iterable[E2ECounts], unexpected_ids: int, bad_dlc: int) -> int:
+    """PlantStatus.E2eErrorCount: E2E errors of the received messages plus frame-level errors."""
+    return sum(c.errors for c in counts) + unexpected_ids + bad_dlc
+
+
 @dataclass
 class PlantStats:
     """Counters of one plant node. frames_tx + frames_rx = frames seen by frame_hook."""
@@ -162,7 +167,7 @@ class PlantStats:
     @property
     def e2e_error_count(self) -> int:
         """What PlantStatus.E2eErrorCount carries: E2E errors plus frame-level errors."""
-        return sum(c.errors for c in self.e2e.values()) + self.unexpected_ids + self.bad_dlc
+        return e2e_error_count(self.e2e.values(), self.unexpected_ids, self.bad_dlc)
 
     def as_dict(self) -> dict[str, object]:
         out: dict[str, object] = {f.name: getattr(self, f.name) for f in fields(self)
@@ -697,7 +702,7 @@ class PlantNode:
         if self.plant.u[M.U_SRCON] < 0.5:
             flags |= F_SOURCE
         st = self.counters
-        e2e = sum(mc.receiver.counts.errors for mc in self._rx.values()) + st.unexpected_ids + st.bad_dlc
+        e2e = e2e_error_count((mc.receiver.counts for mc in self._rx.values()), st.unexpected_ids, st.bad_dlc)
         if e2e > self._e2e_reported:
             flags |= F_E2E
         self._e2e_reported = e2e

@@ -6,7 +6,6 @@ arrays and knows how to translate between the dataclasses and the kernel's flat 
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING
 
@@ -281,6 +280,3 @@ class Plant:
         """Ledger state to open a window: ``plant.ledger(since=snap)``."""
         return self.lg.copy()
 
-
-def deg(x: float) -> float:
-    return math.degrees(x)

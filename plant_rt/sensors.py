@@ -47,9 +47,6 @@ class SensorModel:
 
     def sample(self, x: np.ndarray, p: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Measure the plant state now; returns (and keeps) the measurement vector."""
-        if self._row >= len(self._noise):
-            self._noise = self._rng.standard_normal((_BLOCK, N_S)) * self._sigma
-            self._row = 0
-        self._sample(x, p, u, self._noise, self._row, self.q, self.offset, self.stuck, self.out)
-        self._row += 1
+        r = self.next_row()
+        self._sample(x, p, u, self._noise, r, self.q, self.offset, self.stuck, self.out)
         return self.out

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hil.controllers.base import Nominal
 from hil.controllers.steering import SteeringServo, SteeringServoParams
 
 from .params import PlantParams
@@ -86,10 +87,10 @@ def run_manoeuvre(
     n_sub = int(round(control_period / params.dt))
     if n_sub < 1 or abs(n_sub * params.dt - control_period) > 1e-12:
         raise ValueError(f"control period {control_period} s is not a whole number of plant steps ({params.dt} s)")
-    sp = servo or SteeringServoParams(
-        J=params.steering.J_eq + params.steering.kappa**2 * params.pmsm.J_m,
-        kappa=params.steering.kappa, K_t=params.pmsm.K_t, I_max=params.pmsm.I_max,
-    )
+    if servo is None:
+        nom = Nominal.from_plant(params)  # what an ECU knows of this plant
+        servo = SteeringServoParams(J=nom.J, kappa=nom.kappa, K_t=nom.K_t, I_max=nom.I_max)
+    sp = servo
     srv = SteeringServo(sp)
     plant.set_vehicle_speed(man.v_kmh / 3.6)
     n = int(round(man.duration / control_period))

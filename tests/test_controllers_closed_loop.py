@@ -228,6 +228,7 @@ def test_status_reports_stage_and_observer():
     assert set(np.unique(st)) <= {STATE_RUN, STATE_REGEN, STATE_DERATING}
     assert (st[a] >= STATE_REGEN).sum() * T > 0.1  # regeneration is seen and owned
     assert (st[~a] == STATE_RUN).all()
+    assert (st == STATE_DERATING).any()  # else the next line checks nothing
     assert (r.trace["derating"][st == STATE_DERATING] == 1).all()
     # sqrt(z1) follows the bus within a few sensor steps; z3 is finite and moves in regeneration
     assert np.abs(r.trace["z_u"] - r.trace["u_dc"]).max() < 0.15
@@ -370,6 +371,7 @@ def test_hands_off_returns_from_the_held_demand_at_return_rate(name):
     # hands on again: SteerAngleCmd is the reference again
     c.step(Measurement(0.8, 12.0, 0.0, 0.0, 0.0, 0.0, d0, 8.0, False))
     assert not c.hands_off
+    assert c.dr_f > 0  # the demand's rate filter now sees 10 deg again (hands off it would fall)
 
 
 def test_return_rate_must_be_positive():

@@ -161,3 +161,10 @@ def test_iter_messages_and_cli(run_log: tuple[Path, list[dict]], tmp_path: Path,
     assert f"{len(frames)} frames" in capsys.readouterr().out
     assert len(list(can.BLFReader(str(out)))) == len(frames)
     assert main([str(tmp_path / "missing.mcap"), "csv"]) == 2
+
+
+def test_hil_run_also_offers_exactly_the_export_formats():
+    from hil.export import FORMATS, SUFFIXES
+    from hil.runner_cli import EXPORT_FORMATS
+
+    assert EXPORT_FORMATS == tuple(FORMATS) == tuple(SUFFIXES)

@@ -159,15 +159,6 @@ class EcuParams:
                              f"{self.u_dc_ref}, {self.U_loss}, {self.U_warn}")
 
 
-def _clip(x: float, lo: float, hi: float) -> float:
-    return lo if x < lo else hi if x > hi else x
-
-
-def _ramp(x: float, x0: float, x1: float) -> float:
-    """0 below x0, 1 above x1, linear between."""
-    return _clip((x - x0) / (x1 - x0), 0.0, 1.0) if x1 > x0 else (1.0 if x >= x0 else 0.0)
-
-
 @dataclass
 class Operating:
     """This period's operating point and bounds, as the bus laws see them."""
@@ -201,7 +192,7 @@ class ReferenceEcu:
             raise ValueError(f"controller parameters need u_dc_ref < U_loss <= U_warn < U_br, got {self.u_dc_ref}, "
                              f"{params.U_loss}, {params.U_warn}, {nominal.U_br}")
         n = nominal
-        self.servo = SteeringServo(SteeringServoParams(
+        self.servo = self._make_servo(SteeringServoParams(
             omega_s=params.omega_s, zeta=params.servo_zeta, k_i_ratio=params.servo_k_i_ratio,
             J=n.J, kappa=n.kappa, K_t=n.K_t, I_max=n.I_max,
         ))
@@ -213,6 +204,9 @@ class ReferenceEcu:
         self.K_iq = self.K_pq * params.ci_integral_ratio * params.omega_ci
         self._precompute()
         self.reset()
+
+    def _make_servo(self, params: SteeringServoParams) -> SteeringServo:
+        return SteeringServo(params)
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -258,22 +252,6 @@ class ReferenceEcu:
     def _bus_applied(self, u: float, P_loss: float, op: Operating, owned: bool) -> None:
         """Every period, after the limits: what is really commanded (feeds observers, anti-windup)."""
 
-    def _i_target(self, u: float, op: Operating) -> float:
-        """The q current the current law would aim at for this u (inverse of the bound mapping)."""
-        return op.i_q + (u - self.x_q) / self.K_pq
-
-    def _speed_limiter(self, w: float, u_dc: float, i_now: float, active: bool) -> float:
-        """Least braking magnitude (A) that keeps e_pk at speed_limit * U_dc,available.
-
-        A PI on the motor speed designed on the reflected inertia (poles at -omega_w); it starts
-        from the braking applied now (bumpless) and lets go when it is no longer needed.
-        """
-        if not active:
-            self.w_active = False
-            self.x_w = 0.0
-            return 0.0
-        return self._speed_limiter_on(w, u_dc, i_now)
-
     # ------------------------------------------------------------------ step
     def _faulty(self, m: Measurement) -> bool:
         p = self.par
@@ -311,9 +289,12 @@ class ReferenceEcu:
         self._has_applied = cls._bus_applied is not ReferenceEcu._bus_applied
 
     def _speed_limiter_on(self, w: float, u_dc: float, i_now: float) -> float:
-        """_speed_limiter while active, on the gains of _precompute: J_m = J / kappa^2,
+        """Least braking magnitude (A) that keeps e_pk at speed_limit * U_dc,available, while
+        stage III is on (step() resets it otherwise). A PI on the motor speed designed on the
+        reflected inertia (poles at -omega_w), on the gains of _precompute: J_m = J / kappa^2,
         k_p = 2 omega_w J_m / K_t, k_i = omega_w^2 J_m / K_t, w_lim = speed_limit m_svpwm u_dc
-        / (P_n psi_f)."""
+        / (P_n psi_f). It starts from the braking applied now (bumpless) and lets go when it is
+        no longer needed."""
         e = w - self._w_lim_num * u_dc / self._w_lim_den
         if not self.w_active:
             if e <= 0.0:

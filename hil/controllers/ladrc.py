@@ -73,11 +73,7 @@ class Leso:
         return (z1 + T * z2 + self._hTT * (z3 + gu), z2 + T * (z3 + gu), z3)
 
     def update(self, y: float, gu: float) -> None:
-        # _advance inlined (the same expressions): ZOH prediction over one period, eq (32)
-        T, z2, z3 = self.T, self.z2, self.z3
-        v = z3 + gu
-        z1 = self.z1 + T * z2 + self._hTT * v
-        z2 = z2 + T * v
+        z1, z2, z3 = self._advance(self.z1, self.z2, self.z3, gu)  # prediction, eq (32)
         e = y - z1  # eq (33) with e = z1 - y, here the innovation of the corrector
         self.z1 = z1 + self.l_1 * e
         self.z2 = z2 + self.l_2 * e
@@ -176,19 +172,10 @@ class LadrcReference(ReferenceEcu):
         return gu - (2.0 / self.nom.C_dc) * (P_next - P_hat) / self.T, P_next
 
     def _bus_observe(self, y: float, op: Operating) -> None:
-        # the period just ended: _period_input(*self._pending[0], self.P_hat), inlined
-        gu, P_cmd = self._pending[0]
-        P_hat = self.P_hat
-        P_next = P_hat + self.a_d * (P_cmd - P_hat)
-        self.P_hat = P_next
-        self.leso.update(y, gu - self._2_C * (P_next - P_hat) / self.T)
-        # g(omega_r) of (30): input_gain(self.nom, op.omega_r, op.i_q, op.i_d, u_g_floor), inlined
-        psi_f, L_d, R_s2, CL, u_floor = self._g_k
-        omega_r = op.omega_r
-        a = psi_f * omega_r + omega_r * L_d * op.i_d + R_s2 * op.i_q
-        if abs(a) < u_floor:
-            a = u_floor if (omega_r if omega_r != 0.0 else a) >= 0.0 else -u_floor
-        self.g = -3.0 * a / CL
+        # the period just ended: what really acted over it, then g(omega_r) of (30) for this one
+        x, self.P_hat = self._period_input(*self._pending[0], self.P_hat)
+        self.leso.update(y, x)
+        self.g = input_gain(self.nom, op.omega_r, op.i_q, op.i_d, self.par.u_g_floor)
 
     def _bus_law(self, op: Operating) -> tuple[float, float]:
         g = self.g
@@ -342,7 +329,7 @@ def _ladrc_period(s, k, t, u_dc, i_q, i_d, omega_m, delta_f, delta_cmd, v, hands
     mag_hi = mag_steer * f_warn
     if mag_p < mag_hi:
         mag_hi = mag_p
-    # speed limiter (ReferenceEcu._speed_limiter): least braking near e_pk = U_dc,available
+    # speed limiter (ReferenceEcu._speed_limiter_on): least braking near e_pk = U_dc,available
     if stage3:
         e_w = abs(omega_m) - k[K_WLNUM] * u_dc / k[K_WLDEN]
         mag_w = 0.0
@@ -577,13 +564,14 @@ class LadrcController(LadrcReference):
         params = params or LadrcParams()
         self._s = np.zeros(S_PENDING + 2 * (params.delay + 1))
         super().__init__(nominal, params, T)
-        self.servo = _ArrayServo(self.servo.p, self._s)
-        self.reset()
         self._k = np.array([self._constant(name) for name in _CONST])
         self._period = _compiled_period() if jit else None
 
     def _make_leso(self, omega_o: float, T: float) -> Leso:
         return _ArrayLeso(omega_o, T, self._s)
+
+    def _make_servo(self, params: SteeringServoParams) -> SteeringServo:
+        return _ArrayServo(params, self._s)
 
     @property
     def jit(self) -> bool:

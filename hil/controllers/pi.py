@@ -74,14 +74,7 @@ class PiController(ReferenceEcu):
         u_dc = op.u_dc
         self.e = self.u_dc_ref - u_dc
         self.e_loss = self.par.U_loss - u_dc
-        # voltage_gain(n, op.omega_r, op.i_q, op.i_d, u_dc, u_b_floor), inlined (same expressions)
-        n = self.nom
-        omega_r = op.omega_r
-        a = n.psi_f * omega_r + omega_r * n.L_d * op.i_d + 2.0 * n.R_s * op.i_q
-        u_floor = self.par.u_b_floor
-        if abs(a) < u_floor:
-            a = u_floor if (omega_r if omega_r != 0.0 else a) >= 0.0 else -u_floor
-        self.b = -1.5 * a / (n.C_dc * (1.0 if 1.0 > u_dc else u_dc))  # max(u_dc, 1.0)
+        self.b = voltage_gain(self.nom, op.omega_r, op.i_q, op.i_d, u_dc, self.par.u_b_floor)
         if self.tau_f > 0:  # derivative on the measurement (no kick from the reference)
             T = self.T
             self.d_f += (T / (self.tau_f + T)) * ((u_dc - self.u_prev) / T - self.d_f)
@@ -102,7 +95,7 @@ class PiController(ReferenceEcu):
 
     def _bus_applied(self, u: float, P_loss: float, op: Operating, owned: bool) -> None:
         b, e, e_loss, k_p, k_d, d_f = self.b, self.e, self.e_loss, self.k_p, self.k_d, self.d_f
-        v_q = b * (op.i_q + (u - self.x_q) / self.K_pq)  # b * self._i_target(u, op)
+        v_q = b * (op.i_q + (u - self.x_q) / self.K_pq)  # b * the q current this u aims at
         v_total = v_q - P_loss / (self.nom.C_dc * op.u_dc)
         tol = 1e-6 * (1.0 + abs(v_q))
         # integrate only what is applied; otherwise track it (bumpless entry, no windup);
