@@ -6,7 +6,7 @@
 Load per simulated ms, as the runner logs it: PlantFast (tx) and EcuCommand (rx) frames every
 ms, PlantSlow (tx) and EcuStatus (rx) every 10 ms, one plant truth record (the 38 keys of
 Plant.truth()) every ms, the ledger every 10 ms. --decoded adds a /can/decoded record per frame.
-Frames are real contract frames (hil.dbc Codec); truth and ledger values are smooth synthetic
+Frames are real contract frames (hil.contract._dbc Codec); truth and ledger values are smooth synthetic
 signals with noise in every digit, so they compress like plant output, not like constants.
 Only the RunLogger calls are timed, in batches of one simulated second prepared beforehand:
 thread CPU time per batch gives write_us_per_sim_ms (a VM deschedule is not the logger's
@@ -28,8 +28,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil.dbc import Codec, load_contract  # noqa: E402
-from hil.mcaplog import DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION, RunLogger  # noqa: E402
+from hil.contract import Codec, load_contract  # noqa: E402
+from hil.logs import DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION, RunLogger  # noqa: E402
 from plant_rt.plant import Ledger, Plant  # noqa: E402
 
 TRUTH_KEYS = tuple(Plant(jit=False).truth())

@@ -15,7 +15,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without install
 
-from hil.pacing import CATCH_UP_POLICIES, RealtimePacer, configure_realtime  # noqa: E402
+from hil.nodes import CATCH_UP_POLICIES, RealtimePacer, configure_realtime  # noqa: E402
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:

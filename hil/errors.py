@@ -1,6 +1,6 @@
 """Errors the command line turns into one line on stderr and exit status 2 (no traceback).
 
-In its own module so that `python -m hil.cli` (where hil.cli runs as __main__) and the
+In its own module so that `python -m hil.cli._main` (where hil.cli._main runs as __main__) and the
 subcommand modules raise and catch the same class.
 """
 

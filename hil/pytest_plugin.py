@@ -38,7 +38,7 @@ class PlanFailure(Exception):
 
 class PlanFile(pytest.File):
     def collect(self) -> Any:
-        from hil.plan import PlanError, load_plan
+        from hil.plans import PlanError, load_plan
 
         try:
             plan = load_plan(self.path)
@@ -51,7 +51,7 @@ class PlanFile(pytest.File):
 
     def result(self) -> Any:
         if self._result is None:
-            from hil.runner import RunOptions, run_plan
+            from hil.plans import RunOptions, run_plan
 
             cfg = self.config
             log_dir = None if cfg.getoption("--hil-no-log") else Path(cfg.getoption("--hil-log-dir"))
@@ -65,7 +65,7 @@ class PlanItem(pytest.Item):
         self.spec = spec
 
     def runtest(self) -> None:
-        from hil.assertions import format_table
+        from hil.plans import format_table
 
         res = self.parent.result()
         out = next(o for o in res.runs if o.controller == self.spec.label)

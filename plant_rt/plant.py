@@ -1,6 +1,6 @@
 """The plant as an object: parameters packed once, state advanced by the kernel, ledger read out.
 
-The simulation loop lives elsewhere (plant_rt.simulate, plant_rt.node); this class only owns the
+The simulation loop lives elsewhere (hil.driver._simulate, hil.nodes._plant); this class only owns the
 arrays and knows how to translate between the dataclasses and the kernel's flat vectors.
 """
 

@@ -1,4 +1,4 @@
-"""Assertion evaluation (hil.assertions) on synthetic recorded runs, assertions written as plans."""
+"""Assertion evaluation (hil.plans._assertions) on synthetic recorded runs, assertions written as plans."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import textwrap
 import numpy as np
 import pytest
 
-from hil.assertions import (AssertionResult, BusLog, Limit, RunRecord, StatCheck, Window, evaluate, format_table,
+from hil.plans._assertions import (AssertionResult, BusLog, Limit, RunRecord, StatCheck, Window, evaluate, format_table,
                             onsets)
-from hil.plan import load_plan, vocabulary
-from hil.units import Native
+from hil.plans import load_plan, vocabulary
+from hil.plans._units import Native
 
 T = 1e-3
 N = 3000  # 3 s at 1 ms
@@ -354,7 +354,7 @@ def test_event_counts(checks):
 
 
 def test_assertion_errors_point_at_lines(tmp_path, vocab):
-    from hil.plan import PlanError
+    from hil.plans import PlanError
 
     cases = [
         ("- {max: u_cd, below: 13 V}", "assertions[0].max", "did you mean 'u_dc'?"),
@@ -416,7 +416,7 @@ def test_injected_signal_vocabulary(tmp_path):
                                                             "u_dc": np.full(1000, 12.0)}))
     assert [x.passed for x in r] == [True, True]
     p.write_text("duration: 1 s\nassertions:\n  - {max: i_q, below: 3 A}\n")
-    from hil.plan import PlanError
+    from hil.plans import PlanError
 
     with pytest.raises(PlanError, match="found 'i_q'"):
         load_plan(p, v)

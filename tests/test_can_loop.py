@@ -16,17 +16,17 @@ import can.interfaces.virtual
 import numpy as np
 import pytest
 
-from hil.bus import BusError, open_bus
+from hil.contract import BusError, open_bus
 from hil.cli import main as cli_main
 from hil.controllers.base import Command, ControllerStatus
 from hil.controllers.registry import make_controller
-from hil.dbc import load_contract
-from hil.e2e import crc_ok
-from hil.ecu import EcuNode
-from hil.loop import TRACE_FIELDS, run_closed_loop, virtual_bus_factory
-from plant_rt.node import PlantNode
+from hil.contract import load_contract
+from hil.contract import crc_ok
+from hil.nodes import EcuNode
+from hil.driver import TRACE_FIELDS, run_closed_loop, virtual_bus_factory
+from hil.nodes import PlantNode
 from plant_rt.params import PlantParams
-from plant_rt.simulate import Manoeuvre
+from hil.driver import Manoeuvre
 
 U_BR = PlantParams().bus.U_br
 # 30 km/h, 12 deg road wheel, returned on a 0.4 s ramp: the regenerative peak (~40 W without bus

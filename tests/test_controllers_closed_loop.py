@@ -26,10 +26,10 @@ import pytest
 
 from hil.controllers import Command, Measurement, make_controller, parameter_names
 from hil.controllers.base import STATE_DERATING, STATE_FAULT, STATE_INIT, STATE_REGEN, STATE_RUN
-from hil.dbc import load_contract
+from hil.contract import load_contract
 from plant_rt.params import PlantParams
 from plant_rt.plant import Plant
-from plant_rt.simulate import Manoeuvre
+from hil.driver import Manoeuvre
 
 T = 1e-3
 N_SLOW = 10  # PlantSlow every 10 ms

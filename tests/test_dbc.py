@@ -10,7 +10,7 @@ import cantools
 import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
 
-from hil.dbc import (
+from hil.contract._dbc import (
     DEFAULT_DBC,
     REQUIRED_SIGNALS,
     Codec,
@@ -29,7 +29,7 @@ from hil.dbc import (
     load_contract,
     schedule,
 )
-from hil.e2e import E2EStatus
+from hil.contract import E2EStatus
 
 DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "sbw_hil.dbc"
 

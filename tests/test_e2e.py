@@ -7,7 +7,7 @@ import random
 import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
 
-from hil.e2e import E2ECounts, E2EReceiver, E2EStatus, crc_ok, protect
+from hil.contract import E2ECounts, E2EReceiver, E2EStatus, crc_ok, protect
 
 IDS = bytes.fromhex("3B4C5D6E7F90A1B2C3D4E5F60718293A")
 OTHER_IDS = bytes.fromhex("425364758697A8B9CADBECFD0E1F3041")

@@ -1,4 +1,4 @@
-"""E2E and timing faults injected through plant_rt.node.FaultSet: each kind is detected and counted
+"""E2E and timing faults injected through hil.nodes._plant.FaultSet: each kind is detected and counted
 by the right receiver under the right name; controller silence leads to the safe state within
 the configured number of periods and shows on the bus."""
 
@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil.dbc import Codec, FaultFlag, PlantState, load_contract
-from hil.loop import run_closed_loop, virtual_bus_factory
-from plant_rt.node import FaultSet, FrameFault, SensorFault
-from plant_rt.simulate import Manoeuvre
+from hil.contract import Codec, FaultFlag, PlantState, load_contract
+from hil.driver import run_closed_loop, virtual_bus_factory
+from hil.nodes import FaultSet, FrameFault, SensorFault
+from hil.driver import Manoeuvre
 
 SHORT = Manoeuvre(v_kmh=30.0, delta_deg=12.0, t_start=0.05, t_steer=0.2, t_hold=0.1, t_return=0.2,
                   t_after=0.1)

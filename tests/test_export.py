@@ -12,10 +12,11 @@ import can
 import cantools
 import pytest
 
-from hil.dbc import DEFAULT_DBC, Codec, load_contract
-from hil.export import FORMATS, SUFFIXES, TeeWriter, export_log, iter_messages, main
-from hil.logread import open_log
-from hil.mcaplog import RunLogger
+from hil.contract import DEFAULT_DBC, Codec, load_contract
+from hil.cli import main as hil_main
+from hil.logs._export import FORMATS, SUFFIXES, TeeWriter, export_log, iter_messages
+from hil.logs import open_log
+from hil.logs import RunLogger
 
 T0 = 100.25  # s: an arbitrary run clock start (monotonic-like, not a Unix date)
 READERS = {"candump": can.CanutilsLogReader, "asc": can.ASCReader, "blf": can.BLFReader,
@@ -157,14 +158,14 @@ def test_iter_messages_and_cli(run_log: tuple[Path, list[dict]], tmp_path: Path,
     msgs = list(iter_messages(path))
     assert [m.is_rx for m in msgs] == [f["direction"] == "rx" for f in frames]
     out = tmp_path / "cli.blf"
-    assert main([str(path), "blf", str(out)]) == 0
+    assert hil_main(["export", str(path), "--format", "blf", "--out", str(out)]) == 0
     assert f"{len(frames)} frames" in capsys.readouterr().out
     assert len(list(can.BLFReader(str(out)))) == len(frames)
-    assert main([str(tmp_path / "missing.mcap"), "csv"]) == 2
+    assert hil_main(["export", str(tmp_path / "missing.mcap"), "--format", "csv"]) == 2
 
 
 def test_hil_run_also_offers_exactly_the_export_formats():
-    from hil.export import FORMATS, SUFFIXES
-    from hil.runner_cli import EXPORT_FORMATS
+    from hil.logs import FORMATS, SUFFIXES
+    from hil.cli._run import EXPORT_FORMATS
 
     assert EXPORT_FORMATS == tuple(FORMATS) == tuple(SUFFIXES)

@@ -1,8 +1,8 @@
 """The C ECU stand-in (firmware/) on the host, without SocketCAN.
 
 The firmware's core (E2E, DBC tables, LADRC, node logic) is compiled into a shared library with the
-system compiler and driven with ctypes: its CRC against cantools and hil.e2e, its tables against
-the DBC, its pack/unpack against hil.dbc.Codec, its node against hil.ecu.EcuNode on one frame
+system compiler and driven with ctypes: its CRC against cantools and hil.contract._e2e, its tables against
+the DBC, its pack/unpack against hil.contract._dbc.Codec, its node against hil.nodes._ecu.EcuNode on one frame
 stream, and the closed loop against plant_rt's PlantNode in lockstep over the real frame bytes on a
 python-can virtual bus, compared with the Python LADRC on the same return-to-center manoeuvre.
 
@@ -35,14 +35,14 @@ from cantools.autosar.end_to_end import compute_profile2_crc
 from hil.controllers import make_controller
 from hil.controllers.base import Nominal
 from hil.controllers.ladrc import LadrcParams
-from hil.dbc import Codec, load_contract
-from hil.e2e import protect
-from hil.ecu import EcuNode
-from hil.loop import manoeuvre_demand, virtual_bus_factory
+from hil.contract import Codec, load_contract
+from hil.contract import protect
+from hil.nodes import EcuNode
+from hil.driver import manoeuvre_demand, virtual_bus_factory
 from plant_rt import model as M
-from plant_rt.node import PlantNode
+from hil.nodes import PlantNode
 from plant_rt.params import PlantParams
-from plant_rt.simulate import Manoeuvre
+from hil.driver import Manoeuvre
 
 FIRMWARE_DIR = Path(__file__).resolve().parents[1] / "firmware"
 CORE = ("sbw_e2e.c", "sbw_dbc.c", "sbw_ladrc.c", "sbw_node.c")
@@ -140,7 +140,7 @@ def parse_counters(line: str) -> dict[str, int]:
 
 
 class CEcu:
-    """The C node on a python-can bus, with hil.ecu.EcuNode's poll()/handle() contract, so the
+    """The C node on a python-can bus, with hil.nodes._ecu.EcuNode's poll()/handle() contract, so the
     in-process lockstep driver runs it exactly as it runs the Python ECU."""
 
     def __init__(self, lib: ctypes.CDLL, bus: can.BusABC | None = None, delay: int = 1,
@@ -278,7 +278,7 @@ def test_profile2_crc_matches_cantools_and_hil_e2e(lib, contract):
             for counter in range(16):
                 raw = bytes(rng.randrange(256) for _ in range(dlc))
                 py = bytearray(raw)
-                protect(py, ids, counter)  # hil.e2e (autosar-e2e C extension)
+                protect(py, ids, counter)  # hil.contract._e2e (autosar-e2e C extension)
                 c = (ctypes.c_uint8 * dlc)(*raw)
                 lib.sbw_e2e_p02_protect(c, dlc, ids, counter)
                 assert bytes(c) == bytes(py), (spec.name, dlc, counter)
@@ -385,7 +385,7 @@ def _frame_stream(contract, n_ticks: int, seed: int) -> list[tuple[int, bytes, i
 
 @pytest.mark.parametrize("max_delta", [1, 3])
 def test_node_matches_ecu_node_on_a_faulty_stream(lib, contract, max_delta):
-    """Same frames into the C node and hil.ecu.EcuNode: same answers, same counters by kind."""
+    """Same frames into the C node and hil.nodes._ecu.EcuNode: same answers, same counters by kind."""
     stream = _frame_stream(contract, 1500, seed=max_delta)
     c = CEcu(lib, max_delta_counter=max_delta)
     sink = _SinkBus()
@@ -452,7 +452,7 @@ class LoopRun:
 
 def closed_loop(make_ecu, man: Manoeuvre = SCENARIO, seed: int = 1) -> LoopRun:
     """PlantNode and an ECU on two instances of a private virtual channel, in-process lockstep
-    (as hil.loop.run_closed_loop drives its in-process ECU), recording the true u_dc per tick."""
+    (as hil.driver._loop.run_closed_loop drives its in-process ECU), recording the true u_dc per tick."""
     contract = load_contract()
     factory = virtual_bus_factory()
     plant_bus, ecu_bus = factory(), factory()
@@ -568,7 +568,7 @@ def test_executable_refuses_bad_arguments_and_a_missing_bus(build):
 
 
 def _stats(p99_us: float, max_us: float, skipped: int = 0):
-    from hil.pacing import PacingStats
+    from hil.nodes import PacingStats
 
     return PacingStats(mode="realtime", catch_up="skip", period_ns=1_000_000, miss_threshold_ns=500_000,
                        ticks=1000, lateness_p50_us=p99_us / 2, lateness_p99_us=p99_us, lateness_max_us=max_us,
@@ -577,7 +577,7 @@ def _stats(p99_us: float, max_us: float, skipped: int = 0):
 
 
 def test_doctor_verdict_criteria():
-    from hil.doctor import Rtt, verdict
+    from hil.cli._doctor import Rtt, verdict
 
     fast = Rtt(sent=32, answered=32, samples_ms=[0.2] * 32)
     assert verdict(1000, True, _stats(150, 900), fast).trusted
@@ -611,7 +611,7 @@ def _ecu_thread(lib, channel: str, stop: threading.Event) -> tuple[threading.Thr
 
 
 def test_doctor_round_trip_to_the_c_ecu(lib, contract):
-    from hil.doctor import N_PROBES, measure_rtt
+    from hil.cli._doctor import N_PROBES, measure_rtt
 
     channel = f"doctor-{uuid.uuid4().hex[:8]}"
     stop = threading.Event()
@@ -632,7 +632,7 @@ def test_doctor_round_trip_to_the_c_ecu(lib, contract):
 
 
 def test_doctor_does_not_probe_next_to_a_running_plant(contract):
-    from hil.doctor import measure_rtt
+    from hil.cli._doctor import measure_rtt
 
     channel = f"doctor-{uuid.uuid4().hex[:8]}"
     plant, probe = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
@@ -647,14 +647,14 @@ def test_doctor_does_not_probe_next_to_a_running_plant(contract):
 
 
 def test_doctor_command_line(capsys):
-    from hil.doctor import main
+    from hil.cli import main
 
-    rc = main(["--interface", "virtual", "--channel", f"doctor-{uuid.uuid4().hex[:8]}", "--seconds", "0.05"])
+    rc = main(["doctor", "--interface", "virtual", "--channel", f"doctor-{uuid.uuid4().hex[:8]}", "--seconds", "0.05"])
     out = capsys.readouterr().out
     assert rc in (0, 1)  # the verdict depends on this machine's timing: not asserted
     assert "bus       ok" in out and "pacing    realtime 1000 Hz" in out and "no answering ECU" in out
     assert ("verdict   TRUSTED" in out) == (rc == 0) and ("verdict   NOT TRUSTED" in out) == (rc == 1)
-    rc = main(["--interface", "nosuch_interface", "--channel", "x", "--seconds", "0.05"])
+    rc = main(["doctor", "--interface", "nosuch_interface", "--channel", "x", "--seconds", "0.05"])
     out = capsys.readouterr().out
     assert rc == 1 and "bus       FAILED: cannot open CAN bus interface=nosuch_interface" in out
-    assert main(["--rate", "0"]) == 2
+    assert main(["doctor", "--rate", "0"]) == 2

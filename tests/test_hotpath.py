@@ -2,7 +2,7 @@
 
 * LadrcController (the period compiled by numba) against LadrcReference (plain Python);
 * MessageCodec.packer / unpacker against encode / decode_values;
-* hil.dbc.TxFrame's deep copy (what python-can's VirtualBus sends) against can.Message's.
+* hil.contract._dbc.TxFrame's deep copy (what python-can's VirtualBus sends) against can.Message's.
 """
 
 from __future__ import annotations
@@ -16,12 +16,12 @@ import can
 import numpy as np
 import pytest
 
-import hil.loop as loop
+import hil.driver._loop as loop
 from hil.controllers.base import Measurement, Nominal
 from hil.controllers.ladrc import LadrcController, LadrcParams, LadrcReference
-from hil.dbc import Codec, TxFrame, load_contract, tx_frame
+from hil.contract import Codec, TxFrame, load_contract, tx_frame
 from plant_rt.params import PlantParams
-from plant_rt.simulate import Manoeuvre
+from hil.driver import Manoeuvre
 
 SHORT = Manoeuvre(v_kmh=30.0, delta_deg=12.0, t_start=0.05, t_steer=0.2, t_hold=0.1, t_return=0.25,
                   t_after=0.1)

@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from hil.interrupt import stop_on_signals
+from hil.cli._interrupt import stop_on_signals
 
 
 def test_sigint_and_sigterm_set_the_flag_instead_of_raising():

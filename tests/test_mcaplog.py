@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from hil.dbc import DEFAULT_DBC, Codec, FrameStatus, load_contract
-from hil.e2e import E2EStatus
-from hil.logread import LogValidationError, columns, open_log, validate
-from hil.mcaplog import (
+from hil.contract import DEFAULT_DBC, Codec, FrameStatus, load_contract
+from hil.contract import E2EStatus
+from hil.logs import LogValidationError, columns, open_log, validate
+from hil.logs._mcap import (
     TOPIC_DECODED_PREFIX,
     TOPIC_ECU_STATUS,
     TOPIC_EVENTS,
@@ -429,7 +429,7 @@ def test_damaged_chunk_stops_reading_there(tmp_path: Path) -> None:
 
 CHILD = textwrap.dedent("""
     import sys
-    from hil.mcaplog import RunLogger
+    from hil.logs import RunLogger
     log = RunLogger(sys.argv[1], metadata={"plan": "kill test"}, chunk_size=1 << 20,
                     flush_interval_s=0.05)
     seen, k = 0, 0

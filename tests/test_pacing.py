@@ -16,8 +16,8 @@ from typing import Callable
 import numpy as np
 import pytest
 
-from hil import pacing
-from hil.pacing import (
+from hil.nodes import _pacing as pacing
+from hil.nodes._pacing import (
     COARSE_BIN_NS,
     FINE_BIN_NS,
     FINE_LIMIT_NS,
@@ -473,7 +473,7 @@ def test_configure_realtime_for_real_in_a_subprocess() -> None:
     cpu = min(os.sched_getaffinity(0))
     code = f"""
 import json, os, ctypes
-from hil.pacing import configure_realtime
+from hil.nodes import configure_realtime
 rep = configure_realtime(priority=1, cpus={{{cpu}}}, timer_slack_ns=1, lock_memory=True)
 slack = ctypes.CDLL(None).prctl(30, 0, 0, 0, 0)
 print(json.dumps({{"report": rep.as_dict(), "lines": rep.lines(), "policy": os.sched_getscheduler(0),

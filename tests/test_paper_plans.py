@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.assertions import format_table
-from hil.plan import load_plan, load_plans
-from hil.runner import RunOptions, run_plan
-from hil.sweep import Param, SweepError, parse_param, sweep, variant_text
+from hil.plans import format_table
+from hil.plans import load_plan, load_plans
+from hil.plans import RunOptions, run_plan
+from hil.plans._sweep import Param, SweepError, parse_param, sweep, variant_text
 
 PAPER = Path(__file__).resolve().parents[1] / "test_plans" / "paper"
 SHORT = ["fig5_return_to_center", "chopper_stress", "fig9_self_alignment_30kmh", "fig8_cyclic_60s"]
@@ -122,7 +122,7 @@ def test_sweep_rejects_a_bad_variant_before_running():
 
 
 def test_register_adds_the_sweep_subcommand():
-    from hil import sweep as sweep_mod
+    from hil.plans import _sweep as sweep_mod
 
     ap = argparse.ArgumentParser(prog="hil")
     sweep_mod.register(ap.add_subparsers(dest="command"))

@@ -1,4 +1,4 @@
-"""Plan loading and validation (hil.plan), units (hil.units), scenario compilation (hil.scenario)."""
+"""Plan loading and validation (hil.plans._plan), units (hil.plans._units), scenario compilation (hil.plans._scenario)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil import scenario as S
-from hil.plan import PlanError, load_plan, load_plans, vocabulary
-from hil.units import DEG, KMH, Native, UnitError, format_quantity, parse_quantity, to_si
+from hil.plans import _scenario as S
+from hil.plans import PlanError, load_plan, load_plans, vocabulary
+from hil.plans._units import DEG, KMH, Native, UnitError, format_quantity, parse_quantity, to_si
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "test_plans.md"
 

@@ -12,7 +12,7 @@ from plant_rt import model as M
 from plant_rt.params import ParamError, PlantParams, apply_overrides, base_speed, parameter_names
 from plant_rt.plant import Plant
 from plant_rt.sensors import SensorModel
-from plant_rt.simulate import Manoeuvre, run_manoeuvre
+from hil.driver import Manoeuvre, run_manoeuvre
 
 
 def servo_for(p: PlantParams) -> SteeringServo:

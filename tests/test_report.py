@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.e2e import E2EStatus
-from hil.logread import open_log
-from hil.mcaplog import RunLogger
-from hil.report import (
+from hil.contract import E2EStatus
+from hil.logs import open_log
+from hil.logs import RunLogger
+from hil.report._report import (
     ENERGY_ROWS,
     ReportError,
     ReportOptions,

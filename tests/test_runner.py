@@ -18,10 +18,10 @@ import can
 import pytest
 
 from hil.controllers.registry import make_controller
-from hil.dbc import load_contract
-from hil.ecu import EcuNode
-from hil.plan import load_plan
-from hil.runner import METRIC_KEYS, RunError, RunOptions, run_plan
+from hil.contract import load_contract
+from hil.nodes import EcuNode
+from hil.plans import load_plan
+from hil.plans import METRIC_KEYS, RunError, RunOptions, run_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 MUST_FAIL = ROOT / "tests" / "plans_must_fail"
@@ -65,7 +65,7 @@ def test_main_plan_passes_and_writes_a_log(tmp_path):
     (out,) = res.runs
     assert out.verdict == "pass", [r for r in out.results if not r.passed]
     assert out.metrics["u_dc_max"] < 13.6 and out.metrics["E_R"] == 0.0
-    from hil.logread import open_log
+    from hil.logs import open_log
 
     log = open_log(out.log)
     assert log.complete
@@ -202,14 +202,14 @@ def test_ctrl_c_finalises_the_log_and_says_aborted(tmp_path):
     assert proc.returncode == 130, err
     obj = json.loads(out.strip().splitlines()[-1])
     assert obj["verdict"] == "aborted" and 0 < obj["sim_time_s"] < 600
-    from hil.logread import open_log
+    from hil.logs import open_log
 
     log = open_log(obj["log"])
     assert log.complete and log.frame_count > 0
 
 
 def test_fault_plans_pass_and_log_their_faults(tmp_path):
-    from hil.logread import open_log
+    from hil.logs import open_log
 
     for f in sorted((ROOT / "test_plans" / "faults").glob("*.yaml")):
         res = run_plan(load_plan(f), RunOptions(log_dir=tmp_path))
@@ -245,7 +245,7 @@ def test_back_to_back_timed_faults_restore_in_order(tmp_path, monkeypatch):
 def test_realtime_plan_uses_its_pacing_options_and_logs_frames_on_the_run_clock(tmp_path):
     """pacing: {mode: realtime, catch_up, spin_tail, cpu} reaches the plant's pacer and the
     realtime setup (reported in the log, granted or not); frame times are seconds since the start."""
-    from hil.logread import open_log
+    from hil.logs import open_log
 
     p = tmp_path / "rt.yaml"
     text = SHORT.format(name="rt", controllers="ladrc", channel=f"rt-{os.getpid()}",

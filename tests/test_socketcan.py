@@ -69,7 +69,7 @@ pytestmark = pytest.mark.socketcan
 # after the skip: these need the project, and test_firmware_host sits next to this file
 import can  # noqa: E402
 
-from hil.dbc import Codec, FaultFlag, PlantState, load_contract  # noqa: E402
+from hil.contract import Codec, FaultFlag, PlantState, load_contract  # noqa: E402
 from test_firmware_host import build_firmware, parse_counters  # noqa: E402
 
 PLANT_IDS = {0x100, 0x200, 0x300}
@@ -212,10 +212,10 @@ def _stop_firmware(p: Proc, sig: int = signal.SIGTERM) -> dict[str, int]:
 
 
 def _plant_node(contract, bus, **kw):
-    from hil.loop import manoeuvre_demand
-    from plant_rt.node import PlantNode
+    from hil.driver import manoeuvre_demand
+    from hil.nodes import PlantNode
     from plant_rt.params import PlantParams
-    from plant_rt.simulate import Manoeuvre
+    from hil.driver import Manoeuvre
 
     man = Manoeuvre(v_kmh=30.0, delta_deg=9.0, t_start=0.05, t_steer=0.2, t_hold=0.1, t_return=0.1, t_after=0.1)
     return PlantNode(bus, contract, PlantParams(), pacing="lockstep", seed=3,
@@ -223,7 +223,7 @@ def _plant_node(contract, bus, **kw):
 
 
 def _socketcan_bus():
-    from hil.bus import open_bus
+    from hil.contract import open_bus
 
     return open_bus("socketcan", CHANNEL)
 
@@ -431,19 +431,19 @@ def test_killed_ecu_puts_the_plant_in_safe_state(tmp_path, procs, contract, firm
 
 
 def _doctor(*args: str) -> tuple[int, str]:
-    """hil.doctor.main in this process, its report in a string. Not capsys: in vcan-vm any output
+    """`hil doctor` in this process, its report in a string. Not capsys: in vcan-vm any output
     that reaches pytest's capture breaks it (its temp files live on 9p, where an unlinked file
     cannot be truncated), so nothing in this module prints."""
-    from hil.doctor import main
+    from hil.cli import main
 
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        rc = main(list(args))
+        rc = main(["doctor", *args])
     return rc, buf.getvalue()
 
 
 def test_doctor_measures_the_round_trip_to_the_firmware(tmp_path, procs, firmware):
-    from hil.doctor import N_PROBES
+    from hil.cli._doctor import N_PROBES
 
     fw = _start_firmware(firmware, tmp_path, procs)
     rc, out = _doctor("--interface", "socketcan", "--channel", CHANNEL, "--seconds", "0.3", "--probe-timeout", "10")
@@ -483,7 +483,7 @@ def test_hil_run_main_plan_over_socketcan(tmp_path, procs):
     """The README's main job with --interface socketcan: plant and the Python LADRC as two
     SocketCAN sockets on vcan0 (the kernel loops each node's frames to the other); a candump
     capture of the run equals the frames in the MCAP log, message by message and in order."""
-    from hil.logread import open_log
+    from hil.logs import open_log
 
     dump = Candump(tmp_path, procs)
     out = _run_json(tmp_path, procs, str(MAIN_PLAN), log_dir=tmp_path / "logs")

@@ -15,7 +15,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import Command, ControllerStatus, EcuParams, Measurement, Nominal, Operating, ReferenceEcu
+from .base import (
+    Command,
+    ControllerStatus,
+    EcuParams,
+    Measurement,
+    Nominal,
+    Operating,
+    ReferenceEcu,
+)
 from .steering import SteeringServo, SteeringServoParams
 
 

@@ -11,7 +11,7 @@ from plant_rt.params import PlantParams
 from .base import Controller, Nominal
 from .dissipation import DissipationController, DissipationParams
 from .ladrc import LadrcController, LadrcParams
-from .pi import PidController, PidParams, PiController, PiParams
+from .pi import PiController, PidController, PidParams, PiParams
 
 CONTROLLERS: dict[str, tuple[type, type]] = {
     "ladrc": (LadrcController, LadrcParams),

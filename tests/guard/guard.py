@@ -58,7 +58,7 @@ def cases() -> list[tuple[str, str | None]]:
 
 
 def frame_digest(log: str) -> dict[str, object]:
-    from hil.logread import open_log
+    from hil.logs import open_log
 
     h = hashlib.sha256()
     n = 0

@@ -1,7 +1,7 @@
 """Execute test plans: for each controller of a plan, plant and ECU over CAN, faults injected on
 time, the run recorded (MCAP log + what the assertions need), assertions evaluated, a verdict.
 
-The loop is the in-process lockstep driver of hil.loop made plan-aware (scenario arrays, LV
+The loop is the in-process lockstep driver of hil.driver._loop made plan-aware (scenario arrays, LV
 events, faults, recording), or the plant alone against an external ECU on a real bus.
 """
 
@@ -10,27 +10,25 @@ from __future__ import annotations
 import math
 import platform
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 import can
 import numpy as np
 
-from hil import assertions as A
-from hil.bus import BusError, open_bus
+from hil.contract import BusError, Contract, load_contract, open_bus
 from hil.controllers.registry import make_controller
-from hil.dbc import Contract, load_contract
-from hil.ecu import EcuNode
-from hil.loop import virtual_bus_factory
-from hil.pacing import make_pacer
-from hil.plan import ControllerSpec, Plan
-from hil.scenario import tick_of
+from hil.driver import virtual_bus_factory
+from hil.nodes import EcuNode, FaultSet, FrameFault, PlantNode, SensorFault, make_pacer
+from hil.plans import _assertions as A
 from plant_rt import model as M
-from plant_rt.node import FaultSet, FrameFault, PlantNode, SensorFault
 from plant_rt.params import PlantParams, apply_overrides
 from plant_rt.plant import Ledger
 from plant_rt.sensors import S_DELTA_DEG, S_ID, S_IQ, S_OMEGA, S_UDC, S_V_KMH
+
+from ._plan import ControllerSpec, Plan
+from ._scenario import tick_of
 
 # metrics every run reports (the --json "metrics" object; documented in the README)
 METRIC_KEYS = (
@@ -238,7 +236,7 @@ class _Aborted(Exception):
 def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Contract,
                    stop: Callable[[], bool] | None = None) -> tuple[A.RunRecord, RunOutcome]:
     """One controller's run of a plan. Raises RunError if it cannot start."""
-    from hil.mcaplog import REALTIME_OPTIONS, RunLogger
+    from hil.logs import REALTIME_OPTIONS, RunLogger
 
     params = _plant_params(plan)
     T = plan.control_period
@@ -296,7 +294,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
         except OSError as e:
             raise RunError(f"log {log_path}: {e.strerror or e}") from None
         if opts.also:
-            from hil.export import SUFFIXES, TeeWriter
+            from hil.logs import SUFFIXES, TeeWriter
 
             tee = TeeWriter(logger, {fmt: log_path.with_suffix(SUFFIXES[fmt]) for fmt in opts.also})
 
@@ -305,7 +303,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     node_holder: list[PlantNode] = []
 
     decoders = {m.frame_id: (m.name, m.dlc, m.data_id_list) for m in contract.messages}
-    from hil.e2e import crc_ok
+    from hil.contract import crc_ok
 
     def frame_hook(direction: str, msg: can.Message) -> None:
         node = node_holder[0]
@@ -579,7 +577,7 @@ def _apply_fault(node: PlantNode, f: Any) -> Callable[[], None]:
         plant.set_load(float(f.value))
         return lambda: plant.set_load(old)
     if f.kind == "sensor_stuck":
-        from plant_rt.node import SENSOR_INDEX
+        from hil.nodes import SENSOR_INDEX
 
         idx = SENSOR_INDEX[_SENSOR_OF_SIGNAL[f.signal]]
         s = node.sensors
@@ -596,7 +594,7 @@ FIFO_PRIORITY = 80  # a plan's `pacing.fifo: true` (docs/pacing.md: the priority
 
 
 def _realtime_setup(plan: Plan, logger: Any) -> Callable[[], None]:
-    """A realtime plan's fifo / cpu: best effort (hil.pacing.configure_realtime); what was and was
+    """A realtime plan's fifo / cpu: best effort (hil.nodes._pacing.configure_realtime); what was and was
     not granted goes into the log, since a verdict under refused SCHED_FIFO reads differently.
     Returns what puts the process's scheduling and affinity back as they were (run_plan may be
     called from a longer-lived process, pytest for one)."""
@@ -605,7 +603,7 @@ def _realtime_setup(plan: Plan, logger: Any) -> Callable[[], None]:
     pc = plan.pacing
     if not pc.fifo and pc.cpu is None:
         return lambda: None
-    from hil.pacing import configure_realtime
+    from hil.nodes import configure_realtime
 
     saved = []
     if hasattr(os, "sched_getaffinity"):

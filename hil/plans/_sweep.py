@@ -9,7 +9,7 @@ A parameter is a key path into the plan's YAML, dotted: `scenario.speed` (alias 
 `plant.overrides` the rest is one parameter name, as `--set` takes it). Values are a comma list;
 a unit written after the last value applies to the bare numbers before it (`10,20 km/h`). Several
 --param give every combination. Each variant is the plan's YAML with those keys replaced, written
-to a temporary file and validated by hil.plan like any plan (all variants before anything runs),
+to a temporary file and validated by hil.plans._plan like any plan (all variants before anything runs),
 so a bad value is the same one-line error a plan would give. A variant runs all the plan's
 controllers in one process, so `compare:` assertions keep working.
 
@@ -180,8 +180,8 @@ def variant_text(plan_text: str, values: dict[str, Any], name: str) -> str:
 
 def _run_variant(path: str, log_dir: str | None, controller: str | None) -> tuple[list[dict[str, Any]], float]:
     """Worker: load and run one variant (a top-level function, so it pickles)."""
-    from hil.plan import load_plan
-    from hil.runner import RunOptions, run_plan
+    from ._plan import load_plan
+    from ._runner import RunOptions, run_plan
 
     t0 = time.perf_counter()
     plan = load_plan(path)
@@ -212,7 +212,7 @@ def sweep(plan_path: str | Path, params: Sequence[Param], *, jobs: int | None = 
     """Run the plan once per combination of the parameters' values, `jobs` variants at a time.
     Every variant is validated first (SweepError naming the variant on the first bad one).
     Returns the points in the order of `variants(params)`."""
-    from hil.plan import PlanError, load_plan
+    from ._plan import PlanError, load_plan
 
     path = Path(plan_path)
     try:
@@ -262,9 +262,9 @@ def sweep(plan_path: str | Path, params: Sequence[Param], *, jobs: int | None = 
 
 
 def _checked(get: Any, pt: SweepPoint, variant: Path, plan: Path) -> tuple[list[dict[str, Any]], float]:
-    """A run that cannot start (hil.runner.RunError) is the user's to fix: one line naming the
+    """A run that cannot start (hil.plans._runner.RunError) is the user's to fix: one line naming the
     variant and the plan it came from (not the temporary file)."""
-    from hil.runner import RunError
+    from ._runner import RunError
 
     try:
         return get()

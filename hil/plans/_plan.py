@@ -23,12 +23,28 @@ from typing import Any, Iterable, Mapping, Sequence
 import yaml
 from yaml.constructor import ConstructorError, SafeConstructor
 
-from plant_rt.params import (PARAMETER_SETS, SOURCES, ParamError, PlantParams, apply_overrides, parameter_names,
-                             parameter_set)
+from plant_rt.params import (
+    PARAMETER_SETS,
+    SOURCES,
+    ParamError,
+    PlantParams,
+    apply_overrides,
+    parameter_names,
+    parameter_set,
+)
 
-from . import assertions as A
-from . import scenario as S
-from .units import DEG, KMH, Native, UnitError, dimension_of, format_quantity, parse_quantity, split
+from . import _assertions as A
+from . import _scenario as S
+from ._units import (
+    DEG,
+    KMH,
+    Native,
+    UnitError,
+    dimension_of,
+    format_quantity,
+    parse_quantity,
+    split,
+)
 
 # --------------------------------------------------------------------------- vocabulary
 
@@ -48,7 +64,7 @@ TRUTH_SIGNALS: dict[str, Native] = {
 }
 
 _E, _PCT, _N = Native("energy"), Native("ratio", 0.01), Native("dimensionless")
-# Run metrics (ledger as plant_rt.plant.Ledger, figures as plant_rt.simulate, runner counts).
+# Run metrics (ledger as plant_rt.plant.Ledger, figures as hil.driver._simulate, runner counts).
 METRICS: dict[str, Native] = {
     **{k: _E for k in ("E_SAT_ava", "E_SAT_abs", "E_SAT_eq14", "E_rec_gross", "E_rec_net", "E_steer", "E_R",
                        "E_cu", "E_Fe", "E_inv", "E_mech", "E_bat", "E_L", "E_dist", "dE_C", "dE_kin", "dE_mag",
@@ -59,12 +75,12 @@ METRICS: dict[str, Native] = {
     **{k: _N for k in ("frames_tx", "frames_rx", "e2e_errors", "cmd_timeouts", "cmd_missed",
                        "safe_state_entries", "saturations", "lockstep_timeouts", "stale_commands",
                        "unexpected_ids", "bad_dlc")},
-    # run figures (hil.runner): peaks over the whole run
+    # run figures (hil.plans._runner): peaks over the whole run
     "P_SAT_peak": Native("power"), "P_SAT_ava_peak": Native("power"), "P_rec_peak": Native("power"),
     "omega_m_peak": Native("angular_rate"), "i_q_min": Native("current"), "i_q_max": Native("current"),
 }
 
-# hil.pacing.PacingStats fields (RunRecord.counters).
+# hil.nodes._pacing.PacingStats fields (RunRecord.counters).
 PACING_METRICS: dict[str, Native] = {
     "ticks": _N, "deadline_misses": _N, "overruns": _N, "skipped_ticks": _N, "behind_ticks": _N,
     "lateness_p50_us": Native("time", 1e-6), "lateness_p99_us": Native("time", 1e-6),
@@ -128,10 +144,10 @@ def _dbc_native(unit: str) -> Native:
 
 
 def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Native] | None = None) -> Vocabulary:
-    """Default vocabulary: truth channels + the DBC's signals and messages (hil.dbc contract).
+    """Default vocabulary: truth channels + the DBC's signals and messages (hil.contract._dbc contract).
     `signals` replaces the signal list; plain names get their known unit or none."""
     if contract is None:
-        from .dbc import load_contract
+        from hil.contract import load_contract
 
         contract = load_contract()
     messages = {m.name: MessageInfo(m.sender, m.cycle_ms / 1000.0) for m in contract.messages}
@@ -162,7 +178,7 @@ class PacingConfig:
     mode: str = "lockstep"  # "lockstep" | "realtime"
     spin_tail: float = 0.0  # s, busy-wait before each deadline (realtime)
     catch_up: str = "skip"  # "skip" | "burst" (realtime)
-    fifo: bool = False  # ask for SCHED_FIFO (hil.pacing.configure_realtime)
+    fifo: bool = False  # ask for SCHED_FIFO (hil.nodes._pacing.configure_realtime)
     cpu: int | None = None  # pin to this CPU
 
 

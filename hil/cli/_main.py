@@ -10,8 +10,7 @@ import argparse
 import sys
 from typing import Any, Callable, Sequence
 
-
-from hil.errors import UsageError  # noqa: E402  (re-exported: hil.cli.UsageError)
+from hil.errors import UsageError  # noqa: E402  (re-exported: hil.cli._main.UsageError)
 
 
 def _parse_set(items: Sequence[str]) -> dict[str, Any]:
@@ -50,7 +49,7 @@ def plant_params_from_args(args: argparse.Namespace) -> Any:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from plant_rt.simulate import Manoeuvre, format_result, run_manoeuvre
+    from hil.driver import Manoeuvre, format_result, run_manoeuvre
 
     params = plant_params_from_args(args)
     man = Manoeuvre(v_kmh=args.speed, delta_deg=args.angle, t_steer=args.steer_time, t_hold=args.hold,
@@ -61,7 +60,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_dbc(args: argparse.Namespace) -> int:
-    from hil.dbc import dbc_command
+    from hil.contract import dbc_command
 
     return dbc_command(args.dbc, args.bitrate)
 
@@ -98,7 +97,7 @@ def _register_optional(sub: Any) -> None:
     """Subcommands that live in their own modules register here (nodes, runner, reports)."""
     import importlib
 
-    for name in ("hil.nodes_cli", "hil.runner_cli", "hil.report_cli", "hil.doctor", "hil.sweep"):
+    for name in ("hil.cli._nodes", "hil.cli._run", "hil.cli._report", "hil.cli._doctor", "hil.plans._sweep"):
         try:
             mod = importlib.import_module(name)
         except ModuleNotFoundError as e:

@@ -1,6 +1,6 @@
 """`hil plant` and `hil ecu`: the two nodes as standalone programs on a real (or virtual) bus.
 
-Registered by hil.cli when this module exists. Bad interface/channel, unknown controller or bad
+Registered by hil.cli._main when this module exists. Bad interface/channel, unknown controller or bad
 --set: one line on stderr, exit 2. Ctrl-C stops a node cleanly and still prints its summary.
 """
 
@@ -10,9 +10,10 @@ import argparse
 import sys
 from typing import Any
 
-from hil.cli import _parse_set, plant_params_from_args
 from hil.errors import UsageError
-from hil.interrupt import stop_on_signals
+
+from ._interrupt import stop_on_signals
+from ._main import _parse_set, plant_params_from_args
 
 PACINGS = ("lockstep", "realtime")
 
@@ -28,7 +29,7 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
 
 
 def _open(args: argparse.Namespace) -> Any:
-    from hil.bus import BusError, open_bus
+    from hil.contract import BusError, open_bus
 
     try:
         return open_bus(args.interface, args.channel, bitrate=args.bitrate)
@@ -37,7 +38,7 @@ def _open(args: argparse.Namespace) -> Any:
 
 
 def _contract(args: argparse.Namespace) -> Any:
-    from hil.dbc import ContractError, load_contract
+    from hil.contract import ContractError, load_contract
 
     try:
         return load_contract(args.dbc)
@@ -48,7 +49,7 @@ def _contract(args: argparse.Namespace) -> Any:
 def _realtime_setup(args: argparse.Namespace) -> None:
     if args.fifo is None and args.cpu is None:
         return
-    from hil.pacing import configure_realtime
+    from hil.nodes import configure_realtime
 
     try:
         report = configure_realtime(priority=args.fifo, cpus=None if args.cpu is None else {args.cpu})
@@ -61,10 +62,8 @@ def _realtime_setup(args: argparse.Namespace) -> None:
 
 
 def cmd_plant(args: argparse.Namespace) -> int:
-    from plant_rt.node import PlantNode
-    from plant_rt.simulate import Manoeuvre
-
-    from hil.loop import manoeuvre_demand
+    from hil.driver import Manoeuvre, manoeuvre_demand
+    from hil.nodes import PlantNode
 
     params = plant_params_from_args(args)
     if args.duration is not None and args.duration <= 0:
@@ -105,10 +104,9 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
 
 def cmd_ecu(args: argparse.Namespace) -> int:
-    from plant_rt.params import ParamError, parameter_set
-
     from hil.controllers.registry import make_controller
-    from hil.ecu import EcuNode
+    from hil.nodes import EcuNode
+    from plant_rt.params import ParamError, parameter_set
 
     try:
         nominal = parameter_set(args.params)

@@ -6,7 +6,7 @@ Four checks, each one line, then a verdict:
 2. realtime: what configure_realtime may do here (SCHED_FIFO, mlockall, timer slack), probed in a
    throw-away thread so the measurement below runs as a node would without --fifo; with
    --fifo/--cpu, applied to the measurement instead (as `hil plant --fifo P --cpu N`);
-3. pacing: the wake-up lateness of hil.pacing.RealtimePacer at --rate for --seconds (like
+3. pacing: the wake-up lateness of hil.nodes._pacing.RealtimePacer at --rate for --seconds (like
    cyclictest: p50/p99/max, deadline misses, skipped ticks, longest stall between two wakes);
 4. ecu: if an ECU answers on the bus, the round trip PlantFast -> EcuCommand with SeqEcho = the
    probe's counter (32 probes, a multiple of 16 so an ECU in lockstep expects counter 0 next).
@@ -24,7 +24,6 @@ import argparse
 import ctypes
 import math
 import statistics
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -69,7 +68,7 @@ class Verdict:
 
 
 def verdict(rate_hz: float, bus_ok: bool, pacing: Any, rtt: Rtt | None) -> Verdict:
-    """The criteria of the module docstring. `pacing` is a hil.pacing.PacingStats."""
+    """The criteria of the module docstring. `pacing` is a hil.nodes._pacing.PacingStats."""
     period_us = 1e6 / rate_hz
     bad, good = [], []
     if bus_ok:
@@ -100,7 +99,7 @@ def verdict(rate_hz: float, bus_ok: bool, pacing: Any, rtt: Rtt | None) -> Verdi
 def probe_realtime(priority: int = 80) -> list[str]:
     """configure_realtime's report for SCHED_FIFO + mlockall + 1 ns timer slack, tried in a thread
     that then ends (scheduling policy and slack are per thread; memory is unlocked again)."""
-    from hil.pacing import configure_realtime
+    from hil.nodes import configure_realtime
 
     out: list[str] = []
 
@@ -120,9 +119,9 @@ def probe_realtime(priority: int = 80) -> list[str]:
 
 
 def measure_lateness(rate_hz: float, seconds: float) -> Any:
-    """RealtimePacer at rate_hz for `seconds` of schedule, no work per tick (hil.pacing defaults,
+    """RealtimePacer at rate_hz for `seconds` of schedule, no work per tick (hil.nodes._pacing defaults,
     as a node uses them); returns PacingStats."""
-    from hil.pacing import RealtimePacer
+    from hil.nodes import RealtimePacer
 
     pacer = RealtimePacer(1.0 / rate_hz)
     last = max(1, round(seconds * rate_hz)) - 1
@@ -138,8 +137,7 @@ def measure_rtt(bus: Any, contract: Any, n: int = N_PROBES, timeout_s: float = P
     """Send PlantFast probes (counters 0..n-1 mod 16) and time each EcuCommand that echoes one."""
     import can
 
-    from hil.dbc import Codec
-    from hil.e2e import crc_ok
+    from hil.contract import Codec, crc_ok
 
     codec = Codec(contract)
     fast_id, slow_id = codec.frame_id("PlantFast"), codec.frame_id("PlantSlow")
@@ -189,7 +187,7 @@ def doctor_command(args: argparse.Namespace) -> int:
     period_ms = 1e3 / args.rate
     print(f"hil doctor: realtime pacing at {args.rate:g} Hz ({period_ms:g} ms), {args.seconds:g} s sample")
 
-    from hil.bus import BusError, open_bus
+    from hil.contract import BusError, open_bus
 
     bus = None
     try:
@@ -201,7 +199,7 @@ def doctor_command(args: argparse.Namespace) -> int:
         if args.fifo is None and args.cpu is None:
             lines = probe_realtime()  # may it? the sample below runs as a node without --fifo
         else:
-            from hil.pacing import configure_realtime
+            from hil.nodes import configure_realtime
 
             try:  # measure as `hil plant --fifo P --cpu N` would run
                 lines = configure_realtime(priority=args.fifo,
@@ -215,7 +213,7 @@ def doctor_command(args: argparse.Namespace) -> int:
         print(f"pacing    {stats.summary()}")
         rtt = None
         if bus is not None:
-            from hil.dbc import ContractError, load_contract
+            from hil.contract import ContractError, load_contract
 
             try:
                 rtt = measure_rtt(bus, load_contract(args.dbc), timeout_s=args.probe_timeout)
@@ -253,21 +251,3 @@ def register(sub: Any) -> None:
     d.add_argument("--probe-timeout", type=float, default=PROBE_TIMEOUT_S, metavar="S",
                    help=f"wait this long for each EcuCommand (default {PROBE_TIMEOUT_S:g})")
     d.set_defaults(func=doctor_command)
-
-
-def main(argv: list[str] | None = None) -> int:
-    from hil.errors import UsageError
-
-    ap = argparse.ArgumentParser(prog="python -m hil.doctor")
-    sub = ap.add_subparsers(dest="command", required=True)
-    register(sub)
-    args = ap.parse_args(["doctor", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return args.func(args)
-    except UsageError as e:
-        print(f"hil doctor: error: {e}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

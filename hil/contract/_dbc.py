@@ -3,7 +3,7 @@
 cantools parses and validates the DBC once; the per-frame path does not use cantools: every
 contract signal is Intel byte order on a <= 8 byte classic frame, so a frame is one
 little-endian integer and each message gets a generated shift/mask/scale function. See
-docs/can.md for the measured timings (python -m hil.dbc --bench).
+docs/can.md for the measured timings (python -m hil.contract._dbc --bench).
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ import cantools
 from e2e.crc import calculate_crc8_h2f
 from e2e.p02 import e2e_p02_check, e2e_p02_protect
 
-from hil.e2e import DATA_ID_LIST_LEN, E2EReceiver, E2EStatus
+from ._e2e import DATA_ID_LIST_LEN, E2EReceiver, E2EStatus
 
-DEFAULT_DBC = Path(__file__).resolve().parents[1] / "dbc" / "sbw_hil.dbc"
+DEFAULT_DBC = Path(__file__).resolve().parents[2] / "dbc" / "sbw_hil.dbc"
 DEFAULT_BITRATE = 500_000
 LOAD_LIMIT_PERCENT = 60.0
 
@@ -925,7 +925,7 @@ def benchmark(contract: Contract, n: int = 20000) -> dict[str, dict[str, float]]
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hil.dbc", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m hil.contract._dbc", description=__doc__.splitlines()[0])
     parser.add_argument("--dbc", default=None, help="DBC file (default: the packaged contract)")
     parser.add_argument("--bitrate", type=int, default=DEFAULT_BITRATE)
     parser.add_argument("--bench", action="store_true", help="measure per-frame codec time")

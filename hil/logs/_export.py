@@ -1,6 +1,6 @@
 """Export the CAN frames of a run log through python-can's own writers.
 
-    python -m hil.export logs/run.mcap candump logs/run.log    # or asc / blf / csv
+    hil export logs/run.mcap --format candump --out logs/run.log    # or asc / blf / csv
 
 Every logged frame becomes a can.Message (timestamp, channel, direction as is_rx, id, flags,
 dlc, data) handed to can.CanutilsLogWriter, can.ASCWriter, can.BLFWriter or can.CSVWriter: the
@@ -22,8 +22,8 @@ from typing import Any
 
 import can
 
-from hil.logread import open_log
-from hil.mcaplog import RunLogger
+from ._read import open_log
+from ._mcap import RunLogger
 
 FORMATS: Mapping[str, type[can.io.generic.MessageWriter]] = {
     "candump": can.CanutilsLogWriter,
@@ -166,22 +166,3 @@ def iter_messages(path: str | Path) -> Iterator[can.Message]:
     """The log's frames as can.Message objects (e.g. to replay them on a bus)."""
     for rec in open_log(path).iter_frames():
         yield to_message(rec)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """`python -m hil.export LOG FORMAT [OUT]`: the same command as `hil export LOG --format
-    FORMAT [--out OUT]` (its checks and exit codes), in the positional form."""
-    parser = argparse.ArgumentParser(prog="python -m hil.export",
-                                     description="Export the CAN frames of an sbw-hil MCAP log.")
-    parser.add_argument("log")
-    parser.add_argument("format", choices=sorted(FORMATS))
-    parser.add_argument("out", nargs="?",
-                        help="output file (default: the log's name with the format's suffix)")
-    args = parser.parse_args(argv)
-    from hil.cli import main as hil_main
-
-    return hil_main(["export", args.log, "--format", args.format, *(["--out", args.out] if args.out else [])])
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -16,8 +16,9 @@ import difflib
 from pathlib import Path
 from typing import Any
 
+
 def _usage_error(message: str) -> Exception:
-    from hil.errors import UsageError  # lazily: hil.cli imports this module
+    from hil.errors import UsageError  # lazily: hil.cli._main imports this module
 
     return UsageError(message)
 
@@ -67,7 +68,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def _format(args: argparse.Namespace) -> str:
-    from hil.export import FORMATS, SUFFIXES
+    from hil.logs import FORMATS, SUFFIXES
 
     fmt = args.fmt
     if fmt is None:  # from the output's suffix, else ask for it
@@ -83,8 +84,7 @@ def _format(args: argparse.Namespace) -> str:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from hil.export import SUFFIXES, export_frames
-    from hil.logread import LogReadError, open_log
+    from hil.logs import SUFFIXES, LogReadError, export_frames, open_log
 
     fmt = _format(args)
     path: Path = args.log

@@ -15,10 +15,17 @@ from typing import Callable
 
 import can
 
+from hil.contract import VALID_STATUSES as _VALID
+from hil.contract import (
+    Codec,
+    Contract,
+    ControllerType,
+    E2ECounts,
+    MessageCodec,
+    PlantState,
+    tx_frame,
+)
 from hil.controllers.base import Controller, Measurement
-from hil.dbc import Codec, Contract, ControllerType, MessageCodec, PlantState, tx_frame
-from hil.e2e import VALID_STATUSES as _VALID
-from hil.e2e import E2ECounts
 
 _DEG = math.pi / 180.0
 _SAFE = int(PlantState.SAFE_STATE)

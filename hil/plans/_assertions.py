@@ -14,7 +14,7 @@ from typing import Mapping, Sequence, Union
 
 import numpy as np
 
-from .units import Native, display_scale, display_unit, format_quantity
+from ._units import Native, display_scale, display_unit, format_quantity
 
 OPS = {"below": "<", "at_most": "<=", "above": ">", "at_least": ">=", "equals": "=="}
 DEFAULT_TOL = 1e-9  # absolute, native unit: `equals` without `tol` means equal up to float noise
@@ -130,7 +130,7 @@ class BusCheck:
     messages: tuple[tuple[str, float], ...]
     limit: Limit  # a count
     tolerance: float = 0.1  # fraction of the period (cycle_time_violations)
-    timeout: float | None = None  # s, a longer gap is a timeout; None = 3 periods (hil.dbc's Codec)
+    timeout: float | None = None  # s, a longer gap is a timeout; None = 3 periods (hil.contract._dbc's Codec)
     window: Window = Window()
     name: str = ""
     controllers: tuple[str, ...] = ()

@@ -13,9 +13,8 @@ import numpy as np
 
 from hil.controllers.base import Nominal
 from hil.controllers.steering import SteeringServo, SteeringServoParams
-
-from .params import PlantParams
-from .plant import Ledger, Plant
+from plant_rt.params import PlantParams
+from plant_rt.plant import Ledger, Plant
 
 TRACE_FIELDS = (
     "t", "delta_cmd", "delta_f", "omega_m", "i_q", "i_d", "u_dc", "u_dc_max", "P_SAT", "P_SAT_ava",

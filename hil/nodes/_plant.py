@@ -18,15 +18,30 @@ from typing import Callable, Iterable
 
 import can
 
-from hil.dbc import Codec, Contract, FaultFlag, MessageCodec, PlantState, tx_frame
-from hil.e2e import VALID_STATUSES as _VALID
-from hil.e2e import E2ECounts
-from hil.pacing import LockstepPacer, PacingStats, Pacer, make_pacer
+from hil.contract import VALID_STATUSES as _VALID
+from hil.contract import (
+    Codec,
+    Contract,
+    E2ECounts,
+    FaultFlag,
+    MessageCodec,
+    PlantState,
+    tx_frame,
+)
+from plant_rt import model as M
+from plant_rt.params import PlantParams
+from plant_rt.plant import Plant
+from plant_rt.sensors import (
+    S_DELTA_DEG,
+    S_ID,
+    S_IQ,
+    S_OMEGA,
+    S_UDC,
+    S_V_KMH,
+    SensorModel,
+)
 
-from . import model as M
-from .params import PlantParams
-from .plant import Plant
-from .sensors import S_DELTA_DEG, S_ID, S_IQ, S_OMEGA, S_UDC, S_V_KMH, SensorModel
+from ._pacing import LockstepPacer, Pacer, PacingStats, make_pacer
 
 PACING_MODES = ("lockstep", "realtime")
 FAULT_ACTIONS = ("drop", "delay", "duplicate", "corrupt")

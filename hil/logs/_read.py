@@ -1,6 +1,6 @@
 """Reading sbw-hil MCAP run logs back as numpy arrays.
 
-    from hil.logread import open_log
+    from ._read import open_log
     log = open_log("logs/run.mcap")
     truth = log.truth()                     # {"t": array, "u_dc": array, ...}
     frames = log.frames()                   # structured array, one row per logged frame
@@ -44,7 +44,7 @@ from mcap.records import (
 )
 from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 
-from hil.mcaplog import (
+from ._mcap import (
     TOPIC_DECODED_PREFIX,
     TOPIC_ECU_STATUS,
     TOPIC_EVENTS,

@@ -317,7 +317,7 @@ class RunLogger:
     metadata: name -> {key: value} or text, written at once as MCAP metadata records (plan,
     dbc, parameters, seed ...); "versions", "host" and "sbw_hil_log" are added unless given.
     attachments: file name -> content (e.g. {"plan.yaml": text, "sbw_hil.dbc": text}).
-    contract: the hil.dbc Contract, for the /can/decoded/<Message> schemas (units, ranges).
+    contract: the hil.contract._dbc Contract, for the /can/decoded/<Message> schemas (units, ranges).
     chunk_size: uncompressed bytes per chunk before it is written; flush_interval_s: longest
     wall time between two writes while records keep coming (see the module docstring).
     defer_chunks: write chunks only in idle() (realtime loops: the time a chunk write takes,

@@ -15,10 +15,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from hil.interrupt import stop_on_signals
+from ._interrupt import stop_on_signals
 
 DEFAULT_PLAN_DIR = Path("test_plans")
-EXPORT_FORMATS = ("candump", "asc", "blf", "csv")  # hil.export.FORMATS (imported lazily there: python-can io)
+EXPORT_FORMATS = ("candump", "asc", "blf", "csv")  # hil.logs._export.FORMATS (imported lazily there: python-can io)
 
 
 def register(sub: Any) -> None:
@@ -54,7 +54,7 @@ def _usage(msg: str) -> Exception:
 
 
 def _load(paths: list[str]) -> list[Any]:
-    from hil.plan import PlanError, load_plans
+    from hil.plans import PlanError, load_plans
 
     for p in paths:
         if not Path(p).exists():
@@ -77,7 +77,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    from hil.plan import PlanError, load_plan
+    from hil.plans import PlanError, load_plan
 
     dirs = [Path(d) for d in (args.dirs or [str(DEFAULT_PLAN_DIR)])]
     rc = 0
@@ -122,8 +122,7 @@ class _Progress:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from hil.assertions import format_table
-    from hil.runner import RunError, RunOptions, run_plan
+    from hil.plans import RunError, RunOptions, format_table, run_plan
 
     paths = args.plans or [str(DEFAULT_PLAN_DIR / "return_to_center.yaml")]
     plans = _load(paths)
@@ -134,7 +133,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if opts.interface is not None and opts.interface != "virtual" and opts.channel is None:
         raise _usage(f"--interface {opts.interface} needs --channel (e.g. can0, vcan0)")
     # Ctrl-C and SIGTERM set a flag the loop polls every period: the run ends "aborted" with
-    # its log closed, even when the signal lands inside a C callback (see hil.interrupt)
+    # its log closed, even when the signal lands inside a C callback (see hil.cli._interrupt)
     results = []
     interrupted = False
     with stop_on_signals() as stop:
@@ -200,7 +199,7 @@ def _summary(runs: list[Any]) -> str:
 def _write_junit(path: Path, results: list[Any]) -> None:
     import xml.etree.ElementTree as ET
 
-    from hil.assertions import format_table
+    from hil.plans import format_table
 
     root = ET.Element("testsuites")
     for res in results:

@@ -27,13 +27,12 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")  # headless; before anything imports pyplot
+import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402  (no pyplot: no global figure registry)
 
-import numpy as np  # noqa: E402
-
-from hil.e2e import VALID_STATUSES  # noqa: E402
-from hil.logread import LogReadError, RunLog, open_log  # noqa: E402
-from hil.mcaplog import (  # noqa: E402
+from hil.contract import VALID_STATUSES  # noqa: E402
+from hil.logs import LogReadError, RunLog, open_log  # noqa: E402
+from hil.logs._mcap import (  # noqa: E402
     TOPIC_DECODED_PREFIX,
     TOPIC_ECU_STATUS,
     TOPIC_EVENTS,
@@ -347,7 +346,7 @@ def _param(log: RunLog, name: str, default: float) -> float:
 def _cycle_table(log: RunLog) -> tuple[dict[int, tuple[str, int]], str]:
     """frame id -> (name, cycle ms) from the DBC the run used (attachment, then metadata),
     else the packaged one."""
-    from hil.dbc import ContractError, load_contract
+    from hil.contract import ContractError, load_contract
 
     text, source = None, "packaged dbc/sbw_hil.dbc"
     for name, data in log.attachments.items():
@@ -466,7 +465,7 @@ def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
 
     label, name = _controller(log)
     if not name and ecu_type is not None:
-        from hil.dbc import ControllerType
+        from hil.contract import ControllerType
 
         try:
             name = ControllerType(ecu_type).name.lower()

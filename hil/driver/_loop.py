@@ -20,14 +20,14 @@ from typing import Any, Callable
 import can
 import numpy as np
 
+from hil.contract import Contract, load_contract
 from hil.controllers.registry import make_controller
-from hil.dbc import Contract, load_contract
-from hil.ecu import EcuNode, EcuStats
+from hil.nodes import EcuNode, EcuStats, FaultSet, PlantNode, PlantStats
 from plant_rt import model as M
-from plant_rt.node import FaultSet, PlantNode, PlantStats
 from plant_rt.params import PlantParams
 from plant_rt.plant import Ledger, Plant
-from plant_rt.simulate import Manoeuvre
+
+from ._simulate import Manoeuvre
 
 BusFactory = Callable[[], can.BusABC]
 

@@ -1,0 +1,14 @@
+"""Test plans: the model, loading and validation, units, the scenario, assertions, and the runner
+that builds a run from a plan."""
+
+from ._assertions import AssertionResult, BusLog, RunRecord, evaluate, format_table
+from ._plan import ControllerSpec, Plan, PlanError, load_plan, load_plans, vocabulary
+from ._runner import METRIC_KEYS, PlanResult, RunError, RunOptions, RunOutcome, run_plan
+from ._units import UnitError, format_quantity, parse_quantity, to_si
+
+__all__ = [
+    "AssertionResult", "BusLog", "RunRecord", "evaluate", "format_table",
+    "ControllerSpec", "Plan", "PlanError", "load_plan", "load_plans", "vocabulary",
+    "METRIC_KEYS", "PlanResult", "RunError", "RunOptions", "RunOutcome", "run_plan",
+    "UnitError", "format_quantity", "parse_quantity", "to_si",
+]

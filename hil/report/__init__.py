@@ -1,0 +1,5 @@
+"""Reports from run logs: the energy table of eq (16), run metrics, assertions, paper-style plots."""
+
+from ._report import ReportError, make_report
+
+__all__ = ["ReportError", "make_report"]
