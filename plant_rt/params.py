@@ -6,10 +6,11 @@ the short tag after each field says which.  Units are SI unless the name says ot
 
 from __future__ import annotations
 
-import difflib
 import math
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any, Mapping
+
+from plant_rt.errors import ParamError, did_you_mean
 
 G_ACC = 9.81  # m/s^2
 
@@ -135,10 +136,6 @@ SOURCES = ("bench", "battery", "none")
 PARAMETER_SETS = {"paper": PlantParams}
 
 
-class ParamError(ValueError):
-    """A parameter name or value is wrong; the message says which and what was expected."""
-
-
 def parameter_set(name: str = "paper") -> PlantParams:
     try:
         return PARAMETER_SETS[name]()
@@ -186,9 +183,7 @@ def apply_overrides(p: PlantParams, overrides: Mapping[str, Any]) -> PlantParams
     top: dict[str, Any] = {}
     for name, value in overrides.items():
         if name not in known:
-            close = difflib.get_close_matches(name, known, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise ParamError(f"unknown plant parameter {name!r}{hint}")
+            raise ParamError(f"unknown plant parameter {name!r}{did_you_mean(name, known)}")
         if "." in name:
             g, k = name.split(".", 1)
             old = getattr(getattr(p, g), k)
@@ -229,9 +224,8 @@ def validate(p: PlantParams) -> None:
         if not v >= 0:
             raise ParamError(f"parameter {name} must be >= 0, got {v!r}")
     if p.bus.source not in SOURCES:
-        close = difflib.get_close_matches(p.bus.source, SOURCES, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise ParamError(f"parameter bus.source must be one of {', '.join(SOURCES)}, got {p.bus.source!r}{hint}")
+        raise ParamError(f"parameter bus.source must be one of {', '.join(SOURCES)}, got {p.bus.source!r}"
+                         f"{did_you_mean(p.bus.source, SOURCES)}")
     if p.dt > 1e-3:
         raise ParamError(f"parameter dt = {p.dt} s is too coarse for the current dynamics (L_q/R_s = 7.5 ms); use <= 1e-3")
     if not 0 < p.inverter.u_margin <= 1:

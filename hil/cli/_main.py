@@ -10,7 +10,7 @@ import argparse
 import sys
 from typing import Any, Callable, Sequence
 
-from hil.errors import UsageError  # noqa: E402  (re-exported: hil.cli._main.UsageError)
+from hil.errors import HilError, UsageError
 
 
 def _parse_set(items: Sequence[str]) -> dict[str, Any]:
@@ -116,9 +116,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except UsageError as e:
+    except HilError as e:  # the one place errors become a line and an exit status (hil.errors)
         print(f"hil {args.command}: error: {e}", file=sys.stderr)
-        return 2
+        return e.exit_status
     except KeyboardInterrupt:
         print(f"hil {args.command}: interrupted", file=sys.stderr)
         return 130

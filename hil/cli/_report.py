@@ -12,9 +12,10 @@ hil/report.py and hil/export.py do the work; this module only parses and reports
 from __future__ import annotations
 
 import argparse
-import difflib
 from pathlib import Path
 from typing import Any
+
+from hil.errors import did_you_mean
 
 
 def _usage_error(message: str) -> Exception:
@@ -77,9 +78,8 @@ def _format(args: argparse.Namespace) -> str:
         if fmt is None:
             raise _usage_error(f"--format is required: one of {', '.join(FORMATS)}")
     if fmt not in FORMATS:
-        close = difflib.get_close_matches(fmt.lower(), list(FORMATS), n=1, cutoff=0.5)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise _usage_error(f"--format {fmt!r}: unknown format{hint} (one of {', '.join(FORMATS)})")
+        raise _usage_error(f"--format {fmt!r}: unknown format{did_you_mean(fmt.lower(), FORMATS, cutoff=0.5)} "
+                           f"(one of {', '.join(FORMATS)})")
     return fmt
 
 

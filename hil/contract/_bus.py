@@ -10,7 +10,6 @@ exactly as `can.Bus()` would.
 
 from __future__ import annotations
 
-import difflib
 import errno
 import logging
 from typing import Any
@@ -18,15 +17,7 @@ from typing import Any
 import can
 import can.util
 
-
-class BusError(Exception):
-    """The bus could not be opened; str() is one line naming interface, channel and cause."""
-
-    def __init__(self, interface: object, channel: object, cause: str) -> None:
-        self.interface = interface
-        self.channel = channel
-        self.cause = cause
-        super().__init__(f"cannot open CAN bus interface={interface!s} channel={channel!s}: {cause}")
+from hil.errors import BusError, did_you_mean
 
 
 def _configured(interface: str | None, channel: object, kw: dict[str, Any]) -> tuple[object, object]:
@@ -48,8 +39,7 @@ def _cause(exc: BaseException, interface: object, channel: object) -> str:
                     "CAN_CHANNEL (or a python-can config file)")
         if "Unknown interface" in text:
             known = sorted(can.interfaces.VALID_INTERFACES)
-            close = difflib.get_close_matches(str(interface), known, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
+            hint = did_you_mean(interface, known)
             return f"unknown interface {interface!r}{hint} (python-can knows: {', '.join(known)})"
         return f"interface not available: {text}"
     if isinstance(exc, OSError):

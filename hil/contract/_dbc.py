@@ -26,6 +26,8 @@ import cantools
 from e2e.crc import calculate_crc8_h2f
 from e2e.p02 import e2e_p02_check, e2e_p02_protect
 
+from hil.errors import ContractError
+
 from ._e2e import DATA_ID_LIST_LEN, E2EReceiver, E2EStatus
 
 DEFAULT_DBC = Path(__file__).resolve().parents[2] / "dbc" / "sbw_hil.dbc"
@@ -102,16 +104,6 @@ class FaultFlag(enum.IntFlag):
     LOCKSTEP_TIMEOUT = 1 << 5
     DIODE_CONDUCTION = 1 << 6
     SOURCE_LOST = 1 << 7
-
-
-class ContractError(Exception):
-    """The DBC is missing, unparsable or lacks what the harness needs. str() is one line
-    naming the file."""
-
-    def __init__(self, path: Path | str, problem: str) -> None:
-        self.path = Path(path)
-        self.problem = problem
-        super().__init__(f"{path}: {problem}")
 
 
 class FrameStatus(enum.IntEnum):

@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+from hil.errors import ControllerError
 from plant_rt.params import PlantParams
 
 from .steering import SteeringServo, SteeringServoParams
@@ -140,22 +141,22 @@ class EcuParams:
         for name in ("omega_ci", "omega_s", "tau_angle", "omega_ref", "return_rate", "omega_w", "P_max",
                      "I_fault"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"controller parameter {name} must be > 0, got {getattr(self, name)!r}")
+                raise ControllerError(f"controller parameter {name} must be > 0, got {getattr(self, name)!r}")
         for name in ("ci_integral_ratio", "servo_k_i_ratio", "dI_bus", "P_loss_max", "i_regen_on"):
             if not getattr(self, name) >= 0:
-                raise ValueError(f"controller parameter {name} must be >= 0, got {getattr(self, name)!r}")
+                raise ControllerError(f"controller parameter {name} must be >= 0, got {getattr(self, name)!r}")
         if self.delay < 0:
-            raise ValueError(f"controller parameter delay must be >= 0 periods, got {self.delay}")
+            raise ControllerError(f"controller parameter delay must be >= 0 periods, got {self.delay}")
         for name in ("u_margin", "fw_margin", "speed_limit"):
             if not 0 < getattr(self, name) <= 1:
-                raise ValueError(f"controller parameter {name} must be in (0, 1], got {getattr(self, name)!r}")
+                raise ControllerError(f"controller parameter {name} must be in (0, 1], got {getattr(self, name)!r}")
         if not self.omega_regen_off <= self.omega_regen_on:
-            raise ValueError("controller parameter omega_regen_off must be <= omega_regen_on (hysteresis)")
+            raise ControllerError("controller parameter omega_regen_off must be <= omega_regen_on (hysteresis)")
         if not self.U_warn < self.U_warn_zero:
-            raise ValueError(f"controller parameter U_warn ({self.U_warn}) must be below "
+            raise ControllerError(f"controller parameter U_warn ({self.U_warn}) must be below "
                              f"U_warn_zero ({self.U_warn_zero})")
         if self.u_dc_ref is not None and not self.u_dc_ref < self.U_loss <= self.U_warn:
-            raise ValueError(f"controller parameters need u_dc_ref < U_loss <= U_warn, got "
+            raise ControllerError(f"controller parameters need u_dc_ref < U_loss <= U_warn, got "
                              f"{self.u_dc_ref}, {self.U_loss}, {self.U_warn}")
 
 
@@ -183,13 +184,13 @@ class ReferenceEcu:
 
     def __init__(self, nominal: Nominal, params: EcuParams, T: float = 1e-3):
         if not T > 0:
-            raise ValueError(f"control period T must be > 0, got {T!r}")
+            raise ControllerError(f"control period T must be > 0, got {T!r}")
         self.nom = nominal
         self.par = params
         self.T = T
         self.u_dc_ref = nominal.u_dc_ref if params.u_dc_ref is None else params.u_dc_ref
         if not self.u_dc_ref < params.U_loss <= params.U_warn < nominal.U_br:
-            raise ValueError(f"controller parameters need u_dc_ref < U_loss <= U_warn < U_br, got {self.u_dc_ref}, "
+            raise ControllerError(f"controller parameters need u_dc_ref < U_loss <= U_warn < U_br, got {self.u_dc_ref}, "
                              f"{params.U_loss}, {params.U_warn}, {nominal.U_br}")
         n = nominal
         self.servo = self._make_servo(SteeringServoParams(

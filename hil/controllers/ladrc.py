@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hil.errors import ControllerError
+
 from .base import (
     Command,
     ControllerStatus,
@@ -47,7 +49,7 @@ def check_sampling(omega_o: float, T: float) -> None:
     """Raise ValueError unless omega_o < omega_s / 5."""
     r = sampling_ratio(omega_o, T)
     if not r < 1.0:
-        raise ValueError(
+        raise ControllerError(
             f"LESO bandwidth omega_o = {omega_o:g} rad/s violates omega_o < omega_s/5 = "
             f"{2 * math.pi / T / 5:.1f} rad/s at T = {T:g} s (ratio {r:.2f})"
         )
@@ -62,7 +64,7 @@ class Leso:
 
     def __init__(self, omega_o: float, T: float, *, check: bool = True):
         if not omega_o > 0:
-            raise ValueError(f"omega_o must be > 0, got {omega_o!r}")
+            raise ControllerError(f"omega_o must be > 0, got {omega_o!r}")
         if check:
             check_sampling(omega_o, T)
         self.omega_o = omega_o
@@ -122,7 +124,7 @@ class LadrcParams(EcuParams):
         super().__post_init__()
         for name in ("omega_c", "omega_o", "zeta", "u_g_floor"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"controller parameter {name} must be > 0, got {getattr(self, name)!r}")
+                raise ControllerError(f"controller parameter {name} must be > 0, got {getattr(self, name)!r}")
 
 
 def input_gain(n: Nominal, omega_r: float, i_q: float, i_d: float, u_floor: float) -> float:
@@ -623,7 +625,7 @@ class LadrcController(LadrcReference):
     @_pending.setter
     def _pending(self, pending: list[tuple[float, float]]) -> None:
         if 2 * len(pending) != len(self._s) - S_PENDING:
-            raise ValueError(f"LADRC pending commands: {len(pending)} for delay {self.par.delay}")
+            raise ControllerError(f"LADRC pending commands: {len(pending)} for delay {self.par.delay}")
         for j, (gu, P) in enumerate(pending):
             self._s[S_PENDING + 2 * j] = gu
             self._s[S_PENDING + 2 * j + 1] = P

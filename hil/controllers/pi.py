@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from hil.errors import ControllerError
+
 from .base import EcuParams, Measurement, Nominal, Operating, ReferenceEcu
 
 
@@ -24,7 +26,7 @@ class PiParams(EcuParams):
         super().__post_init__()
         for name in ("omega_c", "zeta", "u_b_floor"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"controller parameter {name} must be > 0, got {getattr(self, name)!r}")
+                raise ControllerError(f"controller parameter {name} must be > 0, got {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -35,7 +37,7 @@ class PidParams(PiParams):
     def __post_init__(self) -> None:
         super().__post_init__()
         if not self.derivative_n > 0:
-            raise ValueError(f"controller parameter derivative_n must be > 0, got {self.derivative_n!r}")
+            raise ControllerError(f"controller parameter derivative_n must be > 0, got {self.derivative_n!r}")
 
 
 def voltage_gain(n: Nominal, omega_r: float, i_q: float, i_d: float, u_dc: float, u_floor: float) -> float:

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import fields, replace
 from typing import Any
 
+from hil.errors import ControllerError, did_you_mean
 from plant_rt.params import PlantParams
 
 from .base import Controller, Nominal
@@ -30,9 +30,8 @@ def _lookup(name: str) -> tuple[type, type]:
     try:
         return CONTROLLERS[name]
     except KeyError:
-        close = difflib.get_close_matches(str(name), CONTROLLERS, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise ValueError(f"unknown controller {name!r}{hint} (known: {', '.join(CONTROLLERS)})") from None
+        raise ControllerError(f"unknown controller {name!r}{did_you_mean(name, CONTROLLERS)} "
+                              f"(known: {', '.join(CONTROLLERS)})") from None
 
 
 def _check_type(name: str, key: str, default: Any, value: Any) -> None:
@@ -47,7 +46,7 @@ def _check_type(name: str, key: str, default: Any, value: Any) -> None:
         ok = number
     if not ok:
         kind = "an integer" if isinstance(default, int) and not isinstance(default, bool) else "a number"
-        raise ValueError(f"parameter {key!r} for controller {name!r}: expected {kind} like {default!r}, got {value!r}")
+        raise ControllerError(f"parameter {key!r} for controller {name!r}: expected {kind} like {default!r}, got {value!r}")
 
 
 def make_controller(name: str, nominal: PlantParams | None = None, T: float = 1e-3, **overrides: Any) -> Controller:
@@ -56,9 +55,7 @@ def make_controller(name: str, nominal: PlantParams | None = None, T: float = 1e
     known = [f.name for f in fields(par_cls)]
     for key in overrides:
         if key not in known:
-            close = difflib.get_close_matches(key, known, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise ValueError(f"unknown parameter {key!r} for controller {name!r}{hint}")
+            raise ControllerError(f"unknown parameter {key!r} for controller {name!r}{did_you_mean(key, known)}")
     defaults = par_cls()
     for key, value in overrides.items():
         _check_type(name, key, getattr(defaults, key), value)

@@ -44,6 +44,8 @@ from mcap.records import (
 )
 from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 
+from hil.errors import LogReadError, LogValidationError
+
 from ._mcap import (
     TOPIC_DECODED_PREFIX,
     TOPIC_ECU_STATUS,
@@ -60,19 +62,6 @@ LOG_TIME_COLUMN = "log_time_ns"
 # A damaged record can fail in the parser (struct.error, McapError), the decompressor (zstd and
 # lz4 raise their own types) or the CRC check (ValueError): all of them mean "stop here".
 _DAMAGE = (Exception,)
-
-
-class LogReadError(Exception):
-    """Not an MCAP file, or not one this module can read; str() names the file."""
-
-
-class LogValidationError(Exception):
-    """validate() found the summary or indices inconsistent; .problems lists each finding."""
-
-    def __init__(self, path: Path, problems: list[str]) -> None:
-        self.path = path
-        self.problems = problems
-        super().__init__(f"{path}: " + "; ".join(problems))
 
 
 @dataclass(frozen=True)

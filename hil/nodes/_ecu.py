@@ -26,6 +26,7 @@ from hil.contract import (
     tx_frame,
 )
 from hil.controllers.base import Controller, Measurement
+from hil.errors import NodeError
 
 _DEG = math.pi / 180.0
 _SAFE = int(PlantState.SAFE_STATE)
@@ -94,7 +95,7 @@ class EcuNode:
         status_type: ControllerType | None = None,
     ) -> None:
         if not period > 0:
-            raise ValueError(f"period must be > 0, got {period!r}")
+            raise NodeError(f"period must be > 0, got {period!r}")
         self.bus = bus
         self.contract = contract
         self.controller = controller

@@ -25,6 +25,8 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from hil.errors import NodeError
+
 CATCH_UP_POLICIES = ("skip", "burst")
 PACER_MODES = ("realtime", "lockstep")
 
@@ -58,7 +60,7 @@ class LatencyHistogram:
 
     def record(self, value_ns: int) -> None:
         if value_ns < 0:
-            raise ValueError(f"negative duration {value_ns} ns")
+            raise NodeError(f"negative duration {value_ns} ns")
         if value_ns < FINE_LIMIT_NS:
             idx = value_ns // FINE_BIN_NS
         elif value_ns < COARSE_LIMIT_NS:
@@ -77,7 +79,7 @@ class LatencyHistogram:
     def quantile_ns(self, q: float) -> float:
         """Nearest-rank q-quantile (0 <= q <= 1) in ns; 0.0 when empty."""
         if not 0.0 <= q <= 1.0:
-            raise ValueError(f"quantile {q} outside [0, 1]")
+            raise NodeError(f"quantile {q} outside [0, 1]")
         if self.n == 0:
             return 0.0
         rank = max(1, math.ceil(q * self.n))
@@ -170,7 +172,7 @@ class Pacer(Protocol):
 def _period_to_ns(period_s: float) -> int:
     period_ns = round(period_s * 1e9)
     if not period_s > 0 or period_ns < 1:
-        raise ValueError(f"period_s must be > 0 (got {period_s!r})")
+        raise NodeError(f"period_s must be > 0 (got {period_s!r})")
     return period_ns
 
 
@@ -196,11 +198,11 @@ class RealtimePacer:
     ) -> None:
         self.period_ns = _period_to_ns(period_s)
         if catch_up not in CATCH_UP_POLICIES:
-            raise ValueError(f"catch_up must be one of {', '.join(CATCH_UP_POLICIES)} (got {catch_up!r})")
+            raise NodeError(f"catch_up must be one of {', '.join(CATCH_UP_POLICIES)} (got {catch_up!r})")
         if spin_tail_s < 0:
-            raise ValueError(f"spin_tail_s must be >= 0 (got {spin_tail_s!r})")
+            raise NodeError(f"spin_tail_s must be >= 0 (got {spin_tail_s!r})")
         if miss_threshold_s is not None and miss_threshold_s < 0:
-            raise ValueError(f"miss_threshold_s must be >= 0 (got {miss_threshold_s!r})")
+            raise NodeError(f"miss_threshold_s must be >= 0 (got {miss_threshold_s!r})")
         self.catch_up = catch_up
         self.spin_tail_ns = round(spin_tail_s * 1e9)
         self.miss_threshold_ns = (
@@ -380,7 +382,7 @@ def make_pacer(mode: str, period_s: float, **opts: object) -> RealtimePacer | Lo
     if mode == "lockstep":
         kept = {k: v for k, v in opts.items() if k not in _REALTIME_ONLY_OPTS}
         return LockstepPacer(period_s, **kept)  # type: ignore[arg-type]
-    raise ValueError(f"unknown pacing mode {mode!r}: valid modes are {', '.join(PACER_MODES)}")
+    raise NodeError(f"unknown pacing mode {mode!r}: valid modes are {', '.join(PACER_MODES)}")
 
 
 # --- real-time process configuration ------------------------------------------------------
@@ -446,7 +448,7 @@ def _set_fifo(priority: int) -> RealtimeStep:
         return RealtimeStep(name, True, False, f"SCHED_FIFO unsupported on {sys.platform}")
     lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
     if not lo <= priority <= hi:
-        raise ValueError(f"SCHED_FIFO priority must be in [{lo}, {hi}] (got {priority})")
+        raise NodeError(f"SCHED_FIFO priority must be in [{lo}, {hi}] (got {priority})")
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except PermissionError as exc:
@@ -528,9 +530,9 @@ def configure_realtime(
     platform support is reported in the returned RealtimeReport, never raised; only
     invalid arguments raise ValueError."""
     if cpus is not None and not cpus:
-        raise ValueError("cpus must be a non-empty set (or None to leave affinity alone)")
+        raise NodeError("cpus must be a non-empty set (or None to leave affinity alone)")
     if timer_slack_ns is not None and timer_slack_ns < 1:
-        raise ValueError("timer_slack_ns must be >= 1 (0 resets to the default slack)")
+        raise NodeError("timer_slack_ns must be >= 1 (0 resets to the default slack)")
     steps = [
         _set_fifo(priority)
         if priority is not None

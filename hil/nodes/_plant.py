@@ -28,6 +28,7 @@ from hil.contract import (
     PlantState,
     tx_frame,
 )
+from hil.errors import ControllerSilent, NodeError
 from plant_rt import model as M
 from plant_rt.params import PlantParams
 from plant_rt.plant import Plant
@@ -86,15 +87,15 @@ class FrameFault:
 
     def __post_init__(self) -> None:
         if self.action not in FAULT_ACTIONS:
-            raise ValueError(f"fault action must be one of {', '.join(FAULT_ACTIONS)}, got {self.action!r}")
+            raise NodeError(f"fault action must be one of {', '.join(FAULT_ACTIONS)}, got {self.action!r}")
         if self.direction not in ("rx", "tx"):
-            raise ValueError(f"fault direction must be 'rx' or 'tx', got {self.direction!r}")
+            raise NodeError(f"fault direction must be 'rx' or 'tx', got {self.direction!r}")
         if self.action == "delay" and self.periods < 1:
-            raise ValueError(f"delay needs periods >= 1, got {self.periods}")
+            raise NodeError(f"delay needs periods >= 1, got {self.periods}")
         if self.action == "corrupt" and not 0 < self.mask <= 0xFF:
-            raise ValueError(f"corrupt mask must be 1..255, got {self.mask}")
+            raise NodeError(f"corrupt mask must be 1..255, got {self.mask}")
         if self.count is not None and self.count < 1:
-            raise ValueError(f"count must be >= 1 or None, got {self.count}")
+            raise NodeError(f"count must be >= 1 or None, got {self.count}")
 
 
 @dataclass(frozen=True)
@@ -110,7 +111,7 @@ class SensorFault:
 
     def __post_init__(self) -> None:
         if self.sensor not in SENSOR_INDEX:
-            raise ValueError(f"unknown sensor {self.sensor!r}; known: {', '.join(SENSOR_INDEX)}")
+            raise NodeError(f"unknown sensor {self.sensor!r}; known: {', '.join(SENSOR_INDEX)}")
 
 
 @dataclass
@@ -216,10 +217,6 @@ def _counts_dict(c: E2ECounts) -> dict[str, int]:
     return {f.name: getattr(c, f.name) for f in fields(c)}
 
 
-class ControllerSilent(RuntimeError):
-    """Raised by PlantNode.run(raise_on_fault=True) when the lockstep abort limit is reached."""
-
-
 # ------------------------------------------------------------------------------------ node
 
 # t [s] -> (delta_cmd [rad road wheel], v [m/s], hands_off: the driver has let go of the wheel)
@@ -258,17 +255,17 @@ class PlantNode:
         jit: bool = True,
     ) -> None:
         if pacing not in PACING_MODES:
-            raise ValueError(f"pacing must be one of {', '.join(PACING_MODES)}, got {pacing!r}")
+            raise NodeError(f"pacing must be one of {', '.join(PACING_MODES)}, got {pacing!r}")
         if cmd_timeout_periods < 1 or resume_periods < 1:
-            raise ValueError("cmd_timeout_periods and resume_periods must be >= 1")
+            raise NodeError("cmd_timeout_periods and resume_periods must be >= 1")
         if not lockstep_timeout_s >= 0:
-            raise ValueError(f"lockstep_timeout_s must be >= 0, got {lockstep_timeout_s!r}")
+            raise NodeError(f"lockstep_timeout_s must be >= 0, got {lockstep_timeout_s!r}")
         if silence_abort_periods is not None and silence_abort_periods < 1:
-            raise ValueError("silence_abort_periods must be >= 1 or None")
+            raise NodeError("silence_abort_periods must be >= 1 or None")
         self.params = params or PlantParams()
         n_sub = round(period / self.params.dt)
         if n_sub < 1 or abs(n_sub * self.params.dt - period) > 1e-12:
-            raise ValueError(f"period {period} s is not a whole number of plant steps ({self.params.dt} s)")
+            raise NodeError(f"period {period} s is not a whole number of plant steps ({self.params.dt} s)")
         self.bus = bus
         self.contract = contract
         self.period = period
@@ -286,7 +283,7 @@ class PlantNode:
         self.sensors = SensorModel(self.params, seed, jit=jit)
         self.pacer: Pacer = pacer if pacer is not None else make_pacer(pacing, period)
         if self.pacer.mode != pacing:
-            raise ValueError(f"pacer mode {self.pacer.mode!r} does not match pacing {pacing!r}")
+            raise NodeError(f"pacer mode {self.pacer.mode!r} does not match pacing {pacing!r}")
 
         # codecs: one MessageCodec per message, used directly (the Codec's per-frame fast path)
         if max_delta_counter is None:
@@ -319,7 +316,7 @@ class PlantNode:
         for mc, build in ((self._slow_codec, self._slow_values), (self._status_codec, self._status_values)):
             cyc, off = self._ticks(mc.spec.cycle_ms), self._ticks(mc.spec.offset_ms)
             if cyc < 1:
-                raise ValueError(f"{mc.spec.name}: cycle {mc.spec.cycle_ms} ms shorter than the period")
+                raise NodeError(f"{mc.spec.name}: cycle {mc.spec.cycle_ms} ms shorter than the period")
             self._slow.append((cyc, off % cyc, mc, build))
         # reused frames: VirtualBus.send copies, SocketCAN packs at once; with a frame_hook every
         # send gets a fresh Message, because a hook may keep it
@@ -376,10 +373,10 @@ class PlantNode:
         for f in faults.frames:
             spec = by_name.get(f.message)
             if spec is None:
-                raise ValueError(f"fault on unknown message {f.message!r}; known: {', '.join(by_name)}")
+                raise NodeError(f"fault on unknown message {f.message!r}; known: {', '.join(by_name)}")
             mine = spec.frame_id in self._own_ids
             if (f.direction == "tx") != mine:
-                raise ValueError(f"fault {f.direction} {f.message}: the plant {'sends' if mine else 'receives'} it")
+                raise NodeError(f"fault {f.direction} {f.message}: the plant {'sends' if mine else 'receives'} it")
             (tx if f.direction == "tx" else rx).setdefault(spec.frame_id, []).append(_ArmedFault(f))
         self._tx_faults = tx or None
         self._rx_faults = rx or None

@@ -12,7 +12,6 @@ The format is documented in docs/test_plans.md; units and the plain-number rule 
 
 from __future__ import annotations
 
-import difflib
 import math
 import re
 import uuid
@@ -23,6 +22,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import yaml
 from yaml.constructor import ConstructorError, SafeConstructor
 
+from hil.errors import PlanError, did_you_mean
 from plant_rt.params import (
     PARAMETER_SETS,
     SOURCES,
@@ -225,14 +225,6 @@ class Plan:
         return S.compile_scenario(self.scenario, self.faults, self.control_period, self.duration)
 
 
-class PlanError(ValueError):
-    """One line: FILE:LINE: key 'a.b.c': expected ..., found ..."""
-
-    def __init__(self, file: str, line: int, key: str, expected: str, found: str) -> None:
-        self.file, self.line, self.key, self.expected, self.found = file, line, key, expected, found
-        super().__init__(" ".join(f"{file}:{line}: key {key!r}: expected {expected}, found {found}".split()))
-
-
 # --------------------------------------------------------------------------- node walking
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -252,8 +244,7 @@ def _join(key: str, sub: str) -> str:
 
 
 def _hint(word: str, choices: Iterable[str]) -> str:
-    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
-    return f"; did you mean {close[0]!r}?" if close else ""
+    return did_you_mean(word, choices)
 
 
 def _one_of(choices: Iterable[str]) -> str:

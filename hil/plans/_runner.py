@@ -20,6 +20,7 @@ import numpy as np
 from hil.contract import BusError, Contract, load_contract, open_bus
 from hil.controllers.registry import make_controller
 from hil.driver import virtual_bus_factory
+from hil.errors import RunError, did_you_mean
 from hil.nodes import EcuNode, FaultSet, FrameFault, PlantNode, SensorFault, make_pacer
 from hil.plans import _assertions as A
 from plant_rt import model as M
@@ -41,10 +42,6 @@ _SENSOR_OF_SIGNAL = {"BusVoltage": "u_dc", "CurrentQ": "i_q", "CurrentD": "i_d",
                      "SteerAngle": "delta_deg", "VehicleSpeed": "v_kmh"}
 _CORRUPT_BYTE = {"crc": 0, "counter": 1, "data": -1, "": 0}
 _SAFE = 2  # PlantState.SAFE_STATE
-
-
-class RunError(Exception):
-    """A run could not start or went wrong in a way that is the user's to fix (exit status 2)."""
 
 
 @dataclass
@@ -689,11 +686,8 @@ def run_plan(plan: Plan, opts: RunOptions | None = None, contract: Contract | No
         from hil.controllers.registry import CONTROLLERS
 
         if opts.controller not in (*CONTROLLERS, "external"):
-            import difflib
-
-            close = difflib.get_close_matches(opts.controller, [*CONTROLLERS, "external"], n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise RunError(f"--controller {opts.controller!r}: unknown controller{hint}")
+            raise RunError(f"--controller {opts.controller!r}: unknown controller"
+                           f"{did_you_mean(opts.controller, [*CONTROLLERS, 'external'])}")
     outcomes: list[RunOutcome] = []
     records: dict[str, A.RunRecord] = {}
     aborted = False

@@ -27,16 +27,10 @@ from typing import Callable, Union
 
 import numpy as np
 
+from hil.errors import ScenarioError
+
 DEFAULT_SPEED = 30.0 / 3.6  # m/s
 _EPS = 1e-9  # s, tolerance on times written in decimal (0.1 + 0.2 != 0.3)
-
-
-class ScenarioError(ValueError):
-    """A timing conflict in the scenario; `line` and `key` locate the segment in the plan."""
-
-    def __init__(self, line: int, key: str, expected: str, found: str) -> None:
-        self.line, self.key, self.expected, self.found = line, key, expected, found
-        super().__init__(f"line {line}: key {key!r}: expected {expected}, found {found}")
 
 
 # --------------------------------------------------------------------------- steering segments

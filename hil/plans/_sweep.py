@@ -40,6 +40,8 @@ from typing import Any, Sequence
 
 import yaml
 
+from hil.errors import SweepError
+
 ALIASES = {"speed": "scenario.speed"}
 
 # columns of the text table: (metric, header, format)
@@ -53,10 +55,6 @@ COLUMNS = (
     ("eta_rec", "eta_rec %", "{:.1f}"),
     ("P_rec_peak", "P_rec pk W", "{:.2f}"),
 )
-
-
-class SweepError(ValueError):
-    """Bad sweep input (a parameter, a value, a variant that does not validate): one line."""
 
 
 @dataclass(frozen=True)

@@ -13,10 +13,11 @@ rate or a speed: there a unit is required (0 excepted), because "ramp_to: 9" wou
 
 from __future__ import annotations
 
-import difflib
 import math
 import re
 from dataclasses import dataclass
+
+from hil.errors import UnitError, did_you_mean
 
 DEG = math.pi / 180.0
 KMH = 1.0 / 3.6
@@ -69,16 +70,6 @@ _DISPLAY = {
 }
 
 _NUMBER = re.compile(r"^\s*([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*(.*?)\s*$")
-
-
-class UnitError(ValueError):
-    """A value does not fit the expected dimension. `expected` and `found` are phrases for a
-    one-line message ("expected a voltage (V, mV, kV), found '13.6 A' (a current)")."""
-
-    def __init__(self, expected: str, found: str) -> None:
-        self.expected = expected
-        self.found = found
-        super().__init__(f"expected {expected}, found {found}")
 
 
 @dataclass(frozen=True)
@@ -162,10 +153,7 @@ def parse_quantity(value: object, native: Native | str, *, unit_required: bool |
     if other is not None:
         raise UnitError(describe(dim), f"{_found(value)} ({_TABLE[other[0]][0]})")
     # case slips first ("uf", "kv"): units are case-sensitive (ms vs Ms), so only a hint
-    names = [k for k in units if k]
-    close = [k for k in names if k.lower() == u.lower()] or difflib.get_close_matches(u, names, n=1)
-    hint = f"; did you mean {close[0]!r}?" if close else ""
-    raise UnitError(describe(dim), f"{_found(value)} (unknown unit {unit!r}{hint})")
+    raise UnitError(describe(dim), f"{_found(value)} (unknown unit {unit!r}{did_you_mean(u, units)})")
 
 
 def to_si(value: object, dimension: str, *, unit_required: bool | None = None) -> float:

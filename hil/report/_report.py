@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402  (no pyplot: no global figure registry)
 
 from hil.contract import VALID_STATUSES  # noqa: E402
+from hil.errors import ReportError
 from hil.logs import LogReadError, RunLog, open_log  # noqa: E402
 from hil.logs._mcap import (  # noqa: E402
     TOPIC_DECODED_PREFIX,
@@ -88,10 +89,6 @@ PACING_KEYS = ("mode", "catch_up", "ticks", "lateness_p50_us", "lateness_p99_us"
 ASSERTION_KINDS = ("assertion", "assertion_result")
 E2E_OK = frozenset(s.name for s in VALID_STATUSES)  # AUTOSAR: data usable, by name
 BATCH = 8192  # rows converted to numpy at a time
-
-
-class ReportError(Exception):
-    """A log that cannot be reported on (missing, not MCAP); str() names the file."""
 
 
 @dataclass(frozen=True)
