@@ -8,6 +8,9 @@
  * counters as one "sbw_ecu: key=value ..." line on stdout.  Exit 0 after a clean stop, 2 for
  * bad arguments or a bus that cannot be opened, 1 for an I/O error on the way.
  */
+/* -std=c11 declares only ISO C: _GNU_SOURCE for clock_gettime/CLOCK_MONOTONIC, sigaction and
+ * getopt/optarg/optind, with glibc's argument-permuting getopt as before (an explicit
+ * _POSIX_C_SOURCE alone would switch to POSIX getopt).  The core (sbw_node and below) needs none. */
 #define _GNU_SOURCE
 #include <errno.h>
 #include <linux/can.h>
