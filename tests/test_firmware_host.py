@@ -1,7 +1,8 @@
 """The C ECU stand-in (firmware/) on the host, without SocketCAN.
 
-The firmware's core (E2E, DBC tables, LADRC, node logic) is compiled into a shared library with the
-system compiler and driven with ctypes: its CRC against cantools and hil.contract._e2e, its tables against
+The firmware's core (E2E, DBC tables, LADRC, node logic) is compiled into a shared library by
+firmware/Makefile (make, with $CC or cc, into a temp dir; `make -C firmware test` runs this file) and
+driven with ctypes: its CRC against cantools and hil.contract._e2e, its tables against
 the DBC, its pack/unpack against hil.contract._dbc.Codec, its node against hil.nodes._ecu.EcuNode on one frame
 stream, and the closed loop against plant_rt's PlantNode in lockstep over the real frame bytes on a
 python-can virtual bus, compared with the Python LADRC on the same return-to-center manoeuvre.
@@ -44,9 +45,7 @@ from hil.nodes import PlantNode
 from plant_rt.params import PlantParams
 from hil.driver import Manoeuvre
 
-FIRMWARE_DIR = Path(__file__).resolve().parents[1] / "firmware"
-CORE = ("sbw_e2e.c", "sbw_dbc.c", "sbw_ladrc.c", "sbw_node.c")
-CFLAGS = ("-O2", "-Wall", "-Wextra", "-ffp-contract=off")
+FIRMWARE_DIR = Path(__file__).resolve().parents[1] / "firmware"  # built by its Makefile, with its flags
 SCENARIO = Manoeuvre(v_kmh=30.0, delta_deg=9.0, t_return=0.35, t_after=0.6)  # as test_controllers_closed_loop
 U_TOL = 0.03  # V, max |u_dc(C) - u_dc(Python)| over the run
 PEAK_TOL = 0.02  # V, |peak(C) - peak(Python)|
@@ -64,26 +63,25 @@ def compiler() -> str | None:
 class Build:
     exe: Path
     lib: Path
-    warnings: str  # compiler stderr of both builds
+    warnings: str  # make's stderr (the compiler's warnings, make's own)
 
 
 def build_firmware(out: Path, shared: bool = True) -> Build:
-    """cc the SocketCAN executable (and the host-test shared library) into `out`, never the repo."""
+    """`make -C firmware BUILD=out CC=...`: the SocketCAN executable (target ecu) and the host-test
+    shared library (target lib), with the Makefile's flags, into `out`, never the repo."""
     cc = compiler()
     if cc is None:
         pytest.skip("no C compiler (cc/gcc) on PATH: cannot build firmware/")
+    make = shutil.which("make")
+    if make is None:
+        pytest.skip("no make on PATH: cannot build firmware/ (firmware/Makefile)")
     out.mkdir(parents=True, exist_ok=True)
-    src = [str(FIRMWARE_DIR / f) for f in CORE]
-    exe, lib = out / "sbw_ecu", out / "libsbw_ecu.so"
-    logs = []
-    cmds = [[cc, *CFLAGS, "-o", str(exe), str(FIRMWARE_DIR / "sbw_ecu.c"), *src, "-lm"]]
-    if shared:
-        cmds.append([cc, *CFLAGS, "-shared", "-fPIC", "-o", str(lib), *src, "-lm"])
-    for cmd in cmds:
-        r = subprocess.run(cmd, capture_output=True, text=True)
-        assert r.returncode == 0, f"{' '.join(cmd)} failed:\n{r.stderr}"
-        logs.append(r.stderr)
-    return Build(exe, lib, "".join(logs))
+    cmd = [make, "-C", str(FIRMWARE_DIR), f"BUILD={out}", f"CC={cc}", "all" if shared else "ecu"]
+    # not the options of a make that runs these tests (make -C firmware test): the build is the same
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL")}
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, f"{' '.join(cmd)} failed:\n{r.stdout}{r.stderr}"
+    return Build(out / "sbw_ecu", out / "libsbw_ecu.so", r.stderr)
 
 
 class Frame(ctypes.Structure):
