@@ -1,7 +1,7 @@
 """Closed-loop speed in lockstep: plant node + LADRC ECU node over python-can's virtual bus.
 
 Two nodes on two python-can virtual bus instances of one channel, driven from one thread
-(hil.driver._loop.run_closed_loop): 1 kHz over CAN, the 10 kHz plant inside, E2E on every frame, the
+(hil.driver.run_closed_loop, through hil.driver.run_loop): 1 kHz over CAN, the 10 kHz plant inside, E2E on every frame, the
 30 km/h return-to-center manoeuvre cycled for --duration simulated seconds (default 60).
 
     python bench/lockstep_speed.py [--duration 60] [--repeat 3] [--median] [--controller ladrc] [--record] [--profile]
@@ -35,13 +35,11 @@ MANOEUVRE = Manoeuvre(v_kmh=30.0, delta_deg=12.0, t_return=0.4)
 COMPONENTS = (
     ("python-can virtual bus", ("site-packages/can/", "/copy.py", "/queue.py", "/threading.py",
                                 "logging/__init__.py")),
-    ("codec + E2E (hil.contract._dbc, hil.contract._e2e)", ("<codec ", "hil/dbc.py", "hil/e2e.py", "e2e_p02")),
-    ("controller (hil.controllers)", ("hil/controllers/",)),
-    ("plant kernel (plant_rt model/plant/sensors)", ("plant_rt/model.py", "plant_rt/plant.py",
-                                                     "plant_rt/sensors.py")),
-    ("plant node (plant_rt/node.py)", ("plant_rt/node.py",)),
-    ("ECU node (hil/ecu.py)", ("hil/ecu.py",)),
-    ("driver + recorder (hil/loop.py)", ("hil/loop.py",)),
+    ("codec + E2E (hil/contract)", ("<codec ", "hil/contract/", "e2e_p02")),
+    ("controller (hil/controllers)", ("hil/controllers/",)),
+    ("plant kernel (plant_rt)", ("plant_rt/",)),
+    ("nodes (hil/nodes)", ("hil/nodes/",)),
+    ("driver + observers (hil/driver)", ("hil/driver/",)),
 )
 
 

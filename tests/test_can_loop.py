@@ -16,17 +16,13 @@ import can.interfaces.virtual
 import numpy as np
 import pytest
 
-from hil.contract import BusError, open_bus
 from hil.cli import main as cli_main
+from hil.contract import BusError, crc_ok, load_contract, open_bus
 from hil.controllers.base import Command, ControllerStatus
 from hil.controllers.registry import make_controller
-from hil.contract import load_contract
-from hil.contract import crc_ok
-from hil.nodes import EcuNode
-from hil.driver import TRACE_FIELDS, run_closed_loop, virtual_bus_factory
-from hil.nodes import PlantNode
+from hil.driver import TRACE_FIELDS, Manoeuvre, Observer, run_closed_loop, virtual_bus_factory
+from hil.nodes import EcuNode, PlantNode
 from plant_rt.params import PlantParams
-from hil.driver import Manoeuvre
 
 U_BR = PlantParams().bus.U_br
 # 30 km/h, 12 deg road wheel, returned on a 0.4 s ramp: the regenerative peak (~40 W without bus
@@ -58,7 +54,7 @@ def test_return_to_center_regenerates_more_than_the_load_absorbs(runs):
         assert res.fault is None
         assert res.periods == round(RETURN.duration / 1e-3)
         assert abs(math.degrees(res.trace["delta_f"][-1])) < 0.5  # back at the centre
-        assert res.figures["delta_err_rms_deg"] < 1.5
+        assert math.degrees(res.figures["delta_err_rms"]) < 1.5
 
 
 def test_ladrc_keeps_the_bus_below_the_braking_threshold(runs):
@@ -222,9 +218,12 @@ def test_plant_never_crashes_on_garbage(contract):
     factory = virtual_bus_factory()
     injector = factory()
 
-    def garbage(k, plant, meas):
-        if k % 7:
-            return
+    class Garbage(Observer):
+        def after_period(self, node):
+            if node.k % 7 == 0:
+                inject()
+
+    def inject():
         fid = int(rng.integers(0, 0x800))
         while fid in known:
             fid = int(rng.integers(0, 0x800))
@@ -245,7 +244,7 @@ def test_plant_never_crashes_on_garbage(contract):
             sent[kind] += 1
 
     try:
-        res = run_closed_loop(SHORT, "ladrc", bus_factory=factory, contract=contract, tick_hook=garbage,
+        res = run_closed_loop(SHORT, "ladrc", bus_factory=factory, contract=contract, observers=[Garbage()],
                               duration=0.3)
     finally:
         injector.shutdown()

@@ -39,7 +39,7 @@ from hil.controllers.ladrc import LadrcParams
 from hil.contract import Codec, load_contract
 from hil.contract import protect
 from hil.nodes import EcuNode
-from hil.driver import manoeuvre_demand, virtual_bus_factory
+from hil.driver import Observer, manoeuvre_demand, run_loop, virtual_bus_factory
 from plant_rt import model as M
 from hil.nodes import PlantNode
 from plant_rt.params import PlantParams
@@ -449,37 +449,38 @@ class LoopRun:
 
 
 def closed_loop(make_ecu, man: Manoeuvre = SCENARIO, seed: int = 1) -> LoopRun:
-    """PlantNode and an ECU on two instances of a private virtual channel, in-process lockstep
-    (as hil.driver._loop.run_closed_loop drives its in-process ECU), recording the true u_dc per tick."""
+    """PlantNode and an ECU on two instances of a private virtual channel, in-process lockstep,
+    through the harness's run loop (hil.driver.run_loop), recording the true u_dc per tick."""
     contract = load_contract()
     factory = virtual_bus_factory()
     plant_bus, ecu_bus = factory(), factory()
     n = round(man.duration / 1e-3)
-    u, u_max, rx = np.zeros(n + 1), np.zeros(n + 1), []
-    node_ref: list = []
 
-    def tick(k, plant, meas):
-        u[k], u_max[k] = plant.u_dc, plant.aux[M.A_UDC_MAX]
+    class Record(Observer):
+        def __init__(self):
+            self.u, self.u_max, self.rx = np.zeros(n), np.zeros(n), []
 
-    def frames(direction, msg):
-        if direction == "rx":
-            rx.append((node_ref[0].k, msg.arbitration_id, bytes(msg.data)))
+        def on_start(self, node):
+            self.node = node
 
+        def after_period(self, node):
+            self.u[node.k - 1], self.u_max[node.k - 1] = node.plant.u_dc, node.plant.aux[M.A_UDC_MAX]
+
+        def on_frame(self, direction, msg):
+            if direction == "rx":
+                self.rx.append((self.node.k, msg.arbitration_id, bytes(msg.data)))
+
+    rec = Record()
     try:
         node = PlantNode(plant_bus, contract, PlantParams(), pacing="lockstep", seed=seed,
-                         demand=manoeuvre_demand(man), tick_hook=tick, frame_hook=frames)
-        node_ref.append(node)
+                         demand=manoeuvre_demand(man), frame_hook=rec.on_frame)
         ecu = make_ecu(ecu_bus, contract)
-        node.start()
-        while node.k < n:
-            ecu.poll(0.0)
-            if not node.step(0.0, ecu.poll):
-                break
+        run_loop(node, ecu, n, [rec])
     finally:
         plant_bus.shutdown()
         ecu_bus.shutdown()
     assert node.k == n and node.fault is None
-    return LoopRun(u[1:], u_max[1:], node.stats(), ecu, rx)
+    return LoopRun(rec.u, rec.u_max, node.stats(), ecu, rec.rx)
 
 
 @functools.lru_cache(maxsize=None)

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from hil.controllers.steering import SteeringServo, SteeringServoParams
+from hil.driver import Manoeuvre, run_manoeuvre
 from plant_rt import model as M
 from plant_rt.params import ParamError, PlantParams, apply_overrides, base_speed, parameter_names
 from plant_rt.plant import Plant
 from plant_rt.sensors import SensorModel
-from hil.driver import Manoeuvre, run_manoeuvre
 
 
 def servo_for(p: PlantParams) -> SteeringServo:
@@ -203,7 +203,7 @@ def test_beyond_base_speed_field_weakening_and_diode_conduction():
     assert base_speed(p) == pytest.approx(47.2, abs=0.1)
     # free return at 30 km/h overspeeds: the drive weakens the field (i_d < 0) to keep control
     res = run_manoeuvre(Manoeuvre(v_kmh=30.0, return_mode="free"))
-    assert res.figures["omega_m_peak_rad_s"] > base_speed(p)
+    assert res.figures["omega_m_peak_return"] > base_speed(p)
     assert res.trace["i_d"].min() < -1.0
     # with the gates off instead, the bridge rectifies: the bus is pumped above U_br, the chopper engages
     p0 = apply_overrides(p, {"bus.P_L": 0.0})

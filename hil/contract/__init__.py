@@ -25,6 +25,8 @@ from ._e2e import (
     E2EStatus,
     crc_ok,
     protect,
+    status_error_count,
+    total,
 )
 
 __all__ = [
@@ -32,4 +34,5 @@ __all__ = [
     "DEFAULT_DBC", "Codec", "Contract", "ContractError", "ControllerType", "FaultFlag", "FrameStatus", "MessageCodec",
     "PlantState", "TxFrame", "dbc_command", "load_contract", "tx_frame",
     "DATA_ID_LIST_LEN", "VALID_STATUSES", "E2ECounts", "E2EReceiver", "E2EStatus", "crc_ok", "protect",
+    "status_error_count", "total",
 ]

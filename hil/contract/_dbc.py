@@ -28,7 +28,7 @@ from e2e.p02 import e2e_p02_check, e2e_p02_protect
 
 from hil.errors import ContractError
 
-from ._e2e import DATA_ID_LIST_LEN, E2EReceiver, E2EStatus
+from ._e2e import DATA_ID_LIST_LEN, E2EReceiver, E2EStatus, status_error_count
 
 DEFAULT_DBC = Path(__file__).resolve().parents[2] / "dbc" / "sbw_hil.dbc"
 DEFAULT_BITRATE = 500_000
@@ -745,9 +745,7 @@ class Codec:
 
     def e2e_errors(self) -> int:
         """E2E errors of the watched receivers plus frame errors (for PlantStatus.E2eErrorCount)."""
-        return sum(c.receiver.counts.errors for c in self._watched) + sum(
-            self.frame_errors.values()
-        )
+        return status_error_count((c.receiver.counts for c in self._watched), *self.frame_errors.values())
 
 
 # ---------------------------------------------------------------------------- schedule

@@ -9,7 +9,8 @@ handling and the receiver state machine.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Iterable
 
 from e2e.p02 import e2e_p02_check, e2e_p02_protect
 
@@ -80,6 +81,28 @@ class E2ECounts:
     def errors(self) -> int:
         """Frames or periods that were not usable data (for an E2E error counter)."""
         return self.repeated + self.wrong_sequence + self.wrong_crc + self.timeouts
+
+    @property
+    def errors_and_lost(self) -> int:
+        """`errors` plus the frames lost inside OKSOMELOST gaps: the `e2e_errors` metric of a run."""
+        return self.errors + self.lost
+
+    def __add__(self, other: E2ECounts) -> E2ECounts:
+        return E2ECounts(*(getattr(self, f.name) + getattr(other, f.name) for f in fields(self)))
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def total(counts: Iterable[E2ECounts]) -> E2ECounts:
+    """The counts of several receivers added up, kind by kind."""
+    return sum(counts, E2ECounts())
+
+
+def status_error_count(counts: Iterable[E2ECounts], *frame_errors: int) -> int:
+    """What a node's status frame reports as its E2E error count (PlantStatus.E2eErrorCount):
+    the receivers' `errors` plus frame-level errors (unexpected IDs, bad DLCs)."""
+    return total(counts).errors + sum(frame_errors)
 
 
 class E2EReceiver:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 
@@ -16,9 +17,13 @@ from hil.controllers.steering import SteeringServo, SteeringServoParams
 from plant_rt.params import PlantParams
 from plant_rt.plant import Ledger, Plant
 
+from ._figures import PeakFigures, trace_figures
+from ._observers import Observer, TraceRecorder, overridden
+
+# the traces of a manoeuvre, plant-only or closed loop (the closed loop adds LOOP_FIELDS)
 TRACE_FIELDS = (
     "t", "delta_cmd", "delta_f", "omega_m", "i_q", "i_d", "u_dc", "u_dc_max", "P_SAT", "P_SAT_ava",
-    "P_rec", "P_dc", "T_e", "tau_a", "stage", "quadrant", "regen", "duty", "P_R",
+    "P_rec", "P_dc", "P_R", "duty", "T_e", "tau_a", "u_d", "u_q", "stage", "quadrant", "regen",
 )
 
 
@@ -67,8 +72,23 @@ class SimResult:
     manoeuvre: Manoeuvre
     trace: dict[str, np.ndarray]
     ledger_run: Ledger
-    ledger_return: Ledger  # window from release to the end
-    figures: dict[str, float] = field(default_factory=dict)
+    ledger_return: Ledger  # the return window (hil.driver._figures)
+    figures: dict[str, float] = field(default_factory=dict)  # hil.driver._figures.FIGURES
+
+
+class PlantOnly:
+    """What observers read of a node, for the plant without CAN: the plant, the period, the
+    tick and its time, the demand (no sensors, no commands, always running)."""
+
+    state = 1  # PlantState.RUN
+
+    def __init__(self, plant: Plant, period: float) -> None:
+        self.plant = plant
+        self.period = period
+        self.k = 0
+        self.t = 0.0
+        self.delta_cmd = 0.0
+        self.hands_off = False
 
 
 def run_manoeuvre(
@@ -78,7 +98,10 @@ def run_manoeuvre(
     control_period: float = 1e-3,
     jit: bool = True,
     servo: SteeringServoParams | None = None,
+    observers: Sequence[Observer] = (),
 ) -> SimResult:
+    """The plant-only sibling of hil.driver.run_loop: the same observers, called the same way,
+    around a scripted servo instead of a plant node and an ECU on a bus."""
     params = params or PlantParams()
     if man.return_mode not in ("free", "rate"):
         raise ValueError(f"return_mode must be 'free' or 'rate', got {man.return_mode!r}")
@@ -89,59 +112,39 @@ def run_manoeuvre(
     if servo is None:
         nom = Nominal.from_plant(params)  # what an ECU knows of this plant
         servo = SteeringServoParams(J=nom.J, kappa=nom.kappa, K_t=nom.K_t, I_max=nom.I_max)
-    sp = servo
-    srv = SteeringServo(sp)
+    srv = SteeringServo(servo)
     plant.set_vehicle_speed(man.v_kmh / 3.6)
     n = int(round(man.duration / control_period))
-    tr = {k: np.zeros(n) for k in TRACE_FIELDS}
-    snap = None
+    rec = TraceRecorder(TRACE_FIELDS[1:], n)
+    peaks = PeakFigures(man.t_release, params.bus.U_br)
+    obs = [rec, peaks, *observers]
+    before, after = overridden(obs, "before_period"), overridden(obs, "after_period")
+    view = PlantOnly(plant, control_period)
     kappa = params.steering.kappa
+    for o in obs:
+        o.on_start(view)
     for k in range(n):
-        t = k * control_period
-        ref, dref = man.delta_ref(t)
-        released = t >= man.t_release
-        if released and snap is None:
-            snap = plant.snapshot()
-        if released and man.return_mode == "free":
-            plant.command_current(0.0)
+        for f in before:
+            f(view)
+        ref, dref = man.delta_ref(view.t)
+        view.delta_cmd = ref
+        if man.return_mode == "free" and view.t >= man.t_release:
+            plant.command_current(0.0)  # the servo lets go
         else:
-            i_q = srv.step(ref, plant.delta_f, plant.omega_m / kappa, control_period, dref)
-            plant.command_current(i_q)
+            plant.command_current(srv.step(ref, plant.delta_f, plant.omega_m / kappa, control_period, dref))
         plant.reset_period_extrema()
         plant.advance(n_sub)
-        s = plant.truth()
-        tr["t"][k] = s["t"]
-        tr["delta_cmd"][k] = ref
-        for f in TRACE_FIELDS[2:]:
-            tr[f][k] = s[f]
-    res = SimResult(man, tr, plant.ledger(), plant.ledger(since=snap))
-    res.figures = figures(res, control_period)
+        view.k = k + 1
+        view.t = view.k * control_period
+        for f in after:
+            f(view)
+    for o in obs:
+        o.stop()
+    trace = rec.traces()
+    ledger_return = peaks.return_ledger(plant) or plant.ledger()
+    res = SimResult(man, trace, plant.ledger(), ledger_return)
+    res.figures = {**peaks.figures(), **trace_figures(trace, man.t_release, control_period, ledger_return)}
     return res
-
-
-def figures(res: SimResult, control_period: float) -> dict[str, float]:
-    tr, man = res.trace, res.manoeuvre
-    t = tr["t"]
-    after = t >= man.t_release
-    d0 = abs(tr["delta_f"][after][0]) if after.any() else 0.0
-    ret = after & (np.abs(tr["delta_f"]) <= 0.1 * d0)
-    t_ret90 = float(t[ret][0] - man.t_release) if ret.any() else float("nan")
-    centred = after & (np.abs(tr["delta_f"]) <= math.radians(0.5))
-    t_centre = float(t[centred][0] - man.t_release) if centred.any() else float("nan")
-    regen = after & (tr["regen"] > 0.5)
-    return {
-        "P_SAT_peak_W": float(tr["P_SAT"][after].max()) if after.any() else 0.0,
-        "P_SAT_ava_peak_W": float(tr["P_SAT_ava"][after].max()) if after.any() else 0.0,
-        "P_rec_peak_W": float(tr["P_rec"][after].max()) if after.any() else 0.0,
-        "omega_m_peak_rad_s": float(np.abs(tr["omega_m"][after]).max()) if after.any() else 0.0,
-        "i_q_min_A": float(tr["i_q"].min()),
-        "i_q_max_A": float(tr["i_q"].max()),
-        "u_dc_max_V": float(tr["u_dc_max"].max()),
-        "t_return_90_s": t_ret90,
-        "t_return_0p5deg_s": t_centre,
-        "t_regen_s": float(regen.sum() * control_period),
-        "delta_release_deg": math.degrees(d0),
-    }
 
 
 def format_result(res: SimResult) -> str:
@@ -149,14 +152,15 @@ def format_result(res: SimResult) -> str:
     lines = [
         f"manoeuvre: {m.v_kmh:g} km/h, steer {m.delta_deg:g} deg (road wheel) in {m.t_steer:g} s, hold {m.t_hold:g} s, "
         + (f"return on a {m.t_return:g} s ramp" if m.return_mode == "rate" else "free return (i_q* = 0)"),
-        f"  angle at release       {f['delta_release_deg']:8.3f} deg",
-        f"  peak SAT power         {f['P_SAT_peak_W']:8.2f} W   (eq (14) shaft power {f['P_SAT_ava_peak_W']:.2f} W)",
-        f"  peak recovered power   {f['P_rec_peak_W']:8.2f} W",
-        f"  peak motor speed       {f['omega_m_peak_rad_s']:8.2f} rad/s",
-        f"  i_q range              {f['i_q_min_A']:8.2f} .. {f['i_q_max_A']:.2f} A",
-        f"  u_dc max               {f['u_dc_max_V']:8.3f} V",
-        f"  return time (90 %)     {f['t_return_90_s']:8.3f} s;  to 0.5 deg {f['t_return_0p5deg_s']:.3f} s",
-        f"  regenerative time      {f['t_regen_s']:8.3f} s",
+        f"  angle at release       {math.degrees(f['delta_release']):8.3f} deg",
+        f"  peak SAT power         {f['P_SAT_peak_return']:8.2f} W   (eq (14) shaft power "
+        f"{f['P_SAT_ava_peak_return']:.2f} W)",
+        f"  peak recovered power   {f['P_rec_peak_return']:8.2f} W",
+        f"  peak motor speed       {f['omega_m_peak_return']:8.2f} rad/s",
+        f"  i_q range              {f['i_q_min']:8.2f} .. {f['i_q_max']:.2f} A",
+        f"  u_dc max               {f['u_dc_max']:8.3f} V",
+        f"  return time (90 %)     {f['t_return_90']:8.3f} s;  to 0.5 deg {f['t_return_0p5deg']:.3f} s",
+        f"  regenerative time      {f['t_regen_return']:8.3f} s",
         "",
         "energy ledger, release to end (eq (14)-(19), closed form of (16)):",
         res.ledger_return.table(),

@@ -1,7 +1,8 @@
 """The nodes on the bus: the plant emulator behind the contract (PlantNode, its faults and
 counters), the reference ECU (EcuNode), and the pacing both run under."""
 
-from ._ecu import EcuNode, EcuStats
+from ._ecu import EcuNode
+from ._faults import SENSOR_INDEX, FaultSet, FrameFault, SensorFault
 from ._pacing import (
     CATCH_UP_POLICIES,
     LockstepPacer,
@@ -11,14 +12,8 @@ from ._pacing import (
     configure_realtime,
     make_pacer,
 )
-from ._plant import (
-    SENSOR_INDEX,
-    FaultSet,
-    FrameFault,
-    PlantNode,
-    PlantStats,
-    SensorFault,
-)
+from ._plant import PlantNode
+from ._stats import EcuStats, PlantStats
 
 __all__ = [
     "EcuNode", "EcuStats",

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import replace
 from typing import Callable
 
 import can
@@ -20,7 +20,6 @@ from hil.contract import (
     Codec,
     Contract,
     ControllerType,
-    E2ECounts,
     MessageCodec,
     PlantState,
     tx_frame,
@@ -28,47 +27,12 @@ from hil.contract import (
 from hil.controllers.base import Controller, Measurement
 from hil.errors import NodeError
 
+from ._stats import EcuStats
+
 _DEG = math.pi / 180.0
 _SAFE = int(PlantState.SAFE_STATE)
 _FAST_SIGNALS = ("PlantFast_State", "BusVoltage", "CurrentQ", "CurrentD", "MotorSpeed")
 
-
-@dataclass
-class EcuStats:
-    frames_rx: int = 0
-    frames_tx: int = 0
-    tx_errors: int = 0
-    answered: int = 0  # PlantFast frames answered (the ECU's ticks)
-    own_id_rx: int = 0
-    unexpected_ids: int = 0
-    bad_dlc: int = 0
-    remote_frames: int = 0
-    error_frames: int = 0
-    plant_safe_state_frames: int = 0  # PlantFast frames reporting PlantState safe_state
-    plant_fault_flags: int = 0  # OR of every valid PlantStatus.FaultFlags seen
-    e2e: dict[str, E2ECounts] = field(default_factory=dict)
-
-    def e2e_errors(self) -> dict[str, int]:
-        keys = ("wrong_crc", "repeated", "wrong_sequence", "ok_some_lost", "lost", "timeouts")
-        return {k: sum(getattr(c, k) for c in self.e2e.values()) for k in keys}
-
-    def as_dict(self) -> dict[str, object]:
-        out: dict[str, object] = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "e2e"}
-        out["e2e"] = {n: {f.name: getattr(c, f.name) for f in fields(c)} for n, c in self.e2e.items()}
-        out["e2e_errors"] = self.e2e_errors()
-        return out
-
-    def summary(self) -> str:
-        e = self.e2e_errors()
-        return (
-            f"ecu: answered {self.answered} PlantFast, frames rx {self.frames_rx} tx {self.frames_tx}"
-            f" (tx errors {self.tx_errors}, own-id {self.own_id_rx})\n"
-            f"  rx errors: unexpected id {self.unexpected_ids}, bad dlc {self.bad_dlc}; E2E: wrong crc "
-            f"{e['wrong_crc']}, repeated {e['repeated']}, wrong sequence {e['wrong_sequence']}, some lost "
-            f"{e['ok_some_lost']} (lost {e['lost']}), timeouts {e['timeouts']}\n"
-            f"  plant: {self.plant_safe_state_frames} PlantFast in safe state, FaultFlags seen "
-            f"0x{self.plant_fault_flags:04x}"
-        )
 
 
 def controller_type(name: str) -> ControllerType:

@@ -13,8 +13,8 @@ from __future__ import annotations
 import bisect
 import math
 import time
-from dataclasses import dataclass, field, fields, replace
-from typing import Callable, Iterable
+from dataclasses import replace
+from typing import Callable
 
 import can
 
@@ -22,10 +22,10 @@ from hil.contract import VALID_STATUSES as _VALID
 from hil.contract import (
     Codec,
     Contract,
-    E2ECounts,
     FaultFlag,
     MessageCodec,
     PlantState,
+    status_error_count,
     tx_frame,
 )
 from hil.errors import ControllerSilent, NodeError
@@ -42,12 +42,11 @@ from plant_rt.sensors import (
     SensorModel,
 )
 
-from ._pacing import LockstepPacer, Pacer, PacingStats, make_pacer
+from ._faults import SENSOR_INDEX, ArmedFault, FaultSet, corrupt
+from ._pacing import LockstepPacer, Pacer, make_pacer
+from ._stats import PlantStats
 
 PACING_MODES = ("lockstep", "realtime")
-FAULT_ACTIONS = ("drop", "delay", "duplicate", "corrupt")
-SENSOR_INDEX = {"u_dc": S_UDC, "i_q": S_IQ, "i_d": S_ID, "omega_m": S_OMEGA,
-                "delta_deg": S_DELTA_DEG, "v_kmh": S_V_KMH}
 _CMD_SIGNALS = ("SeqEcho", "CommandMode", "VoltageDRef", "VoltageQRef", "CurrentQRef")
 _U16 = 0xFFFF
 _NEVER = 1 << 62
@@ -60,169 +59,23 @@ F_CMD_TIMEOUT, F_E2E, F_OVERVOLTAGE, F_OVERSPEED, F_SAFE, F_LOCKSTEP, F_DIODE, F
     int(FaultFlag.DIODE_CONDUCTION), int(FaultFlag.SOURCE_LOST))
 
 
-# ------------------------------------------------------------------------------------ faults
-
-
-@dataclass(frozen=True)
-class FrameFault:
-    """Act on frames of one message, as the plant sends ("tx") or receives ("rx") them.
-
-    Applies to frames in ticks start <= k < stop (stop None: for ever), at most `count` frames
-    (None: all of them). drop: the frame vanishes; delay: it is held `periods` ticks and then
-    sent / processed ahead of that tick's own frames; duplicate: it goes twice; corrupt: byte
-    `byte` (negative counts from the end) is XORed with `mask`, which breaks the CRC.
-    An rx frame still crossed the bus: it is counted in frames_rx and seen by frame_hook
-    before the fault acts; a tx fault acts before the bus, so the log shows what was sent.
-    """
-
-    action: str
-    message: str
-    direction: str = "rx"
-    start: int = 0
-    stop: int | None = None
-    count: int | None = None
-    periods: int = 1
-    byte: int = -1
-    mask: int = 0x01
-
-    def __post_init__(self) -> None:
-        if self.action not in FAULT_ACTIONS:
-            raise NodeError(f"fault action must be one of {', '.join(FAULT_ACTIONS)}, got {self.action!r}")
-        if self.direction not in ("rx", "tx"):
-            raise NodeError(f"fault direction must be 'rx' or 'tx', got {self.direction!r}")
-        if self.action == "delay" and self.periods < 1:
-            raise NodeError(f"delay needs periods >= 1, got {self.periods}")
-        if self.action == "corrupt" and not 0 < self.mask <= 0xFF:
-            raise NodeError(f"corrupt mask must be 1..255, got {self.mask}")
-        if self.count is not None and self.count < 1:
-            raise NodeError(f"count must be >= 1 or None, got {self.count}")
-
-
-@dataclass(frozen=True)
-class SensorFault:
-    """Offset and/or stuck value on one sensor channel (plant_rt.sensors), ticks start..stop-1.
-    Units of the channel: V, A, rad/s (mechanical), deg, km/h."""
-
-    sensor: str
-    start: int = 0
-    stop: int | None = None
-    offset: float = 0.0
-    stuck: float | None = None
-
-    def __post_init__(self) -> None:
-        if self.sensor not in SENSOR_INDEX:
-            raise NodeError(f"unknown sensor {self.sensor!r}; known: {', '.join(SENSOR_INDEX)}")
-
-
-@dataclass
-class FaultSet:
-    """What a run injects. Empty (the default) costs the node one `is None` test per frame."""
-
-    frames: list[FrameFault] = field(default_factory=list)
-    sensors: list[SensorFault] = field(default_factory=list)
-
-    def __bool__(self) -> bool:
-        return bool(self.frames or self.sensors)
-
-
-class _ArmedFault:
-    """A FrameFault with its remaining budget (the FaultSet itself stays immutable and reusable)."""
-
-    __slots__ = ("f", "left")
-
-    def __init__(self, f: FrameFault) -> None:
-        self.f = f
-        self.left = f.count
-
-    def hits(self, k: int) -> bool:
-        f = self.f
-        if k < f.start or (f.stop is not None and k >= f.stop) or self.left == 0:
-            return False
-        if self.left is not None:
-            self.left -= 1
-        return True
-
-
-# ------------------------------------------------------------------------------------ stats
-
-
-def e2e_error_count(counts: Iterable[E2ECounts], unexpected_ids: int, bad_dlc: int) -> int:
-    """PlantStatus.E2eErrorCount: E2E errors of the received messages plus frame-level errors."""
-    return sum(c.errors for c in counts) + unexpected_ids + bad_dlc
-
-
-@dataclass
-class PlantStats:
-    """Counters of one plant node. frames_tx + frames_rx = frames seen by frame_hook."""
-
-    periods: int = 0
-    frames_tx: int = 0
-    frames_rx: int = 0
-    tx_errors: int = 0  # bus.send raised (frame lost)
-    own_id_rx: int = 0  # frames with an ID this node sends (own echo or an impostor): not received
-    unexpected_ids: int = 0
-    bad_dlc: int = 0
-    remote_frames: int = 0
-    error_frames: int = 0
-    stale_commands: int = 0  # E2E-valid EcuCommand whose SeqEcho answers another PlantFast (lockstep)
-    cmd_missed: int = 0  # periods run without a valid command for them (PlantStatus.CmdTimeoutCount)
-    cmd_timeouts: int = 0  # episodes of cmd_timeout_periods consecutive missed periods
-    safe_state_entries: int = 0
-    safe_state_periods: int = 0
-    lockstep_timeouts: int = 0
-    faults_injected: int = 0
-    e2e: dict[str, E2ECounts] = field(default_factory=dict)  # per received message
-    cmd_latency: tuple[int, ...] = ()  # realtime: commands used, by age in ticks (SeqEcho lag)
-    pacing: PacingStats | None = None
-
-    def e2e_errors(self) -> dict[str, int]:
-        """E2E receiver outcomes summed over the received messages, by kind."""
-        keys = ("wrong_crc", "repeated", "wrong_sequence", "ok_some_lost", "lost", "timeouts")
-        return {k: sum(getattr(c, k) for c in self.e2e.values()) for k in keys}
-
-    @property
-    def e2e_error_count(self) -> int:
-        """What PlantStatus.E2eErrorCount carries: E2E errors plus frame-level errors."""
-        return e2e_error_count(self.e2e.values(), self.unexpected_ids, self.bad_dlc)
-
-    def as_dict(self) -> dict[str, object]:
-        out: dict[str, object] = {f.name: getattr(self, f.name) for f in fields(self)
-                                  if f.name not in ("e2e", "pacing", "cmd_latency")}
-        out["e2e"] = {name: _counts_dict(c) for name, c in self.e2e.items()}
-        out["e2e_errors"] = self.e2e_errors()
-        out["cmd_latency"] = list(self.cmd_latency)
-        out["pacing"] = self.pacing.as_dict() if self.pacing else None
-        return out
-
-    def summary(self) -> str:
-        e = self.e2e_errors()
-        lines = [
-            f"plant: {self.periods} periods, frames tx {self.frames_tx} rx {self.frames_rx}"
-            f" (tx errors {self.tx_errors}, own-id {self.own_id_rx})",
-            f"  rx errors: unexpected id {self.unexpected_ids}, bad dlc {self.bad_dlc}, remote "
-            f"{self.remote_frames}, error frames {self.error_frames}; E2E: wrong crc {e['wrong_crc']}, "
-            f"repeated {e['repeated']}, wrong sequence {e['wrong_sequence']}, some lost "
-            f"{e['ok_some_lost']} (lost {e['lost']}), timeouts {e['timeouts']}",
-            f"  commands: missed periods {self.cmd_missed}, stale {self.stale_commands}, timeouts "
-            f"{self.cmd_timeouts}, lockstep timeouts {self.lockstep_timeouts}; safe state entries "
-            f"{self.safe_state_entries} ({self.safe_state_periods} periods); faults injected "
-            f"{self.faults_injected}",
-        ]
-        if self.pacing is not None:
-            lines.append("  " + self.pacing.summary())
-        return "\n".join(lines)
-
-
-def _counts_dict(c: E2ECounts) -> dict[str, int]:
-    return {f.name: getattr(c, f.name) for f in fields(c)}
-
-
 # ------------------------------------------------------------------------------------ node
 
 # t [s] -> (delta_cmd [rad road wheel], v [m/s], hands_off: the driver has let go of the wheel)
 Demand = Callable[[float], "tuple[float, float, bool]"]
 FrameHook = Callable[[str, can.Message], None]
-TickHook = Callable[[int, Plant, "object"], None]
+
+
+def _check_config(pacing: str, cmd_timeout_periods: int, resume_periods: int, lockstep_timeout_s: float,
+                  silence_abort_periods: int | None) -> None:
+    if pacing not in PACING_MODES:
+        raise NodeError(f"pacing must be one of {', '.join(PACING_MODES)}, got {pacing!r}")
+    if cmd_timeout_periods < 1 or resume_periods < 1:
+        raise NodeError("cmd_timeout_periods and resume_periods must be >= 1")
+    if not lockstep_timeout_s >= 0:
+        raise NodeError(f"lockstep_timeout_s must be >= 0, got {lockstep_timeout_s!r}")
+    if silence_abort_periods is not None and silence_abort_periods < 1:
+        raise NodeError("silence_abort_periods must be >= 1 or None")
 
 
 class PlantNode:
@@ -248,20 +101,12 @@ class PlantNode:
         seed: int = 0,
         demand: Demand | None = None,
         frame_hook: FrameHook | None = None,
-        tick_hook: TickHook | None = None,
         faults: FaultSet | None = None,
         pacer: Pacer | None = None,
         max_delta_counter: int | None = None,
         jit: bool = True,
     ) -> None:
-        if pacing not in PACING_MODES:
-            raise NodeError(f"pacing must be one of {', '.join(PACING_MODES)}, got {pacing!r}")
-        if cmd_timeout_periods < 1 or resume_periods < 1:
-            raise NodeError("cmd_timeout_periods and resume_periods must be >= 1")
-        if not lockstep_timeout_s >= 0:
-            raise NodeError(f"lockstep_timeout_s must be >= 0, got {lockstep_timeout_s!r}")
-        if silence_abort_periods is not None and silence_abort_periods < 1:
-            raise NodeError("silence_abort_periods must be >= 1 or None")
+        _check_config(pacing, cmd_timeout_periods, resume_periods, lockstep_timeout_s, silence_abort_periods)
         self.params = params or PlantParams()
         n_sub = round(period / self.params.dt)
         if n_sub < 1 or abs(n_sub * self.params.dt - period) > 1e-12:
@@ -277,21 +122,34 @@ class PlantNode:
         self.silence_abort_periods = silence_abort_periods
         self.demand = demand
         self.frame_hook = frame_hook
-        self.tick_hook = tick_hook
         self._n_sub = n_sub
         self.plant = Plant(self.params, jit=jit)
         self.sensors = SensorModel(self.params, seed, jit=jit)
         self.pacer: Pacer = pacer if pacer is not None else make_pacer(pacing, period)
         if self.pacer.mode != pacing:
             raise NodeError(f"pacer mode {self.pacer.mode!r} does not match pacing {pacing!r}")
-
-        # codecs: one MessageCodec per message, used directly (the Codec's per-frame fast path)
         if max_delta_counter is None:
             max_delta_counter = 1 if self.lockstep else 3  # docs/can.md: gaps are errors in lockstep
+        self._bind_codecs(contract, max_delta_counter)
+        self._build_schedule()
+        self._tx_faults: dict[int, list[ArmedFault]] | None = None
+        self._rx_faults: dict[int, list[ArmedFault]] | None = None
+        self._delayed: list[tuple[int, int, str, int, bytes]] = []  # (tick, seq, dir, id, data)
+        self._delay_seq = 0
+        self._sensor_events: list[tuple[int, int, float, float]] = []  # (tick, index, offset, stuck)
+        self._next_sensor_tick = _NEVER
+        if faults:
+            self._arm(faults)
+        self._reset_run_state()
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _bind_codecs(self, contract: Contract, max_delta_counter: int) -> None:
+        """One MessageCodec per message, its hot-path methods bound once (the Codec's per-frame
+        fast path, without the dict lookups)."""
         # E2E NONEWDATA after more than cmd_timeout_periods + 0.5 cycles: the same instant as the
         # command timeout, and never on the float boundary of a whole number of ticks
         self.codec = Codec(contract, node="PLANT", max_delta_counter=max_delta_counter,
-                           timeout_cycles=cmd_timeout_periods + 0.5)
+                           timeout_cycles=self.cmd_timeout_periods + 0.5)
         tx = [m for m in contract.messages if m.sender == "PLANT"]
         self._own_ids = frozenset(m.frame_id for m in tx)
         self._rx: dict[int, MessageCodec] = {
@@ -305,19 +163,12 @@ class PlantNode:
         self._cmd_id = self._cmd_codec.spec.frame_id
         self._cmd_rx = self._cmd_codec.receiver
         self._ecu_status_id = contract.message("EcuStatus").frame_id
-        # per received ID: (dlc, E2E check, decoder, is EcuCommand), bound once for the hot path;
-        # EcuCommand decodes straight to the tuple of _CMD_SIGNALS (decode_values without the dict)
+        # per received ID: (dlc, E2E check, decoder, is EcuCommand); EcuCommand decodes straight
+        # to the tuple of _CMD_SIGNALS (decode_values without the dict)
         self._rx_entry = {fid: (mc.spec.dlc, mc.receiver.check,
                                 mc.unpacker(_CMD_SIGNALS) if fid == self._cmd_id else mc.decode_values,
                                 fid == self._cmd_id)
                           for fid, mc in self._rx.items()}
-        # slow frames due in tick k: k % cycle == offset (DBC cycle time and GenMsgStartDelayTime)
-        self._slow: list[tuple[int, int, MessageCodec, Callable[[], dict]]] = []
-        for mc, build in ((self._slow_codec, self._slow_values), (self._status_codec, self._status_values)):
-            cyc, off = self._ticks(mc.spec.cycle_ms), self._ticks(mc.spec.offset_ms)
-            if cyc < 1:
-                raise NodeError(f"{mc.spec.name}: cycle {mc.spec.cycle_ms} ms shorter than the period")
-            self._slow.append((cyc, off % cyc, mc, build))
         # reused frames: VirtualBus.send copies, SocketCAN packs at once; with a frame_hook every
         # send gets a fresh Message, because a hook may keep it
         self._tx_msg = {m.frame_id: tx_frame(m.frame_id, m.dlc) for m in tx}
@@ -327,17 +178,16 @@ class PlantNode:
         self._fast_id = self._fast.spec.frame_id
         self._fast_msg = self._tx_msg[self._fast_id]
 
-        # faults
-        self._tx_faults: dict[int, list[_ArmedFault]] | None = None
-        self._rx_faults: dict[int, list[_ArmedFault]] | None = None
-        self._delayed: list[tuple[int, int, str, int, bytes]] = []  # (tick, seq, dir, id, data)
-        self._delay_seq = 0
-        self._sensor_events: list[tuple[int, int, float, float]] = []  # (tick, index, offset, stuck)
-        self._next_sensor_tick = _NEVER
-        if faults:
-            self._arm(faults)
+    def _build_schedule(self) -> None:
+        """Slow frames due in tick k: k % cycle == offset (DBC cycle time and GenMsgStartDelayTime)."""
+        self._slow: list[tuple[int, int, MessageCodec, Callable[[], dict]]] = []
+        for mc, build in ((self._slow_codec, self._slow_values), (self._status_codec, self._status_values)):
+            cyc, off = self._ticks(mc.spec.cycle_ms), self._ticks(mc.spec.offset_ms)
+            if cyc < 1:
+                raise NodeError(f"{mc.spec.name}: cycle {mc.spec.cycle_ms} ms shorter than the period")
+            self._slow.append((cyc, off % cyc, mc, build))
 
-        # run state
+    def _reset_run_state(self) -> None:
         self.counters = PlantStats()
         self._latency = [0] * 16
         self.k = 0
@@ -362,14 +212,13 @@ class PlantNode:
         self._e2e_reported = 0
         self._U_br = self.params.bus.U_br
 
-    # ------------------------------------------------------------------ set-up helpers
     def _ticks(self, ms: int) -> int:
         return round(ms * 1e-3 / self.period)
 
     def _arm(self, faults: FaultSet) -> None:
         by_name = {m.name: m for m in self.contract.messages}
-        tx: dict[int, list[_ArmedFault]] = {}
-        rx: dict[int, list[_ArmedFault]] = {}
+        tx: dict[int, list[ArmedFault]] = {}
+        rx: dict[int, list[ArmedFault]] = {}
         for f in faults.frames:
             spec = by_name.get(f.message)
             if spec is None:
@@ -377,7 +226,7 @@ class PlantNode:
             mine = spec.frame_id in self._own_ids
             if (f.direction == "tx") != mine:
                 raise NodeError(f"fault {f.direction} {f.message}: the plant {'sends' if mine else 'receives'} it")
-            (tx if f.direction == "tx" else rx).setdefault(spec.frame_id, []).append(_ArmedFault(f))
+            (tx if f.direction == "tx" else rx).setdefault(spec.frame_id, []).append(ArmedFault(f))
         self._tx_faults = tx or None
         self._rx_faults = rx or None
         events = []  # (tick, order, index, offset, stuck): in one tick, ends before starts
@@ -473,8 +322,6 @@ class PlantNode:
             self._window |= F_OVERSPEED
         if aux[_A_DIODE] > 0.5:
             self._window |= F_DIODE
-        if self.tick_hook is not None:
-            self.tick_hook(k, plant, meas)
         self._publish(k, meas.tolist())
         if not self.lockstep:
             self.pacer.tick_done()
@@ -612,7 +459,7 @@ class PlantNode:
                 if f.action == "duplicate":
                     first = self._process(fid, data, extended)
                     return self._process(fid, data, extended) or first
-                data = _corrupt(data, f)
+                data = corrupt(data, f)
         return self._process(fid, data, extended)
 
     def _hold(self, tick: int, direction: str, fid: int, data: bytes) -> None:
@@ -714,7 +561,7 @@ class PlantNode:
         if self.plant.u[M.U_SRCON] < 0.5:
             flags |= F_SOURCE
         st = self.counters
-        e2e = e2e_error_count((mc.receiver.counts for mc in self._rx.values()), st.unexpected_ids, st.bad_dlc)
+        e2e = status_error_count((mc.receiver.counts for mc in self._rx.values()), st.unexpected_ids, st.bad_dlc)
         if e2e > self._e2e_reported:
             flags |= F_E2E
         self._e2e_reported = e2e
@@ -773,7 +620,7 @@ class PlantNode:
                     if f.action == "duplicate":
                         self._send_raw(fid, data)
                     else:
-                        data = _corrupt(data, f)
+                        data = corrupt(data, f)
         self._send_raw(fid, data)
 
     def _send_raw(self, fid: int, data: bytes) -> None:
@@ -792,9 +639,3 @@ class PlantNode:
         self.counters.frames_tx += 1
         if hook is not None:
             hook("tx", msg)
-
-
-def _corrupt(data: bytes, f: FrameFault) -> bytes:
-    buf = bytearray(data)
-    buf[f.byte if -len(buf) <= f.byte < len(buf) else -1] ^= f.mask
-    return bytes(buf)

@@ -22,6 +22,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import yaml
 from yaml.constructor import ConstructorError, SafeConstructor
 
+from hil.driver import COUNTER_METRICS, EVENTS, FIGURES, PLAN_FIGURES, TRUTH_CHANNELS
 from hil.errors import PlanError, did_you_mean
 from plant_rt.params import (
     PARAMETER_SETS,
@@ -51,45 +52,28 @@ from ._units import (
 REFERENCE_CONTROLLERS = ("ladrc", "pi", "pid", "dissipation")
 CONTROLLERS = REFERENCE_CONTROLLERS + ("external",)  # external: an ECU already on the bus
 
-# Recorded truth channels (SI) a plan may put statistics on.
-TRUTH_SIGNALS: dict[str, Native] = {
-    "t": Native("time"), "u_dc": Native("voltage"), "u_dc_max": Native("voltage"),
-    "i_q": Native("current"), "i_d": Native("current"), "omega_m": Native("angular_rate"),
-    "delta_f": Native("angle"), "delta_cmd": Native("angle"),
-    "hands_off": Native("dimensionless"), "P_SAT": Native("power"),
-    "P_SAT_ava": Native("power"), "P_rec": Native("power"), "P_R": Native("power"),
-    "P_dc": Native("power"), "duty": Native("ratio"), "T_e": Native("torque"), "tau_a": Native("torque"),
-    "stage": Native("dimensionless"), "quadrant": Native("dimensionless"), "regen": Native("dimensionless"),
-    "v": Native("speed"),
-}
+# Recorded truth channels (SI) a plan may put statistics on (hil.driver's recorder).
+TRUTH_SIGNALS: dict[str, Native] = {"t": Native("time"),
+                                    **{k: Native(dim) for k, (_, _, dim) in TRUTH_CHANNELS.items()}}
 
 _E, _PCT, _N = Native("energy"), Native("ratio", 0.01), Native("dimensionless")
-# Run metrics (ledger as plant_rt.plant.Ledger, figures as hil.driver._simulate, runner counts).
+# Run metrics: the ledger (plant_rt.plant.Ledger), the run figures and node counters (hil.driver).
 METRICS: dict[str, Native] = {
     **{k: _E for k in ("E_SAT_ava", "E_SAT_abs", "E_SAT_eq14", "E_rec_gross", "E_rec_net", "E_steer", "E_R",
                        "E_cu", "E_Fe", "E_inv", "E_mech", "E_bat", "E_L", "E_dist", "dE_C", "dE_kin", "dE_mag",
                        "ledger_residual")},
     "eta_rec": _PCT, "eta_steer": _PCT, "capture_gross": _PCT,  # the Ledger gives them in %
-    "ledger_residual_rel": Native("ratio"), "u_dc_max": Native("voltage"), "u_dc_min": Native("voltage"),
-    "t_regen": Native("time"),
-    **{k: _N for k in ("frames_tx", "frames_rx", "e2e_errors", "cmd_timeouts", "cmd_missed",
-                       "safe_state_entries", "saturations", "lockstep_timeouts", "stale_commands",
-                       "unexpected_ids", "bad_dlc")},
-    # run figures (hil.plans._runner): peaks over the whole run
-    "P_SAT_peak": Native("power"), "P_SAT_ava_peak": Native("power"), "P_rec_peak": Native("power"),
-    "omega_m_peak": Native("angular_rate"), "i_q_min": Native("current"), "i_q_max": Native("current"),
+    "ledger_residual_rel": Native("ratio"), "t_regen": Native("time"),
+    **{k: Native(FIGURES[k].dimension) for k in PLAN_FIGURES},
+    **{k: _N for k in COUNTER_METRICS},
 }
 
-# hil.nodes._pacing.PacingStats fields (RunRecord.counters).
+# hil.nodes' PacingStats fields (RunRecord.counters).
 PACING_METRICS: dict[str, Native] = {
     "ticks": _N, "deadline_misses": _N, "overruns": _N, "skipped_ticks": _N, "behind_ticks": _N,
     "lateness_p50_us": Native("time", 1e-6), "lateness_p99_us": Native("time", 1e-6),
     "lateness_max_us": Native("time", 1e-6), "longest_stall_ms": Native("time", 1e-3),
 }
-
-# RunRecord.events names: PlantStatus.FaultFlags bits, plant/ECU states, derived flags.
-EVENTS = ("safe_state", "cmd_timeout", "e2e_error", "overvoltage", "overspeed", "lockstep_timeout",
-          "diode_conduction", "source_lost", "braking", "regen", "derating", "controller_fault")
 
 SENSOR_SIGNALS = ("BusVoltage", "CurrentQ", "CurrentD", "MotorSpeed", "SteerAngle", "VehicleSpeed")
 

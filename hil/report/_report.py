@@ -373,121 +373,152 @@ def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
     is missing or not MCAP; a truncated or damaged log reads up to its last good chunk."""
     opt = options or ReportOptions()
     path = Path(path)
+    log = _open(path)
+    cycles, dbc_source = _cycle_table(log)
+    scan = _Scan(log, cycles, opt)
+    topics = [TOPIC_FRAMES, TOPIC_TRUTH, TOPIC_LEDGER, TOPIC_ECU_STATUS, TOPIC_PACING, TOPIC_EVENTS]
+    topics += [t for t in log.topics if t.startswith(TOPIC_DECODED_PREFIX)]
+    handlers = {TOPIC_FRAMES: scan.frame, TOPIC_TRUTH: scan.truth_record, TOPIC_LEDGER: scan.ledger_record,
+                TOPIC_ECU_STATUS: scan.ecu_record, TOPIC_PACING: scan.pacing_record, TOPIC_EVENTS: scan.event}
+    for topic, ns, rec in log.iter_records(topics):
+        handler = handlers.get(topic)
+        if handler is not None:
+            handler(ns, rec)
+        else:
+            scan.decoded(topic[len(TOPIC_DECODED_PREFIX):], ns, rec)
+    label, name = _controller(log)
+    if not name and scan.ecu_type is not None:
+        from hil.contract import ControllerType
+
+        try:
+            name = ControllerType(scan.ecu_type).name.lower()
+        except ValueError:
+            pass
+    offset = scan.t_offset if scan.t_offset is not None else scan.t_lo
+    end = (scan.t_plant_last if math.isfinite(scan.t_plant_last) else scan.t_hi) - offset
+    run = RunData(
+        path=path, label=label or name or path.stem, controller=name or label or "?",
+        plan=_plan_name(log), complete=log.complete, truncated_bytes=log.truncated_bytes,
+        damaged=log.damaged, ledger_final=scan.ledger_final or scan.ledger_last,
+        ledger_is_final=scan.ledger_final is not None, pacing_final=scan.pacing_final or scan.pacing_last,
+        events=scan.events, bus=sorted(scan.bus.values(), key=lambda s: (s.frame_id, s.direction)), e2e=scan.e2e,
+        frames_tx=scan.frames["tx"], frames_rx=scan.frames["rx"], error_frames=scan.error_frames,
+        run_end=dict(log.metadata.get("run_end", {})), truth=scan.truth, ledger=scan.ledger, ecu=scan.ecu_trace(),
+        t_offset=offset, t_end=end, U_br=_param(log, "bus.U_br", U_BR_DEFAULT),
+        u_dc_ref=_param(log, "bus.u_dc_ref", U_DC_REF_DEFAULT), dbc=dbc_source,
+    )
+    run.assertions = [_assertion(e) for e in scan.events if e.get("kind") in ASSERTION_KINDS]
+    run.verdict = _verdict(run)
+    for e in reversed(scan.events):
+        if e.get("kind") == "verdict" and isinstance(e.get("metrics"), dict):
+            run.metrics = e["metrics"]
+            break
+    return run
+
+
+def _open(path: Path) -> RunLog:
     if not path.exists():
         raise ReportError(f"{path}: no such file")
     if path.is_dir():
         raise ReportError(f"{path}: is a directory, not a log")
     try:
-        log = open_log(path)
+        return open_log(path)
     except LogReadError as exc:
         raise ReportError(str(exc)) from None
     except OSError as exc:
         raise ReportError(f"{path}: {exc.strerror or exc}") from None
 
-    cycles, dbc_source = _cycle_table(log)
-    if log.chunks:
-        t_lo = min(c.message_start_time for c in log.chunks) * 1e-9
-        t_hi = max(c.message_end_time for c in log.chunks) * 1e-9
-    else:
-        t_lo = t_hi = 0.0
-    mk = lambda keys: Trace(keys, t_lo, t_hi, opt.bins, opt.raw_limit)  # noqa: E731
-    truth, ledger, ecu = mk(TRUTH_KEYS + ("T_exc",)), mk(LEDGER_KEYS), mk(ECU_KEYS)
-    ecu_fallback = mk(("leso_disturbance",))  # from /can/decoded/EcuStatus if no /ecu/status
-    bus: dict[tuple[int, str], CycleStats] = {}
-    e2e: dict[str, Counter] = {}
-    events: list[dict[str, Any]] = []
-    ledger_last = ledger_final = pacing_last = pacing_final = None
-    frames = Counter()
-    error_frames = 0
-    t_offset: float | None = None
-    t_plant_last = math.nan
-    ecu_type: int | None = None
 
-    topics = [TOPIC_FRAMES, TOPIC_TRUTH, TOPIC_LEDGER, TOPIC_ECU_STATUS, TOPIC_PACING, TOPIC_EVENTS]
-    topics += [t for t in log.topics if t.startswith(TOPIC_DECODED_PREFIX)]
-    for topic, ns, rec in log.iter_records(topics):
-        if topic == TOPIC_FRAMES:
-            direction = rec.get("direction", "?")
-            frames[direction] += 1
-            if rec.get("is_error"):
-                error_frames += 1
-                continue
-            key = (int(rec["id"]), direction)
-            st = bus.get(key)
-            if st is None:
-                name, cycle = cycles.get(key[0], ("", 0))
-                st = bus[key] = CycleStats(key[0], direction, name, cycle)
-            st.add(float(rec["timestamp"]))
-        elif topic == TOPIC_TRUTH:
-            t = ns * 1e-9
-            if t_offset is None:  # log time of plant time 0 (realtime logs run on CLOCK_MONOTONIC)
-                plant_t = _number(rec.get("t"))
-                t_offset = t - plant_t if math.isfinite(plant_t) else t
-            row = [t] + [rec.get(k) for k in TRUTH_KEYS]
-            om, pa = rec.get("omega_m"), rec.get("P_SAT_ava")
-            ok = isinstance(om, (int, float)) and isinstance(pa, (int, float)) and abs(om) >= OMEGA_MIN
-            row.append(pa / abs(om) if ok else 0.0)
-            truth.add(row)
-            t_plant_last = t
-        elif topic.startswith(TOPIC_DECODED_PREFIX):
-            name = topic[len(TOPIC_DECODED_PREFIX):]
-            counts = e2e.get(name)
-            if counts is None:
-                counts = e2e[name] = Counter()
-            counts[str(rec.get("e2e", ""))] += 1
-            if name == "EcuStatus":
-                ecu_fallback.add((ns * 1e-9, rec.get("LesoDisturbance")))
-                ct = rec.get("ControllerType")
-                if isinstance(ct, (int, float)) and math.isfinite(ct):
-                    ecu_type = int(ct)
-        elif topic == TOPIC_LEDGER:
-            ledger_last = rec
-            if rec.get("final"):
-                ledger_final = rec
-            ledger.add([ns * 1e-9] + [rec.get(k) for k in LEDGER_KEYS])
-        elif topic == TOPIC_ECU_STATUS:
-            ecu.add((ns * 1e-9, rec.get("leso_disturbance", rec.get("LesoDisturbance")),
-                     rec.get("control_action")))
-        elif topic == TOPIC_PACING:
-            pacing_last = rec
-            if rec.get("final"):
-                pacing_final = rec
-        elif topic == TOPIC_EVENTS:
-            events.append(rec)
-    if ecu.count == 0 and ecu_fallback.count:
-        ecu = Trace(ECU_KEYS, t_lo, t_hi, opt.bins, opt.raw_limit)
-        t_fb, y_fb = ecu_fallback.series()
+class _Scan:
+    """What read_run gathers from the records of one log, topic by topic."""
+
+    def __init__(self, log: RunLog, cycles: dict[int, tuple[str, int]], opt: ReportOptions) -> None:
+        if log.chunks:
+            self.t_lo = min(c.message_start_time for c in log.chunks) * 1e-9
+            self.t_hi = max(c.message_end_time for c in log.chunks) * 1e-9
+        else:
+            self.t_lo = self.t_hi = 0.0
+        self.opt = opt
+        self.cycles = cycles
+        self.truth = self._trace(TRUTH_KEYS + ("T_exc",))
+        self.ledger = self._trace(LEDGER_KEYS)
+        self.ecu = self._trace(ECU_KEYS)
+        self.ecu_fallback = self._trace(("leso_disturbance",))  # from /can/decoded/EcuStatus if no /ecu/status
+        self.bus: dict[tuple[int, str], CycleStats] = {}
+        self.e2e: dict[str, Counter] = {}
+        self.events: list[dict[str, Any]] = []
+        self.ledger_last = self.ledger_final = self.pacing_last = self.pacing_final = None
+        self.frames: Counter = Counter()
+        self.error_frames = 0
+        self.t_offset: float | None = None
+        self.t_plant_last = math.nan
+        self.ecu_type: int | None = None
+
+    def _trace(self, keys: tuple[str, ...]) -> Trace:
+        return Trace(keys, self.t_lo, self.t_hi, self.opt.bins, self.opt.raw_limit)
+
+    def frame(self, ns: int, rec: dict[str, Any]) -> None:
+        direction = rec.get("direction", "?")
+        self.frames[direction] += 1
+        if rec.get("is_error"):
+            self.error_frames += 1
+            return
+        key = (int(rec["id"]), direction)
+        st = self.bus.get(key)
+        if st is None:
+            name, cycle = self.cycles.get(key[0], ("", 0))
+            st = self.bus[key] = CycleStats(key[0], direction, name, cycle)
+        st.add(float(rec["timestamp"]))
+
+    def truth_record(self, ns: int, rec: dict[str, Any]) -> None:
+        t = ns * 1e-9
+        if self.t_offset is None:  # log time of plant time 0 (realtime logs run on CLOCK_MONOTONIC)
+            plant_t = _number(rec.get("t"))
+            self.t_offset = t - plant_t if math.isfinite(plant_t) else t
+        row = [t] + [rec.get(k) for k in TRUTH_KEYS]
+        om, pa = rec.get("omega_m"), rec.get("P_SAT_ava")
+        ok = isinstance(om, (int, float)) and isinstance(pa, (int, float)) and abs(om) >= OMEGA_MIN
+        row.append(pa / abs(om) if ok else 0.0)
+        self.truth.add(row)
+        self.t_plant_last = t
+
+    def decoded(self, name: str, ns: int, rec: dict[str, Any]) -> None:
+        counts = self.e2e.get(name)
+        if counts is None:
+            counts = self.e2e[name] = Counter()
+        counts[str(rec.get("e2e", ""))] += 1
+        if name == "EcuStatus":
+            self.ecu_fallback.add((ns * 1e-9, rec.get("LesoDisturbance")))
+            ct = rec.get("ControllerType")
+            if isinstance(ct, (int, float)) and math.isfinite(ct):
+                self.ecu_type = int(ct)
+
+    def ledger_record(self, ns: int, rec: dict[str, Any]) -> None:
+        self.ledger_last = rec
+        if rec.get("final"):
+            self.ledger_final = rec
+        self.ledger.add([ns * 1e-9] + [rec.get(k) for k in LEDGER_KEYS])
+
+    def ecu_record(self, ns: int, rec: dict[str, Any]) -> None:
+        self.ecu.add((ns * 1e-9, rec.get("leso_disturbance", rec.get("LesoDisturbance")), rec.get("control_action")))
+
+    def pacing_record(self, ns: int, rec: dict[str, Any]) -> None:
+        self.pacing_last = rec
+        if rec.get("final"):
+            self.pacing_final = rec
+
+    def event(self, ns: int, rec: dict[str, Any]) -> None:
+        self.events.append(rec)
+
+    def ecu_trace(self) -> Trace:
+        """/ecu/status, or the LESO disturbance from the decoded EcuStatus frames without it."""
+        if self.ecu.count or not self.ecu_fallback.count:
+            return self.ecu
+        ecu = self._trace(ECU_KEYS)
+        t_fb, y_fb = self.ecu_fallback.series()
         for t, y in zip(t_fb, y_fb["leso_disturbance"]):
             ecu.add((t, y, None))
-
-    label, name = _controller(log)
-    if not name and ecu_type is not None:
-        from hil.contract import ControllerType
-
-        try:
-            name = ControllerType(ecu_type).name.lower()
-        except ValueError:
-            pass
-    offset = t_offset if t_offset is not None else t_lo
-    end = (t_plant_last if math.isfinite(t_plant_last) else t_hi) - offset
-    run = RunData(
-        path=path, label=label or name or path.stem, controller=name or label or "?",
-        plan=_plan_name(log), complete=log.complete, truncated_bytes=log.truncated_bytes,
-        damaged=log.damaged, ledger_final=ledger_final or ledger_last,
-        ledger_is_final=ledger_final is not None, pacing_final=pacing_final or pacing_last,
-        events=events, bus=sorted(bus.values(), key=lambda s: (s.frame_id, s.direction)), e2e=e2e,
-        frames_tx=frames["tx"], frames_rx=frames["rx"], error_frames=error_frames,
-        run_end=dict(log.metadata.get("run_end", {})), truth=truth, ledger=ledger, ecu=ecu,
-        t_offset=offset, t_end=end, U_br=_param(log, "bus.U_br", U_BR_DEFAULT),
-        u_dc_ref=_param(log, "bus.u_dc_ref", U_DC_REF_DEFAULT), dbc=dbc_source,
-    )
-    run.assertions = [_assertion(e) for e in events if e.get("kind") in ASSERTION_KINDS]
-    run.verdict = _verdict(run)
-    for e in reversed(events):
-        if e.get("kind") == "verdict" and isinstance(e.get("metrics"), dict):
-            run.metrics = e["metrics"]
-            break
-    return run
+        return ecu
 
 
 def _assertion(e: dict[str, Any]) -> dict[str, Any]:

@@ -1,0 +1,298 @@
+"""Observers of a run: small objects the run loop calls (python-can's Listener, for periods).
+
+The loop calls `on_start(node)` once before the plant node publishes tick 0, `before_period(node)`
+before each period (the only place an observer may change the plant: a fault schedule),
+`after_period(node)` after it, `on_frame(direction, msg)` for every frame the plant node sends
+("tx") or receives ("rx"), and `stop()` when the run is over, whatever ended it. An observer
+overrides only what it needs; the loop calls nothing else, so an idle hook costs nothing.
+
+`node` is the PlantNode (or the plant-only view of hil.driver._simulate): observers read
+node.k, node.t, node.plant (x, aux, u, p), node.sensors.out (the published measurement),
+node.delta_cmd, node.hands_off, node.state, node.command and node.ecu_status.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Callable, Iterable
+
+import can
+import numpy as np
+
+from plant_rt import model as M
+from plant_rt.sensors import S_DELTA_DEG, S_ID, S_IQ, S_OMEGA, S_UDC, S_V_KMH
+
+
+class Observer:
+    """Base class: every hook does nothing. Subclass and override what the observer needs."""
+
+    def on_start(self, node: Any) -> None:
+        """Before the plant node publishes tick 0."""
+
+    def before_period(self, node: Any) -> None:
+        """Before the period node.k .. node.k + 1 runs."""
+
+    def after_period(self, node: Any) -> None:
+        """After a period: node.k and node.t are its end."""
+
+    def on_frame(self, direction: str, msg: can.Message) -> None:
+        """A frame the plant node sent ("tx") or received ("rx")."""
+
+    def stop(self) -> None:
+        """The run is over (finished, stopped or failed)."""
+
+
+def overridden(observers: Iterable[Observer], hook: str) -> list[Callable[..., None]]:
+    """The bound `hook` of each observer that overrides it (the loop calls only those)."""
+    base = getattr(Observer, hook)
+    return [getattr(o, hook) for o in observers if getattr(type(o), hook) is not base]
+
+
+def frame_fanout(observers: Iterable[Observer]) -> Callable[[str, can.Message], None] | None:
+    """One frame hook for the plant node: None when no observer wants frames (the node keeps its
+    fast send path), the observer's own method for one, a fan-out for several."""
+    calls = overridden(observers, "on_frame")
+    if not calls:
+        return None
+    if len(calls) == 1:
+        return calls[0]
+
+    def fanout(direction: str, msg: can.Message) -> None:
+        for call in calls:
+            call(direction, msg)
+
+    return fanout
+
+
+class RunClock(Observer):
+    """The time a frame happened on the run's clock: simulated time in lockstep; in realtime the
+    frame's own timestamp (wall clock, python-can and SocketCAN stamp frames so) since `clock0`."""
+
+    def __init__(self, lockstep: bool, clock0: float) -> None:
+        self.lockstep = lockstep
+        self.clock0 = clock0
+        self.node: Any = None
+
+    def on_start(self, node: Any) -> None:
+        self.node = node
+
+    def frame_time(self, msg: can.Message) -> float:
+        if self.lockstep:
+            return self.node.t
+        return msg.timestamp - self.clock0 if msg.timestamp else time.time() - self.clock0
+
+
+# ------------------------------------------------------------------------------------ channels
+
+# name -> (source, index or key, dimension). Sources: "x" plant state, "aux" plant outputs of the
+# period, "u" plant inputs, "meas" the measurement the plant published (DBC units), "node" a node
+# attribute, "cmd" the applied EcuCommand field, "ecu" the last EcuStatus signal. Recorded per
+# period as they are; _post turns the few derived ones into their quantity after the run.
+# The truth of the plant a plan may name, SI:
+TRUTH_CHANNELS: dict[str, tuple[str, Any, str]] = {
+    "u_dc": ("x", M.X_UDC, "voltage"), "u_dc_max": ("aux", M.A_UDC_MAX, "voltage"),
+    "i_q": ("x", M.X_IQ, "current"), "i_d": ("x", M.X_ID, "current"),
+    "delta_f": ("x", M.X_DELTA, "angle"), "omega_m": ("x", M.X_DDELTA, "angular_rate"),
+    "delta_cmd": ("node", "delta_cmd", "angle"), "hands_off": ("node", "hands_off", "dimensionless"),
+    "P_SAT": ("aux", M.A_PSAT, "power"), "P_SAT_ava": ("aux", M.A_PEQ14, "power"),
+    "P_rec": ("aux", M.A_PDC, "power"), "P_dc": ("aux", M.A_PDC, "power"), "P_R": ("aux", M.A_PR, "power"),
+    "duty": ("aux", M.A_DUTY, "ratio"), "T_e": ("aux", M.A_TE, "torque"), "tau_a": ("aux", M.A_TAU_A, "torque"),
+    "stage": ("aux", M.A_STAGE, "dimensionless"), "quadrant": ("aux", M.A_QUAD, "dimensionless"),
+    "regen": ("aux", M.A_REGEN, "dimensionless"), "v": ("u", M.U_V, "speed"),
+}
+# more of the plant and the node, recorded for manoeuvres and the report (plans do not name them)
+DETAIL_CHANNELS: dict[str, tuple[str, Any, str]] = {
+    "u_dc_min": ("aux", M.A_UDC_MIN, "voltage"), "i_src": ("aux", M.A_ISRC, "current"),
+    "u_d": ("aux", M.A_UD, "voltage"), "u_q": ("aux", M.A_UQ, "voltage"),
+    "state": ("node", "state", "dimensionless"), "u_dc_meas": ("meas", S_UDC, "voltage"),
+}
+# DBC signals as the plant published or last received them, in the DBC's units:
+SIGNAL_CHANNELS: dict[str, tuple[str, Any, str]] = {
+    "BusVoltage": ("meas", S_UDC, "voltage"), "CurrentQ": ("meas", S_IQ, "current"),
+    "CurrentD": ("meas", S_ID, "current"), "MotorSpeed": ("meas", S_OMEGA, "angular_rate"),
+    "SteerAngle": ("meas", S_DELTA_DEG, "angle"), "VehicleSpeed": ("meas", S_V_KMH, "speed"),
+    "SteerAngleCmd": ("node", "delta_cmd", "angle"), "BrakeDuty": ("aux", M.A_DUTY, "ratio"),
+    "DriverHandsOff": ("node", "hands_off", "dimensionless"), "PlantState": ("node", "state", "dimensionless"),
+    "PlantFast_State": ("node", "state", "dimensionless"),
+    "CommandMode": ("cmd", 0, "dimensionless"), "VoltageDRef": ("cmd", 1, "voltage"),
+    "VoltageQRef": ("cmd", 2, "voltage"), "CurrentQRef": ("cmd", 3, "current"),
+    **{k: ("ecu", k, "dimensionless") for k in ("LesoDisturbance", "LesoBusVoltage", "Derating",
+                                                 "ControllerState", "ControllerType")},
+}
+CHANNELS = {**TRUTH_CHANNELS, **DETAIL_CHANNELS, **SIGNAL_CHANNELS}
+
+
+def _post(params: Any) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
+    return {
+        "omega_m": lambda a: params[M.P_KAPPA] * a,  # motor speed from the road-wheel rate
+        "P_rec": lambda a: np.maximum(-a, 0.0),  # power the bus receives from the machine
+        "v": lambda a: np.maximum(a, params[M.P_VMIN]),  # the model's floor on the speed
+        "SteerAngleCmd": np.degrees,
+    }
+
+
+class TraceRecorder(Observer):
+    """Records the named CHANNELS once per period into preallocated arrays (only those asked
+    for: memory stays small on long runs), plus "t"."""
+
+    def __init__(self, names: Iterable[str], n_periods: int) -> None:
+        self.names = sorted(n for n in set(names) if n in CHANNELS)
+        self.data = {k: np.zeros(n_periods) for k in self.names}
+        self.t = np.zeros(n_periods)
+        self.i = 0
+        self._direct: list[tuple[np.ndarray, np.ndarray, int]] = []
+        self._other: list[tuple[np.ndarray, Callable[[Any], float]]] = []
+        self._params: np.ndarray | None = None
+
+    def on_start(self, node: Any) -> None:
+        plant = node.plant
+        self._params = plant.p
+        for name in self.names:
+            source, key, _ = CHANNELS[name]
+            if source in ("x", "aux", "u"):
+                self._direct.append((self.data[name], getattr(plant, source), key))
+            elif source == "meas":  # the sensor model's output array, updated in place
+                self._direct.append((self.data[name], node.sensors.out, key))
+            else:
+                self._other.append((self.data[name], _reader(node, source, key)))
+
+    def after_period(self, node: Any) -> None:
+        i = self.i
+        if i >= len(self.t):
+            return
+        self.t[i] = node.t
+        for dst, src, j in self._direct:
+            dst[i] = src[j]
+        for dst, read in self._other:
+            dst[i] = read(node)
+        self.i = i + 1
+
+    def traces(self) -> dict[str, np.ndarray]:
+        post = _post(self._params) if self._params is not None else {}
+        out = {k: (post[k](v[: self.i]) if k in post else v[: self.i]) for k, v in self.data.items()}
+        out["t"] = self.t[: self.i]
+        return out
+
+
+def _reader(node: Any, source: str, key: Any) -> Callable[[Any], float]:
+    if source == "node":
+        return lambda n: float(getattr(n, key))
+    if source == "cmd":
+        return lambda n: n.command[key]
+    return lambda n: float(n.ecu_status.get(key, math.nan))  # "ecu"
+
+
+# ------------------------------------------------------------------------------------ events
+
+SAFE_STATE = 2  # PlantState.SAFE_STATE
+CONTROLLER_FAULT = 4  # EcuStatus.ControllerState fault
+
+# RunRecord.events: rising edges of each flag, as onset times. PlantStatus.FaultFlags bits,
+# plant and ECU states, derived flags.
+EVENTS = ("safe_state", "cmd_timeout", "e2e_error", "overvoltage", "overspeed", "lockstep_timeout",
+          "diode_conduction", "source_lost", "braking", "regen", "derating", "controller_fault")
+
+
+class EventEdges(Observer):
+    """The onset times of every flag of EVENTS; `emit(t, kind, detail)` (a log) sees each onset."""
+
+    def __init__(self, U_br: float, emit: Callable[..., None] | None = None) -> None:
+        self.U_br = U_br
+        self.emit = emit
+        self.onsets: dict[str, list[float]] = {k: [] for k in EVENTS}
+        self._prev = [False] * len(EVENTS)
+        self._flags: list[Callable[[Any], bool]] = []
+
+    def on_start(self, node: Any) -> None:
+        aux, u, counters = node.plant.aux, node.plant.u, node.counters
+        U_br, n_to = self.U_br, node.cmd_timeout_periods
+        rx = [c for _, c in node.rx_counts()]
+        last = {"lockstep": 0, "e2e": 0}
+
+        def rose(key: str, value: int) -> bool:
+            up, last[key] = value > last[key], value
+            return up
+
+        flags = {
+            "safe_state": lambda n: n.state == SAFE_STATE,
+            "cmd_timeout": lambda n: n.missed_periods >= n_to,
+            "e2e_error": lambda n: rose("e2e", sum(c.errors for c in rx)),
+            "overvoltage": lambda n: aux[M.A_UDC_MAX] > U_br,
+            "overspeed": lambda n: aux[M.A_OVERSPEED] > 0.5,
+            "lockstep_timeout": lambda n: rose("lockstep", counters.lockstep_timeouts),
+            "diode_conduction": lambda n: aux[M.A_DIODE] > 0.5,
+            "source_lost": lambda n: u[M.U_SRCON] < 0.5,
+            "braking": lambda n: aux[M.A_DUTY] > 0.0,
+            "regen": lambda n: aux[M.A_REGEN] > 0.5,
+            "derating": lambda n: bool(n.ecu_status.get("Derating", 0)),
+            "controller_fault": lambda n: n.ecu_status.get("ControllerState", 0) == CONTROLLER_FAULT,
+        }
+        self._flags = [flags[k] for k in EVENTS]
+
+    def after_period(self, node: Any) -> None:
+        prev, t = self._prev, node.t
+        for j, flag in enumerate(self._flags):
+            on = flag(node)
+            if on and not prev[j]:
+                self.onsets[EVENTS[j]].append(t)
+                if self.emit is not None:
+                    self.emit(t, EVENTS[j], "onset")
+            prev[j] = on
+
+
+# ------------------------------------------------------------------------------------ bus
+
+class FrameTimes(Observer):
+    """What the bus checks of a plan read: the times of every frame per message, and of the
+    frames with an ID the contract does not have."""
+
+    def __init__(self, id_names: dict[int, str], clock: RunClock) -> None:
+        self.id_names = id_names
+        self.clock = clock
+        self.frames: dict[str, list[float]] = {}
+        self.unexpected: list[float] = []
+        self.unexpected_ids: set[int] = set()
+
+    def on_frame(self, direction: str, msg: can.Message) -> None:
+        t = self.clock.frame_time(msg)
+        name = self.id_names.get(msg.arbitration_id)
+        if name is None:
+            self.unexpected.append(t)
+            self.unexpected_ids.add(msg.arbitration_id)
+        else:
+            self.frames.setdefault(name, []).append(t)
+
+
+class E2EErrorTimes(Observer):
+    """The times of the plant receivers' E2E errors, per message (one entry per error)."""
+
+    def __init__(self) -> None:
+        self.times: dict[str, list[float]] = {}
+        self._rx: list[tuple[str, Any]] = []
+        self._prev: dict[str, int] = {}
+
+    def on_start(self, node: Any) -> None:
+        self._rx = node.rx_counts()
+        self._prev = {name: 0 for name, _ in self._rx}
+
+    def after_period(self, node: Any) -> None:
+        prev = self._prev
+        for name, counts in self._rx:
+            errs = counts.errors
+            if errs > prev[name]:
+                self.times.setdefault(name, []).extend([node.t] * (errs - prev[name]))
+                prev[name] = errs
+
+
+class Progress(Observer):
+    """Calls progress(label, t, duration) every 5 % of the run."""
+
+    def __init__(self, progress: Callable[[str, float, float], None], label: str, duration: float) -> None:
+        self.progress, self.label, self.duration = progress, label, duration
+        self._next = 0.0
+
+    def after_period(self, node: Any) -> None:
+        if node.t >= self._next:
+            self.progress(self.label, node.t, self.duration)
+            self._next = node.t + 0.05 * self.duration

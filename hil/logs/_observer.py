@@ -1,0 +1,90 @@
+"""The logging observer: a run's frames, decoded signals, truth, ledger and ECU status into its
+MCAP log as the run goes (hil.driver's run loop calls it), and the log's file name."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+import can
+
+from hil.contract import Contract, crc_ok
+from hil.driver import Observer, RunClock
+from hil.errors import LogError
+
+from ._export import SUFFIXES, TeeWriter
+from ._mcap import REALTIME_OPTIONS, RunLogger
+
+LEDGER_EVERY_S = 0.01  # s of run time between /ledger (and /ecu/status) records
+
+
+def new_log_path(log_dir: Path, stem: str) -> Path:
+    """log_dir/stem-<local time>.mcap, with -1, -2 ... when that exists; creates log_dir."""
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise LogError(f"log folder {log_dir}: {e.strerror or e}") from None
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    path = log_dir / f"{stem}-{stamp}.mcap"
+    i = 1
+    while path.exists():
+        path = log_dir / f"{stem}-{stamp}-{i}.mcap"
+        i += 1
+    return path
+
+
+class LogObserver(Observer):
+    """Writes what the run loop shows it into a RunLogger (and, with `also`, the same frames
+    through python-can's writers next to it). The caller closes it with close() once the run's
+    verdict is logged; `logger.event` takes the events other observers emit."""
+
+    def __init__(self, path: Path, *, metadata: Mapping[str, Any], attachments: Mapping[str, bytes],
+                 contract: Contract, clock: RunClock, also: tuple[str, ...] = (), decoded: bool = True) -> None:
+        try:
+            # realtime: smaller chunks, written in idle() in the tick's slack
+            self.logger = RunLogger(path, metadata=metadata, attachments=attachments, contract=contract,
+                                    **({} if clock.lockstep else REALTIME_OPTIONS))
+        except OSError as e:
+            raise LogError(f"log {path}: {e.strerror or e}") from None
+        self.path = path
+        self.tee = TeeWriter(self.logger, {f: path.with_suffix(SUFFIXES[f]) for f in also}) if also else None
+        self.clock = clock
+        self.decoded = decoded
+        self._frames = self.tee or self.logger
+        self._decoders = {m.frame_id: (m.name, m.dlc, m.data_id_list) for m in contract.messages}
+        self._codecs: dict[str, Any] = {}
+        self._node: Any = None
+        self._every = 1
+
+    def on_start(self, node: Any) -> None:
+        self._node = node
+        self._codecs = node.codec.messages
+        self._every = max(1, int(round(LEDGER_EVERY_S / node.period)))
+
+    def on_frame(self, direction: str, msg: can.Message) -> None:
+        t = self.clock.frame_time(msg)
+        self._frames.frame_message(msg, direction=direction, t=t)
+        if self.decoded:
+            d = self._decoders.get(msg.arbitration_id)
+            if d is not None and len(msg.data) == d[1]:
+                self.logger.decoded(t, d[0], self._codecs[d[0]].decode_values(msg.data),
+                                    "OK" if crc_ok(msg.data, d[2]) else "WRONGCRC", direction)
+
+    def after_period(self, node: Any) -> None:
+        t, logger = node.t, self.logger
+        logger.truth(t, node.plant.truth())
+        if node.k % self._every == 0:
+            logger.ledger(t, node.plant.ledger())
+            if node.ecu_status:
+                logger.ecu_status(t, dict(node.ecu_status))
+        if not self.clock.lockstep:
+            logger.idle()
+
+    def close(self, error: BaseException | None = None) -> None:
+        """Close the python-can files and the MCAP log (error: marks the log not clean)."""
+        try:
+            if self.tee is not None:
+                self.tee.close()
+        finally:
+            self.logger.close(error=error)

@@ -1,0 +1,132 @@
+"""A plan's faults and LV events, as the node arms them and as an observer schedules them.
+
+Frame and sensor faults become the plant node's FaultSet (it acts on them at the frame); the
+rest (timed plant changes, LV events) are applied by FaultSchedule before the period they start
+in, and every fault's start and end is emitted as an event (the log) and kept as onset times.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+from hil.driver import Observer
+from hil.errors import RunError
+from hil.nodes import SENSOR_INDEX, FaultSet, FrameFault, SensorFault
+from plant_rt import model as M
+
+from ._plan import Plan
+from ._scenario import tick_of
+
+SENSOR_OF_SIGNAL = {"BusVoltage": "u_dc", "CurrentQ": "i_q", "CurrentD": "i_d", "MotorSpeed": "omega_m",
+                    "SteerAngle": "delta_deg", "VehicleSpeed": "v_kmh"}
+_CORRUPT_BYTE = {"crc": 0, "counter": 1, "data": -1, "": 0}
+
+Timed = tuple[int, int, Any]  # (start tick, stop tick, plan fault)
+
+
+def fault_set(plan: Plan) -> tuple[FaultSet, list[Timed]]:
+    """Frame and sensor faults for the node; the rest (timed plant changes) for FaultSchedule."""
+    T = plan.control_period
+    frames: list[FrameFault] = []
+    sensors: list[SensorFault] = []
+    timed: list[Timed] = []
+    for f in plan.faults:
+        start, stop = tick_of(f.at, T), tick_of(f.end, T)  # the scenario's rule, as the logged edges
+        if f.kind in ("drop", "delay", "duplicate", "corrupt"):
+            direction = "tx" if f.direction == "plant_to_ecu" else "rx"
+            kw: dict[str, Any] = {}
+            if f.kind == "delay":
+                kw["periods"] = max(1, int(round(f.by / T)))
+            if f.kind == "corrupt":
+                kw["byte"] = _CORRUPT_BYTE.get(f.what, 0)
+            frames.append(FrameFault(f.kind, f.message, direction, start, stop, **kw))
+        elif f.kind == "silence_controller":
+            # the plant hears nothing from the ECU: same as every ECU frame lost, for any ECU
+            frames.append(FrameFault("drop", "EcuCommand", "rx", start, stop))
+            frames.append(FrameFault("drop", "EcuStatus", "rx", start, stop))
+        elif f.kind in ("sensor_offset", "sensor_stuck"):
+            sensor = SENSOR_OF_SIGNAL.get(f.signal)
+            if sensor is None:
+                raise RunError(f"{plan.path}:{f.line}: {f.label}: signal {f.signal!r} has no sensor")
+            if f.kind == "sensor_offset":
+                sensors.append(SensorFault(sensor, start, stop, offset=float(f.value or 0.0)))
+            elif f.value is not None:
+                sensors.append(SensorFault(sensor, start, stop, stuck=float(f.value)))
+            else:
+                timed.append((start, stop, f))  # stuck at the last sample needs the value at start
+        else:
+            timed.append((start, stop, f))
+    return FaultSet(frames=frames, sensors=sensors), sorted(timed, key=lambda x: x[0])
+
+
+class FaultSchedule(Observer):
+    """Before each period: the LV events due, the ends of timed faults, then their starts (a
+    fault that follows another restores what it found), then every fault edge for the log."""
+
+    def __init__(self, plan: Plan, timed: list[Timed], emit: Callable[..., None] | None = None) -> None:
+        comp = plan.compile()
+        self.lv = [(ev.tick, ev.lv) for ev in comp.events if ev.kind == "lv" and ev.lv is not None]
+        self.edges = [ev for ev in comp.events if ev.kind in ("fault_start", "fault_end") and ev.fault is not None]
+        self.timed = timed
+        self.emit = emit
+        self.onsets: dict[str, list[float]] = {}  # fault kind -> start times
+        self._ends: list[tuple[int, Callable[[], None]]] = []
+        self._k_lv = self._k_timed = self._k_edge = 0
+
+    def before_period(self, node: Any) -> None:
+        k = node.k  # the period about to run: t_k .. t_k+1 (events "at t" start the period t_k >= t)
+        while self._k_lv < len(self.lv) and self.lv[self._k_lv][0] <= k:
+            _apply_lv(node, self.lv[self._k_lv][1])
+            self._k_lv += 1
+        if self._ends:
+            for item in [e for e in self._ends if e[0] <= k]:
+                item[1]()
+                self._ends.remove(item)
+        while self._k_timed < len(self.timed) and self.timed[self._k_timed][0] <= k:
+            _, stop_tick, f = self.timed[self._k_timed]
+            self._ends.append((stop_tick, _apply_fault(node, f)))
+            self._k_timed += 1
+        while self._k_edge < len(self.edges) and self.edges[self._k_edge].tick <= k:
+            ev = self.edges[self._k_edge]
+            if ev.kind == "fault_start":
+                self.onsets.setdefault(ev.fault.kind, []).append(node.t)
+            if self.emit is not None:
+                self.emit(node.t, ev.kind, ev.fault.label, fault_kind=ev.fault.kind, index=ev.fault.index)
+            self._k_edge += 1
+
+
+def _apply_lv(node: Any, ev: Any) -> None:
+    plant = node.plant
+    if ev.kind == "load":
+        plant.set_load(float(ev.value))
+    elif ev.kind == "source":
+        plant.set_source(ev.value > 0.5)
+    elif ev.kind == "source_kind":
+        plant.set_source_kind(ev.text)
+
+
+def _apply_fault(node: Any, f: Any) -> Callable[[], None]:
+    """Start a timed plant fault; return what ends it."""
+    plant = node.plant
+    if f.kind == "source_loss":
+        plant.set_source(False)
+        return lambda: plant.set_source(True)
+    if f.kind == "capacitance":
+        old = float(plant.p[M.P_CDC])
+        plant.set_capacitance(float(f.value))
+        return lambda: plant.set_capacitance(old)
+    if f.kind == "load_step":
+        old = float(plant.u[M.U_PL])
+        plant.set_load(float(f.value))
+        return lambda: plant.set_load(old)
+    if f.kind == "sensor_stuck":
+        idx = SENSOR_INDEX[SENSOR_OF_SIGNAL[f.signal]]
+        s = node.sensors
+        s.stuck[idx] = float(s.out[idx])  # a stuck fault with a value is the node's SensorFault
+
+        def end() -> None:
+            s.stuck[idx] = math.nan
+
+        return end
+    raise RunError(f"fault kind {f.kind!r} is not handled by the runner")  # pragma: no cover
