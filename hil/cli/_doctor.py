@@ -201,11 +201,8 @@ def doctor_command(args: argparse.Namespace) -> int:
         else:
             from hil.nodes import configure_realtime
 
-            try:  # measure as `hil plant --fifo P --cpu N` would run
-                lines = configure_realtime(priority=args.fifo,
-                                           cpus=None if args.cpu is None else {args.cpu}).lines()
-            except ValueError as e:
-                raise UsageError(str(e)) from None
+            # measure as `hil plant --fifo P --cpu N` would run
+            lines = configure_realtime(priority=args.fifo, cpus=None if args.cpu is None else {args.cpu}).lines()
         for line in lines:
             if ": skipped:" not in line:  # steps nobody asked for
                 print(f"realtime  {line.removeprefix('realtime ')}")
@@ -213,12 +210,9 @@ def doctor_command(args: argparse.Namespace) -> int:
         print(f"pacing    {stats.summary()}")
         rtt = None
         if bus is not None:
-            from hil.contract import ContractError, load_contract
+            from hil.contract import load_contract
 
-            try:
-                rtt = measure_rtt(bus, load_contract(args.dbc), timeout_s=args.probe_timeout)
-            except ContractError as e:
-                raise UsageError(str(e)) from None
+            rtt = measure_rtt(bus, load_contract(args.dbc), timeout_s=args.probe_timeout)
             print(f"ecu       {rtt.line()}")
     finally:
         if bus is not None:

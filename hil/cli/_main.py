@@ -36,13 +36,10 @@ def _parse_set(items: Sequence[str]) -> dict[str, Any]:
 
 
 def plant_params_from_args(args: argparse.Namespace) -> Any:
-    """--params SET and --set NAME=VALUE... as PlantParams, and a positive --speed; else UsageError."""
-    from plant_rt.params import ParamError, parameter_set
+    """--params SET and --set NAME=VALUE... as PlantParams (else ParamError), and a positive --speed."""
+    from plant_rt.params import parameter_set
 
-    try:
-        params = parameter_set(args.params).with_overrides(_parse_set(args.set))
-    except ParamError as e:
-        raise UsageError(str(e)) from None
+    params = parameter_set(args.params).with_overrides(_parse_set(args.set))
     if args.speed <= 0:
         raise UsageError(f"--speed must be > 0 km/h, got {args.speed}")
     return params

@@ -29,21 +29,15 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
 
 
 def _open(args: argparse.Namespace) -> Any:
-    from hil.contract import BusError, open_bus
+    from hil.contract import open_bus
 
-    try:
-        return open_bus(args.interface, args.channel, bitrate=args.bitrate)
-    except BusError as e:
-        raise UsageError(str(e)) from None
+    return open_bus(args.interface, args.channel, bitrate=args.bitrate)
 
 
 def _contract(args: argparse.Namespace) -> Any:
-    from hil.contract import ContractError, load_contract
+    from hil.contract import load_contract
 
-    try:
-        return load_contract(args.dbc)
-    except ContractError as e:
-        raise UsageError(str(e)) from None
+    return load_contract(args.dbc)
 
 
 def _realtime_setup(args: argparse.Namespace) -> None:
@@ -51,10 +45,7 @@ def _realtime_setup(args: argparse.Namespace) -> None:
         return
     from hil.nodes import configure_realtime
 
-    try:
-        report = configure_realtime(priority=args.fifo, cpus=None if args.cpu is None else {args.cpu})
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    report = configure_realtime(priority=args.fifo, cpus=None if args.cpu is None else {args.cpu})
     print("\n".join(report.lines()), file=sys.stderr)
 
 
@@ -106,16 +97,9 @@ def cmd_plant(args: argparse.Namespace) -> int:
 def cmd_ecu(args: argparse.Namespace) -> int:
     from hil.controllers.registry import make_controller
     from hil.nodes import EcuNode
-    from plant_rt.params import ParamError, parameter_set
+    from plant_rt.params import parameter_set
 
-    try:
-        nominal = parameter_set(args.params)
-    except ParamError as e:
-        raise UsageError(str(e)) from None
-    try:
-        controller = make_controller(args.controller, nominal, **_parse_set(args.set))
-    except (ValueError, TypeError) as e:
-        raise UsageError(str(e)) from None
+    controller = make_controller(args.controller, parameter_set(args.params), **_parse_set(args.set))
     if args.duration is not None and args.duration <= 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     contract = _contract(args)

@@ -15,13 +15,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from hil.errors import did_you_mean
-
-
-def _usage_error(message: str) -> Exception:
-    from hil.errors import UsageError  # lazily: hil.cli._main imports this module
-
-    return UsageError(message)
+from hil.errors import LogReadError, ReportError, UsageError, did_you_mean
 
 
 def _expand(paths: list[Path]) -> list[Path]:
@@ -31,7 +25,7 @@ def _expand(paths: list[Path]) -> list[Path]:
         if p.is_dir():
             found = sorted(p.glob("*.mcap"))
             if not found:
-                raise _usage_error(f"{p}: a directory with no .mcap logs")
+                raise UsageError(f"{p}: a directory with no .mcap logs")
             out += found
         else:
             out.append(p)
@@ -49,22 +43,20 @@ def _truncated_note(problems: list[str]) -> str:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from hil.report import ReportError, make_report
+    from hil.report import make_report
 
     logs = _expand(list(args.logs))
     out = args.out if args.out is not None else default_report_dir(args.logs[0])
     try:
         res = make_report(logs, out)
-    except ReportError as exc:
-        raise _usage_error(str(exc)) from None
-    except OSError as exc:  # the output directory
-        raise _usage_error(f"{exc.filename or out}: {exc.strerror or exc}") from None
+    except OSError as exc:  # the output directory: which one and why
+        raise UsageError(f"{exc.filename or out}: {exc.strerror or exc}") from None
     print(res.markdown_path)
     for f in res.files:
         if f != res.markdown_path:
             print(f"  {f}")
-    if res.warnings:
-        raise _usage_error(_truncated_note(res.warnings))
+    if res.warnings:  # exit 2 after the report, so that a script notices
+        raise ReportError(_truncated_note(res.warnings))
     return 0
 
 
@@ -76,38 +68,36 @@ def _format(args: argparse.Namespace) -> str:
         by_suffix = {suffix: name for name, suffix in SUFFIXES.items()}
         fmt = by_suffix.get(args.out.suffix.lower()) if args.out is not None else None
         if fmt is None:
-            raise _usage_error(f"--format is required: one of {', '.join(FORMATS)}")
+            raise UsageError(f"--format is required: one of {', '.join(FORMATS)}")
     if fmt not in FORMATS:
-        raise _usage_error(f"--format {fmt!r}: unknown format{did_you_mean(fmt.lower(), FORMATS, cutoff=0.5)} "
-                           f"(one of {', '.join(FORMATS)})")
+        raise UsageError(f"--format {fmt!r}: unknown format{did_you_mean(fmt.lower(), FORMATS, cutoff=0.5)} "
+                         f"(one of {', '.join(FORMATS)})")
     return fmt
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from hil.logs import SUFFIXES, LogReadError, export_frames, open_log
+    from hil.logs import SUFFIXES, export_frames, open_log
 
     fmt = _format(args)
     path: Path = args.log
     if not path.exists():
-        raise _usage_error(f"{path}: no such file")
+        raise UsageError(f"{path}: no such file")
     if path.is_dir():
-        raise _usage_error(f"{path}: is a directory, not a log")
+        raise UsageError(f"{path}: is a directory, not a log")
     out: Path = args.out if args.out is not None else path.with_suffix(SUFFIXES[fmt])
     if out.exists() and out.resolve() == path.resolve():
-        raise _usage_error(f"{out}: is the log itself; choose another --out")
+        raise UsageError(f"{out}: is the log itself; choose another --out")
     try:
         log = open_log(path)
         result = export_frames(log.iter_frames(), fmt, out)
-    except LogReadError as exc:
-        raise _usage_error(str(exc)) from None
-    except OSError as exc:
-        raise _usage_error(f"{exc.filename or out}: {exc.strerror or exc}") from None
+    except OSError as exc:  # the output file: which one and why
+        raise UsageError(f"{exc.filename or out}: {exc.strerror or exc}") from None
     note = f" ({result.backwards} timestamps went backwards)" if result.backwards else ""
     print(f"{result.frames} frames -> {result.out}{note}")
-    if log.damaged:
-        raise _usage_error(f"{path}: damaged ({log.damaged}); exported the frames before it")
+    if log.damaged:  # exit 2 after the export, so that a script notices
+        raise LogReadError(f"{path}: damaged ({log.damaged}); exported the frames before it")
     if not log.complete:
-        raise _usage_error(f"{path}: truncated: not closed by its writer, {log.truncated_bytes} bytes "
+        raise LogReadError(f"{path}: truncated: not closed by its writer, {log.truncated_bytes} bytes "
                            f"after the last complete record dropped; exported the frames before it")
     return 0
 

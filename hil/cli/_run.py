@@ -15,6 +15,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from hil.errors import UsageError
+
 from ._interrupt import stop_on_signals
 
 DEFAULT_PLAN_DIR = Path("test_plans")
@@ -47,24 +49,16 @@ def register(sub: Any) -> None:
     ls.set_defaults(func=cmd_list)
 
 
-def _usage(msg: str) -> Exception:
-    from hil.errors import UsageError
-
-    return UsageError(msg)
-
-
 def _load(paths: list[str]) -> list[Any]:
-    from hil.plans import PlanError, load_plans
+    from hil.plans import load_plans
 
     for p in paths:
         if not Path(p).exists():
-            raise _usage(f"{p}: no such file or folder")
+            raise UsageError(f"{p}: no such file or folder")
     try:
         return load_plans(paths)
-    except PlanError as e:
-        raise _usage(str(e)) from None
-    except OSError as e:
-        raise _usage(f"{e.filename}: {e.strerror}") from None
+    except OSError as e:  # an unreadable plan: which file and why
+        raise UsageError(f"{e.filename}: {e.strerror}") from None
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
@@ -83,7 +77,7 @@ def cmd_list(args: argparse.Namespace) -> int:
     rc = 0
     for d in dirs:
         if not d.is_dir():
-            raise _usage(f"{d}: not a folder")
+            raise UsageError(f"{d}: not a folder")
         for f in sorted(d.rglob("*.yaml")):
             try:
                 p = load_plan(f)
@@ -122,7 +116,7 @@ class _Progress:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from hil.plans import RunError, RunOptions, format_table, run_plan
+    from hil.plans import RunOptions, format_table, run_plan
 
     paths = args.plans or [str(DEFAULT_PLAN_DIR / "return_to_center.yaml")]
     plans = _load(paths)
@@ -131,7 +125,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                       controller=args.controller, log_dir=None if args.no_log else Path(args.log_dir),
                       also=tuple(args.also), progress=progress)
     if opts.interface is not None and opts.interface != "virtual" and opts.channel is None:
-        raise _usage(f"--interface {opts.interface} needs --channel (e.g. can0, vcan0)")
+        raise UsageError(f"--interface {opts.interface} needs --channel (e.g. can0, vcan0)")
     # Ctrl-C and SIGTERM set a flag the loop polls every period: the run ends "aborted" with
     # its log closed, even when the signal lands inside a C callback (see hil.cli._interrupt)
     results = []
@@ -141,10 +135,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             if stop.is_set():
                 interrupted = True
                 break
-            try:
-                res = run_plan(plan, opts, stop=stop.is_set)
-            except RunError as e:
-                raise _usage(str(e)) from None
+            res = run_plan(plan, opts, stop=stop.is_set)
             progress.done()
             results.append(res)
             for out in res.runs:

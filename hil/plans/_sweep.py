@@ -309,12 +309,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
-    try:
-        params = [parse_param(" ".join(p)) for p in args.param]  # '--param speed=10,20 km/h' unquoted
-        t0 = time.perf_counter()
-        points = sweep(args.plan, params, jobs=args.jobs, log_dir=args.log_dir, controller=args.controller)
-    except SweepError as e:
-        raise UsageError(str(e)) from None
+    params = [parse_param(" ".join(p)) for p in args.param]  # '--param speed=10,20 km/h' unquoted
+    t0 = time.perf_counter()
+    points = sweep(args.plan, params, jobs=args.jobs, log_dir=args.log_dir, controller=args.controller)
     wall = time.perf_counter() - t0
     if args.json:
         for pt in points:
