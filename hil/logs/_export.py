@@ -12,8 +12,6 @@ TeeWriter feeds the same python-can writers while a run is logging (`--also cand
 
 from __future__ import annotations
 
-import argparse
-import sys
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,8 +20,8 @@ from typing import Any
 
 import can
 
-from ._read import open_log
 from ._mcap import RunLogger
+from ._read import open_log
 
 FORMATS: Mapping[str, type[can.io.generic.MessageWriter]] = {
     "candump": can.CanutilsLogWriter,
