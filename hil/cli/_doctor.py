@@ -29,6 +29,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from hil.errors import UsageError
+
+from . import _args
+
 P99_LIMIT = 0.2  # of the period
 RTT_LIMIT = 0.5  # of the period
 N_PROBES = 32  # a multiple of 16: the ECU's E2E receiver expects counter 0 afterwards
@@ -178,42 +182,22 @@ def measure_rtt(bus: Any, contract: Any, n: int = N_PROBES, timeout_s: float = P
 # ------------------------------------------------------------------------------------ command
 
 
-def doctor_command(args: argparse.Namespace) -> int:
-    from hil.errors import UsageError
+def cmd_doctor(args: argparse.Namespace) -> int:
+    from hil.contract import BusError
 
     if not args.rate > 0 or not args.seconds > 0 or not args.probe_timeout > 0:
         raise UsageError(f"--rate, --seconds and --probe-timeout must be > 0, got {args.rate}, "
                          f"{args.seconds} and {args.probe_timeout}")
     period_ms = 1e3 / args.rate
     print(f"hil doctor: realtime pacing at {args.rate:g} Hz ({period_ms:g} ms), {args.seconds:g} s sample")
-
-    from hil.contract import BusError, open_bus
-
     bus = None
     try:
-        bus = open_bus(args.interface, args.channel, bitrate=args.bitrate)
+        bus = _args.open_bus_from(args)
         print(f"bus       ok: {bus.channel_info}")
-    except BusError as e:
+    except BusError as e:  # not an error here: a finding
         print(f"bus       FAILED: {e}")
     try:
-        if args.fifo is None and args.cpu is None:
-            lines = probe_realtime()  # may it? the sample below runs as a node without --fifo
-        else:
-            from hil.nodes import configure_realtime
-
-            # measure as `hil plant --fifo P --cpu N` would run
-            lines = configure_realtime(priority=args.fifo, cpus=None if args.cpu is None else {args.cpu}).lines()
-        for line in lines:
-            if ": skipped:" not in line:  # steps nobody asked for
-                print(f"realtime  {line.removeprefix('realtime ')}")
-        stats = measure_lateness(args.rate, args.seconds)
-        print(f"pacing    {stats.summary()}")
-        rtt = None
-        if bus is not None:
-            from hil.contract import load_contract
-
-            rtt = measure_rtt(bus, load_contract(args.dbc), timeout_s=args.probe_timeout)
-            print(f"ecu       {rtt.line()}")
+        stats, rtt = _measure(args, bus)
     finally:
         if bus is not None:
             bus.shutdown()
@@ -230,18 +214,34 @@ def doctor_command(args: argparse.Namespace) -> int:
     return 1
 
 
+def _measure(args: argparse.Namespace, bus: Any) -> tuple[Any, Rtt | None]:
+    """Checks 2 to 4, each printed as it ends: realtime, pacing, and the ECU if the bus opened."""
+    report = _args.apply_realtime(args)  # measure as `hil plant --fifo P --cpu N` would run
+    # without --fifo/--cpu: may it? the sample below runs as a node without them
+    lines = probe_realtime() if report is None else report.lines()
+    for line in lines:
+        if ": skipped:" not in line:  # steps nobody asked for
+            print(f"realtime  {line.removeprefix('realtime ')}")
+    stats = measure_lateness(args.rate, args.seconds)
+    print(f"pacing    {stats.summary()}")
+    if bus is None:
+        return stats, None
+    from hil.contract import load_contract
+
+    rtt = measure_rtt(bus, load_contract(args.dbc), timeout_s=args.probe_timeout)
+    print(f"ecu       {rtt.line()}")
+    return stats, rtt
+
+
 def register(sub: Any) -> None:
     d = sub.add_parser("doctor", help="check bus, host timing and ECU round trip for a realtime plan")
-    d.add_argument("--interface", default=None, help="python-can interface (default: python-can's configuration)")
-    d.add_argument("--channel", default=None, help="e.g. can0, vcan0 (default: python-can's configuration)")
-    d.add_argument("--bitrate", type=int, default=None, help="bit/s, for interfaces that set it")
-    d.add_argument("--dbc", default=None, help="DBC file (default: the packaged dbc/sbw_hil.dbc)")
+    _args.add_bus(d)
+    _args.add_dbc(d)
     d.add_argument("--rate", type=float, default=1000.0, help="tick rate of the plan, Hz (default 1000)")
     d.add_argument("--seconds", type=float, default=5.0, help="length of the lateness sample (default 5)")
-    d.add_argument("--fifo", type=int, default=None, metavar="PRIO",
-                   help="measure under SCHED_FIFO PRIO, as hil plant --fifo (default: only test "
-                        "whether priority 80 would be allowed)")
-    d.add_argument("--cpu", type=int, default=None, metavar="N", help="measure pinned to CPU N, as hil plant --cpu")
+    _args.add_realtime(d, fifo_help="measure under SCHED_FIFO PRIO, as hil plant --fifo (default: only test "
+                                    "whether priority 80 would be allowed)",
+                       cpu_help="measure pinned to CPU N, as hil plant --cpu")
     d.add_argument("--probe-timeout", type=float, default=PROBE_TIMEOUT_S, metavar="S",
                    help=f"wait this long for each EcuCommand (default {PROBE_TIMEOUT_S:g})")
-    d.set_defaults(func=doctor_command)
+    d.set_defaults(func=cmd_doctor)

@@ -10,47 +10,16 @@ import argparse
 import sys
 from typing import Any, Callable, Sequence
 
-from hil.errors import HilError, UsageError
+from hil.errors import HilError
 
-
-def _parse_set(items: Sequence[str]) -> dict[str, Any]:
-    """--set name=value pairs; values parsed as YAML scalars (numbers, true/false, strings)."""
-    import yaml
-
-    out: dict[str, Any] = {}
-    for item in items:
-        if "=" not in item:
-            raise UsageError(f"--set {item!r}: expected NAME=VALUE, e.g. --set bus.C_dc=2200e-6")
-        name, text = item.split("=", 1)
-        try:
-            value = yaml.safe_load(text)
-        except yaml.YAMLError:
-            value = text
-        if isinstance(value, str):
-            try:
-                value = float(value)
-            except ValueError:
-                pass
-        out[name.strip()] = value
-    return out
-
-
-def plant_params_from_args(args: argparse.Namespace) -> Any:
-    """--params SET and --set NAME=VALUE... as PlantParams (else ParamError), and a positive --speed."""
-    from plant_rt.params import parameter_set
-
-    params = parameter_set(args.params).with_overrides(_parse_set(args.set))
-    if args.speed <= 0:
-        raise UsageError(f"--speed must be > 0 km/h, got {args.speed}")
-    return params
+from . import _args
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from hil.driver import Manoeuvre, format_result, run_manoeuvre
+    from hil.driver import format_result, run_manoeuvre
 
-    params = plant_params_from_args(args)
-    man = Manoeuvre(v_kmh=args.speed, delta_deg=args.angle, t_steer=args.steer_time, t_hold=args.hold,
-                    return_mode=args.ret, t_return=args.return_time, t_after=args.after)
+    params = _args.plant_params(args)
+    man = _args.manoeuvre(args, return_mode=args.ret)
     res = run_manoeuvre(man, params, jit=not args.python)
     print(format_result(res))
     return 0
@@ -67,22 +36,17 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
 
     s = sub.add_parser("simulate", help="plant only: a scripted return-to-center manoeuvre and its energy ledger")
-    s.add_argument("--speed", type=float, default=30.0, help="vehicle speed, km/h (default 30)")
-    s.add_argument("--angle", type=float, default=9.0, help="road-wheel angle to steer to, deg (default 9 = 180 deg / 20)")
-    s.add_argument("--steer-time", type=float, default=1.0, help="ramp time to the angle, s")
-    s.add_argument("--hold", type=float, default=1.0, help="hold time, s")
+    _args.add_manoeuvre(s)
     s.add_argument("--return", dest="ret", choices=("rate", "free"), default="rate",
-                   help="'rate': servo returns on a ramp (braking, regenerative); 'free': i_q* = 0 at release")
-    s.add_argument("--return-time", type=float, default=0.6, help="return ramp time for --return rate, s")
-    s.add_argument("--after", type=float, default=1.5, help="time simulated after the return, s")
-    s.add_argument("--params", default="paper", help="parameter set (default: paper)")
-    s.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a plant parameter by dotted name, e.g. --set bus.source=battery")
+                   help="'rate': servo returns on a ramp of --return-time (braking, regenerative); "
+                        "'free': i_q* = 0 at release")
+    _args.add_return(s)
+    _args.add_parameters(s)
     s.add_argument("--python", action="store_true", help="use the plain-Python kernel (slow; for comparison)")
     s.set_defaults(func=cmd_simulate)
 
     d = sub.add_parser("dbc", help="print the CAN schedule of the DBC and its worst-case bus load")
-    d.add_argument("--dbc", default=None, help="DBC file (default: the packaged dbc/sbw_hil.dbc)")
+    _args.add_dbc(d)
     d.add_argument("--bitrate", type=int, default=500_000, help="bit/s (default 500000)")
     d.set_defaults(func=cmd_dbc)
 

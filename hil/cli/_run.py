@@ -17,9 +17,9 @@ from typing import Any
 
 from hil.errors import UsageError
 
+from . import _args
 from ._interrupt import stop_on_signals
 
-DEFAULT_PLAN_DIR = Path("test_plans")
 EXPORT_FORMATS = ("candump", "asc", "blf", "csv")  # hil.logs._export.FORMATS (imported lazily there: python-can io)
 
 
@@ -27,9 +27,7 @@ def register(sub: Any) -> None:
     r = sub.add_parser("run", help="run test plans: plant and controller over CAN, assertions, verdict, MCAP log")
     r.add_argument("plans", nargs="*", metavar="PLAN",
                    help="YAML plan files or folders (default: test_plans/return_to_center.yaml)")
-    r.add_argument("--interface", help="python-can interface, overrides the plan's bus (e.g. socketcan, pcan, virtual)")
-    r.add_argument("--channel", help="python-can channel (e.g. can0, vcan0, PCAN_USBBUS1)")
-    r.add_argument("--bitrate", type=int, help="bit/s")
+    _args.add_bus(r, _args.PLAN_BUS)
     r.add_argument("--controller", help="run only this controller (or another one on the plan's scenario)")
     r.add_argument("--log-dir", default="logs", help="where MCAP logs go (default logs/)")
     r.add_argument("--no-log", action="store_true", help="write no MCAP log")
@@ -49,20 +47,8 @@ def register(sub: Any) -> None:
     ls.set_defaults(func=cmd_list)
 
 
-def _load(paths: list[str]) -> list[Any]:
-    from hil.plans import load_plans
-
-    for p in paths:
-        if not Path(p).exists():
-            raise UsageError(f"{p}: no such file or folder")
-    try:
-        return load_plans(paths)
-    except OSError as e:  # an unreadable plan: which file and why
-        raise UsageError(f"{e.filename}: {e.strerror}") from None
-
-
 def cmd_validate(args: argparse.Namespace) -> int:
-    plans = _load(args.plans)
+    plans = _args.load_plans_from(args.plans)
     for p in plans:
         ctrls = ", ".join(c.label for c in p.controllers)
         print(f"ok  {p.path}: {p.name} ({p.duration:g} s, controllers {ctrls}, {len(p.faults)} faults, "
@@ -73,7 +59,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_list(args: argparse.Namespace) -> int:
     from hil.plans import PlanError, load_plan
 
-    dirs = [Path(d) for d in (args.dirs or [str(DEFAULT_PLAN_DIR)])]
+    dirs = [Path(d) for d in (args.dirs or [str(_args.DEFAULT_PLAN_DIR)])]
     rc = 0
     for d in dirs:
         if not d.is_dir():
@@ -118,8 +104,8 @@ class _Progress:
 def cmd_run(args: argparse.Namespace) -> int:
     from hil.plans import RunOptions, format_table, run_plan
 
-    paths = args.plans or [str(DEFAULT_PLAN_DIR / "return_to_center.yaml")]
-    plans = _load(paths)
+    paths = args.plans or [str(_args.DEFAULT_PLAN_DIR / "return_to_center.yaml")]
+    plans = _args.load_plans_from(paths)
     progress = _Progress(not args.quiet and not args.json)
     opts = RunOptions(interface=args.interface, channel=args.channel, bitrate=args.bitrate,
                       controller=args.controller, log_dir=None if args.no_log else Path(args.log_dir),
