@@ -122,7 +122,7 @@ def test_sweep_rejects_a_bad_variant_before_running():
 
 
 def test_register_adds_the_sweep_subcommand():
-    from hil.plans import _sweep as sweep_mod
+    from hil.cli import _sweep as sweep_mod
 
     ap = argparse.ArgumentParser(prog="hil")
     sweep_mod.register(ap.add_subparsers(dest="command"))

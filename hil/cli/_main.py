@@ -58,7 +58,7 @@ def _register_optional(sub: Any) -> None:
     """Subcommands that live in their own modules register here (nodes, runner, reports)."""
     import importlib
 
-    for name in ("hil.cli._nodes", "hil.cli._run", "hil.cli._report", "hil.cli._doctor", "hil.plans._sweep"):
+    for name in ("hil.cli._nodes", "hil.cli._run", "hil.cli._report", "hil.cli._doctor", "hil.cli._sweep"):
         try:
             mod = importlib.import_module(name)
         except ModuleNotFoundError as e:

@@ -1,14 +1,17 @@
-"""Test plans: the model, loading and validation, units, the scenario, assertions, and the runner
-that builds a run from a plan."""
+"""Test plans: the model, loading and validation, units, the scenario, assertions, the runner
+that builds a run from a plan, and the sweep that runs a plan at several values of its keys."""
 
 from ._assertions import AssertionResult, BusLog, RunRecord, evaluate, format_table
 from ._plan import ControllerSpec, Plan, PlanError, load_plan, load_plans, vocabulary
 from ._runner import METRIC_KEYS, PlanResult, RunError, RunOptions, RunOutcome, run_plan
+from ._sweep import Param, SweepPoint, parse_param, sweep
+from ._sweep import format_table as format_sweep
 from ._units import UnitError, format_quantity, parse_quantity, to_si
 
 __all__ = [
     "AssertionResult", "BusLog", "RunRecord", "evaluate", "format_table",
     "ControllerSpec", "Plan", "PlanError", "load_plan", "load_plans", "vocabulary",
     "METRIC_KEYS", "PlanResult", "RunError", "RunOptions", "RunOutcome", "run_plan",
+    "Param", "SweepPoint", "format_sweep", "parse_param", "sweep",
     "UnitError", "format_quantity", "parse_quantity", "to_si",
 ]

@@ -1,8 +1,6 @@
-"""`hil sweep`: one test plan run at several values of one or more of its keys, the runs spread
-over the local cores (concurrent.futures.ProcessPoolExecutor, one plan variant per task).
-
-    hil sweep test_plans/paper/fig9_self_alignment_30kmh.yaml --param speed=10,20,30,40 km/h
-    hil sweep PLAN --param plant.overrides.bus.C_dc=2200,4700 uF --param seed=1,2 --jobs 2 --json
+"""The sweep behind `hil sweep` (hil.cli._sweep): one test plan run at several values of one or
+more of its keys, the runs spread over the local cores (concurrent.futures.ProcessPoolExecutor,
+one plan variant per task).
 
 A parameter is a key path into the plan's YAML, dotted: `scenario.speed` (alias `speed`),
 `seed`, `scenario.steering.3.over` (a number indexes a list), `plant.overrides.bus.C_dc` (below
@@ -16,19 +14,14 @@ controllers in one process, so `compare:` assertions keep working.
 Workers are started with "spawn" (a clean interpreter each): numba loads the compiled plant
 kernel from its on-disk cache once per worker (~1 s), not once per run. Runs on a real CAN bus
 would hear each other, so a plan on a non-virtual bus runs with --jobs 1 only.
-
-Exit status: 0 every run passed, 1 a run failed or ended in error, 2 bad input.
 """
 
 from __future__ import annotations
 
-import argparse
 import itertools
-import json
 import math
 import os
 import re
-import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -289,38 +282,3 @@ def format_table(points: Sequence[SweepPoint]) -> str:
     lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths)), "  ".join("-" * w for w in widths)]
     lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
     return "\n".join(lines)
-
-
-def register(sub: Any) -> None:
-    s = sub.add_parser("sweep", help="run a plan at several values of its keys, in parallel on the local cores")
-    s.add_argument("plan", metavar="PLAN", help="a YAML test plan")
-    s.add_argument("--param", action="append", nargs="+", default=[], metavar="KEY=V1,V2,...", required=True,
-                   help="a plan key and its values, e.g. speed=10,20,30,40 km/h or plant.overrides.bus.C_dc=2200,4700 uF; "
-                        "(quotes optional); repeat for every combination")
-    s.add_argument("--jobs", type=int, default=None, help="parallel runs (default: the usable cores)")
-    s.add_argument("--controller", help="run only this controller of the plan")
-    s.add_argument("--log-dir", default=None, help="write MCAP logs here (default: no logs)")
-    s.add_argument("--json", action="store_true", help="one JSON object per run: the run's fields plus 'params'")
-    s.set_defaults(func=cmd_sweep)
-
-
-def cmd_sweep(args: argparse.Namespace) -> int:
-    from hil.errors import UsageError
-
-    if args.jobs is not None and args.jobs < 1:
-        raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
-    params = [parse_param(" ".join(p)) for p in args.param]  # '--param speed=10,20 km/h' unquoted
-    t0 = time.perf_counter()
-    points = sweep(args.plan, params, jobs=args.jobs, log_dir=args.log_dir, controller=args.controller)
-    wall = time.perf_counter() - t0
-    if args.json:
-        for pt in points:
-            for r in pt.runs:
-                print(json.dumps({"params": pt.values, **r}), flush=True)
-    else:
-        print(format_table(points))
-        failed = [f"{pt.plan}/{r['controller']}" for pt in points for r in pt.runs if r["verdict"] != "pass"]
-        n = sum(len(pt.runs) for pt in points)
-        tail = f"; not passed: {', '.join(failed)}" if failed else ""
-        print(f"{n - len(failed)} of {n} runs passed in {wall:.1f} s wall{tail}", file=sys.stderr)
-    return 0 if points and all(pt.passed for pt in points) else 1
