@@ -125,7 +125,7 @@ def test_register_adds_the_sweep_subcommand():
     from hil.cli import _sweep as sweep_mod
 
     ap = argparse.ArgumentParser(prog="hil")
-    sweep_mod.register(ap.add_subparsers(dest="command"))
+    sweep_mod.add_subparser(ap.add_subparsers(dest="command"))
     args = ap.parse_args(["sweep", "plan.yaml", "--param", "speed=10,20", "km/h", "--param", "seed=1,2", "--jobs", "2"])
     assert args.func is sweep_mod.cmd_sweep and args.jobs == 2
     assert [parse_param(" ".join(p)).values for p in args.param] == [("10 km/h", "20 km/h"), (1, 2)]

@@ -160,5 +160,10 @@ def load_plans_from(paths: list[str]) -> list[Any]:
             raise UsageError(f"{p}: no such file or folder")
     try:
         return load_plans(paths)
-    except OSError as e:  # an unreadable plan: which file and why
-        raise UsageError(f"{e.filename}: {e.strerror}") from None
+    except OSError as e:  # an unreadable plan
+        raise file_error(e) from None
+
+
+def file_error(e: OSError, path: object = None) -> UsageError:
+    """An OSError as one line: the file (`path` where the error names none) and why."""
+    return UsageError(f"{e.filename or path}: {e.strerror or e}")

@@ -233,8 +233,8 @@ def _measure(args: argparse.Namespace, bus: Any) -> tuple[Any, Rtt | None]:
     return stats, rtt
 
 
-def register(sub: Any) -> None:
-    d = sub.add_parser("doctor", help="check bus, host timing and ECU round trip for a realtime plan")
+def add_subparser(subparsers: Any) -> None:
+    d = subparsers.add_parser("doctor", help="check bus, host timing and ECU round trip for a realtime plan")
     _args.add_bus(d)
     _args.add_dbc(d)
     d.add_argument("--rate", type=float, default=1000.0, help="tick rate of the plan, Hz (default 1000)")

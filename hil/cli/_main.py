@@ -1,72 +1,30 @@
-"""The `hil` command line.
+"""The `hil` command line: one module per command, each with add_subparser(subparsers) adding its
+parser and its function (cantools' subparsers style), all listed in COMMANDS.
 
-Every subcommand turns bad input into one clear line on stderr and exit status 2 (never a
-traceback); a run whose checks fail exits 1.
+Every command turns bad input into one clear line on stderr and exit status 2 (never a
+traceback): its errors are hil.errors' tree, mapped here once; a run whose checks fail exits 1.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any, Callable, Sequence
+from typing import Sequence
 
 from hil.errors import HilError
 
-from . import _args
+from . import _dbc, _doctor, _ecu, _export, _list, _plant, _report, _run, _simulate, _sweep, _validate
 
-
-def cmd_simulate(args: argparse.Namespace) -> int:
-    from hil.driver import format_result, run_manoeuvre
-
-    params = _args.plant_params(args)
-    man = _args.manoeuvre(args, return_mode=args.ret)
-    res = run_manoeuvre(man, params, jit=not args.python)
-    print(format_result(res))
-    return 0
-
-
-def cmd_dbc(args: argparse.Namespace) -> int:
-    from hil.contract import dbc_command
-
-    return dbc_command(args.dbc, args.bitrate)
+# every command, in the order `hil --help` lists them
+COMMANDS = (_simulate, _dbc, _plant, _ecu, _run, _validate, _list, _report, _export, _doctor, _sweep)
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hil", description="sbw-hil: steer-by-wire energy-recovery HIL harness over CAN")
-    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
-
-    s = sub.add_parser("simulate", help="plant only: a scripted return-to-center manoeuvre and its energy ledger")
-    _args.add_manoeuvre(s)
-    s.add_argument("--return", dest="ret", choices=("rate", "free"), default="rate",
-                   help="'rate': servo returns on a ramp of --return-time (braking, regenerative); "
-                        "'free': i_q* = 0 at release")
-    _args.add_return(s)
-    _args.add_parameters(s)
-    s.add_argument("--python", action="store_true", help="use the plain-Python kernel (slow; for comparison)")
-    s.set_defaults(func=cmd_simulate)
-
-    d = sub.add_parser("dbc", help="print the CAN schedule of the DBC and its worst-case bus load")
-    _args.add_dbc(d)
-    d.add_argument("--bitrate", type=int, default=500_000, help="bit/s (default 500000)")
-    d.set_defaults(func=cmd_dbc)
-
-    _register_optional(sub)
+    subparsers = ap.add_subparsers(dest="command", metavar="COMMAND")
+    for command in COMMANDS:
+        command.add_subparser(subparsers)
     return ap
-
-
-def _register_optional(sub: Any) -> None:
-    """Subcommands that live in their own modules register here (nodes, runner, reports)."""
-    import importlib
-
-    for name in ("hil.cli._nodes", "hil.cli._run", "hil.cli._report", "hil.cli._doctor", "hil.cli._sweep"):
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name != name:  # the module exists but something it needs is missing: say so
-                raise
-            continue
-        register: Callable[[Any], None] = mod.register
-        register(sub)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

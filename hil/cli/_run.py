@@ -1,4 +1,4 @@
-"""`hil run`, `hil validate`, `hil list`: test plans from the command line.
+"""`hil run`: test plans run, their verdicts printed (or --json, --junit), their MCAP logs written.
 
 Exit status: 0 every assertion passed, 1 an assertion failed (or a run ended in error),
 2 invalid input or the run could not start, 130 interrupted (the log is finalised, the verdict
@@ -23,8 +23,8 @@ from ._interrupt import stop_on_signals
 EXPORT_FORMATS = ("candump", "asc", "blf", "csv")  # hil.logs._export.FORMATS (imported lazily there: python-can io)
 
 
-def register(sub: Any) -> None:
-    r = sub.add_parser("run", help="run test plans: plant and controller over CAN, assertions, verdict, MCAP log")
+def add_subparser(subparsers: Any) -> None:
+    r = subparsers.add_parser("run", help="run test plans: plant and controller over CAN, assertions, verdict, MCAP log")
     r.add_argument("plans", nargs="*", metavar="PLAN",
                    help="YAML plan files or folders (default: test_plans/return_to_center.yaml)")
     _args.add_bus(r, _args.PLAN_BUS)
@@ -37,43 +37,6 @@ def register(sub: Any) -> None:
     r.add_argument("--junit", metavar="FILE", help="write a JUnit XML report")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
-
-    v = sub.add_parser("validate", help="check test plans without running them")
-    v.add_argument("plans", nargs="+", metavar="PLAN")
-    v.set_defaults(func=cmd_validate)
-
-    ls = sub.add_parser("list", help="list the test plans in folders (default test_plans/)")
-    ls.add_argument("dirs", nargs="*", metavar="DIR")
-    ls.set_defaults(func=cmd_list)
-
-
-def cmd_validate(args: argparse.Namespace) -> int:
-    plans = _args.load_plans_from(args.plans)
-    for p in plans:
-        ctrls = ", ".join(c.label for c in p.controllers)
-        print(f"ok  {p.path}: {p.name} ({p.duration:g} s, controllers {ctrls}, {len(p.faults)} faults, "
-              f"{len(p.assertions)} assertions)")
-    return 0
-
-
-def cmd_list(args: argparse.Namespace) -> int:
-    from hil.plans import PlanError, load_plan
-
-    dirs = [Path(d) for d in (args.dirs or [str(_args.DEFAULT_PLAN_DIR)])]
-    rc = 0
-    for d in dirs:
-        if not d.is_dir():
-            raise UsageError(f"{d}: not a folder")
-        for f in sorted(d.rglob("*.yaml")):
-            try:
-                p = load_plan(f)
-            except PlanError as e:
-                print(f"{f}: INVALID: {e}", file=sys.stderr)
-                rc = 2
-                continue
-            desc = " ".join(p.description.split())
-            print(f"{p.name:<28} {str(f):<44} {desc[:70]}")
-    return rc
 
 
 class _Progress:

@@ -18,8 +18,8 @@ from typing import Any
 from hil.errors import UsageError
 
 
-def register(sub: Any) -> None:
-    s = sub.add_parser("sweep", help="run a plan at several values of its keys, in parallel on the local cores")
+def add_subparser(subparsers: Any) -> None:
+    s = subparsers.add_parser("sweep", help="run a plan at several values of its keys, in parallel on the local cores")
     s.add_argument("plan", metavar="PLAN", help="a YAML test plan")
     s.add_argument("--param", action="append", nargs="+", default=[], metavar="KEY=V1,V2,...", required=True,
                    help="a plan key and its values, e.g. speed=10,20,30,40 km/h or plant.overrides.bus.C_dc=2200,4700 uF; "
