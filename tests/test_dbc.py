@@ -24,7 +24,6 @@ from hil.contract._dbc import (
     RunControl,
     bus_load,
     busiest_tick,
-    dbc_command,
     format_schedule,
     load_contract,
     schedule,
@@ -381,6 +380,13 @@ def test_missing_message_missing_file_and_bad_attributes(tmp_path) -> None:
     renamed = text.replace("BO_ 768 PlantStatus:", "BO_ 768 PlantStat:")
     with pytest.raises(ContractError, match="required message PlantStatus is missing"):
         load_contract(_write(tmp_path, renamed, "d.dbc"))
+
+
+def dbc_command(dbc: str | None, bitrate: int) -> int:
+    """`hil dbc [--dbc DBC] --bitrate B` (hil.cli._dbc): its exit status."""
+    from hil.cli import main
+
+    return main(["dbc", "--bitrate", str(bitrate), *(["--dbc", dbc] if dbc else [])])
 
 
 def test_dbc_command_exit_codes(tmp_path, capsys) -> None:

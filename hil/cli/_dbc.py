@@ -1,9 +1,15 @@
-"""`hil dbc`: the CAN schedule of the DBC and its worst-case bus load."""
+"""`hil dbc`: the CAN schedule of the DBC and its worst-case bus load (docs/can.md).
+
+Exit status: 0 the cyclic load is within the limit (60 %) and the busiest 1 ms tick fits in 1 ms,
+1 not, 2 a DBC that does not load or a bad --bitrate.
+"""
 
 from __future__ import annotations
 
 import argparse
 from typing import Any
+
+from hil.errors import UsageError
 
 from . import _args
 
@@ -16,6 +22,12 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def cmd_dbc(args: argparse.Namespace) -> int:
-    from hil.contract import dbc_command
+    from hil.contract import load_contract
+    from hil.contract._dbc import LOAD_LIMIT_PERCENT, bus_load, busiest_tick, format_schedule
 
-    return dbc_command(args.dbc, args.bitrate)
+    if args.bitrate <= 0:
+        raise UsageError(f"--bitrate must be > 0 bit/s, got {args.bitrate}")
+    contract = load_contract(args.dbc)
+    print(format_schedule(contract, args.bitrate))
+    fits = busiest_tick(contract, args.bitrate).wire_us <= 1000.0
+    return 0 if bus_load(contract, args.bitrate) <= LOAD_LIMIT_PERCENT and fits else 1

@@ -13,7 +13,6 @@ from ._dbc import (
     MessageCodec,
     PlantState,
     TxFrame,
-    dbc_command,
     load_contract,
     tx_frame,
 )
@@ -30,6 +29,6 @@ from ._e2e import (
 __all__ = [
     "BusError", "open_bus",
     "DEFAULT_DBC", "Codec", "Contract", "ContractError", "ControllerType", "FaultFlag", "FrameStatus", "MessageCodec",
-    "PlantState", "TxFrame", "dbc_command", "load_contract", "tx_frame",
+    "PlantState", "TxFrame", "load_contract", "tx_frame",
     "DATA_ID_LIST_LEN", "VALID_STATUSES", "E2ECounts", "E2EReceiver", "E2EStatus", "crc_ok", "protect",
 ]

@@ -847,23 +847,6 @@ def format_schedule(contract: Contract, bitrate: int = DEFAULT_BITRATE) -> str:
     return "\n".join(lines)
 
 
-def dbc_command(dbc_path: str | None, bitrate: int = DEFAULT_BITRATE) -> int:
-    """`hil dbc`: print the schedule. Exit 0 if the load is <= 60 % and the busiest 1 ms tick
-    fits in 1 ms, 1 if not, 2 for a bad DBC or bitrate (one line on stderr)."""
-    try:
-        contract = load_contract(dbc_path)
-        text = format_schedule(contract, bitrate)
-    except (ContractError, ValueError) as exc:
-        print(f"hil dbc: {exc}", file=sys.stderr)
-        return 2
-    print(text)
-    ok = (
-        bus_load(contract, bitrate) <= LOAD_LIMIT_PERCENT
-        and busiest_tick(contract, bitrate).wire_us <= 1000.0
-    )
-    return 0 if ok else 1
-
-
 # ---------------------------------------------------------------------------- benchmark
 
 
@@ -919,11 +902,10 @@ def benchmark(contract: Contract, n: int = 20000) -> dict[str, dict[str, float]]
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hil.contract._dbc", description=__doc__.splitlines()[0])
     parser.add_argument("--dbc", default=None, help="DBC file (default: the packaged contract)")
-    parser.add_argument("--bitrate", type=int, default=DEFAULT_BITRATE)
     parser.add_argument("--bench", action="store_true", help="measure per-frame codec time")
     args = parser.parse_args(argv)
-    if not args.bench:
-        return dbc_command(args.dbc, args.bitrate)
+    if not args.bench:  # the schedule and its verdict are `hil dbc` (hil.cli._dbc)
+        parser.error("the schedule is `hil dbc`; this module only measures the codec: --bench")
     try:
         contract = load_contract(args.dbc)
     except ContractError as exc:
