@@ -5,7 +5,7 @@
     pacing       --pacing                             plant, ecu
     realtime     --fifo --cpu                         plant, ecu, doctor
     parameters   --params --set                       simulate, plant (plant parameters); ecu (controller)
-    manoeuvre    --speed --angle --steer-time ...     simulate, plant
+    manoeuvre    --speed --angle --steer-time --hold  simulate, plant (and --return-time --after)
 """
 
 from __future__ import annotations
