@@ -1,4 +1,4 @@
-"""`hil run`, `hil validate`, `hil list`: test plans from the command line.
+"""`hil run`: test plans run, their verdicts printed (or --json, --junit), their MCAP logs written.
 
 Exit status: 0 every assertion passed, 1 an assertion failed (or a run ended in error),
 2 invalid input or the run could not start, 130 interrupted (the log is finalised, the verdict
@@ -15,19 +15,19 @@ import time
 from pathlib import Path
 from typing import Any
 
+from hil.errors import UsageError
+
+from . import _args
 from ._interrupt import stop_on_signals
 
-DEFAULT_PLAN_DIR = Path("test_plans")
 EXPORT_FORMATS = ("candump", "asc", "blf", "csv")  # hil.logs._export.FORMATS (imported lazily there: python-can io)
 
 
-def register(sub: Any) -> None:
-    r = sub.add_parser("run", help="run test plans: plant and controller over CAN, assertions, verdict, MCAP log")
+def add_subparser(subparsers: Any) -> None:
+    r = subparsers.add_parser("run", help="run test plans: plant and controller over CAN, assertions, verdict, MCAP log")
     r.add_argument("plans", nargs="*", metavar="PLAN",
                    help="YAML plan files or folders (default: test_plans/return_to_center.yaml)")
-    r.add_argument("--interface", help="python-can interface, overrides the plan's bus (e.g. socketcan, pcan, virtual)")
-    r.add_argument("--channel", help="python-can channel (e.g. can0, vcan0, PCAN_USBBUS1)")
-    r.add_argument("--bitrate", type=int, help="bit/s")
+    _args.add_bus(r, _args.PLAN_BUS)
     r.add_argument("--controller", help="run only this controller (or another one on the plan's scenario)")
     r.add_argument("--log-dir", default="logs", help="where MCAP logs go (default logs/)")
     r.add_argument("--no-log", action="store_true", help="write no MCAP log")
@@ -37,63 +37,6 @@ def register(sub: Any) -> None:
     r.add_argument("--junit", metavar="FILE", help="write a JUnit XML report")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
-
-    v = sub.add_parser("validate", help="check test plans without running them")
-    v.add_argument("plans", nargs="+", metavar="PLAN")
-    v.set_defaults(func=cmd_validate)
-
-    ls = sub.add_parser("list", help="list the test plans in folders (default test_plans/)")
-    ls.add_argument("dirs", nargs="*", metavar="DIR")
-    ls.set_defaults(func=cmd_list)
-
-
-def _usage(msg: str) -> Exception:
-    from hil.errors import UsageError
-
-    return UsageError(msg)
-
-
-def _load(paths: list[str]) -> list[Any]:
-    from hil.plans import PlanError, load_plans
-
-    for p in paths:
-        if not Path(p).exists():
-            raise _usage(f"{p}: no such file or folder")
-    try:
-        return load_plans(paths)
-    except PlanError as e:
-        raise _usage(str(e)) from None
-    except OSError as e:
-        raise _usage(f"{e.filename}: {e.strerror}") from None
-
-
-def cmd_validate(args: argparse.Namespace) -> int:
-    plans = _load(args.plans)
-    for p in plans:
-        ctrls = ", ".join(c.label for c in p.controllers)
-        print(f"ok  {p.path}: {p.name} ({p.duration:g} s, controllers {ctrls}, {len(p.faults)} faults, "
-              f"{len(p.assertions)} assertions)")
-    return 0
-
-
-def cmd_list(args: argparse.Namespace) -> int:
-    from hil.plans import PlanError, load_plan
-
-    dirs = [Path(d) for d in (args.dirs or [str(DEFAULT_PLAN_DIR)])]
-    rc = 0
-    for d in dirs:
-        if not d.is_dir():
-            raise _usage(f"{d}: not a folder")
-        for f in sorted(d.rglob("*.yaml")):
-            try:
-                p = load_plan(f)
-            except PlanError as e:
-                print(f"{f}: INVALID: {e}", file=sys.stderr)
-                rc = 2
-                continue
-            desc = " ".join(p.description.split())
-            print(f"{p.name:<28} {str(f):<44} {desc[:70]}")
-    return rc
 
 
 class _Progress:
@@ -122,16 +65,16 @@ class _Progress:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from hil.plans import RunError, RunOptions, format_table, run_plan
+    from hil.plans import RunOptions, format_table, run_plan
 
-    paths = args.plans or [str(DEFAULT_PLAN_DIR / "return_to_center.yaml")]
-    plans = _load(paths)
+    paths = args.plans or [str(_args.DEFAULT_PLAN_DIR / "return_to_center.yaml")]
+    plans = _args.load_plans_from(paths)
     progress = _Progress(not args.quiet and not args.json)
     opts = RunOptions(interface=args.interface, channel=args.channel, bitrate=args.bitrate,
                       controller=args.controller, log_dir=None if args.no_log else Path(args.log_dir),
                       also=tuple(args.also), progress=progress)
     if opts.interface is not None and opts.interface != "virtual" and opts.channel is None:
-        raise _usage(f"--interface {opts.interface} needs --channel (e.g. can0, vcan0)")
+        raise UsageError(f"--interface {opts.interface} needs --channel (e.g. can0, vcan0)")
     # Ctrl-C and SIGTERM set a flag the loop polls every period: the run ends "aborted" with
     # its log closed, even when the signal lands inside a C callback (see hil.cli._interrupt)
     results = []
@@ -141,10 +84,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             if stop.is_set():
                 interrupted = True
                 break
-            try:
-                res = run_plan(plan, opts, stop=stop.is_set)
-            except RunError as e:
-                raise _usage(str(e)) from None
+            res = run_plan(plan, opts, stop=stop.is_set)
             progress.done()
             results.append(res)
             for out in res.runs:

@@ -20,8 +20,8 @@ from typing import Any
 
 import can
 
-from ._read import open_log
 from ._mcap import RunLogger
+from ._read import open_log
 
 FORMATS: Mapping[str, type[can.io.generic.MessageWriter]] = {
     "candump": can.CanutilsLogWriter,
