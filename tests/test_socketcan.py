@@ -70,6 +70,7 @@ pytestmark = pytest.mark.socketcan
 import can  # noqa: E402
 
 from hil.contract import Codec, FaultFlag, PlantState, load_contract  # noqa: E402
+from hil.driver import run_loop  # noqa: E402
 from test_firmware_host import build_firmware, parse_counters  # noqa: E402
 
 PLANT_IDS = {0x100, 0x200, 0x300}
@@ -327,7 +328,7 @@ def test_firmware_ecu_frames_match_candump_one_by_one(tmp_path, procs, contract,
     try:
         node = _plant_node(contract, bus, frame_hook=lambda d, m: log.append((d, m.arbitration_id, bytes(m.data))))
         n = 300
-        node.run(n * 1e-3)
+        run_loop(node, None, n)
     finally:
         bus.shutdown()
     assert node.fault is None and node.k == n

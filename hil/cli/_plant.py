@@ -39,7 +39,7 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def cmd_plant(args: argparse.Namespace) -> int:
-    from hil.driver import manoeuvre_demand
+    from hil.driver import manoeuvre_demand, run_loop
     from hil.nodes import PlantNode
 
     params = _args.plant_params(args)
@@ -58,7 +58,8 @@ def cmd_plant(args: argparse.Namespace) -> int:
         with stop_on_signals() as stop:  # Ctrl-C/SIGTERM end the loop at a period boundary
             print(f"hil plant: {bus.channel_info}, {args.pacing}, "
                   f"{'until Ctrl-C' if duration is None else f'{duration:g} s simulated'}", file=sys.stderr)
-            node.run(duration, stop_event=stop)
+            n = sys.maxsize if duration is None else round(duration / node.period)
+            run_loop(node, None, n, stop=stop.is_set)  # the ECU is elsewhere on the bus
             interrupted = stop.is_set()
         stats = node.stats()
         print(stats.summary())

@@ -28,7 +28,7 @@ from hil.contract import (
     status_error_count,
     tx_frame,
 )
-from hil.errors import ControllerSilent, NodeError
+from hil.errors import NodeError
 from plant_rt import model as M
 from plant_rt.params import PlantParams
 from plant_rt.plant import Plant
@@ -81,7 +81,7 @@ def _check_config(pacing: str, cmd_timeout_periods: int, resume_periods: int, lo
 class PlantNode:
     """The plant on a python-can bus. The caller owns the bus (opens and shuts it down).
 
-    Use start() once, then step() per tick, or run(). step(wait_s) in lockstep waits at most
+    Use start() once, then step() per tick (hil.driver.run_loop does). step(wait_s) in lockstep waits at most
     wait_s (default lockstep_timeout_s) for the answering command; the in-process driver passes
     0 because its ECU has already answered when the plant collects.
     """
@@ -342,21 +342,6 @@ class PlantNode:
                 self._receive(msg)
                 return True
         return False
-
-    def run(self, duration: float | None = None, stop_event: object = None,
-            raise_on_fault: bool = False) -> PlantStats:
-        """start() (if needed) and step until `duration` of simulated time, stop_event.is_set(),
-        or a fault. External ECU: lockstep waits on bus.recv, bounded by lockstep_timeout_s."""
-        if not self.started:
-            self.start()
-        n = None if duration is None else round(duration / self.period)
-        is_set = getattr(stop_event, "is_set", None)
-        while (n is None or self.k < n) and not (is_set is not None and is_set()):
-            if not self.step():
-                break
-        if self.fault is not None and raise_on_fault:
-            raise ControllerSilent(self.fault)
-        return self.stats()
 
     # ------------------------------------------------------------------ receive
     def _collect(self, expect: int, wait_s: float, pump: Callable[[float], int] | None = None) -> bool:
