@@ -4,7 +4,7 @@ description: >
   within +-25 deg, repeated steer / hold / return) under the dissipation baseline, PI, PID and LADRC.
   Not run by CI: ~7 min in lockstep without logs (4 x 1800 s), ~18.5 min and 2.8 GB of MCAP logs
   with them (docs/paper-comparison.md). CI runs fig8_cyclic_60s.yaml, the first minute of this scenario,
-  through tests/test_paper_plans.py. Run: hil run test_plans/paper/fig8_cyclic_1800s.yaml
+  through tests/plans/test_paper_plans.py. Run: hil run test_plans/paper/fig8_cyclic_1800s.yaml
 duration: 1800 s
 seed: 1
 pacing: lockstep

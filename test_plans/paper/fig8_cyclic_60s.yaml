@@ -1,7 +1,7 @@
 name: fig8_cyclic_60s
 description: >
   The first minute of fig8_cyclic_1800s.yaml (one period of its speed profile, three steering
-  cycles; the 1800 s scenario is this minute 30 times). Run by CI through tests/test_paper_plans.py,
+  cycles; the 1800 s scenario is this minute 30 times). Run by CI through tests/plans/test_paper_plans.py,
   which also checks that the two scenarios agree over this minute.
 duration: 60 s
 seed: 1

@@ -1,6 +1,6 @@
 """The refactoring guard: `hil run --json` (less wall time and log path) and the frame stream of
 every shipped plan of 60 s or less, for every reference controller, recorded once and compared
-bit for bit afterwards (tests/test_guard.py).
+bit for bit afterwards (tests/guard/test_guard.py).
 
     python tests/guard/guard.py record     # rewrite tests/guard/golden.json (a deliberate change)
     python tests/guard/guard.py check      # compare, print what differs

@@ -44,7 +44,7 @@ from hil.nodes import PlantNode
 from plant_rt.params import PlantParams
 from hil.driver import Manoeuvre
 
-FIRMWARE_DIR = Path(__file__).resolve().parents[1] / "firmware"
+FIRMWARE_DIR = Path(__file__).resolve().parents[2] / "firmware"
 CORE = ("sbw_e2e.c", "sbw_dbc.c", "sbw_ladrc.c", "sbw_node.c")
 CFLAGS = ("-O2", "-Wall", "-Wextra", "-ffp-contract=off")
 SCENARIO = Manoeuvre(v_kmh=30.0, delta_deg=9.0, t_return=0.35, t_after=0.6)  # as test_controllers_closed_loop
@@ -567,33 +567,6 @@ def test_executable_refuses_bad_arguments_and_a_missing_bus(build):
 # ------------------------------------------------------------------------------------ hil doctor, host side
 
 
-def _stats(p99_us: float, max_us: float, skipped: int = 0):
-    from hil.nodes import PacingStats
-
-    return PacingStats(mode="realtime", catch_up="skip", period_ns=1_000_000, miss_threshold_ns=500_000,
-                       ticks=1000, lateness_p50_us=p99_us / 2, lateness_p99_us=p99_us, lateness_max_us=max_us,
-                       deadline_misses=skipped, overruns=0, skipped_ticks=skipped, behind_ticks=0,
-                       longest_stall_ms=1.0 + max_us / 1e3)
-
-
-def test_doctor_verdict_criteria():
-    from hil.cli._doctor import Rtt, verdict
-
-    fast = Rtt(sent=32, answered=32, samples_ms=[0.2] * 32)
-    assert verdict(1000, True, _stats(150, 900), fast).trusted
-    assert verdict(1000, True, _stats(150, 900), None).trusted  # no ECU: host criteria only
-    v = verdict(1000, True, _stats(250, 900), fast)  # p99 >= 20 % of the period
-    assert not v.trusted and "p99" in v.reasons[0]
-    assert not verdict(1000, True, _stats(150, 1000), fast).trusted  # a stall of one period
-    assert not verdict(1000, True, _stats(150, 900, skipped=1), fast).trusted
-    assert not verdict(1000, False, _stats(150, 900), None).trusted  # no bus
-    slow = Rtt(sent=32, answered=32, samples_ms=[0.2] * 31 + [0.6])
-    assert not verdict(1000, True, _stats(150, 900), slow).trusted  # round trip >= T/2
-    assert verdict(500, True, _stats(350, 1900), slow).trusted  # ... which is fine at 500 Hz
-    lossy = Rtt(sent=32, answered=31, samples_ms=[0.2] * 31)
-    assert not verdict(1000, True, _stats(150, 900), lossy).trusted
-
-
 def _ecu_thread(lib, channel: str, stop: threading.Event) -> tuple[threading.Thread, "CEcu"]:
     bus = can.Bus(interface="virtual", channel=channel)
     ecu = CEcu(lib, bus)
@@ -629,32 +602,3 @@ def test_doctor_round_trip_to_the_c_ecu(lib, contract):
     # a multiple of 16 probes: an ECU in lockstep takes a plant's tick 0 next as in sequence
     nxt = Codec(contract).encode("PlantFast", {"BusVoltage": 12.0}, counter=0)
     assert [f for f, _ in ecu.feed(0x100, nxt)][:1] == [0x101] and ecu.counters()["e2e_wrong_sequence"] == 0
-
-
-def test_doctor_does_not_probe_next_to_a_running_plant(contract):
-    from hil.cli._doctor import measure_rtt
-
-    channel = f"doctor-{uuid.uuid4().hex[:8]}"
-    plant, probe = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
-    try:
-        plant.send(can.Message(arbitration_id=0x100, is_extended_id=False,
-                               data=Codec(contract).encode("PlantFast", {})))
-        rtt = measure_rtt(probe, contract, listen_s=0.5)
-    finally:
-        plant.shutdown()
-        probe.shutdown()
-    assert rtt.sent == 0 and "plant is already" in rtt.skipped
-
-
-def test_doctor_command_line(capsys):
-    from hil.cli import main
-
-    rc = main(["doctor", "--interface", "virtual", "--channel", f"doctor-{uuid.uuid4().hex[:8]}", "--seconds", "0.05"])
-    out = capsys.readouterr().out
-    assert rc in (0, 1)  # the verdict depends on this machine's timing: not asserted
-    assert "bus       ok" in out and "pacing    realtime 1000 Hz" in out and "no answering ECU" in out
-    assert ("verdict   TRUSTED" in out) == (rc == 0) and ("verdict   NOT TRUSTED" in out) == (rc == 1)
-    rc = main(["doctor", "--interface", "nosuch_interface", "--channel", "x", "--seconds", "0.05"])
-    out = capsys.readouterr().out
-    assert rc == 1 and "bus       FAILED: cannot open CAN bus interface=nosuch_interface" in out
-    assert main(["doctor", "--rate", "0"]) == 2

@@ -448,7 +448,7 @@ def test_sigkill_keeps_flushed_records(tmp_path: Path) -> None:
     script = tmp_path / "child.py"
     script.write_text(CHILD)
     proc = subprocess.Popen([sys.executable, str(script), str(path)], stdout=subprocess.PIPE,
-                            text=True, cwd=Path(__file__).resolve().parents[1])
+                            text=True, cwd=Path(__file__).resolve().parents[2])
     flushed = 0
     try:
         assert proc.stdout is not None

@@ -19,7 +19,7 @@ from hil.plans import load_plan, load_plans
 from hil.plans import RunOptions, run_plan
 from hil.plans._sweep import Param, SweepError, parse_param, sweep, variant_text
 
-PAPER = Path(__file__).resolve().parents[1] / "test_plans" / "paper"
+PAPER = Path(__file__).resolve().parents[2] / "test_plans" / "paper"
 SHORT = ["fig5_return_to_center", "chopper_stress", "fig9_self_alignment_30kmh", "fig8_cyclic_60s"]
 
 

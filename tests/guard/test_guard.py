@@ -6,13 +6,10 @@ tests/guard/golden.json. A deliberate change of behaviour re-records it
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent / "guard"))
-import guard  # noqa: E402
+from tests.guard import guard
 
 GOLDEN = json.loads(guard.GOLDEN.read_text())
 

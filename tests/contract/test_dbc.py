@@ -31,7 +31,7 @@ from hil.contract._dbc import (
 )
 from hil.contract import E2EStatus
 
-DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "sbw_hil.dbc"
+DBC_PATH = Path(__file__).resolve().parents[2] / "dbc" / "sbw_hil.dbc"
 
 # name: (id, sender, dlc, cycle ms) as specified in docs/can.md
 EXPECTED = {

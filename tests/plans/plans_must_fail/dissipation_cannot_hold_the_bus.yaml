@@ -2,7 +2,7 @@ name: must_fail_dissipation_bus
 description: >
   Must FAIL: the dissipation baseline (steering loop only, no bus control) on the return-to-center
   manoeuvre of test_plans/return_to_center.yaml cannot keep the bus below 13.6 V: the chopper fires.
-  Kept under tests/ to prove that verdicts can fail (tests/test_runner.py).
+  Kept under tests/plans/ to prove that verdicts can fail (tests/plans/test_runner.py).
 duration: 4 s
 seed: 1
 scenario:

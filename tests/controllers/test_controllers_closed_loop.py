@@ -12,7 +12,7 @@ under the steering loop alone the bus then peaks at 13.35 V, below the chopper; 
 not (test_scenario_overloads_the_bus checks that the scenario is what it is meant to be).
 
 Run as a script to print the table quoted in docs/controllers.md:
-    python tests/test_controllers_closed_loop.py
+    python tests/controllers/test_controllers_closed_loop.py
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ doctor` against the firmware. Runs are short and in lockstep: in vcan-vm the CPU
 nothing here measures time, and every wait only bounds a hang.
 
 The plant runs its pure-Python kernel here (PlantNode(jit=False); NUMBA_DISABLE_JIT=1 for `hil
-plant`): the same numbers as the compiled one (tests/test_plant_physics.py), and no numba compile,
+plant`): the same numbers as the compiled one (tests/plant_rt/test_plant_physics.py), and no numba compile,
 which in vcan-vm takes about a minute per process (its closures miss numba's cache). Nothing on
 the bus depends on how fast the plant computes, only on what it sends.
 """
@@ -66,11 +66,11 @@ if _reason:
 
 pytestmark = pytest.mark.socketcan
 
-# after the skip: these need the project, and test_firmware_host sits next to this file
+# after the skip: these need the project (and the firmware build of tests/nodes/test_firmware_host.py)
 import can  # noqa: E402
 
 from hil.contract import Codec, FaultFlag, PlantState, load_contract  # noqa: E402
-from test_firmware_host import build_firmware, parse_counters  # noqa: E402
+from tests.nodes.test_firmware_host import build_firmware, parse_counters  # noqa: E402
 
 PLANT_IDS = {0x100, 0x200, 0x300}
 ECU_IDS = {0x101, 0x201}
@@ -462,7 +462,7 @@ def test_doctor_names_a_missing_channel():
 
 # ------------------------------------------------------------------------------ hil run on SocketCAN
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MAIN_PLAN = ROOT / "test_plans" / "return_to_center.yaml"
 
 
@@ -502,7 +502,7 @@ def test_hil_run_main_plan_over_socketcan(tmp_path, procs):
 
 def test_hil_run_external_firmware_meets_the_main_plan(tmp_path, procs, firmware):
     """`controller: external` against the C firmware: the same return-to-center assertions as the
-    Python LADRC (their traces agree bit for bit: tests/test_firmware_host.py)."""
+    Python LADRC (their traces agree bit for bit: tests/nodes/test_firmware_host.py)."""
     plan = tmp_path / "return_to_center_external.yaml"
     text = MAIN_PLAN.read_text().replace("name: return_to_center", "name: return_to_center_external")
     plan.write_text(text.replace("controllers: ladrc", "controllers: external"))

@@ -52,7 +52,7 @@ def test_hil_plant_ends_on_sigterm_with_its_ledger_and_status_130():
     import sys
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "plant", "--interface", "virtual",
                              "--channel", f"sigterm-{os.getpid()}", "--pacing", "realtime", "--repeat",
                              "--abort-after", "1000000"],

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CODE = ("import plant_rt.model as M; M.kernel(); M.sampler(); M.period_kernel(); "
         "from hil.controllers.ladrc import _compiled_period; assert _compiled_period() is not None")
 

@@ -14,7 +14,7 @@ from hil.plans import _scenario as S
 from hil.plans import PlanError, load_plan, load_plans, vocabulary
 from hil.plans._units import DEG, KMH, Native, UnitError, format_quantity, parse_quantity, to_si
 
-DOCS = Path(__file__).resolve().parents[1] / "docs" / "test_plans.md"
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "test_plans.md"
 
 
 @pytest.fixture(scope="module")

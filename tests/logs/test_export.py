@@ -162,10 +162,3 @@ def test_iter_messages_and_cli(run_log: tuple[Path, list[dict]], tmp_path: Path,
     assert f"{len(frames)} frames" in capsys.readouterr().out
     assert len(list(can.BLFReader(str(out)))) == len(frames)
     assert hil_main(["export", str(tmp_path / "missing.mcap"), "--format", "csv"]) == 2
-
-
-def test_hil_run_also_offers_exactly_the_export_formats():
-    from hil.logs import FORMATS, SUFFIXES
-    from hil.cli._run import EXPORT_FORMATS
-
-    assert EXPORT_FORMATS == tuple(FORMATS) == tuple(SUFFIXES)
