@@ -7,14 +7,8 @@ from __future__ import annotations
 import uuid
 
 import can
-import pytest
 
-from hil.contract import Codec, load_contract
-
-
-@pytest.fixture(scope="module")
-def contract():
-    return load_contract()
+from hil.contract import Codec
 
 
 def _stats(p99_us: float, max_us: float, skipped: int = 0):
@@ -44,18 +38,13 @@ def test_doctor_verdict_criteria():
     assert not verdict(1000, True, _stats(150, 900), lossy).trusted
 
 
-def test_doctor_does_not_probe_next_to_a_running_plant(contract):
+def test_doctor_does_not_probe_next_to_a_running_plant(contract, virtual_bus):
     from hil.cli._doctor import measure_rtt
 
-    channel = f"doctor-{uuid.uuid4().hex[:8]}"
-    plant, probe = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
-    try:
-        plant.send(can.Message(arbitration_id=0x100, is_extended_id=False,
-                               data=Codec(contract).encode("PlantFast", {})))
-        rtt = measure_rtt(probe, contract, listen_s=0.5)
-    finally:
-        plant.shutdown()
-        probe.shutdown()
+    plant, probe = virtual_bus(), virtual_bus()
+    plant.send(can.Message(arbitration_id=0x100, is_extended_id=False,
+                           data=Codec(contract).encode("PlantFast", {})))
+    rtt = measure_rtt(probe, contract, listen_s=0.5)
     assert rtt.sent == 0 and "plant is already" in rtt.skipped
 
 

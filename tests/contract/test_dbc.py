@@ -60,11 +60,6 @@ def db() -> cantools.database.can.Database:
     return cantools.database.load_file(str(DBC_PATH), strict=True)
 
 
-@pytest.fixture(scope="module")
-def contract():
-    return load_contract()
-
-
 def test_default_path_is_the_repo_dbc(contract) -> None:
     assert DEFAULT_DBC == DBC_PATH
     assert contract.path == DBC_PATH

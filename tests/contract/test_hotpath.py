@@ -16,12 +16,7 @@ import can
 import numpy as np
 import pytest
 
-from hil.contract import Codec, TxFrame, load_contract, tx_frame
-
-
-@pytest.fixture(scope="module")
-def contract():
-    return load_contract()
+from hil.contract import Codec, TxFrame, tx_frame
 
 
 def _random_value(rng: random.Random, s):
@@ -88,18 +83,13 @@ def test_tx_frame_deep_copy_is_a_plain_message_with_every_field():
     assert isinstance(tx_frame(1, 8), TxFrame)
 
 
-def test_virtual_bus_delivers_the_same_frames_from_a_tx_frame():
-    a = can.Bus(interface="virtual", channel="hotpath-test")
-    b = can.Bus(interface="virtual", channel="hotpath-test")
-    try:
-        msg = tx_frame(0x100, 8)
-        for i in range(3):
-            msg.data = bytes([i] * 8)
-            a.send(msg)
-        got = [b.recv(0.0) for _ in range(3)]
-        assert [bytes(m.data) for m in got] == [bytes([i] * 8) for i in range(3)]
-        assert all(type(m) is can.Message and m.is_rx and m.channel == "hotpath-test" for m in got)
-        assert np.all([m.arbitration_id == 0x100 and not m.is_extended_id for m in got])
-    finally:
-        a.shutdown()
-        b.shutdown()
+def test_virtual_bus_delivers_the_same_frames_from_a_tx_frame(virtual_bus):
+    a, b = virtual_bus(), virtual_bus()
+    msg = tx_frame(0x100, 8)
+    for i in range(3):
+        msg.data = bytes([i] * 8)
+        a.send(msg)
+    got = [b.recv(0.0) for _ in range(3)]
+    assert [bytes(m.data) for m in got] == [bytes([i] * 8) for i in range(3)]
+    assert all(type(m) is can.Message and m.is_rx and m.channel == virtual_bus.channel for m in got)
+    assert np.all([m.arbitration_id == 0x100 and not m.is_extended_id for m in got])

@@ -15,7 +15,6 @@ import pytest
 import hil.driver._loop as loop
 from hil.controllers.base import Measurement, Nominal
 from hil.controllers.ladrc import LadrcController, LadrcParams, LadrcReference
-from hil.contract import load_contract
 from plant_rt.params import PlantParams
 from hil.driver import Manoeuvre
 
@@ -24,11 +23,6 @@ SHORT = Manoeuvre(v_kmh=30.0, delta_deg=12.0, t_start=0.05, t_steer=0.2, t_hold=
 STATE = ("fault", "started", "x_d", "x_q", "delta_hat", "r_f", "dr_f", "regen", "derating", "state",
          "u_dc_last", "i_steer", "i_d_ref", "P_loss", "x_w", "w_active", "g", "P_hat", "r_ret", "hands_off",
          "_pending")
-
-
-@pytest.fixture(scope="module")
-def contract():
-    return load_contract()
 
 
 @pytest.fixture(scope="module")

@@ -16,9 +16,8 @@ import numpy as np
 import pytest
 
 from hil.controllers.registry import make_controller
-from hil.contract import load_contract
 from hil.nodes import EcuNode
-from hil.driver import TRACE_FIELDS, run_closed_loop, virtual_bus_factory
+from hil.driver import TRACE_FIELDS, run_closed_loop
 from plant_rt.params import PlantParams
 from hil.driver import Manoeuvre
 
@@ -29,11 +28,6 @@ U_BR = PlantParams().bus.U_br
 RETURN = Manoeuvre(v_kmh=30.0, delta_deg=12.0, t_return=0.4)
 SHORT = Manoeuvre(v_kmh=30.0, delta_deg=12.0, t_start=0.05, t_steer=0.2, t_hold=0.1, t_return=0.2,
                   t_after=0.1)
-
-
-@pytest.fixture(scope="module")
-def contract():
-    return load_contract()
 
 
 @pytest.fixture(scope="module")
@@ -125,20 +119,18 @@ def test_lockstep_runs_are_bit_for_bit_repeatable(contract):
 # ------------------------------------------------------------------ external ECU
 
 
-def test_external_ecu_in_a_thread_matches_the_in_process_loop(contract):
-    factory = virtual_bus_factory()
-    ecu_bus = factory()
+def test_external_ecu_in_a_thread_matches_the_in_process_loop(contract, virtual_bus):
+    ecu_bus = virtual_bus()
     stop = threading.Event()
     ecu = EcuNode(ecu_bus, contract, make_controller("ladrc", PlantParams()))
     worker = threading.Thread(target=ecu.run, args=(stop,), daemon=True)
     worker.start()
     try:
-        ext = run_closed_loop(SHORT, None, ecu="external", bus_factory=factory, contract=contract,
+        ext = run_closed_loop(SHORT, None, ecu="external", bus_factory=virtual_bus, contract=contract,
                               lockstep_timeout_s=30.0)
     finally:
         stop.set()
         worker.join()
-        ecu_bus.shutdown()
     assert ext.fault is None and ext.ecu_stats is None
     assert ext.periods == round(SHORT.duration / 1e-3)
     assert ext.plant_stats.lockstep_timeouts == 0

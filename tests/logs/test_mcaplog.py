@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from hil.contract import DEFAULT_DBC, Codec, FrameStatus, load_contract
+from hil.contract import DEFAULT_DBC, Codec, FrameStatus
 from hil.contract import E2EStatus
 from hil.logs import LogValidationError, columns, open_log, validate
 from hil.logs._mcap import (
@@ -74,10 +74,9 @@ def frame_at(k: int) -> tuple[float, int, bytes, str, str]:
 
 
 @pytest.fixture(scope="module")
-def synthetic_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
+def synthetic_run(tmp_path_factory: pytest.TempPathFactory, contract) -> dict:
     """A 3 s synthetic run at 1 kHz through every RunLogger method."""
     path = tmp_path_factory.mktemp("log") / "run.mcap"
-    contract = load_contract()
     tx, rx = Codec(contract), Codec(contract)
     dbc_text = DEFAULT_DBC.read_text()
     plan_text = "name: round trip\nsteps:\n  - hold: 3 s\n"

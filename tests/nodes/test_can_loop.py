@@ -11,33 +11,24 @@ import can
 import numpy as np
 import pytest
 
-from hil.contract import crc_ok, load_contract
+from hil.contract import crc_ok
 from hil.controllers.base import Command, ControllerStatus
-from hil.driver import run_closed_loop, virtual_bus_factory
+from hil.driver import run_closed_loop
 from hil.nodes import EcuNode, PlantNode
 from tests.driver.test_can_loop import SHORT, _assert_same
-
-
-@pytest.fixture(scope="module")
-def contract():
-    return load_contract()
 
 
 # ------------------------------------------------------------------ schedule
 
 
-def test_phase_offsets_on_the_bus(contract):
+def test_phase_offsets_on_the_bus(contract, virtual_bus):
     """Slow frames precede PlantFast in their tick; EcuStatus follows the answer to PlantFast k=5
     mod 10; PlantStatus goes in k = 2 mod 100 (DBC GenMsgStartDelayTime)."""
-    factory = virtual_bus_factory()
-    sniffer = factory()
-    try:
-        run_closed_loop(SHORT, "ladrc", bus_factory=factory, duration=0.25, contract=contract)
-        frames = []
-        while (msg := sniffer.recv(0.0)) is not None:
-            frames.append(msg)
-    finally:
-        sniffer.shutdown()
+    sniffer = virtual_bus()
+    run_closed_loop(SHORT, "ladrc", bus_factory=virtual_bus, duration=0.25, contract=contract)
+    frames = []
+    while (msg := sniffer.recv(0.0)) is not None:
+        frames.append(msg)
     ids = [m.arbitration_id for m in frames]
     fast = [i for i, x in enumerate(ids) if x == 0x100]
     assert len(fast) == 251
@@ -69,7 +60,7 @@ class _Hold:
         return ControllerStatus()
 
 
-def test_plant_never_crashes_on_garbage(contract):
+def test_plant_never_crashes_on_garbage(contract, virtual_bus):
     """Random frames, unknown IDs, wrong DLC, remote/error/extended frames and bad CRCs from a
     third bus instance: all counted by kind, none disturbs the loop."""
     rng = np.random.default_rng(1)
@@ -83,8 +74,7 @@ def test_plant_never_crashes_on_garbage(contract):
         return bytes(data)
 
     sent = {"unknown": 0, "bad_dlc": 0, "own": 0, "wrong_crc": 0, "remote": 0, "error": 0}
-    factory = virtual_bus_factory()
-    injector = factory()
+    injector = virtual_bus()
 
     def garbage(k, plant, meas):
         if k % 7:
@@ -108,11 +98,8 @@ def test_plant_never_crashes_on_garbage(contract):
             injector.send(msg)
             sent[kind] += 1
 
-    try:
-        res = run_closed_loop(SHORT, "ladrc", bus_factory=factory, contract=contract, tick_hook=garbage,
-                              duration=0.3)
-    finally:
-        injector.shutdown()
+    res = run_closed_loop(SHORT, "ladrc", bus_factory=virtual_bus, contract=contract, tick_hook=garbage,
+                          duration=0.3)
     ps = res.plant_stats
     assert res.fault is None and res.periods == 300
     assert sent["unknown"] > 40
@@ -128,21 +115,16 @@ def test_plant_never_crashes_on_garbage(contract):
     _assert_same(res, run_closed_loop(SHORT, "ladrc", contract=contract, duration=0.3))
 
 
-def test_ecu_never_crashes_on_garbage(contract):
-    factory = virtual_bus_factory()
-    ecu_bus, injector = factory(), factory()
-    try:
-        ecu = EcuNode(ecu_bus, contract, _Hold())
-        rng = np.random.default_rng(2)
-        for _ in range(500):
-            fid = int(rng.integers(0, 0x800))
-            injector.send(can.Message(arbitration_id=fid, is_extended_id=bool(rng.integers(0, 2)),
-                                      data=rng.bytes(int(rng.integers(0, 9)))))
-        while ecu.poll(0.0):
-            pass
-    finally:
-        ecu_bus.shutdown()
-        injector.shutdown()
+def test_ecu_never_crashes_on_garbage(contract, virtual_bus):
+    ecu_bus, injector = virtual_bus(), virtual_bus()
+    ecu = EcuNode(ecu_bus, contract, _Hold())
+    rng = np.random.default_rng(2)
+    for _ in range(500):
+        fid = int(rng.integers(0, 0x800))
+        injector.send(can.Message(arbitration_id=fid, is_extended_id=bool(rng.integers(0, 2)),
+                                  data=rng.bytes(int(rng.integers(0, 9)))))
+    while ecu.poll(0.0):
+        pass
     st = ecu.stats()
     assert st.frames_rx + st.own_id_rx == 500
     assert st.answered <= st.e2e["PlantFast"].initial + st.e2e["PlantFast"].ok
@@ -151,26 +133,20 @@ def test_ecu_never_crashes_on_garbage(contract):
 # ------------------------------------------------------------------ nodes directly
 
 
-def test_plant_node_counts_its_own_echo_as_not_received(contract):
-    bus = can.Bus(interface="virtual", channel="sbw-hil-echo", receive_own_messages=True)
-    try:
-        node = PlantNode(bus, contract, silence_abort_periods=None)
-        node.start()  # tick 0: PlantSlow + PlantFast, both echoed into our own queue
-        node.step(0.0)  # reads the two echoes, no command: a lockstep timeout; sends PlantFast 1
-        st = node.stats()
-    finally:
-        bus.shutdown()
+def test_plant_node_counts_its_own_echo_as_not_received(contract, virtual_bus):
+    bus = virtual_bus(receive_own_messages=True)
+    node = PlantNode(bus, contract, silence_abort_periods=None)
+    node.start()  # tick 0: PlantSlow + PlantFast, both echoed into our own queue
+    node.step(0.0)  # reads the two echoes, no command: a lockstep timeout; sends PlantFast 1
+    st = node.stats()
     assert st.frames_tx == 3
     assert st.frames_rx == 0 and st.own_id_rx == 2
     assert st.lockstep_timeouts == 1 and st.cmd_missed == 1
 
 
-def test_plant_node_validates_arguments(contract):
-    bus = can.Bus(interface="virtual", channel="sbw-hil-args")
-    try:
-        with pytest.raises(ValueError, match="pacing"):
-            PlantNode(bus, contract, pacing="fast")
-        with pytest.raises(ValueError, match="whole number"):
-            PlantNode(bus, contract, period=1.5e-4)
-    finally:
-        bus.shutdown()
+def test_plant_node_validates_arguments(contract, virtual_bus):
+    bus = virtual_bus()
+    with pytest.raises(ValueError, match="pacing"):
+        PlantNode(bus, contract, pacing="fast")
+    with pytest.raises(ValueError, match="whole number"):
+        PlantNode(bus, contract, period=1.5e-4)

@@ -7,19 +7,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil.contract import Codec, FaultFlag, PlantState, load_contract
-from hil.driver import run_closed_loop, virtual_bus_factory
+from hil.contract import Codec, FaultFlag, PlantState
+from hil.driver import run_closed_loop
 from hil.nodes import FaultSet, FrameFault, SensorFault
 from hil.driver import Manoeuvre
 
 SHORT = Manoeuvre(v_kmh=30.0, delta_deg=12.0, t_start=0.05, t_steer=0.2, t_hold=0.1, t_return=0.2,
                   t_after=0.1)
 KINDS = ("wrong_crc", "repeated", "wrong_sequence", "ok_some_lost", "lost", "timeouts")
-
-
-@pytest.fixture(scope="module")
-def contract():
-    return load_contract()
 
 
 def _run(contract, *faults, duration=0.3, **kw):
@@ -125,31 +120,27 @@ def test_fault_specs_are_validated(contract):
 # ------------------------------------------------------------------ silence and the safe state
 
 
-def _sniff(contract, factory_run):
-    """Run with a sniffer on the channel; return the decoded frames in bus order."""
-    factory = virtual_bus_factory()
+def _sniff(contract, factory_run, factory):
+    """Run on factory's channel with a sniffer on it; return the decoded frames in bus order."""
     sniffer = factory()
-    try:
-        res = factory_run(factory)
-        frames = []
-        codec = Codec(contract, max_delta_counter=15)
-        while (msg := sniffer.recv(0.0)) is not None:
-            name, values, _ = codec.decode(msg.arbitration_id, msg.data, now=0.0)
-            frames.append((name, values))
-    finally:
-        sniffer.shutdown()
+    res = factory_run(factory)
+    frames = []
+    codec = Codec(contract, max_delta_counter=15)
+    while (msg := sniffer.recv(0.0)) is not None:
+        name, values, _ = codec.decode(msg.arbitration_id, msg.data, now=0.0)
+        frames.append((name, values))
     return res, frames
 
 
 @pytest.mark.parametrize("n_timeout", [3, 5])
-def test_controller_silence_enters_safe_state_within_n_periods(contract, n_timeout):
+def test_controller_silence_enters_safe_state_within_n_periods(contract, virtual_bus, n_timeout):
     silent_from = 100
 
     def run(factory):
         return _run(contract, FrameFault("drop", "EcuCommand", "rx", start=silent_from), duration=0.25,
                     bus_factory=factory, cmd_timeout_periods=n_timeout, silence_abort_periods=None)
 
-    res, frames = _sniff(contract, run)
+    res, frames = _sniff(contract, run, virtual_bus)
     state = res.trace["state"]
     first_safe = int(np.argmax(state == PlantState.SAFE_STATE)) + 1  # trace row i is tick i + 1
     assert first_safe == silent_from + n_timeout - 1
@@ -185,12 +176,12 @@ def test_safe_state_is_left_after_resume_periods_valid_commands(contract):
     assert res.plant_stats.safe_state_periods == 31
 
 
-def test_lockstep_abort_after_consecutive_timeouts(contract):
+def test_lockstep_abort_after_consecutive_timeouts(contract, virtual_bus):
     def run(factory):
         return _run(contract, FrameFault("drop", "EcuCommand", "rx", start=40), duration=0.3,
                     bus_factory=factory, silence_abort_periods=12)
 
-    res, frames = _sniff(contract, run)
+    res, frames = _sniff(contract, run, virtual_bus)
     assert res.fault is not None and res.fault.startswith("controller silent: no EcuCommand for 12 periods")
     assert res.plant_stats.lockstep_timeouts == 12
     assert res.periods == 40 + 11 - 1  # ticks 1..50 advanced; the 12th timeout stops before 51
@@ -202,12 +193,12 @@ def test_lockstep_abort_after_consecutive_timeouts(contract):
 # ------------------------------------------------------------------ flags and sensor faults
 
 
-def test_e2e_error_flag_and_count_on_the_bus(contract):
+def test_e2e_error_flag_and_count_on_the_bus(contract, virtual_bus):
     def run(factory):
         return _run(contract, FrameFault("corrupt", "EcuCommand", "rx", start=150, count=3), duration=0.21,
                     bus_factory=factory)
 
-    res, frames = _sniff(contract, run)
+    res, frames = _sniff(contract, run, virtual_bus)
     status = [v for n, v in frames if n == "PlantStatus"]
     assert len(status) == 3
     assert not status[1]["FaultFlags"] & FaultFlag.E2E_ERROR
@@ -215,14 +206,14 @@ def test_e2e_error_flag_and_count_on_the_bus(contract):
     assert status[2]["E2eErrorCount"] == res.plant_stats.e2e_error_count == 3 + 1  # + the gap after
 
 
-def test_sensor_offset_and_stuck_reach_the_ecu(contract):
+def test_sensor_offset_and_stuck_reach_the_ecu(contract, virtual_bus):
     sensors = [SensorFault("u_dc", start=60, stop=80, offset=1.5), SensorFault("i_q", start=120, stuck=3.0)]
 
     def run(factory):
         return run_closed_loop(SHORT, "ladrc", contract=contract, duration=0.15, bus_factory=factory,
                                faults=FaultSet(sensors=sensors))
 
-    res, frames = _sniff(contract, run)
+    res, frames = _sniff(contract, run, virtual_bus)
     fast = [v for n, v in frames if n == "PlantFast"]
     meas = res.trace["u_dc_meas"]  # row i = tick i + 1
     truth = res.trace["u_dc"]

@@ -23,7 +23,6 @@ import random
 import shutil
 import subprocess
 import threading
-import uuid
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -208,11 +207,6 @@ def build(tmp_path_factory) -> Build:
 @pytest.fixture(scope="module")
 def lib(build) -> ctypes.CDLL:
     return load_library(build.lib)
-
-
-@pytest.fixture(scope="module")
-def contract():
-    return load_contract()
 
 
 # ------------------------------------------------------------------------------------ build, tables
@@ -567,33 +561,27 @@ def test_executable_refuses_bad_arguments_and_a_missing_bus(build):
 # ------------------------------------------------------------------------------------ hil doctor, host side
 
 
-def _ecu_thread(lib, channel: str, stop: threading.Event) -> tuple[threading.Thread, "CEcu"]:
-    bus = can.Bus(interface="virtual", channel=channel)
+def _ecu_thread(lib, bus: can.BusABC, stop: threading.Event) -> tuple[threading.Thread, "CEcu"]:
     ecu = CEcu(lib, bus)
 
     def loop():
-        try:
-            while not stop.is_set():
-                ecu.poll(0.02)
-        finally:
-            bus.shutdown()
+        while not stop.is_set():
+            ecu.poll(0.02)
 
     t = threading.Thread(target=loop, daemon=True)
     t.start()
     return t, ecu
 
 
-def test_doctor_round_trip_to_the_c_ecu(lib, contract):
+def test_doctor_round_trip_to_the_c_ecu(lib, contract, virtual_bus):
     from hil.cli._doctor import N_PROBES, measure_rtt
 
-    channel = f"doctor-{uuid.uuid4().hex[:8]}"
     stop = threading.Event()
-    t, ecu = _ecu_thread(lib, channel, stop)
-    bus = can.Bus(interface="virtual", channel=channel)
+    t, ecu = _ecu_thread(lib, virtual_bus(), stop)
+    bus = virtual_bus()
     try:
         rtt = measure_rtt(bus, contract, timeout_s=10.0, listen_s=0.05)  # a loaded CI host may be slow
     finally:
-        bus.shutdown()
         stop.set()
         t.join(5)
     assert rtt.skipped is None and rtt.sent == rtt.answered == N_PROBES == len(rtt.samples_ms)

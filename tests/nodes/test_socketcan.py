@@ -69,7 +69,7 @@ pytestmark = pytest.mark.socketcan
 # after the skip: these need the project (and the firmware build of tests/nodes/test_firmware_host.py)
 import can  # noqa: E402
 
-from hil.contract import Codec, FaultFlag, PlantState, load_contract  # noqa: E402
+from hil.contract import Codec, FaultFlag, PlantState  # noqa: E402
 from tests.nodes.test_firmware_host import build_firmware, parse_counters  # noqa: E402
 
 PLANT_IDS = {0x100, 0x200, 0x300}
@@ -148,11 +148,6 @@ def procs():
 @pytest.fixture(scope="module")
 def firmware(tmp_path_factory) -> Path:
     return build_firmware(tmp_path_factory.mktemp("fw"), shared=False).exe
-
-
-@pytest.fixture(scope="module")
-def contract():
-    return load_contract()
 
 
 class Candump:

@@ -18,11 +18,6 @@ N = 3000  # 3 s at 1 ms
 t = np.arange(N) * T
 
 
-@pytest.fixture(scope="module")
-def vocab():
-    return vocabulary()
-
-
 @pytest.fixture
 def checks(tmp_path, vocab):
     """Assertions of a plan with the given assertion lines (duration 3 s, ladrc/pi/dissipation)."""

@@ -11,15 +11,10 @@ import numpy as np
 import pytest
 
 from hil.plans import _scenario as S
-from hil.plans import PlanError, load_plan, load_plans, vocabulary
+from hil.plans import PlanError, load_plan, load_plans
 from hil.plans._units import DEG, KMH, Native, UnitError, format_quantity, parse_quantity, to_si
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "test_plans.md"
-
-
-@pytest.fixture(scope="module")
-def vocab():
-    return vocabulary()
 
 
 def _write(tmp_path: Path, text: str, name: str = "plan.yaml") -> Path:

@@ -11,11 +11,9 @@ import threading
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-import can
 import pytest
 
 from hil.controllers.registry import make_controller
-from hil.contract import load_contract
 from hil.nodes import EcuNode
 from hil.plans import load_plan
 from hil.plans import RunError, RunOptions, run_plan
@@ -109,13 +107,11 @@ def test_pytest_plugin_collects_a_plans_folder(tmp_path):
     assert sorted(c.get("name") for c in cases) == ["ladrc", "ladrc", "pi"]
 
 
-def test_external_controller_on_the_bus(tmp_path):
-    channel = f"ext-{os.getpid()}"
-    p = write_plan(tmp_path, "ext", controllers="external", channel=channel)
+def test_external_controller_on_the_bus(tmp_path, contract, virtual_bus):
+    p = write_plan(tmp_path, "ext", controllers="external", channel=virtual_bus.channel)
     plan = load_plan(p)
-    contract = load_contract()
     stop = threading.Event()
-    bus = can.Bus(interface="virtual", channel=channel)
+    bus = virtual_bus()
     ecu = EcuNode(bus, contract, make_controller("ladrc", plan.plant.params, T=plan.control_period))
     th = threading.Thread(target=ecu.run, kwargs={"stop_event": stop}, daemon=True)
     th.start()
@@ -124,7 +120,6 @@ def test_external_controller_on_the_bus(tmp_path):
     finally:
         stop.set()
         th.join(5)
-        bus.shutdown()
     (out,) = res.runs
     assert out.controller == "external" and out.verdict == "pass", out.results
     assert out.metrics["cmd_timeouts"] == 0
