@@ -47,6 +47,7 @@ def test_outside_the_main_thread_it_is_a_plain_event():
     assert seen == {"handler": signal.getsignal(signal.SIGINT), "set": False}
 
 
+@pytest.mark.slow
 def test_hil_plant_ends_on_sigterm_with_its_ledger_and_status_130():
     import subprocess
     import sys

@@ -20,6 +20,7 @@ def two_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Written, Written
     return write_run(d / "ladrc.mcap", "ladrc"), write_run(d / "pi.mcap", "pi", gain=1.2, runner_style=True)
 
 
+@pytest.mark.slow
 def test_cli_report_default_out_and_listing(two_runs, capsys) -> None:
     rc = main(["report", str(two_runs[0].path), str(two_runs[1].path)])
     lines = capsys.readouterr().out.splitlines()

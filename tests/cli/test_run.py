@@ -17,6 +17,7 @@ from hil.plans import METRIC_KEYS
 from tests.plans.test_runner import ROOT, SHORT, hil, write_plan
 
 
+@pytest.mark.slow
 def test_cli_exit_codes_json_and_junit(tmp_path):
     good = write_plan(tmp_path, "good")
     bad = write_plan(tmp_path, "bad", assertions="  - {max: u_dc_max, below: 11 V}")
@@ -36,6 +37,7 @@ def test_cli_exit_codes_json_and_junit(tmp_path):
     assert suites[1].find("testcase/failure") is not None and suites[0].find("testcase/failure") is None
 
 
+@pytest.mark.slow
 def test_cli_bad_input_exit_2_without_traceback(tmp_path):
     broken = tmp_path / "broken.yaml"
     broken.write_text("name: x\nduration: 1 s\nscenario:\n  speed: 30 km/h\ncontrolers: ladrc\n")
@@ -49,6 +51,7 @@ def test_cli_bad_input_exit_2_without_traceback(tmp_path):
     assert "broken.yaml:5" in r.stderr and "did you mean 'controllers'" in r.stderr
 
 
+@pytest.mark.slow
 def test_cli_list_and_validate():
     r = hil("list")
     assert r.returncode == 0 and "return_to_center" in r.stdout
@@ -56,6 +59,7 @@ def test_cli_list_and_validate():
     assert r.returncode == 0 and r.stdout.count("ok ") >= 2
 
 
+@pytest.mark.slow
 def test_ctrl_c_finalises_the_log_and_says_aborted(tmp_path):
     long = tmp_path / "long.yaml"
     long.write_text(SHORT.format(name="long", controllers="ladrc", channel=f"long-{os.getpid()}",

@@ -15,10 +15,13 @@ GOLDEN = json.loads(guard.GOLDEN.read_text())
 
 
 def _param(plan: str, controller: str | None):
-    marks = [pytest.mark.slow] if "cyclic_60s" in plan else []
-    return pytest.param(plan, controller, id=guard.key(plan, controller), marks=marks)
+    return pytest.param(plan, controller, id=guard.key(plan, controller))
 
 
+# every case is a whole plan run (1.5 to 3 s each, the 60 s cyclic plan minutes; 5 min in all):
+# left out of the fast loop (-m "not slow"); CI, `python -m pytest tests/guard` and
+# `python tests/guard/guard.py check` run them
+@pytest.mark.slow
 @pytest.mark.parametrize("plan,controller", [_param(p, c) for p, c in guard.cases()])
 def test_run_is_bit_identical_to_the_recorded_one(plan: str, controller: str | None) -> None:
     want = GOLDEN[guard.key(plan, controller)]

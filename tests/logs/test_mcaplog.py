@@ -367,6 +367,7 @@ def test_defer_chunks_writes_in_idle(tmp_path: Path) -> None:
     validate(path)
 
 
+@pytest.mark.slow
 def test_truncated_file_reads_up_to_last_complete_chunk(tmp_path: Path) -> None:
     path = tmp_path / "open.mcap"
     log = RunLogger(path, metadata={"plan": "x"}, chunk_size=16 * 1024, clock=FakeClock())

@@ -198,6 +198,7 @@ def test_pacer_stats_percentiles_match_numpy_on_returned_lateness() -> None:
     assert s.lateness_max_us == lat.max() / 1e3
 
 
+@pytest.mark.slow
 def test_memory_stays_bounded() -> None:
     clock = FakeClock(oversleep=lambda: 37 * US, record_sleeps=False)
     pacer = fake_pacer(clock)

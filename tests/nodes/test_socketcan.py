@@ -64,7 +64,7 @@ _reason = _no_vcan_reason()
 if _reason:
     pytest.skip(_reason, allow_module_level=True)
 
-pytestmark = pytest.mark.socketcan
+pytestmark = [pytest.mark.socketcan, pytest.mark.slow]  # slow: out of the fast loop (-m "not slow") where vcan is up
 
 # after the skip: these need the project (and the firmware build of tests/nodes/test_firmware_host.py)
 import can  # noqa: E402

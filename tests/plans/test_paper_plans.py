@@ -21,6 +21,7 @@ from hil.plans._sweep import Param, SweepError, parse_param, sweep, variant_text
 
 PAPER = Path(__file__).resolve().parents[2] / "test_plans" / "paper"
 SHORT = ["fig5_return_to_center", "chopper_stress", "fig9_self_alignment_30kmh", "fig8_cyclic_60s"]
+SLOW = {"fig5_return_to_center", "chopper_stress", "fig8_cyclic_60s"}  # > 3 s each (fig8: ~45 s)
 
 
 def test_paper_plans_load_and_validate():
@@ -48,7 +49,7 @@ def test_short_cyclic_plan_is_the_first_minute_of_the_1800s_one():
     assert long.plant == short.plant and long.controllers == short.controllers and long.seed == short.seed
 
 
-@pytest.mark.parametrize("name", SHORT)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in SHORT])
 def test_short_paper_plan_passes(name):
     res = run_plan(load_plan(PAPER / f"{name}.yaml"), RunOptions(log_dir=None))
     assert res.runs
@@ -56,6 +57,7 @@ def test_short_paper_plan_passes(name):
         assert out.verdict == "pass", f"{name}/{out.controller}: {out.verdict} {out.error or ''}\n" + format_table(out.results)
 
 
+@pytest.mark.slow
 def test_sweep_two_speeds_on_two_workers():
     points = sweep(PAPER / "fig9_self_alignment_30kmh.yaml",
                    [parse_param("speed=20,30 km/h"), Param("plant.overrides.steering.kappa", (100, 200))], jobs=2)

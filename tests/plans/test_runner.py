@@ -94,6 +94,7 @@ def test_comparisons_between_controllers_of_one_plan(tmp_path):
     assert by["dissipation"].verdict == "fail"  # its own comparison claims the impossible
 
 
+@pytest.mark.slow
 def test_pytest_plugin_collects_a_plans_folder(tmp_path):
     plans = tmp_path / "test_plans"
     write_plan(plans, "twin", controllers="[ladrc, pi]")
@@ -125,6 +126,7 @@ def test_external_controller_on_the_bus(tmp_path, contract, virtual_bus):
     assert out.metrics["cmd_timeouts"] == 0
 
 
+@pytest.mark.slow
 def test_external_controller_absent_is_a_clear_error(tmp_path):
     p = write_plan(tmp_path, "nobody", controllers="external", channel=f"empty-{os.getpid()}")
     with pytest.raises(RunError, match="no EcuCommand answered PlantFast on virtual"):
@@ -133,6 +135,7 @@ def test_external_controller_absent_is_a_clear_error(tmp_path):
     assert r.returncode == 2 and "external" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_fault_plans_pass_and_log_their_faults(tmp_path):
     from hil.logs import open_log
 

@@ -14,6 +14,7 @@ CODE = ("import plant_rt.model as M; M.kernel(); M.sampler(); M.period_kernel();
         "from hil.controllers.ladrc import _compiled_period; assert _compiled_period() is not None")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="numba disabled")
 def test_a_second_process_loads_every_kernel_from_the_cache(tmp_path):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), NUMBA_DEBUG_CACHE="1")

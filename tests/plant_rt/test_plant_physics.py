@@ -92,6 +92,7 @@ def test_chopper_duty_matches_eq17(u0):
     assert plant.aux[M.A_DUTY] == pytest.approx(expected, abs=1e-12)
 
 
+@pytest.mark.slow
 def test_braking_energy_matches_eq19_integrated_independently():
     u0 = 15.0
     plant = _chopper_only(u0)

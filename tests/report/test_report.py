@@ -259,6 +259,7 @@ def test_metrics_table_is_the_verdict_event(two_runs, report2) -> None:
     assert [s.split()[0] for s in ledger_mismatches(bad)] == ["E_rec_gross"]
 
 
+@pytest.mark.slow
 def test_overlay_names_repeat_labels_with_the_log(tmp_path) -> None:
     a = write_run(tmp_path / "a.mcap", "ladrc", duration=0.5, frames=False)
     b = write_run(tmp_path / "b.mcap", "ladrc", duration=0.5, frames=False)
@@ -269,6 +270,7 @@ def test_overlay_names_repeat_labels_with_the_log(tmp_path) -> None:
 # ---------------------------------------------------------------------------- long runs, decimation
 
 
+@pytest.mark.slow
 def test_trace_envelope_keeps_extremes_and_stays_small() -> None:
     n, bins = 400_000, 1000
     t = np.arange(n) * 1e-3
@@ -302,6 +304,7 @@ def test_short_trace_is_kept_sample_by_sample() -> None:
     assert math.isnan(ys["b"][3]) and math.isnan(ys["b"][4]) and ys["b"][5] == 10
 
 
+@pytest.mark.slow
 def test_long_run_gets_fig7_and_fig8(tmp_path) -> None:
     long_ladrc = write_run(tmp_path / "long_ladrc.mcap", "ladrc", duration=70.0, dt=0.01, frames=False)
     long_pi = write_run(tmp_path / "long_pi.mcap", "pi", duration=70.0, dt=0.01, frames=False, gain=0.5)
@@ -321,6 +324,7 @@ def test_long_run_gets_fig7_and_fig8(tmp_path) -> None:
 # ---------------------------------------------------------------------------- truncated logs
 
 
+@pytest.mark.slow
 def test_truncated_log_still_reports(tmp_path, capsys) -> None:
     w = write_run(tmp_path / "killed_full.mcap", "ladrc", chunk_size=16 * 1024, close=False)
     cut = tmp_path / "killed.mcap"
