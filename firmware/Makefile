@@ -27,8 +27,8 @@ $(BUILD)/sbw_ecu: sbw_ecu.c $(CORE) $(HDRS) | $(BUILD)
 $(BUILD)/libsbw_ecu.so: $(CORE) $(HDRS) | $(BUILD)
 	$(CC) $(CFLAGS) $(FW_CFLAGS) -shared -fPIC -o $@ $(CORE) -lm
 
-# The firmware's host tests (tests/test_firmware_host.py), run from the repo root. They need the
-# Python package installed with its test extras (pip install -e ".[test]", in the PYTHON given
+# The firmware's host tests (tests/nodes/test_firmware_host.py), run from the repo root. They need
+# the Python package installed with its test extras (pip install -e ".[test]", in the PYTHON given
 # here) and build their own copies of the firmware into a temp dir with this Makefile, with CC.
 test:
 	cd .. && $(PYTHON) -m pytest tests/test_firmware_host.py -q

@@ -85,7 +85,7 @@ int sbw_dbc_find(uint32_t id)
 
 static void raw_limits(const struct sbw_signal *s, int64_t *lo, int64_t *hi)
 {
-    /* [min|max] in raw counts rounded inwards, as hil.dbc.SignalSpec.raw_limits */
+    /* [min|max] in raw counts rounded inwards, as SignalSpec.raw_limits (hil/contract/_dbc.py) */
     int64_t rmin = s->is_signed ? -((int64_t)1 << (s->length - 1)) : 0;
     int64_t rmax = s->is_signed ? ((int64_t)1 << (s->length - 1)) - 1 : ((int64_t)1 << s->length) - 1;
     double a = s->minimum / s->scale, b = s->maximum / s->scale;

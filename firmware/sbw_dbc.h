@@ -1,9 +1,10 @@
 /* The sbw-hil CAN contract (dbc/sbw_hil.dbc) as C tables, and a generic pack/unpack.
  *
- * Hand-written from the DBC like a firmware's generated COM tables; tests/test_firmware_host.py
- * checks every ID, DLC, cycle, DataIDList and signal against hil.dbc.load_contract, so a DBC
- * change that is not carried over here fails there.  CRC and counter signals are not in the
- * tables: byte 0 and the low nibble of byte 1 belong to E2E (sbw_e2e.h).
+ * Hand-written from the DBC like a firmware's generated COM tables;
+ * tests/nodes/test_firmware_host.py checks every ID, DLC, cycle, DataIDList and signal against
+ * hil.contract.load_contract, so a DBC change that is not carried over here fails there.  CRC
+ * and counter signals are not in the tables: byte 0 and the low nibble of byte 1 belong to E2E
+ * (sbw_e2e.h).
  */
 #ifndef SBW_DBC_H
 #define SBW_DBC_H

@@ -2,7 +2,7 @@
  *
  * Frame layout: byte 0 = CRC-8H2F (poly 0x2F, start 0xFF, final xor 0xFF) over bytes 1..dlc-1
  * followed by DataIDList[counter]; low nibble of byte 1 = counter 0..15.
- * The receiver mirrors hil/e2e.py (E2EReceiver), including its documented simplifications
+ * The receiver mirrors hil.contract.E2EReceiver, including its documented simplifications
  * (time-based NONEWDATA, immediate resync on WRONGSEQUENCE, fixed MaxDeltaCounter).
  */
 #ifndef SBW_E2E_H
@@ -11,7 +11,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-/* Status codes as AUTOSAR E2E_P02CheckStatusType (same numbers as hil.e2e.E2EStatus). */
+/* Status codes as AUTOSAR E2E_P02CheckStatusType (same numbers as hil.contract.E2EStatus). */
 enum sbw_e2e_status {
     SBW_E2E_OK = 0,
     SBW_E2E_NONEWDATA = 1,

@@ -1,6 +1,6 @@
 /* The ECU as a CAN node, without I/O: one received frame in, the frames to send out.
  *
- * Mirrors hil/ecu.py (EcuNode): every E2E-valid PlantFast is one tick; it is answered with
+ * Mirrors hil.nodes.EcuNode: every E2E-valid PlantFast is one tick; it is answered with
  * exactly one EcuCommand whose SeqEcho is that PlantFast's counter, and EcuStatus follows the
  * answer to the 5th PlantFast after a PlantSlow (docs/can.md, offset 5).  PlantSlow values are
  * held between updates.  Bad frames are counted, never fatal.  The node's clock is its tick

@@ -222,7 +222,7 @@ class LadrcReference(ReferenceEcu):
 # its constants in another (_CONST). _ladrc_period is ReferenceEcu.step with the LADRC hooks
 # inlined: the same operations on the same operands in the same order, so IEEE arithmetic gives
 # the same bits (x**2 goes to the C library's pow, as CPython's does; no fast-math, no FMA).
-# tests/test_hotpath.py checks the agreement on closed-loop and perturbed streams.
+# tests/controllers/test_hotpath.py checks the agreement on closed-loop and perturbed streams.
 
 _STATE = ("fault", "started", "x_d", "x_q", "delta_hat", "r_f", "dr_f", "regen", "derating", "state",
           "u_dc_last", "i_steer", "i_d_ref", "P_loss", "x_w", "w_active", "integ", "z1", "z2", "z3",

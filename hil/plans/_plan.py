@@ -7,7 +7,8 @@ tree (yaml.compose), which is walked here instead of being constructed into Pyth
 duplicate keys are seen and every key and value keeps its line.  Plan content is data only:
 scalars are built by yaml's SafeConstructor, nothing is evaluated.
 
-The format is documented in docs/test_plans.md; units and the plain-number rule in hil/units.py.
+The format is documented in docs/test_plans.md; units and the plain-number rule in
+hil/plans/_units.py.
 """
 
 from __future__ import annotations
