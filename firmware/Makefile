@@ -31,7 +31,7 @@ $(BUILD)/libsbw_ecu.so: $(CORE) $(HDRS) | $(BUILD)
 # the Python package installed with its test extras (pip install -e ".[test]", in the PYTHON given
 # here) and build their own copies of the firmware into a temp dir with this Makefile, with CC.
 test:
-	cd .. && $(PYTHON) -m pytest tests/test_firmware_host.py -q
+	cd .. && $(PYTHON) -m pytest tests/nodes/test_firmware_host.py -q
 
 clean:
 	rm -rf $(BUILD)

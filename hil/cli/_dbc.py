@@ -22,8 +22,7 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def cmd_dbc(args: argparse.Namespace) -> int:
-    from hil.contract import load_contract
-    from hil.contract._dbc import LOAD_LIMIT_PERCENT, bus_load, busiest_tick, format_schedule
+    from hil.contract import LOAD_LIMIT_PERCENT, bus_load, busiest_tick, format_schedule, load_contract
 
     if args.bitrate <= 0:
         raise UsageError(f"--bitrate must be > 0 bit/s, got {args.bitrate}")

@@ -4,6 +4,7 @@ Profile 2, and opening a python-can bus. Knows nothing of the plant or the contr
 from ._bus import BusError, open_bus
 from ._dbc import (
     DEFAULT_DBC,
+    LOAD_LIMIT_PERCENT,
     Codec,
     Contract,
     ContractError,
@@ -13,6 +14,9 @@ from ._dbc import (
     MessageCodec,
     PlantState,
     TxFrame,
+    bus_load,
+    busiest_tick,
+    format_schedule,
     load_contract,
     tx_frame,
 )
@@ -30,8 +34,8 @@ from ._e2e import (
 
 __all__ = [
     "BusError", "open_bus",
-    "DEFAULT_DBC", "Codec", "Contract", "ContractError", "ControllerType", "FaultFlag", "FrameStatus", "MessageCodec",
-    "PlantState", "TxFrame", "load_contract", "tx_frame",
+    "DEFAULT_DBC", "LOAD_LIMIT_PERCENT", "Codec", "Contract", "ContractError", "ControllerType", "FaultFlag", "FrameStatus", "MessageCodec",
+    "PlantState", "TxFrame", "bus_load", "busiest_tick", "format_schedule", "load_contract", "tx_frame",
     "DATA_ID_LIST_LEN", "VALID_STATUSES", "E2ECounts", "E2EReceiver", "E2EStatus", "crc_ok", "protect",
     "status_error_count", "total",
 ]

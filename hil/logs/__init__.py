@@ -2,12 +2,27 @@
 through python-can's writers."""
 
 from ._export import FORMATS, SUFFIXES, TeeWriter, export_frames, export_log, iter_messages
-from ._mcap import DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION, REALTIME_OPTIONS, RunLogger
+from ._mcap import (
+    DEFAULT_CHUNK_SIZE,
+    DEFAULT_COMPRESSION,
+    REALTIME_OPTIONS,
+    TOPIC_DECODED_PREFIX,
+    TOPIC_ECU_STATUS,
+    TOPIC_EVENTS,
+    TOPIC_FRAMES,
+    TOPIC_LEDGER,
+    TOPIC_PACING,
+    TOPIC_TRUTH,
+    RunLogger,
+    json_safe,
+)
 from ._observer import LogObserver, new_log_path
 from ._read import LogReadError, LogValidationError, RunLog, columns, open_log, validate
 
 __all__ = [
     "FORMATS", "SUFFIXES", "TeeWriter", "export_frames", "export_log", "iter_messages",
-    "DEFAULT_CHUNK_SIZE", "DEFAULT_COMPRESSION", "REALTIME_OPTIONS", "RunLogger", "LogObserver", "new_log_path",
+    "DEFAULT_CHUNK_SIZE", "DEFAULT_COMPRESSION", "REALTIME_OPTIONS", "RunLogger", "json_safe",
+    "TOPIC_DECODED_PREFIX", "TOPIC_ECU_STATUS", "TOPIC_EVENTS", "TOPIC_FRAMES", "TOPIC_LEDGER", "TOPIC_PACING",
+    "TOPIC_TRUTH", "LogObserver", "new_log_path",
     "LogReadError", "LogValidationError", "RunLog", "columns", "open_log", "validate",
 ]

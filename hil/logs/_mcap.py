@@ -645,7 +645,7 @@ class RunLogger:
         """PacingStats (or its as_dict()) on /pacing: periodic, and final=True at the end."""
         values = stats if isinstance(stats, Mapping) else stats.as_dict()
         self.write(TOPIC_PACING, t, {**values, "final": final}, title="sbw_hil.Pacing",
-                   description="Pacing statistics (hil/pacing.py PacingStats).")
+                   description="Pacing statistics (hil.nodes PacingStats).")
 
     def event(self, t: float, kind: str, detail: str = "", **fields: object) -> None:
         """Fault injected, detection, assertion result, verdict ... on /events."""

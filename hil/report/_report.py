@@ -32,8 +32,7 @@ from matplotlib.figure import Figure  # noqa: E402  (no pyplot: no global figure
 
 from hil.contract import VALID_STATUSES  # noqa: E402
 from hil.errors import ReportError
-from hil.logs import LogReadError, RunLog, open_log  # noqa: E402
-from hil.logs._mcap import (  # noqa: E402
+from hil.logs import (  # noqa: E402  # noqa: E402
     TOPIC_DECODED_PREFIX,
     TOPIC_ECU_STATUS,
     TOPIC_EVENTS,
@@ -41,7 +40,10 @@ from hil.logs._mcap import (  # noqa: E402
     TOPIC_LEDGER,
     TOPIC_PACING,
     TOPIC_TRUTH,
+    LogReadError,
+    RunLog,
     json_safe,
+    open_log,
 )
 
 U_BR_DEFAULT = 13.6  # V, braking threshold of Table 3 (plant_rt.params BusParams.U_br)
