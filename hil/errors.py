@@ -7,6 +7,8 @@
      +-- BusError                  a python-can bus that does not open (hil.contract)
      +-- NodeError                 a node configured wrongly: period, pacing, faults (hil.nodes)
      +-- ControllerSilent          an external ECU stopped answering (hil.nodes)
+     +-- RunFault                  exit status 1: the run itself went wrong (a non-finite controller
+     |                             state): its verdict is "error" (hil.nodes)
      +-- LogError                  a run log that cannot be written or read (hil.logs)
      |    +-- LogReadError         not an MCAP log, or cut short
      |    +-- LogValidationError   a log whose records break its own schema or index
@@ -29,7 +31,7 @@ from pathlib import Path
 from plant_rt.errors import HilError, ParamError, did_you_mean
 
 __all__ = [
-    "HilError", "ParamError", "ControllerError", "ContractError", "BusError", "NodeError", "ControllerSilent",
+    "HilError", "ParamError", "ControllerError", "ContractError", "BusError", "NodeError", "ControllerSilent", "RunFault",
     "LogError", "LogReadError", "LogValidationError", "UnitError", "PlanError", "ScenarioError", "RunError",
     "SweepError", "ReportError", "UsageError", "did_you_mean",
 ]
@@ -64,6 +66,13 @@ class NodeError(HilError, ValueError):
 
 class ControllerSilent(HilError):
     """An external ECU stopped answering in lockstep (the plant node's silence limit)."""
+
+
+class RunFault(HilError):
+    """The run went wrong on its own (a controller output or observer state that is not finite):
+    the runner ends it with verdict "error", naming the quantity and the time."""
+
+    exit_status = 1
 
 
 class LogError(HilError):

@@ -52,7 +52,9 @@ MODE_OFF, MODE_VOLTAGE, MODE_CURRENT = 0, 1, 2
 # ---------------------------------------------------------------- auxiliary outputs (last step)
 (A_TE, A_OMEGA_M, A_TAU_A, A_MZV, A_MA, A_TF, A_ALPHA_F, A_AY, A_PSAT, A_PEQ14, A_PAC, A_PDC,
  A_PINV, A_DUTY, A_ISRC, A_UD, A_UQ, A_IDREF, A_IQREF, A_STAGE, A_QUAD, A_REGEN, A_OVERSPEED,
- A_DIODE, A_VSAT, A_UDC_MAX, A_UDC_MIN, A_DDDELTA, A_PR, N_A) = range(30)
+ A_DIODE, A_VSAT, A_UDC_MAX, A_UDC_MIN, A_DDDELTA, A_PR, A_NONFINITE, N_A) = range(31)
+# A_NONFINITE: 0 while the state is finite, else 1 + the index (X_*) of the first non-finite state
+X_NAMES = ("beta", "r", "delta_f", "ddelta_f", "i_d", "i_q", "u_dc", "int_d", "int_q")
 
 # thresholds for the Table 1 labels
 EPS_RATE = 0.005  # rad/s road wheel: below this the wheel is "still"
@@ -377,7 +379,10 @@ def _sample(x, p, u, noise, row, q, offset, stuck, out):
         if stuck[k] == stuck[k]:  # not nan: a stuck-value fault
             v = stuck[k]
         if q[k] > 0.0:
-            v = math.floor(v / q[k] + 0.5) * q[k]
+            w = v / q[k] + 0.5
+            if abs(w) < 4.5e15:  # beyond 2**52 a double is already whole (and floor's int would wrap)
+                w = math.floor(w)
+            v = w * q[k]
         out[k] = v
 
 
@@ -388,6 +393,11 @@ def _period(x, u, p, n, lg, aux, noise, row, cfg):
     aux[A_UDC_MIN] = x[X_UDC]
     _step_n(x, u, p, n, lg, aux)
     _sample(x, p, u, noise, row, cfg[0], cfg[1], cfg[2], cfg[3])  # q, offset, stuck, out
+    aux[A_NONFINITE] = 0.0
+    for i in range(N_X):
+        if not math.isfinite(x[i]):  # a model that blew up: the node stops the run here
+            aux[A_NONFINITE] = i + 1.0
+            break
 
 
 def _build(jit: bool, cache: bool = True) -> tuple[object, object, object]:

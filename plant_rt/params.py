@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, is_dataclass, replace
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping
 
 from plant_rt.errors import ParamError, did_you_mean
 
@@ -132,6 +132,7 @@ class PlantParams:
 
 
 SOURCES = ("bench", "battery", "none")
+MAX_MAGNITUDE = 1e12  # |value| of any numeric plant parameter (docs/model.md)
 
 PARAMETER_SETS = {"paper": PlantParams}
 
@@ -195,8 +196,20 @@ def apply_overrides(p: PlantParams, overrides: Mapping[str, Any]) -> PlantParams
     return new
 
 
+def _numbers(obj: Any, prefix: str = "") -> Iterator[tuple[str, float]]:
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if is_dataclass(v):
+            yield from _numbers(v, f"{prefix}{f.name}.")
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            yield f"{prefix}{f.name}", v
+
+
 def validate(p: PlantParams) -> None:
     """Physical sanity checks; raise ParamError naming the parameter."""
+    for name, v in _numbers(p):
+        if not (math.isfinite(v) and abs(v) <= MAX_MAGNITUDE):  # fail closed: garbage in, garbage out
+            raise ParamError(f"parameter {name} must be a finite number of magnitude <= {MAX_MAGNITUDE:g}, got {v!r}")
     positive = {
         "vehicle.m": p.vehicle.m, "vehicle.I_z": p.vehicle.I_z, "vehicle.l_f": p.vehicle.l_f,
         "vehicle.l_r": p.vehicle.l_r, "vehicle.C_f": p.vehicle.C_f, "vehicle.C_r": p.vehicle.C_r,

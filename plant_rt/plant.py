@@ -6,6 +6,7 @@ arrays and knows how to translate between the dataclasses and the kernel's flat 
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING
 
@@ -75,7 +76,7 @@ class Ledger:
     eta_steer: float  # E_rec_net / E_steer, %
     capture_gross: float  # E_rec_gross / E_steer, % (Fig. 9b's "captured share")
     residual: float  # of the closed eq (16)
-    residual_rel: float  # residual / E_SAT_ava (0 when E_SAT_ava == 0)
+    residual_rel: float  # |residual| / E_SAT_ava: the closure's magnitude (nan when E_SAT_ava == 0)
     bus_mismatch: float  # inverter energy seen by the bus minus seen by the machine (numerical)
     t_regen: float  # time with T_e*omega_m < 0
 
@@ -102,7 +103,7 @@ class Ledger:
             dE_kin=float(dE_kin), dE_mag=float(dE_mag), E_dist=float(d[M.L_DIST]),
             E_rec_gross=float(gross), E_steer=float(steer), E_rec_net=float(net),
             eta_rec=pct(net, sat), eta_steer=pct(net, steer), capture_gross=pct(gross, steer),
-            residual=float(residual), residual_rel=float(residual / sat) if sat > 0 else 0.0,
+            residual=float(residual), residual_rel=float(abs(residual) / sat) if sat > 0 else math.nan,
             bus_mismatch=float(d[M.L_BUSMISMATCH]), t_regen=float(d[M.L_REGEN_T]),
         )
 
@@ -134,7 +135,7 @@ class Ledger:
         out += [f"{n:<12} {v:>12.5f}  {m}" for n, v, m in rows]
         out.append(f"{'eta_rec':<12} {self.eta_rec:>11.2f}%  E_rec_net / E_SAT_ava")
         out.append(f"{'eta_steer':<12} {self.eta_steer:>11.2f}%  E_rec_net / E_steer")
-        out.append(f"{'residual_rel':<12} {100 * self.residual_rel:>11.5f}%  residual / E_SAT_ava")
+        out.append(f"{'residual_rel':<12} {100 * self.residual_rel:>11.5f}%  |residual| / E_SAT_ava")
         return "\n".join(out)
 
 

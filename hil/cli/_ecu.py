@@ -28,7 +28,7 @@ def add_subparser(subparsers: Any) -> None:
     _args.add_parameters(e, params_help="nominal (datasheet) parameter set",
                          set_help="override a controller parameter, e.g. --set omega_s=25")
     _args.add_realtime(e)
-    e.set_defaults(func=cmd_ecu)
+    e.set_defaults(func=cmd_ecu, polls_stop=True)
 
 
 def cmd_ecu(args: argparse.Namespace) -> int:

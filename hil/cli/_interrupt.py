@@ -15,26 +15,78 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+_SIGNALS = tuple(n for n in ("SIGINT", "SIGTERM") if hasattr(signal, n))
+_signalled = threading.Event()  # a SIGINT or SIGTERM arrived while `hil` ran (main returns 130)
+_in_main = threading.Event()  # within interrupt_on_signals(): `hil`'s main is running
+
+
+def signalled() -> bool:
+    return _signalled.is_set()
+
+
+@contextmanager
+def _handlers(on_signal: Any) -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signals can only be handled in the main thread
+        return
+    previous = {n: signal.signal(getattr(signal, n), on_signal) for n in _SIGNALS}
+    try:
+        yield
+    finally:
+        for n, h in previous.items():
+            signal.signal(getattr(signal, n), h)
+
+
+@contextmanager
+def remember_signals() -> Iterator[None]:
+    """From the first line of `hil`'s main: SIGINT and SIGTERM are remembered (main returns 130),
+    never lost and never a bare kill by SIGTERM while the command is still starting; a run loop
+    that starts later (stop_on_signals) sees them. A second SIGINT raises KeyboardInterrupt."""
+    _signalled.clear()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        if _signalled.is_set() and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        _signalled.set()
+
+    _in_main.set()
+    try:
+        with _handlers(on_signal):
+            yield
+    finally:
+        _in_main.clear()
+
+
+@contextmanager
+def interrupt_on_signals() -> Iterator[None]:
+    """For a command that polls no flag (validate, report, ...): SIGINT and SIGTERM raise
+    KeyboardInterrupt at once (main returns 130); one that came before raises on entry."""
+
+    def on_signal(signum: int, frame: Any) -> None:
+        _signalled.set()
+        raise KeyboardInterrupt
+
+    with _handlers(on_signal):
+        if _signalled.is_set():
+            raise KeyboardInterrupt
+        yield
+
 
 @contextmanager
 def stop_on_signals() -> Iterator[threading.Event]:
     """Within the block SIGINT and SIGTERM set the yielded Event (a second SIGINT raises
-    KeyboardInterrupt). The previous handlers come back on exit. Outside the main thread
-    signals cannot be handled, so the Event is returned untouched and Ctrl-C behaves as before."""
+    KeyboardInterrupt); it starts set if a signal came before the block. The previous handlers
+    come back on exit. Outside the main thread signals cannot be handled, so the Event is
+    returned untouched and Ctrl-C behaves as before."""
     stop = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
-        yield stop
-        return
+    if _in_main.is_set() and _signalled.is_set():
+        stop.set()
 
     def on_signal(signum: int, frame: Any) -> None:
         if stop.is_set() and signum == signal.SIGINT:
             raise KeyboardInterrupt
+        _signalled.set()
         stop.set()
 
-    names = [n for n in ("SIGINT", "SIGTERM") if hasattr(signal, n)]
-    previous = {n: signal.signal(getattr(signal, n), on_signal) for n in names}
-    try:
+    with _handlers(on_signal):
         yield stop
-    finally:
-        for n, h in previous.items():
-            signal.signal(getattr(signal, n), h)

@@ -14,6 +14,7 @@ from typing import Sequence
 from hil.errors import HilError
 
 from . import _dbc, _doctor, _ecu, _export, _list, _plant, _report, _run, _simulate, _sweep, _validate
+from ._interrupt import interrupt_on_signals
 
 # every command, in the order `hil --help` lists them
 COMMANDS = (_simulate, _dbc, _plant, _ecu, _run, _validate, _list, _report, _export, _doctor, _sweep)
@@ -27,21 +28,20 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def run(argv: Sequence[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     if not getattr(args, "func", None):
         ap.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        if getattr(args, "polls_stop", False):  # its loop polls the flag (hil.cli._interrupt)
+            return int(args.func(args) or 0)
+        with interrupt_on_signals():
+            return int(args.func(args) or 0)
     except HilError as e:  # the one place errors become a line and an exit status (hil.errors)
         print(f"hil {args.command}: error: {e}", file=sys.stderr)
         return e.exit_status
     except KeyboardInterrupt:
         print(f"hil {args.command}: interrupted", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

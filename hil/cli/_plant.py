@@ -35,7 +35,7 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument("--abort-after", type=int, default=10, metavar="N",
                    help="lockstep: stop after N consecutive lockstep timeouts (default 10)")
     _args.add_realtime(p)
-    p.set_defaults(func=cmd_plant)
+    p.set_defaults(func=cmd_plant, polls_stop=True)
 
 
 def cmd_plant(args: argparse.Namespace) -> int:

@@ -1,8 +1,8 @@
 """`hil run`: test plans run, their verdicts printed (or --json, --junit), their MCAP logs written.
 
-Exit status: 0 every assertion passed, 1 an assertion failed (or a run ended in error),
-2 invalid input or the run could not start, 130 interrupted (the log is finalised, the verdict
-says "aborted").
+Exit status: 0 every run passed, 1 an assertion failed (or a run ended in error), 2 invalid
+input or a run could not start, 3 nothing failed but something could not be judged (verdict
+"inconclusive"), 130 interrupted (the log is finalised, the verdict says "aborted").
 """
 
 from __future__ import annotations
@@ -36,7 +36,9 @@ def add_subparser(subparsers: Any) -> None:
     r.add_argument("--json", action="store_true", help="one JSON object per plan-and-controller run on stdout")
     r.add_argument("--junit", metavar="FILE", help="write a JUnit XML report")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.set_defaults(func=cmd_run)
+    r.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="wall-clock limit per run: a run still going after S seconds ends with verdict error")
+    r.set_defaults(func=cmd_run, polls_stop=True)
 
 
 class _Progress:
@@ -72,7 +74,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     progress = _Progress(not args.quiet and not args.json)
     opts = RunOptions(interface=args.interface, channel=args.channel, bitrate=args.bitrate,
                       controller=args.controller, log_dir=None if args.no_log else Path(args.log_dir),
-                      also=tuple(args.also), progress=progress)
+                      also=tuple(args.also), progress=progress, timeout_s=args.timeout)
+    if args.timeout is not None and not args.timeout > 0:
+        raise UsageError(f"--timeout must be > 0 s, got {args.timeout}")
     if opts.interface is not None and opts.interface != "virtual" and opts.channel is None:
         raise UsageError(f"--interface {opts.interface} needs --channel (e.g. can0, vcan0)")
     # Ctrl-C and SIGTERM set a flag the loop polls every period: the run ends "aborted" with
@@ -103,7 +107,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(_summary(runs))
     if interrupted:
         return 130
-    return 0 if runs and all(o.verdict == "pass" for o in runs) else 1
+    return exit_status([o.verdict for o in runs])
+
+
+def exit_status(verdicts: list[str]) -> int:
+    """0 every run passed; 1 one failed or ended in error; 3 none failed but one (or the whole
+    selection) could not be judged (docs/test_plans.md)."""
+    if any(v in ("fail", "error") for v in verdicts):
+        return 1
+    if not verdicts or any(v != "pass" for v in verdicts):
+        return 3
+    return 0
 
 
 def _print_run(out: Any, format_table: Any) -> None:
@@ -145,7 +159,7 @@ def _write_junit(path: Path, results: list[Any]) -> None:
     for res in results:
         suite = ET.SubElement(root, "testsuite", name=res.plan.name, tests=str(len(res.runs)),
                               failures=str(sum(o.verdict == "fail" for o in res.runs)),
-                              errors=str(sum(o.verdict in ("error", "aborted") for o in res.runs)),
+                              errors=str(sum(o.verdict in ("error", "aborted", "inconclusive") for o in res.runs)),
                               time=f"{sum(o.wall_time_s for o in res.runs):.3f}")
         for o in res.runs:
             case = ET.SubElement(suite, "testcase", classname=res.plan.name, name=o.controller,
@@ -154,6 +168,11 @@ def _write_junit(path: Path, results: list[Any]) -> None:
                 failed = [r.name for r in o.results if not r.passed]
                 el = ET.SubElement(case, "failure", message="; ".join(failed)[:500])
                 el.text = format_table(o.results)
+            elif o.verdict == "inconclusive":
+                unjudged = [f"{r.name}: {r.detail}" for r in o.results if r.status == "inconclusive"]
+                el = ET.SubElement(case, "error", message=("inconclusive: " + "; ".join(unjudged or
+                                                                                      ["no assertion applies"]))[:500])
+                el.text = format_table(o.results) if o.results else "no assertion was evaluated"
             elif o.verdict in ("error", "aborted"):
                 el = ET.SubElement(case, "error", message=o.error or o.verdict)
                 el.text = format_table(o.results) if o.results else (o.error or "")

@@ -4,7 +4,8 @@
     hil sweep test_plans/paper/fig9_self_alignment_30kmh.yaml --param speed=10,20,30,40 km/h
     hil sweep PLAN --param plant.overrides.bus.C_dc=2200,4700 uF --param seed=1,2 --jobs 2 --json
 
-Exit status: 0 every run passed, 1 a run failed or ended in error, 2 bad input.
+Exit status as `hil run`'s: 0 every run passed, 1 a run failed or ended in error, 2 bad input, 3 a run
+was inconclusive (none failed).
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import time
 from typing import Any
 
 from hil.errors import UsageError
+
+from ._run import exit_status
 
 
 def add_subparser(subparsers: Any) -> None:
@@ -50,4 +53,4 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         n = sum(len(pt.runs) for pt in points)
         tail = f"; not passed: {', '.join(failed)}" if failed else ""
         print(f"{n - len(failed)} of {n} runs passed in {wall:.1f} s wall{tail}", file=sys.stderr)
-    return 0 if points and all(pt.passed for pt in points) else 1
+    return exit_status([r["verdict"] for pt in points for r in pt.runs])

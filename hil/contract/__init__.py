@@ -27,8 +27,8 @@ from ._e2e import (
     E2EReceiver,
     E2EStatus,
     crc_ok,
+    e2e_error_count,
     protect,
-    status_error_count,
     total,
 )
 
@@ -37,5 +37,5 @@ __all__ = [
     "DEFAULT_DBC", "LOAD_LIMIT_PERCENT", "Codec", "Contract", "ContractError", "ControllerType", "FaultFlag", "FrameStatus", "MessageCodec",
     "PlantState", "TxFrame", "bus_load", "busiest_tick", "format_schedule", "load_contract", "tx_frame",
     "DATA_ID_LIST_LEN", "VALID_STATUSES", "E2ECounts", "E2EReceiver", "E2EStatus", "crc_ok", "protect",
-    "status_error_count", "total",
+    "e2e_error_count", "total",
 ]

@@ -23,12 +23,13 @@ from typing import Any
 
 import can
 import cantools
+import numpy as np
 from e2e.crc import calculate_crc8_h2f
 from e2e.p02 import e2e_p02_check, e2e_p02_protect
 
 from hil.errors import ContractError
 
-from ._e2e import DATA_ID_LIST_LEN, E2EReceiver, E2EStatus, status_error_count
+from ._e2e import DATA_ID_LIST_LEN, E2EReceiver, E2EStatus, e2e_error_count
 
 DEFAULT_DBC = Path(__file__).resolve().parents[2] / "dbc" / "sbw_hil.dbc"
 DEFAULT_BITRATE = 500_000
@@ -152,6 +153,15 @@ class SignalSpec:
         lo = max(self.raw_min, math.ceil(a - 1e-6))
         hi = min(self.raw_max, math.floor(b + 1e-6))
         return lo, hi
+
+    def on_bus(self, values: np.ndarray) -> np.ndarray:
+        """The physical values a receiver decodes from frames encoded from `values`: clamped to
+        [minimum, maximum] (NaN: the default), rounded half to even, decoded (the codec's rule)."""
+        x = np.asarray(values, dtype=float)
+        default = self.to_raw(0.0) * self.scale + self.offset
+        x = np.where(np.isnan(x), default, np.clip(x, self.minimum, self.maximum))
+        raw = np.clip(np.rint(x if self.is_integer else (x - self.offset) / self.scale), *self.raw_limits())
+        return raw if self.is_integer else raw * self.scale + self.offset
 
     def to_raw(self, value: float) -> int:
         """Physical -> raw with clamping to [minimum, maximum] and round-to-nearest."""
@@ -744,8 +754,9 @@ class Codec:
         return [c.spec.name for c in self._watched if c.receiver.poll_timeout(now)]
 
     def e2e_errors(self) -> int:
-        """E2E errors of the watched receivers plus frame errors (for PlantStatus.E2eErrorCount)."""
-        return status_error_count((c.receiver.counts for c in self._watched), *self.frame_errors.values())
+        """E2E errors of the watched receivers (hil.contract.e2e_error_count); frame errors are
+        in `frame_errors`."""
+        return e2e_error_count(c.receiver.counts for c in self._watched)
 
 
 # ---------------------------------------------------------------------------- schedule

@@ -99,10 +99,13 @@ def total(counts: Iterable[E2ECounts]) -> E2ECounts:
     return sum(counts, E2ECounts())
 
 
-def status_error_count(counts: Iterable[E2ECounts], *frame_errors: int) -> int:
-    """What a node's status frame reports as its E2E error count (PlantStatus.E2eErrorCount):
-    the receivers' `errors` plus frame-level errors (unexpected IDs, bad DLCs)."""
-    return total(counts).errors + sum(frame_errors)
+def e2e_error_count(counts: Iterable[E2ECounts]) -> int:
+    """The one E2E total sbw-hil reports (the `e2e_errors` metrics, PlantStatus.E2eErrorCount):
+    every receiver outcome that was not usable data (WRONGCRC, REPEATED, WRONGSEQUENCE, a
+    NONEWDATA timeout) plus every frame lost inside an OKSOMELOST gap. Lost frames count: in
+    lockstep none may be lost, in realtime a lost frame is a period without fresh data.
+    Frame-level errors (an ID the contract lacks, a wrong DLC) are counted apart."""
+    return total(counts).errors_and_lost
 
 
 class E2EReceiver:

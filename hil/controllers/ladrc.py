@@ -46,12 +46,12 @@ def sampling_ratio(omega_o: float, T: float) -> float:
 
 
 def check_sampling(omega_o: float, T: float) -> None:
-    """Raise ValueError unless omega_o < omega_s / 5."""
+    """Raise ControllerError unless omega_o < omega_s / 5."""
     r = sampling_ratio(omega_o, T)
     if not r < 1.0:
         raise ControllerError(
             f"LESO bandwidth omega_o = {omega_o:g} rad/s violates omega_o < omega_s/5 = "
-            f"{2 * math.pi / T / 5:.1f} rad/s at T = {T:g} s (ratio {r:.2f})"
+            f"{2 * math.pi / T / 5:.1f} rad/s at T = {T:g} s (ratio {r:.3g})"
         )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import fields, replace
 from typing import Any
 
@@ -12,6 +13,8 @@ from .base import Controller, Nominal
 from .dissipation import DissipationController, DissipationParams
 from .ladrc import LadrcController, LadrcParams
 from .pi import PiController, PidController, PidParams, PiParams
+
+MAX_MAGNITUDE = 1e12  # |value| of any numeric controller parameter (docs/controllers.md)
 
 CONTROLLERS: dict[str, tuple[type, type]] = {
     "ladrc": (LadrcController, LadrcParams),
@@ -44,6 +47,10 @@ def _check_type(name: str, key: str, default: Any, value: Any) -> None:
         ok = value is None or number
     else:
         ok = number
+    if ok and number and not (math.isfinite(value) and abs(value) <= MAX_MAGNITUDE):
+        # fail closed: .inf, .nan or 1e300 give garbage commands (or overflow in the gains)
+        raise ControllerError(f"parameter {key!r} for controller {name!r}: expected a finite number of magnitude "
+                              f"<= {MAX_MAGNITUDE:g}, got {value!r}")
     if not ok:
         kind = "an integer" if isinstance(default, int) and not isinstance(default, bool) else "a number"
         raise ControllerError(f"parameter {key!r} for controller {name!r}: expected {kind} like {default!r}, got {value!r}")
@@ -60,4 +67,7 @@ def make_controller(name: str, nominal: PlantParams | None = None, T: float = 1e
     for key, value in overrides.items():
         _check_type(name, key, getattr(defaults, key), value)
     params = replace(defaults, **overrides)
-    return cls(Nominal.from_plant(nominal or PlantParams()), params, T)
+    try:
+        return cls(Nominal.from_plant(nominal or PlantParams()), params, T)
+    except ArithmeticError as e:  # gains that overflow: parameters far outside any design
+        raise ControllerError(f"controller {name!r}: parameters out of range ({e})") from None

@@ -65,8 +65,9 @@ JSON_METRICS = (
 PLAN_FIGURES = ("u_dc_max", "u_dc_min", "P_SAT_peak", "P_SAT_ava_peak", "P_rec_peak", "omega_m_peak", "i_q_max",
                 "i_q_min")
 # node counters in the metrics of a run (PlantStats fields, plus the totals named here)
-COUNTER_METRICS = ("frames_tx", "frames_rx", "e2e_errors", "cmd_timeouts", "cmd_missed", "safe_state_entries",
-                   "saturations", "lockstep_timeouts", "stale_commands", "unexpected_ids", "bad_dlc")
+COUNTER_METRICS = ("frames_tx", "frames_rx", "e2e_errors", "e2e_errors_plant", "e2e_errors_ecu", "cmd_timeouts",
+                   "cmd_missed", "safe_state_entries", "saturations", "lockstep_timeouts", "stale_commands",
+                   "unexpected_ids", "bad_dlc")
 
 
 class PeakFigures(Observer):
@@ -82,7 +83,7 @@ class PeakFigures(Observer):
         self.above = 0  # periods with u_dc max above U_br
         self._period = 0.0
 
-    def on_start(self, node: Any) -> None:
+    def on_start(self, node: Any, ecu: Any = None) -> None:
         self._period = getattr(node, "period", 0.0)
 
     def before_period(self, node: Any) -> None:
@@ -177,15 +178,20 @@ def trace_figures(trace: dict[str, np.ndarray], t_release: float | None, period:
     return out
 
 
-def run_metrics(ledger: Ledger, peaks: PeakFigures, stats: Any, saturations: int) -> dict[str, float]:
-    """The metrics of a plan run (assertions' `metric:` names; JSON_METRICS go to --json)."""
+def run_metrics(ledger: Ledger, peaks: PeakFigures, stats: Any, saturations: int,
+                ecu_stats: Any = None) -> dict[str, float]:
+    """The metrics of a plan run (assertions' `metric:` names; JSON_METRICS go to --json).
+    e2e_errors counts at every receiver the harness runs: the plant's, and the in-process
+    ECU's (ecu_stats; None for an ECU elsewhere, which reports none on the bus)."""
     pacing = stats.pacing.as_dict() if stats.pacing else {}
     f = peaks.figures()
+    ecu_e2e = {} if ecu_stats is None else {"e2e_errors_ecu": ecu_stats.e2e_error_count}
     return {
         **{k: v for k, v in ledger.as_dict().items() if isinstance(v, (int, float))},
         "u_dc_max": f["u_dc_max"], "u_dc_min": f["u_dc_min"],
         "ledger_residual": ledger.residual, "ledger_residual_rel": ledger.residual_rel,
-        "frames_tx": stats.frames_tx, "frames_rx": stats.frames_rx, "e2e_errors": stats.e2e_metric,
+        "frames_tx": stats.frames_tx, "frames_rx": stats.frames_rx, "e2e_errors": stats.e2e_error_count + ecu_e2e.get("e2e_errors_ecu", 0),
+        "e2e_errors_plant": stats.e2e_error_count, **ecu_e2e,
         "deadline_misses": pacing.get("deadline_misses", 0), "lateness_p99_us": pacing.get("lateness_p99_us", 0.0),
         "cmd_timeouts": stats.cmd_timeouts, "cmd_missed": stats.cmd_missed,
         "safe_state_entries": stats.safe_state_entries, "unexpected_ids": stats.unexpected_ids,

@@ -55,7 +55,7 @@ def run_loop(node: PlantNode, ecu: EcuNode | None, n_periods: int, observers: Se
     node and alive_timeout_s given, the first answer must come within it (ControllerSilent)."""
     before, after = overridden(observers, "before_period"), overridden(observers, "after_period")
     for o in observers:
-        o.on_start(node)
+        o.on_start(node, ecu)
     wall0 = time.perf_counter()
     stopped = False
     try:

@@ -1,6 +1,7 @@
 """Observers of a run: small objects the run loop calls (python-can's Listener, for periods).
 
-The loop calls `on_start(node)` once before the plant node publishes tick 0, `before_period(node)`
+The loop calls `on_start(node, ecu)` once before the plant node publishes tick 0 (ecu: the ECU
+node when it runs in this thread, else None), `before_period(node)`
 before each period (the only place an observer may change the plant: a fault schedule),
 `after_period(node)` after it, `on_frame(direction, msg)` for every frame the plant node sends
 ("tx") or receives ("rx"), and `stop()` when the run is over, whatever ended it. An observer
@@ -15,7 +16,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Mapping
 
 import can
 import numpy as np
@@ -27,8 +28,8 @@ from plant_rt.sensors import S_DELTA_DEG, S_ID, S_IQ, S_OMEGA, S_UDC, S_V_KMH
 class Observer:
     """Base class: every hook does nothing. Subclass and override what the observer needs."""
 
-    def on_start(self, node: Any) -> None:
-        """Before the plant node publishes tick 0."""
+    def on_start(self, node: Any, ecu: Any = None) -> None:
+        """Before the plant node publishes tick 0; ecu: the in-process ECU node, or None."""
 
     def before_period(self, node: Any) -> None:
         """Before the period node.k .. node.k + 1 runs."""
@@ -74,7 +75,7 @@ class RunClock(Observer):
         self.clock0 = clock0
         self.node: Any = None
 
-    def on_start(self, node: Any) -> None:
+    def on_start(self, node: Any, ecu: Any = None) -> None:
         self.node = node
 
     def frame_time(self, msg: can.Message) -> float:
@@ -136,8 +137,12 @@ class TraceRecorder(Observer):
     """Records the named CHANNELS once per period into preallocated arrays (only those asked
     for: memory stays small on long runs), plus "t"."""
 
-    def __init__(self, names: Iterable[str], n_periods: int) -> None:
+    def __init__(self, names: Iterable[str], n_periods: int,
+                 on_bus: Mapping[str, Callable[[np.ndarray], np.ndarray]] | None = None) -> None:
+        """on_bus: for the signals a node publishes, what a receiver decodes from the values
+        (hil.contract's SignalSpec.on_bus): their traces are the values that were on the bus."""
         self.names = sorted(n for n in set(names) if n in CHANNELS)
+        self.on_bus = dict(on_bus or {})
         self.data = {k: np.zeros(n_periods) for k in self.names}
         self.t = np.zeros(n_periods)
         self.i = 0
@@ -145,7 +150,7 @@ class TraceRecorder(Observer):
         self._other: list[tuple[np.ndarray, Callable[[Any], float]]] = []
         self._params: np.ndarray | None = None
 
-    def on_start(self, node: Any) -> None:
+    def on_start(self, node: Any, ecu: Any = None) -> None:
         plant = node.plant
         self._params = plant.p
         for name in self.names:
@@ -171,6 +176,9 @@ class TraceRecorder(Observer):
     def traces(self) -> dict[str, np.ndarray]:
         post = _post(self._params) if self._params is not None else {}
         out = {k: (post[k](v[: self.i]) if k in post else v[: self.i]) for k, v in self.data.items()}
+        for k, to_bus in self.on_bus.items():
+            if k in out and k in SIGNAL_CHANNELS:
+                out[k] = to_bus(out[k])
         out["t"] = self.t[: self.i]
         return out
 
@@ -204,10 +212,10 @@ class EventEdges(Observer):
         self._prev = [False] * len(EVENTS)
         self._flags: list[Callable[[Any], bool]] = []
 
-    def on_start(self, node: Any) -> None:
+    def on_start(self, node: Any, ecu: Any = None) -> None:
         aux, u, counters = node.plant.aux, node.plant.u, node.counters
         U_br, n_to = self.U_br, node.cmd_timeout_periods
-        rx = [c for _, c in node.rx_counts()]
+        rx = [c for _, c in receivers(node, ecu)]
         last = {"lockstep": 0, "e2e": 0}
 
         def rose(key: str, value: int) -> bool:
@@ -217,7 +225,7 @@ class EventEdges(Observer):
         flags = {
             "safe_state": lambda n: n.state == SAFE_STATE,
             "cmd_timeout": lambda n: n.missed_periods >= n_to,
-            "e2e_error": lambda n: rose("e2e", sum(c.errors for c in rx)),
+            "e2e_error": lambda n: rose("e2e", sum(c.errors_and_lost for c in rx)),
             "overvoltage": lambda n: aux[M.A_UDC_MAX] > U_br,
             "overspeed": lambda n: aux[M.A_OVERSPEED] > 0.5,
             "lockstep_timeout": lambda n: rose("lockstep", counters.lockstep_timeouts),
@@ -264,25 +272,32 @@ class FrameTimes(Observer):
             self.frames.setdefault(name, []).append(t)
 
 
+def receivers(node: Any, ecu: Any) -> list[tuple[str, Any]]:
+    """(message, live E2E counts) of every receiver the harness runs: the plant node's, and the
+    in-process ECU node's."""
+    return [*node.rx_counts(), *(ecu.rx_counts() if ecu is not None else ())]
+
+
 class E2EErrorTimes(Observer):
-    """The times of the plant receivers' E2E errors, per message (one entry per error)."""
+    """The times of the E2E errors of every receiver the harness runs (plant and in-process ECU),
+    per message: one entry per error as hil.contract counts them (errors_and_lost)."""
 
     def __init__(self) -> None:
         self.times: dict[str, list[float]] = {}
-        self._rx: list[tuple[str, Any]] = []
-        self._prev: dict[str, int] = {}
+        self._rx: list[tuple[int, str, Any]] = []
+        self._prev: list[int] = []
 
-    def on_start(self, node: Any) -> None:
-        self._rx = node.rx_counts()
-        self._prev = {name: 0 for name, _ in self._rx}
+    def on_start(self, node: Any, ecu: Any = None) -> None:
+        self._rx = [(i, name, counts) for i, (name, counts) in enumerate(receivers(node, ecu))]
+        self._prev = [0] * len(self._rx)
 
     def after_period(self, node: Any) -> None:
         prev = self._prev
-        for name, counts in self._rx:
-            errs = counts.errors
-            if errs > prev[name]:
-                self.times.setdefault(name, []).extend([node.t] * (errs - prev[name]))
-                prev[name] = errs
+        for i, name, counts in self._rx:
+            errs = counts.errors_and_lost
+            if errs > prev[i]:
+                self.times.setdefault(name, []).extend([node.t] * (errs - prev[i]))
+                prev[i] = errs
 
 
 class Progress(Observer):

@@ -122,7 +122,7 @@ def run_manoeuvre(
     view = PlantOnly(plant, control_period)
     kappa = params.steering.kappa
     for o in obs:
-        o.on_start(view)
+        o.on_start(view, None)
     for k in range(n):
         for f in before:
             f(view)

@@ -57,7 +57,7 @@ class LogObserver(Observer):
         self._node: Any = None
         self._every = 1
 
-    def on_start(self, node: Any) -> None:
+    def on_start(self, node: Any, ecu: Any = None) -> None:
         self._node = node
         self._codecs = node.codec.messages
         self._every = max(1, int(round(LEDGER_EVERY_S / node.period)))

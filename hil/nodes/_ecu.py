@@ -25,7 +25,7 @@ from hil.contract import (
     tx_frame,
 )
 from hil.controllers.base import Controller, Measurement
-from hil.errors import NodeError
+from hil.errors import NodeError, RunFault
 
 from ._stats import EcuStats
 
@@ -107,6 +107,10 @@ class EcuNode:
     def t(self) -> float:
         """The ECU's clock: answered PlantFast frames x period (simulated time in lockstep)."""
         return self.ticks * self.period
+
+    def rx_counts(self) -> list:
+        """(message name, live E2E receive counts) per received message; the counts update in place."""
+        return [(mc.spec.name, mc.receiver.counts) for mc in self._rx.values()]
 
     def stats(self) -> EcuStats:
         s = replace(self.counters)
@@ -201,6 +205,9 @@ class EcuNode:
         m = Measurement(tick * self.period, u_dc, i_q, i_d, omega_m, self.delta_f, self.delta_cmd, self.v,
                         self.hands_off)
         cmd = self.controller.step(m)
+        if not math.isfinite(cmd.u_d + cmd.u_q + cmd.i_q):  # fail closed: never send a clamped NaN
+            raise RunFault(f"non-finite controller output (u_d {cmd.u_d}, u_q {cmd.u_q}, i_q {cmd.i_q}) "
+                           f"at t = {m.t:.4f} s")
         self.last_command = cmd
         data = self._cmd_pack(seq, cmd.u_d, cmd.u_q, cmd.i_q, cmd.mode)
         if self.frame_hook is None:  # _send, inlined
@@ -218,6 +225,9 @@ class EcuNode:
         st.answered += 1
         if self._stat_cycle and tick % self._stat_cycle == self._stat_offset:
             s = self.controller.status()
+            if not math.isfinite(s.leso_disturbance + s.leso_u_dc):
+                raise RunFault(f"non-finite controller state (LESO disturbance {s.leso_disturbance}, "
+                               f"u_dc estimate {s.leso_u_dc}) at t = {m.t:.4f} s")
             self._send(self._stat_msg, self._stat.encode({
                 "LesoDisturbance": s.leso_disturbance, "LesoBusVoltage": s.leso_u_dc,
                 "Derating": int(bool(s.derating)), "ControllerState": int(s.state),

@@ -76,13 +76,15 @@ class FaultSet:
 
 
 class ArmedFault:
-    """A FrameFault with its remaining budget (the FaultSet itself stays immutable and reusable)."""
+    """A FrameFault with its remaining budget and the frames it acted on (the FaultSet itself
+    stays immutable and reusable)."""
 
-    __slots__ = ("f", "left")
+    __slots__ = ("f", "left", "acted")
 
     def __init__(self, f: FrameFault) -> None:
         self.f = f
         self.left = f.count
+        self.acted = 0
 
     def hits(self, k: int) -> bool:
         f = self.f
@@ -90,6 +92,7 @@ class ArmedFault:
             return False
         if self.left is not None:
             self.left -= 1
+        self.acted += 1
         return True
 
 

@@ -25,7 +25,7 @@ from hil.contract import (
     FaultFlag,
     MessageCodec,
     PlantState,
-    status_error_count,
+    e2e_error_count,
     tx_frame,
 )
 from hil.errors import NodeError
@@ -51,7 +51,8 @@ _CMD_SIGNALS = ("SeqEcho", "CommandMode", "VoltageDRef", "VoltageQRef", "Current
 _U16 = 0xFFFF
 _NEVER = 1 << 62
 _INIT, _RUN, _SAFE, _FAULT = PlantState.INIT, PlantState.RUN, PlantState.SAFE_STATE, PlantState.FAULT
-_A_UDC_MAX, _A_OVERSPEED, _A_DIODE, _A_DUTY = M.A_UDC_MAX, M.A_OVERSPEED, M.A_DIODE, M.A_DUTY
+_A_UDC_MAX, _A_OVERSPEED, _A_DIODE, _A_DUTY, _A_NONFINITE = (M.A_UDC_MAX, M.A_OVERSPEED, M.A_DIODE, M.A_DUTY,
+                                                         M.A_NONFINITE)
 # FaultFlags bits as plain ints: IntFlag arithmetic costs a microsecond per operation
 F_CMD_TIMEOUT, F_E2E, F_OVERVOLTAGE, F_OVERSPEED, F_SAFE, F_LOCKSTEP, F_DIODE, F_SOURCE = (
     int(FaultFlag.CMD_TIMEOUT), int(FaultFlag.E2E_ERROR), int(FaultFlag.OVERVOLTAGE),
@@ -133,6 +134,7 @@ class PlantNode:
         self._bind_codecs(contract, max_delta_counter)
         self._build_schedule()
         self._tx_faults: dict[int, list[ArmedFault]] | None = None
+        self._armed: list[ArmedFault] = []
         self._rx_faults: dict[int, list[ArmedFault]] | None = None
         self._delayed: list[tuple[int, int, str, int, bytes]] = []  # (tick, seq, dir, id, data)
         self._delay_seq = 0
@@ -219,14 +221,15 @@ class PlantNode:
         by_name = {m.name: m for m in self.contract.messages}
         tx: dict[int, list[ArmedFault]] = {}
         rx: dict[int, list[ArmedFault]] = {}
-        for f in faults.frames:
+        self._armed = [ArmedFault(f) for f in faults.frames]
+        for f, armed in zip(faults.frames, self._armed):
             spec = by_name.get(f.message)
             if spec is None:
                 raise NodeError(f"fault on unknown message {f.message!r}; known: {', '.join(by_name)}")
             mine = spec.frame_id in self._own_ids
             if (f.direction == "tx") != mine:
                 raise NodeError(f"fault {f.direction} {f.message}: the plant {'sends' if mine else 'receives'} it")
-            (tx if f.direction == "tx" else rx).setdefault(spec.frame_id, []).append(ArmedFault(f))
+            (tx if f.direction == "tx" else rx).setdefault(spec.frame_id, []).append(armed)
         self._tx_faults = tx or None
         self._rx_faults = rx or None
         events = []  # (tick, order, index, offset, stuck): in one tick, ends before starts
@@ -250,6 +253,10 @@ class PlantNode:
     def missed_periods(self) -> int:
         """Consecutive periods run without a valid command for them (0 after a valid one)."""
         return self._missed
+
+    def frames_faulted(self) -> list[int]:
+        """For each FrameFault of the node's FaultSet, in its order: the frames it acted on."""
+        return [a.acted for a in self._armed]
 
     def rx_counts(self) -> list:
         """(message name, live E2E receive counts) per received message; the counts update in place."""
@@ -316,6 +323,11 @@ class PlantNode:
         self.t = k * self.period
         st.periods += n
         aux = plant.aux
+        if aux[_A_NONFINITE]:  # fail closed: the model blew up (a parameter far outside its range)
+            name = M.X_NAMES[int(aux[_A_NONFINITE]) - 1]
+            self._abort(f"non-finite plant state {name} = {plant.x[int(aux[_A_NONFINITE]) - 1]} "
+                        f"at t = {self.t:.4f} s")
+            return False
         if aux[_A_UDC_MAX] > self._U_br:
             self._window |= F_OVERVOLTAGE
         if aux[_A_OVERSPEED] > 0.5:
@@ -546,7 +558,7 @@ class PlantNode:
         if self.plant.u[M.U_SRCON] < 0.5:
             flags |= F_SOURCE
         st = self.counters
-        e2e = status_error_count((mc.receiver.counts for mc in self._rx.values()), st.unexpected_ids, st.bad_dlc)
+        e2e = e2e_error_count(mc.receiver.counts for mc in self._rx.values())
         if e2e > self._e2e_reported:
             flags |= F_E2E
         self._e2e_reported = e2e

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-from hil.contract import E2ECounts, status_error_count, total
+from hil.contract import E2ECounts, e2e_error_count, total
 
 from ._pacing import PacingStats
 
@@ -46,13 +46,9 @@ class PlantStats:
 
     @property
     def e2e_error_count(self) -> int:
-        """What PlantStatus.E2eErrorCount carries: E2E errors plus frame-level errors."""
-        return status_error_count(self.e2e.values(), self.unexpected_ids, self.bad_dlc)
-
-    @property
-    def e2e_metric(self) -> int:
-        """The `e2e_errors` metric of a run: the receivers' errors and the frames lost in gaps."""
-        return total(self.e2e.values()).errors_and_lost
+        """The plant's receivers' E2E errors (hil.contract.e2e_error_count): what
+        PlantStatus.E2eErrorCount carries, the `e2e_errors_plant` metric."""
+        return e2e_error_count(self.e2e.values())
 
     def as_dict(self) -> dict[str, object]:
         out: dict[str, object] = {f.name: getattr(self, f.name) for f in fields(self)
@@ -100,6 +96,11 @@ class EcuStats:
     def e2e_errors(self) -> dict[str, int]:
         """E2E receiver outcomes summed over the received messages, by kind."""
         return _e2e_by_kind(self.e2e)
+
+    @property
+    def e2e_error_count(self) -> int:
+        """The ECU's receivers' E2E errors (hil.contract.e2e_error_count): `e2e_errors_ecu`."""
+        return e2e_error_count(self.e2e.values())
 
     def as_dict(self) -> dict[str, object]:
         out: dict[str, object] = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "e2e"}

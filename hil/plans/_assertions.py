@@ -230,8 +230,16 @@ class RunRecord:
         return None
 
 
+PASS, FAIL, INCONCLUSIVE = "pass", "fail", "inconclusive"
+
+
 @dataclass(frozen=True)
 class AssertionResult:
+    """One assertion on one controller's run. status: "pass" (evaluated on finite data and
+    held), "fail" (evaluated, did not hold), "inconclusive" (could not be judged: no sample in
+    its window, a quantity not recorded or not finite, a comparison with a run that did not
+    happen; `detail` says which)."""
+
     name: str
     passed: bool
     value: float  # display unit
@@ -240,6 +248,15 @@ class AssertionResult:
     unit: str = ""  # display unit of value and limit
     op: str = ""  # "<", "<=", ... as shown
     controller: str = ""
+    status: str = ""  # PASS / FAIL / INCONCLUSIVE; "" = from `passed`
+
+    def __post_init__(self) -> None:
+        if not self.status:
+            object.__setattr__(self, "status", PASS if self.passed else FAIL)
+        if self.status not in (PASS, FAIL, INCONCLUSIVE):
+            raise ValueError(f"assertion status {self.status!r}")
+        if self.passed != (self.status == PASS):
+            raise ValueError(f"assertion {self.name!r}: passed={self.passed} with status {self.status!r}")
 
 
 def onsets(t: np.ndarray, flag: np.ndarray) -> np.ndarray:
@@ -320,8 +337,10 @@ def _result(c: Check, run: RunRecord, passed: bool, native: Native, value: float
                            display_unit(native.dimension, ref_si), OPS.get(op, op), run.controller)
 
 
-def _fail(c: Check, run: RunRecord, native: Native, limit: Limit, detail: str) -> AssertionResult:
-    return _result(c, run, False, native, math.nan, limit.value, limit.op, detail)
+def _inconclusive(c: Check, run: RunRecord, native: Native, limit: Limit, detail: str,
+                  value: float = math.nan) -> AssertionResult:
+    r = _result(c, run, False, native, value, limit.value, limit.op, detail)
+    return AssertionResult(r.name, False, r.value, r.limit, detail, r.unit, r.op, r.controller, INCONCLUSIVE)
 
 
 def _trace(run: RunRecord, signal: str, window: Window) -> tuple[np.ndarray, np.ndarray] | str:
@@ -333,10 +352,17 @@ def _trace(run: RunRecord, signal: str, window: Window) -> tuple[np.ndarray, np.
         return f"signal {signal!r} not recorded"
     if len(x) != len(t):
         return f"signal {signal!r} has {len(x)} samples, 't' has {len(t)}"
-    m = window.mask(np.asarray(t))
+    t = np.asarray(t)
+    m = window.mask(t)
     if not m.any():
-        return f"no samples in {window.text()}"
-    return np.asarray(t)[m], np.asarray(x, dtype=float)[m]
+        return f"no samples in {window.text()}" + (f" (the run ended at t = {t[-1]:.4g} s)" if len(t) else "")
+    if window.end is not None and len(t) > 1 and window.end > t[-1] + 1.5 * _period(t):
+        return f"the run ended at t = {t[-1]:.4g} s, before the window {window.text()} did"
+    xs = np.asarray(x, dtype=float)[m]
+    bad = ~np.isfinite(xs)
+    if bad.any():
+        return f"{int(bad.sum())} of {len(xs)} samples of {signal!r} in {window.text()} are not finite"
+    return t[m], xs
 
 
 def _period(t: np.ndarray) -> float:
@@ -347,7 +373,7 @@ def _period(t: np.ndarray) -> float:
 def _stat(c: StatCheck, run: RunRecord) -> AssertionResult:
     got = _trace(run, c.signal, c.window)
     if isinstance(got, str):
-        return _fail(c, run, c.native, c.limit, got)
+        return _inconclusive(c, run, c.native, c.limit, got)
     t, x = got
     fn = {"max": np.max, "min": np.min, "mean": np.mean, "final": lambda a: a[-1]}[c.stat]
     v = float(fn(x))
@@ -369,7 +395,7 @@ def _longest(flag: np.ndarray) -> int:
 def _time(c: TimeCheck, run: RunRecord) -> AssertionResult:
     got = _trace(run, c.signal, c.window)
     if isinstance(got, str):
-        return _fail(c, run, _TIME, c.limit, got)
+        return _inconclusive(c, run, _TIME, c.limit, got)
     t, x = got
     flag = x > c.threshold if c.above else x < c.threshold
     dt = _period(np.asarray(run.traces["t"]))
@@ -383,7 +409,7 @@ def _time(c: TimeCheck, run: RunRecord) -> AssertionResult:
 def _settling(c: SettlingCheck, run: RunRecord) -> AssertionResult:
     got = _trace(run, c.signal, Window(c.after, c.end))
     if isinstance(got, str):
-        return _fail(c, run, _TIME, c.limit, got)
+        return _inconclusive(c, run, _TIME, c.limit, got)
     t, x = got
     outside = np.abs(x - c.target) > c.band
     if not outside.any():
@@ -400,7 +426,9 @@ def _settling(c: SettlingCheck, run: RunRecord) -> AssertionResult:
 def _metric(c: MetricCheck, run: RunRecord) -> AssertionResult:
     v = run.value(c.metric)
     if v is None:
-        return _fail(c, run, c.native, c.limit, f"{c.source} {c.metric!r} not recorded")
+        return _inconclusive(c, run, c.native, c.limit, f"{c.source} {c.metric!r} not recorded")
+    if not math.isfinite(v):
+        return _inconclusive(c, run, c.native, c.limit, f"{c.source} {c.metric!r} is {v} (no finite data)")
     return _result(c, run, c.limit.holds(v), c.native, v, c.limit.value, c.limit.op)
 
 
@@ -413,6 +441,9 @@ def _in(stamps: np.ndarray, w: Window, end: float) -> np.ndarray:
 def _bus(c: BusCheck, run: RunRecord) -> AssertionResult:
     end = run.end if c.window.end is None else c.window.end
     lo = c.window.start
+    unseen = _unobserved(c.window, run)
+    if unseen:
+        return _inconclusive(c, run, _COUNT, c.limit, unseen)
     notes: list[str] = []
     n = 0
     if c.check == "unexpected_ids":
@@ -454,16 +485,33 @@ def _compare(c: CompareCheck, run: RunRecord, others: Mapping[str, RunRecord]) -
     theirs = other_run.value(c.metric) if other_run is not None else None
     lim = Limit(c.op, math.nan if theirs is None else theirs, c.tol)
     if other_run is None:
-        return _fail(c, run, c.native, lim, f"no run of controller {c.other!r}")
-    if mine is None or theirs is None:
-        who = run.controller if mine is None else c.other
-        return _fail(c, run, c.native, lim, f"metric {c.metric!r} not recorded for {who!r}")
+        return _inconclusive(c, run, c.native, lim, f"controller {c.other!r} did not run")
+    for who, v in ((run.controller, mine), (c.other, theirs)):
+        if v is None or not math.isfinite(v):
+            what = "not recorded" if v is None else f"{v} (no finite data)"
+            return _inconclusive(c, run, c.native, lim, f"metric {c.metric!r} of {who!r}: {what}")
     return _result(c, run, lim.holds(mine), c.native, mine, theirs, c.op,
                    f"{run.controller}: {_q(c.native, mine)}, {c.other}: {_q(c.native, theirs)}")
 
 
+def _unobserved(w: Window, run: RunRecord) -> str:
+    """Why the run did not cover the window (it ended before its start or its end), else ""."""
+    t = run.traces.get("t")
+    if t is None or not len(t):
+        return "" if run.bus.frames else "nothing was recorded"
+    end = float(t[-1])
+    slack = 1.5 * _period(np.asarray(t))
+    if w.start > end + slack or (w.end is not None and w.end > end + slack):
+        return f"the run ended at t = {end:.4g} s, before the window {w.text()} did"
+    return ""
+
+
 def _event(c: EventCheck, run: RunRecord) -> AssertionResult:
     stamps = np.sort(np.asarray(run.events.get(c.event, np.zeros(0)), dtype=float))
+    unseen = _unobserved(Window(c.t_ref, None) if c.within is not None and c.t_ref is not None else c.window, run)
+    if unseen:
+        lim_native = _TIME if c.within is not None else _COUNT
+        return _inconclusive(c, run, lim_native, c.limit, unseen)
     if c.within is not None and c.t_ref is not None:
         later = stamps[stamps >= c.t_ref - _EPS]
         v = float(later[0] - c.t_ref) if len(later) else math.inf
@@ -506,8 +554,8 @@ def evaluate(checks: Sequence[Check], run: RunRecord, others: Mapping[str, RunRe
     return out
 
 
-def _num(x: float, unit: str) -> str:
-    if math.isnan(x):
+def _num(x: float | None, unit: str) -> str:
+    if x is None or math.isnan(x):
         return "-"
     text = f"{x:.4g}"
     if unit == "%":
@@ -520,7 +568,7 @@ def format_table(results: Sequence[AssertionResult]) -> str:
     rows = [("assertion", "controller", "value", "limit", "verdict")]
     for r in results:
         rows.append((r.name, r.controller, _num(r.value, r.unit), f"{r.op} {_num(r.limit, r.unit)}".strip(),
-                     "PASS" if r.passed else "FAIL"))
+                     r.status.upper()))
     widths = [max(len(row[i]) for row in rows) for i in range(5)]
     lines = []
     for i, row in enumerate(rows):
@@ -529,6 +577,8 @@ def format_table(results: Sequence[AssertionResult]) -> str:
             lines.append("  ".join("-" * w for w in widths))
         elif not results[i - 1].passed and results[i - 1].detail:
             lines.append(f"    {results[i - 1].detail}")
-    failed = sum(not r.passed for r in results)
-    lines.append(f"{len(results) - failed} passed, {failed} failed")
+    failed = sum(r.status == FAIL for r in results)
+    unjudged = sum(r.status == INCONCLUSIVE for r in results)
+    lines.append(f"{len(results) - failed - unjudged} passed, {failed} failed"
+                 + (f", {unjudged} inconclusive" if unjudged else ""))
     return "\n".join(lines)

@@ -25,14 +25,42 @@ _CORRUPT_BYTE = {"crc": 0, "counter": 1, "data": -1, "": 0}
 Timed = tuple[int, int, Any]  # (start tick, stop tick, plan fault)
 
 
-def fault_set(plan: Plan) -> tuple[FaultSet, list[Timed]]:
-    """Frame and sensor faults for the node; the rest (timed plant changes) for FaultSchedule."""
+class PlanFaults:
+    """A plan's faults as the run injects them: the node's FaultSet (frame and sensor faults),
+    the timed plant changes for FaultSchedule, and which plan fault each piece came from."""
+
+    def __init__(self, plan: Plan) -> None:
+        self.node, self.timed, self.frame_owner = fault_set(plan)
+        self.plan_faults = plan.faults
+        self.T = plan.control_period
+
+    def idle(self, frames_faulted: list[int], periods: int) -> list[Any]:
+        """The plan faults that injected nothing in a run of `periods` periods: a frame fault
+        that met no frame, a sensor or plant fault whose start the run never reached."""
+        acted: dict[int, bool] = {}
+        for owner, n in zip(self.frame_owner, frames_faulted):
+            acted[id(owner)] = acted.get(id(owner), False) or n > 0
+        out = []
+        for f in self.plan_faults:
+            if id(f) in acted:
+                if not acted[id(f)]:
+                    out.append(f)
+            elif tick_of(f.at, self.T) >= periods:
+                out.append(f)
+        return out
+
+
+def fault_set(plan: Plan) -> tuple[FaultSet, list[Timed], list[Any]]:
+    """Frame and sensor faults for the node; the rest (timed plant changes) for FaultSchedule;
+    the plan fault behind each FrameFault."""
     T = plan.control_period
     frames: list[FrameFault] = []
+    owners: list[Any] = []
     sensors: list[SensorFault] = []
     timed: list[Timed] = []
     for f in plan.faults:
         start, stop = tick_of(f.at, T), tick_of(f.end, T)  # the scenario's rule, as the logged edges
+        n_frames = len(frames)
         if f.kind in ("drop", "delay", "duplicate", "corrupt"):
             direction = "tx" if f.direction == "plant_to_ecu" else "rx"
             kw: dict[str, Any] = {}
@@ -57,7 +85,8 @@ def fault_set(plan: Plan) -> tuple[FaultSet, list[Timed]]:
                 timed.append((start, stop, f))  # stuck at the last sample needs the value at start
         else:
             timed.append((start, stop, f))
-    return FaultSet(frames=frames, sensors=sensors), sorted(timed, key=lambda x: x[0])
+        owners.extend([f] * (len(frames) - n_frames))
+    return FaultSet(frames=frames, sensors=sensors), sorted(timed, key=lambda x: x[0]), owners
 
 
 class FaultSchedule(Observer):

@@ -25,6 +25,7 @@ from hil.driver import (
     E2EErrorTimes,
     EventEdges,
     FrameTimes,
+    Nodes,
     Observer,
     PeakFigures,
     Progress,
@@ -35,14 +36,14 @@ from hil.driver import (
     run_metrics,
     virtual_bus_factory,
 )
-from hil.errors import BusError, ControllerError, ControllerSilent, RunError, did_you_mean
+from hil.errors import BusError, ControllerError, ControllerSilent, RunError, RunFault, did_you_mean
 from hil.logs import LogObserver, new_log_path
 from hil.nodes import make_pacer
 from hil.plans import _assertions as A
 from plant_rt.params import PlantParams, apply_overrides
 from plant_rt.plant import Ledger
 
-from ._faults import FaultSchedule, fault_set
+from ._faults import FaultSchedule, PlanFaults
 from ._plan import ControllerSpec, Plan
 
 METRIC_KEYS = JSON_METRICS  # the --json "metrics" object (README), defined with the run figures
@@ -60,13 +61,14 @@ class RunOptions:
     alive_timeout_s: float = 2.0  # external ECU: how long to wait for a first answer
     lockstep_timeout_s: float = 1.0  # external ECU: per-period wait before a command counts as missing
     log_decoded: bool = True  # /can/decoded/<Message> records (about half the logging cost)
+    timeout_s: float | None = None  # wall-clock limit per run: beyond it the run ends with verdict "error"
 
 
 @dataclass
 class RunOutcome:
     plan: str
     controller: str
-    verdict: str  # "pass" | "fail" | "aborted" | "error"
+    verdict: str  # "pass" | "fail" | "inconclusive" | "aborted" | "error"
     results: list[A.AssertionResult] = field(default_factory=list)
     metrics: dict[str, float] = field(default_factory=dict)
     ledger: Ledger | None = None
@@ -81,8 +83,8 @@ class RunOutcome:
             "plan": self.plan,
             "controller": self.controller,
             "verdict": self.verdict,
-            "assertions": [{"name": r.name, "passed": bool(r.passed), "value": _num(r.value), "limit": _num(r.limit)}
-                           for r in self.results],
+            "assertions": [{"name": r.name, "passed": bool(r.passed), "status": r.status, "value": _num(r.value),
+                            "limit": _num(r.limit)} for r in self.results],
             "metrics": {k: _num(self.metrics.get(k)) for k in METRIC_KEYS},
             "sim_time_s": round(self.sim_time_s, 6),
             "wall_time_s": round(self.wall_time_s, 3),
@@ -114,6 +116,7 @@ class ControllerRun:
     outcome: RunOutcome
     log: LogObserver | None = None
     stats: Any = None
+    idle_faults: list[Any] = field(default_factory=list)  # plan faults that injected nothing
 
     def finish(self) -> None:
         """The final ledger, pacing, assertion results and verdict into the log, then close it."""
@@ -126,7 +129,8 @@ class ControllerRun:
             if self.stats is not None and self.stats.pacing is not None:
                 logger.pacing(t, self.stats.pacing, final=True)
             for r in out.results:
-                logger.event(t, "assertion", r.name, passed=bool(r.passed), value=_num(r.value), limit=_num(r.limit))
+                logger.event(t, "assertion", r.name, passed=bool(r.passed), status=r.status, value=_num(r.value),
+                             limit=_num(r.limit), reason=r.detail)
             logger.event(t, "verdict", out.verdict, metrics={k: _num(out.metrics.get(k)) for k in METRIC_KEYS})
         finally:
             self.log.close()
@@ -191,7 +195,9 @@ def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, par
     return _Observers(
         clock=clock,
         schedule=FaultSchedule(plan, timed, emit),
-        traces=TraceRecorder(signals, plan.n_periods),  # u_dc_max the metric is streamed apart
+        traces=TraceRecorder(signals, plan.n_periods,  # u_dc_max the metric is streamed apart
+                             on_bus={s.name: s.on_bus for m in contract.messages if m.sender == "PLANT"
+                                     for s in m.signals}),
         peaks=PeakFigures(),
         e2e=E2EErrorTimes(),
         events=EventEdges(params.bus.U_br, emit),
@@ -211,6 +217,23 @@ def _open_log(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Cont
                        contract=contract, clock=clock, also=opts.also, decoded=opts.log_decoded)
 
 
+class _Stop:
+    """The run loop's stop(): Ctrl-C/SIGTERM (the caller's flag), or the per-run wall-clock timeout."""
+
+    def __init__(self, user: Callable[[], bool] | None, timeout_s: float | None) -> None:
+        self.user = user
+        self.deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        self.timed_out = False
+
+    def __call__(self) -> bool:
+        if self.user is not None and self.user():
+            return True
+        if self.deadline is not None and time.monotonic() > self.deadline:
+            self.timed_out = True
+            return True
+        return False
+
+
 def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Contract,
                    stop: Callable[[], bool] | None = None) -> ControllerRun:
     """One controller's run of a plan. Raises RunError if it cannot start."""
@@ -222,20 +245,54 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             controller = make_controller(spec.name, params, T=plan.control_period, **dict(spec.overrides))
         except ControllerError as e:
             raise RunError(f"{plan.path}: controller {spec.label!r}: {e}") from None
-    faults, timed = fault_set(plan)
     factory, where = _bus_factory(plan, opts)
-    lockstep = plan.pacing.mode == "lockstep"
-    clock = RunClock(lockstep, time.time())  # frame timestamps (python-can, SocketCAN) are wall-clock seconds
+    clock = RunClock(plan.pacing.mode == "lockstep", time.time())  # frames carry wall-clock stamps
     log = _open_log(plan, spec, opts, contract, params, where, clock)
-    obs = _observers(plan, spec.label, opts, contract, params, timed, log, clock)
+    faults = PlanFaults(plan)
+    obs = _observers(plan, spec.label, opts, contract, params, faults.timed, log, clock)
+    halt = _Stop(stop, opts.timeout_s)
     wall0 = time.perf_counter()
-    node, aborted, restore = None, False, (lambda: None)
+    nodes, aborted, fault = None, False, None
+    try:
+        nodes, aborted, fault = _drive(plan, opts, contract, params, controller, factory, where, faults.node, obs,
+                                       halt)
+    except BaseException as e:
+        if log is not None:  # never lose what the log already holds
+            log.close(error=e)
+        if isinstance(e, BusError):
+            raise RunError(str(e)) from None
+        if isinstance(e, ControllerSilent):
+            raise RunError(f"{plan.path}: controller 'external': no EcuCommand answered PlantFast on {where} within "
+                           f"{opts.alive_timeout_s:g} s; is the ECU powered, on this bus and bitrate, and "
+                           f"running?") from None
+        raise
+    wall = time.perf_counter() - wall0
+    if nodes is None:  # interrupted while setting up
+        if log is not None:
+            log.close()
+        rec = A.RunRecord(controller=spec.label)
+        return ControllerRun(rec, RunOutcome(plan=plan.name, controller=spec.label, verdict="aborted", record=rec,
+                                             log=str(log.path) if log else None, wall_time_s=wall))
+    node = nodes.plant
+    if halt.timed_out:
+        aborted, fault = False, f"the run exceeded --timeout {opts.timeout_s:g} s (wall clock) at t = {node.t:.3f} s"
+    run = _collect(plan, spec, nodes, obs, wall, aborted, log, fault)
+    run.idle_faults = faults.idle(node.frames_faulted(), node.k)
+    return run
+
+
+def _drive(plan: Plan, opts: RunOptions, contract: Contract, params: PlantParams, controller: Any,
+           factory: Callable[[], can.BusABC], where: str, faults: Any, obs: _Observers, halt: _Stop
+           ) -> tuple[Nodes | None, bool, str | None]:
+    """Open the nodes and run the loop: (the nodes or None, aborted, why the run failed or None)."""
+    external = controller is None
+    nodes, restore = None, (lambda: None)
     try:
         pacer = None
-        if not lockstep:
+        if plan.pacing.mode != "lockstep":
             pacer = make_pacer(plan.pacing.mode, plan.control_period, spin_tail_s=plan.pacing.spin_tail,
                                catch_up=plan.pacing.catch_up)
-            restore = _realtime_setup(plan, log.logger if log is not None else None)
+            restore = _realtime_setup(plan, obs.log.logger if obs.log is not None else None)
         nodes = open_nodes(factory, contract, params, controller, obs.all(), period=plan.control_period,
                            pacing=plan.pacing.mode, seed=plan.seed, pacer=pacer, demand=_demand(plan),
                            faults=faults or None, lockstep_timeout_s=opts.lockstep_timeout_s if external else 0.0,
@@ -245,45 +302,27 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             # in-process ECU: on python-can's virtual bus its answer is queued when poll() returns; on a
             # kernel bus (SocketCAN) the loop-back to the plant's socket may lag, so wait (bounded)
             pump_wait = 0.0 if where.startswith("virtual:") else opts.lockstep_timeout_s
-            end = run_loop(node, nodes.ecu, plan.n_periods, obs.all(), stop=stop, pump_wait_s=pump_wait,
+            end = run_loop(node, nodes.ecu, plan.n_periods, obs.all(), stop=halt, pump_wait_s=pump_wait,
                            alive_timeout_s=opts.alive_timeout_s if external else None)
-            aborted = end.stopped
+            return nodes, end.stopped, None
+        except RunFault as e:  # the controller's state went non-finite: the run ends here, as an error
+            return nodes, False, str(e)
         finally:
             nodes.close()
     except KeyboardInterrupt:
-        aborted = True
-    except BusError as e:
-        if log is not None:
-            log.close(error=e)
-        raise RunError(str(e)) from None
-    except ControllerSilent:
-        err = RunError(f"{plan.path}: controller 'external': no EcuCommand answered PlantFast on {where} within "
-                       f"{opts.alive_timeout_s:g} s; is the ECU powered, on this bus and bitrate, and running?")
-        if log is not None:
-            log.close(error=err)
-        raise err from None
-    except BaseException as e:
-        if log is not None:  # never lose what the log already holds
-            log.close(error=e)
-        raise
+        return nodes, True, None
     finally:
         restore()
-    wall = time.perf_counter() - wall0
-    if node is None:  # interrupted while setting up
-        if log is not None:
-            log.close()
-        rec = A.RunRecord(controller=spec.label)
-        return ControllerRun(rec, RunOutcome(plan=plan.name, controller=spec.label, verdict="aborted", record=rec,
-                                             log=str(log.path) if log else None, wall_time_s=wall))
-    return _collect(plan, spec, node, obs, wall, aborted, log)
 
 
-def _collect(plan: Plan, spec: ControllerSpec, node: Any, obs: _Observers, wall: float, aborted: bool,
-             log: LogObserver | None) -> ControllerRun:
+def _collect(plan: Plan, spec: ControllerSpec, nodes: Nodes, obs: _Observers, wall: float, aborted: bool,
+             log: LogObserver | None, fault: str | None = None) -> ControllerRun:
     """The record the assertions read and the outcome the JSON gives, from the observers."""
+    node, ecu = nodes.plant, nodes.ecu
     stats = node.stats()
     ledger = node.plant.ledger()
-    metrics = run_metrics(ledger, obs.peaks, stats, sum(mc.saturation.total for mc in node.codec.messages.values()))
+    saturations = sum(mc.saturation.total for mc in node.codec.messages.values())
+    metrics = run_metrics(ledger, obs.peaks, stats, saturations, ecu.stats() if ecu is not None else None)
     pacing = stats.pacing.as_dict() if stats.pacing else {}
     counters = {k: float(v) for k, v in pacing.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     counters.update({k: float(metrics[k]) for k in ("frames_tx", "frames_rx", "e2e_errors", "cmd_timeouts",
@@ -303,8 +342,8 @@ def _collect(plan: Plan, spec: ControllerSpec, node: Any, obs: _Observers, wall:
     )
     out = RunOutcome(plan=plan.name, controller=spec.label, verdict="aborted" if aborted else "pending",
                      metrics=metrics, ledger=ledger, record=rec, sim_time_s=node.t, wall_time_s=wall,
-                     log=str(log.path) if log else None, error=node.fault)
-    if node.fault and not aborted:
+                     log=str(log.path) if log else None, error=fault or node.fault)
+    if out.error and not aborted:
         out.verdict = "error"
     return ControllerRun(rec, out, log, stats)
 
@@ -381,13 +420,20 @@ class PlanResult:
 
 
 def _select(plan: Plan, name: str | None) -> list[ControllerSpec]:
+    """The plan's controllers, or the one named (with the ones its comparisons need, in plan order)."""
     if name is None:
         return list(plan.controllers)
     chosen = [c for c in plan.controllers if name in (c.label, c.name)]
-    if chosen:
-        return chosen
-    # a controller the plan does not list: run the plan's scenario with it
-    return [ControllerSpec(name, name)]
+    if not chosen:  # a controller the plan does not list: run the plan's scenario with it
+        chosen = [ControllerSpec(name, name)]
+    labels = {c.label for c in chosen}
+    while True:  # and the ones those need, so that every comparison of every run can be judged
+        more = {c.other for c in plan.assertions if isinstance(c, A.CompareCheck)
+                and any(A.applies(c, label) for label in labels)} - labels
+        if not more:
+            break
+        labels |= more
+    return [c for c in plan.controllers if c.label in labels] + [c for c in chosen if c not in plan.controllers]
 
 
 def run_plan(plan: Plan, opts: RunOptions | None = None, contract: Contract | None = None,
@@ -412,13 +458,42 @@ def run_plan(plan: Plan, opts: RunOptions | None = None, contract: Contract | No
         records[spec.label] = run.record
         aborted = run.outcome.verdict == "aborted"
     for run in runs:
-        out, rec = run.outcome, run.record
+        out = run.outcome
         others = {k: v for k, v in records.items() if k != out.controller}
-        out.results = A.evaluate(plan.assertions, rec, others)
-        if out.verdict == "pending":
-            out.verdict = "pass" if all(r.passed for r in out.results) else "fail"
-        elif out.verdict == "error":
-            out.results.append(A.AssertionResult(name="run completed", passed=False, value=None, limit=None,
-                                                 detail=out.error or "", unit="", op="", controller=out.controller))
+        out.results = A.evaluate(plan.assertions, run.record, others) + _run_checks(run)
+        out.verdict = _verdict(out)
         run.finish()
     return PlanResult(plan, [r.outcome for r in runs])
+
+
+def _run_checks(run: ControllerRun) -> list[A.AssertionResult]:
+    """What the plan's assertions do not say but a verdict needs: the run completed, it was
+    judged at all, and every fault injected something."""
+    out = run.outcome
+    label = out.controller
+
+    def result(name: str, status: str, detail: str) -> A.AssertionResult:
+        return A.AssertionResult(name=name, passed=False, value=None, limit=None, detail=detail, controller=label,
+                                 status=status)
+
+    if out.verdict == "error":
+        return [result("run completed", A.FAIL, out.error or "")]
+    if out.verdict == "aborted":
+        return []
+    extra = [result(f"fault {f.label} acted", A.INCONCLUSIVE,
+                    f"it injected nothing in the run (t = {f.at:g} .. {f.end:g} s, {run.outcome.sim_time_s:g} s run)")
+             for f in run.idle_faults]
+    return extra
+
+
+def _verdict(out: RunOutcome) -> str:
+    """pass: every assertion evaluated on finite data and held; fail: one did not hold (or the
+    run failed); inconclusive: nothing failed but something could not be judged, or nothing was."""
+    if out.verdict in ("error", "aborted"):
+        return out.verdict
+    statuses = {r.status for r in out.results}
+    if A.FAIL in statuses:
+        return "fail"
+    if A.INCONCLUSIVE in statuses or not out.results:
+        return "inconclusive"
+    return "pass"

@@ -67,3 +67,37 @@ def test_hil_plant_ends_on_sigterm_with_its_ledger_and_status_130():
         proc.kill()
     assert proc.returncode == 130, err
     assert "energy ledger of the run" in out and "Traceback" not in err
+
+
+def _catches_sigterm(pid: int) -> bool:
+    """The process has a handler for SIGTERM (its SigCgt mask in /proc)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("SigCgt:"):
+                    return bool(int(line.split()[1], 16) & (1 << (signal.SIGTERM - 1)))
+    except OSError:
+        return False
+    return False
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("delay", [0.0, 0.3, 1.0])
+def test_sigterm_while_hil_run_starts_exits_130_not_killed(delay):
+    """However early the SIGTERM comes once hil's handler is in (it is the first thing main does,
+    before the commands are imported, the plan is read or numba loads), the exit status is 130."""
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "test_plans/return_to_center.yaml", "--no-log"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        while not _catches_sigterm(proc.pid) and proc.poll() is None:
+            time.sleep(0.001)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err

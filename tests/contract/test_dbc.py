@@ -299,7 +299,8 @@ def test_frame_checks_never_raise(contract) -> None:
     assert codec.decode(0x101, b"\x00" * 3, 0.0) == ("EcuCommand", {}, FrameStatus.BAD_DLC)
     _, _, status = codec.decode(0x101, b"\x00" * 7, 0.0)
     assert status is E2EStatus.WRONGCRC
-    assert codec.e2e_errors() == 3
+    assert codec.e2e_errors() == 1  # the wrong CRC; the bad DLC and the unknown ID are frame errors
+    assert sum(codec.frame_errors.values()) == 2
     with pytest.raises(ValueError, match="unknown node"):
         Codec(contract, node="GATEWAY")
 

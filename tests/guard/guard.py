@@ -3,7 +3,8 @@ every shipped plan of 60 s or less, for every reference controller, recorded onc
 bit for bit afterwards (tests/guard/test_guard.py).
 
     python tests/guard/guard.py record     # rewrite tests/guard/golden.json (a deliberate change)
-    python tests/guard/guard.py check      # compare, print what differs
+    python tests/guard/guard.py check      # compare, print which cases differ
+    python tests/guard/guard.py diff       # compare, print every field that differs (old -> new)
 
 Each plan runs as shipped (its own controllers) and once more with `--controller X` for every
 reference controller the plan does not list. The frame stream is hashed from the MCAP log as
@@ -99,7 +100,16 @@ def record() -> None:
     print(f"recorded {len(golden)} cases in {GOLDEN}")
 
 
-def check() -> int:
+def _paths(a: object, b: object, where: str = "") -> list[str]:
+    """Every JSON path where a and b differ, with both values."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b)) for d in _paths(a.get(k), b.get(k), f"{where}.{k}")]
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _paths(x, y, f"{where}[{i}]")]
+    return [] if a == b else [f"{where}: {a!r} -> {b!r}"]
+
+
+def check(verbose: bool = False) -> int:
     golden = json.loads(GOLDEN.read_text())
     bad = 0
     for p, c in cases():
@@ -108,6 +118,9 @@ def check() -> int:
         if got != golden.get(k):
             bad += 1
             print(f"DIFFERS: {k}")
+            if verbose:
+                for d in _paths(golden.get(k), got):
+                    print(f"    {d}")
     print(f"{len(golden)} cases, {bad} differ")
     return 1 if bad else 0
 
@@ -118,5 +131,7 @@ if __name__ == "__main__":
         record()
     elif sys.argv[1:] == ["check"]:
         raise SystemExit(check())
+    elif sys.argv[1:] == ["diff"]:
+        raise SystemExit(check(verbose=True))
     else:
         raise SystemExit(__doc__)

@@ -454,7 +454,7 @@ def closed_loop(make_ecu, man: Manoeuvre = SCENARIO, seed: int = 1) -> LoopRun:
         def __init__(self):
             self.u, self.u_max, self.rx = np.zeros(n), np.zeros(n), []
 
-        def on_start(self, node):
+        def on_start(self, node, ecu=None):
             self.node = node
 
         def after_period(self, node):

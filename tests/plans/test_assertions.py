@@ -292,11 +292,15 @@ def test_compare_between_controllers(checks):
     assert not evaluate(c, ladrc, others)[0].passed
     pi.metrics["eta_rec"] = 23.0
     assert not evaluate(c, pi, others)[1].passed
-    # a missing run or metric fails
+    # a missing run or metric cannot be judged: inconclusive, never a pass
     r = evaluate(c, ladrc, {"ladrc": ladrc})
-    assert not r[0].passed and "no run of controller 'pi'" in r[0].detail
+    assert not r[0].passed and r[0].status == "inconclusive" and "controller 'pi' did not run" in r[0].detail
+    pi.metrics["u_dc_max"] = float("nan")
+    r = evaluate(c, ladrc, others)[0]
+    assert r.status == "inconclusive" and "of 'pi': nan" in r.detail
     del pi.metrics["u_dc_max"]
-    assert "not recorded for 'pi'" in evaluate(c, ladrc, others)[0].detail
+    r = evaluate(c, ladrc, others)[0]
+    assert r.status == "inconclusive" and "of 'pi': not recorded" in r.detail
 
 
 def test_controller_filter(checks):

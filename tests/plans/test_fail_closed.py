@@ -1,0 +1,71 @@
+"""Runs that must not pass on garbage: a plant that blows up, a controller whose output is not
+finite, a run over its wall-clock budget. Each ends with verdict "error", naming what and when,
+and its log is closed."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from hil.controllers.base import Command, ControllerStatus
+from hil.logs import open_log
+from hil.plans import RunOptions, load_plan, run_plan
+from tests.plans.test_runner import write_plan
+
+
+def _plan(tmp_path, name, overrides=""):
+    p = write_plan(tmp_path, name)
+    if overrides:
+        text = p.read_text().replace("scenario:", f"plant:\n  overrides:\n{overrides}scenario:", 1)
+        p.write_text(text)
+    return load_plan(p)
+
+
+def test_a_plant_that_blows_up_ends_the_run_as_an_error(tmp_path):
+    plan = _plan(tmp_path, "blowup", "    pmsm.L_q: 1e-9 H\n    pmsm.L_d: 1e-9 H\n")
+    (out,) = run_plan(plan, RunOptions(log_dir=tmp_path)).runs
+    assert out.verdict == "error"
+    assert "non-finite plant state" in out.error and "at t = " in out.error
+    assert all(math.isfinite(v) or v is None for v in (out.metrics["u_dc_max"],))  # the data before it
+    log = open_log(out.log)
+    assert log.complete and any(e["kind"] == "verdict" and e["detail"] == "error" for e in log.events())
+
+
+class _NanController:
+    name = "ladrc"
+
+    def __init__(self, after: int) -> None:
+        self.k, self.after = 0, after
+
+    def reset(self) -> None:
+        self.k = 0
+
+    def step(self, m):
+        self.k += 1
+        return Command(1, 0.0, math.nan if self.k > self.after else 0.0, 0.0)
+
+    def status(self):
+        return ControllerStatus()
+
+
+def test_a_non_finite_controller_output_ends_the_run_as_an_error(tmp_path, monkeypatch):
+    import hil.plans._runner as runner
+
+    monkeypatch.setattr(runner, "make_controller", lambda *a, **k: _NanController(after=200))
+    (out,) = run_plan(_plan(tmp_path, "nanctl"), RunOptions(log_dir=tmp_path)).runs
+    assert out.verdict == "error" and "non-finite controller output" in out.error
+    assert "at t = 0.2000 s" in out.error
+    assert open_log(out.log).complete
+
+
+def test_a_run_over_its_timeout_is_an_error_with_its_log_closed(tmp_path):
+    (out,) = run_plan(_plan(tmp_path, "slow"), RunOptions(log_dir=tmp_path, timeout_s=0.0)).runs
+    assert out.verdict == "error" and "--timeout" in out.error
+    assert out.sim_time_s < 1.2 and open_log(out.log).complete
+
+
+@pytest.mark.parametrize("timeout", [None, 600.0])
+def test_a_run_within_its_timeout_is_judged_as_usual(tmp_path, timeout):
+    (out,) = run_plan(_plan(tmp_path, f"fast{timeout}"), RunOptions(log_dir=None, timeout_s=timeout)).runs
+    assert out.verdict == "pass" and out.error is None
