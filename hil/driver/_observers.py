@@ -133,9 +133,12 @@ def _post(params: Any) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
     }
 
 
+TRACE_CHUNK = 65536  # periods per recorded chunk: nothing is allocated for periods not yet run
+
+
 class TraceRecorder(Observer):
-    """Records the named CHANNELS once per period into preallocated arrays (only those asked
-    for: memory stays small on long runs), plus "t"."""
+    """Records the named CHANNELS once per period (only those asked for) plus "t", at most
+    n_periods, into chunks of TRACE_CHUNK periods allocated as the run goes."""
 
     def __init__(self, names: Iterable[str], n_periods: int,
                  on_bus: Mapping[str, Callable[[np.ndarray], np.ndarray]] | None = None) -> None:
@@ -143,9 +146,12 @@ class TraceRecorder(Observer):
         (hil.contract's SignalSpec.on_bus): their traces are the values that were on the bus."""
         self.names = sorted(n for n in set(names) if n in CHANNELS)
         self.on_bus = dict(on_bus or {})
-        self.data = {k: np.zeros(n_periods) for k in self.names}
-        self.t = np.zeros(n_periods)
-        self.i = 0
+        self.n_periods = n_periods
+        self._chunks: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []  # full ones
+        self.t = np.zeros(0)
+        self.data: dict[str, np.ndarray] = {k: np.zeros(0) for k in self.names}
+        self.i = 0  # samples in the current chunk
+        self._sources: list[tuple[str, Any, Any]] = []  # (name, array or reader, index)
         self._direct: list[tuple[np.ndarray, np.ndarray, int]] = []
         self._other: list[tuple[np.ndarray, Callable[[Any], float]]] = []
         self._params: np.ndarray | None = None
@@ -156,16 +162,31 @@ class TraceRecorder(Observer):
         for name in self.names:
             source, key, _ = CHANNELS[name]
             if source in ("x", "aux", "u"):
-                self._direct.append((self.data[name], getattr(plant, source), key))
+                self._sources.append((name, getattr(plant, source), key))
             elif source == "meas":  # the sensor model's output array, updated in place
-                self._direct.append((self.data[name], node.sensors.out, key))
+                self._sources.append((name, node.sensors.out, key))
             else:
-                self._other.append((self.data[name], _reader(node, source, key)))
+                self._sources.append((name, _reader(node, source, key), None))
+        self._next_chunk()
+
+    def _next_chunk(self) -> None:
+        if self.i:
+            self._chunks.append((self.t, self.data))
+        done = sum(len(t) for t, _ in self._chunks)
+        size = max(0, min(TRACE_CHUNK, self.n_periods - done)) if self.names else 0  # no channel: no "t"
+        self.t, self.data, self.i = np.zeros(size), {k: np.zeros(size) for k in self.names}, 0
+        self._direct = [(self.data[n], src, j) for n, src, j in self._sources if j is not None]
+        self._other = [(self.data[n], src) for n, src, j in self._sources if j is None]
 
     def after_period(self, node: Any) -> None:
         i = self.i
         if i >= len(self.t):
-            return
+            if not len(self.t):
+                return  # n_periods recorded, or nothing asked for
+            self._next_chunk()
+            i = 0
+            if not len(self.t):
+                return
         self.t[i] = node.t
         for dst, src, j in self._direct:
             dst[i] = src[j]
@@ -174,12 +195,16 @@ class TraceRecorder(Observer):
         self.i = i + 1
 
     def traces(self) -> dict[str, np.ndarray]:
+        parts = [*self._chunks, (self.t[: self.i], {k: v[: self.i] for k, v in self.data.items()})]
         post = _post(self._params) if self._params is not None else {}
-        out = {k: (post[k](v[: self.i]) if k in post else v[: self.i]) for k, v in self.data.items()}
+        out = {}
+        for k in self.names:
+            v = np.concatenate([d[k] for _, d in parts]) if len(parts) > 1 else parts[0][1][k]
+            out[k] = post[k](v) if k in post else v
         for k, to_bus in self.on_bus.items():
             if k in out and k in SIGNAL_CHANNELS:
                 out[k] = to_bus(out[k])
-        out["t"] = self.t[: self.i]
+        out["t"] = np.concatenate([t for t, _ in parts]) if len(parts) > 1 else parts[0][0]
         return out
 
 

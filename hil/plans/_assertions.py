@@ -213,14 +213,23 @@ class RunRecord:
     bus: BusLog = field(default_factory=BusLog)
     counters: dict[str, float] = field(default_factory=dict)
     events: dict[str, np.ndarray] = field(default_factory=dict)
+    t_end: float | None = None  # s, where the run ended (the runner sets it; else from the traces)
+    period: float = 0.0  # s, the control period (else from the traces)
 
     @property
     def end(self) -> float:
+        if self.t_end is not None:
+            return self.t_end
         t = self.traces.get("t")
         if t is not None and len(t):
             return float(t[-1])
         stamps = [float(a.max()) for a in self.bus.frames.values() if len(a)]
         return max(stamps, default=0.0)
+
+    @property
+    def dt(self) -> float:
+        t = self.traces.get("t")
+        return self.period or (_period(np.asarray(t)) if t is not None else 0.0)
 
     def value(self, name: str) -> float | None:
         """A metric, else a counter, else None."""
@@ -398,7 +407,7 @@ def _time(c: TimeCheck, run: RunRecord) -> AssertionResult:
         return _inconclusive(c, run, _TIME, c.limit, got)
     t, x = got
     flag = x > c.threshold if c.above else x < c.threshold
-    dt = _period(np.asarray(run.traces["t"]))
+    dt = run.dt
     n = _longest(flag) if c.continuous else int(flag.sum())
     v = n * dt  # each sample stands for one control period
     first = f", first at t = {t[flag][0]:.4g} s" if flag.any() else ""
@@ -497,10 +506,10 @@ def _compare(c: CompareCheck, run: RunRecord, others: Mapping[str, RunRecord]) -
 def _unobserved(w: Window, run: RunRecord) -> str:
     """Why the run did not cover the window (it ended before its start or its end), else ""."""
     t = run.traces.get("t")
-    if t is None or not len(t):
-        return "" if run.bus.frames else "nothing was recorded"
-    end = float(t[-1])
-    slack = 1.5 * _period(np.asarray(t))
+    if run.t_end is None and (t is None or not len(t)) and not run.bus.frames:
+        return "nothing was recorded"
+    end = run.end
+    slack = 1.5 * run.dt
     if w.start > end + slack or (w.end is not None and w.end > end + slack):
         return f"the run ended at t = {end:.4g} s, before the window {w.text()} did"
     return ""

@@ -156,18 +156,6 @@ def _bus_factory(plan: Plan, opts: RunOptions) -> tuple[Callable[[], can.BusABC]
     return factory, f"{interface}:{channel}"
 
 
-def _demand(plan: Plan) -> Callable[[float], tuple[float, float, bool]]:
-    comp = plan.compile()
-    dc, vv, rel, T = comp.delta_cmd, comp.v, comp.released, plan.control_period
-    last = len(dc) - 1
-
-    def demand(t: float) -> tuple[float, float, bool]:
-        k = min(int(round(t / T)), last)
-        return float(dc[k]), float(vv[k]), bool(rel[k])
-
-    return demand
-
-
 @dataclass
 class _Observers:
     """What one plan run records, as the run loop's observers (in the order they are called)."""
@@ -294,7 +282,7 @@ def _drive(plan: Plan, opts: RunOptions, contract: Contract, params: PlantParams
                                catch_up=plan.pacing.catch_up)
             restore = _realtime_setup(plan, obs.log.logger if obs.log is not None else None)
         nodes = open_nodes(factory, contract, params, controller, obs.all(), period=plan.control_period,
-                           pacing=plan.pacing.mode, seed=plan.seed, pacer=pacer, demand=_demand(plan),
+                           pacing=plan.pacing.mode, seed=plan.seed, pacer=pacer, demand=plan.compile().demand(),
                            faults=faults or None, lockstep_timeout_s=opts.lockstep_timeout_s if external else 0.0,
                            silence_abort_periods=10 if external else None)
         node = nodes.plant
@@ -339,6 +327,7 @@ def _collect(plan: Plan, spec: ControllerSpec, nodes: Nodes, obs: _Observers, wa
         counters=counters,
         events={**{k: np.asarray(v) for k, v in obs.events.onsets.items()},
                 **{f"fault_{k}": np.asarray(v) for k, v in obs.schedule.onsets.items()}},
+        t_end=node.t, period=plan.control_period,
     )
     out = RunOutcome(plan=plan.name, controller=spec.label, verdict="aborted" if aborted else "pending",
                      metrics=metrics, ledger=ledger, record=rec, sim_time_s=node.t, wall_time_s=wall,

@@ -413,24 +413,66 @@ class TimedEvent:
     fault: Fault | None = None
 
 
+CHUNK = 4096  # periods of demand computed at a time: memory does not grow with the run's length
+
+
 @dataclass(frozen=True)
 class CompiledScenario:
+    """The scenario at the control period over [0, duration), computed in chunks as a run asks
+    for it (window, demand): a 4-hour soak plan holds one chunk, not 14.4 M samples. The whole-run
+    arrays (t, delta_cmd, delta_rate, released, v) are there for short plans and the tests."""
+
     period: float
     duration: float
     end: float  # scenario_end: when the last scripted thing has happened
-    t: np.ndarray  # t_k = k * period, k = 0 .. n-1
-    delta_cmd: np.ndarray  # rad, road wheel
-    delta_rate: np.ndarray  # rad/s, d(delta_cmd)/dt (feed-forward for a servo)
-    released: np.ndarray  # bool, see the module docstring
-    v: np.ndarray  # m/s
+    n: int  # periods: t_k = k * period, k = 0 .. n-1
     events: tuple[TimedEvent, ...]  # sorted by time, list order kept for equal times
     pieces: tuple[Piece, ...] = field(repr=False, default=())
     speed_events: tuple[SpeedEvent, ...] = field(repr=False, default=())
     piece_starts: tuple[float, ...] = field(repr=False, default=())
 
+    def window(self, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(t, delta_cmd rad, its rate rad/s, released, v m/s) at periods k0 .. k1-1."""
+        t = np.arange(max(0, k0), min(self.n, k1)) * self.period
+        delta, rate, rel = steering_arrays(list(self.pieces), t)
+        return t, delta, rate, rel, speed_arrays(self.speed_events, t)
+
+    def demand(self) -> Callable[[float], tuple[float, float, bool]]:
+        """t -> (delta_cmd rad, v m/s, released) on the period grid (the nearest period, the last
+        one past the end), one chunk of CHUNK periods held at a time."""
+        period, last = self.period, self.n - 1
+        held: dict[str, object] = {"k0": -1, "k1": -1}
+
+        def demand(t: float) -> tuple[float, float, bool]:
+            k = min(int(round(t / period)), last)
+            if not held["k0"] <= k < held["k1"]:
+                k0 = k - k % CHUNK
+                _, d, _, r, v = self.window(k0, k0 + CHUNK)
+                held.update(k0=k0, k1=k0 + len(d), d=d, r=r, v=v)
+            i = k - held["k0"]
+            return float(held["d"][i]), float(held["v"][i]), bool(held["r"][i])
+
+        return demand
+
     @property
-    def n(self) -> int:
-        return len(self.t)
+    def t(self) -> np.ndarray:
+        return self.window(0, self.n)[0]
+
+    @property
+    def delta_cmd(self) -> np.ndarray:
+        return self.window(0, self.n)[1]
+
+    @property
+    def delta_rate(self) -> np.ndarray:
+        return self.window(0, self.n)[2]
+
+    @property
+    def released(self) -> np.ndarray:
+        return self.window(0, self.n)[3]
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.window(0, self.n)[4]
 
     def tick_of(self, t: float) -> int:
         return tick_of(t, self.period)
@@ -469,12 +511,9 @@ def tick_of(t: float, period: float) -> int:
 
 
 def compile_scenario(scn: Scenario, faults: tuple[Fault, ...], period: float, duration: float) -> CompiledScenario:
-    """Arrays at the control period over [0, duration) and the sorted timed events."""
+    """The scenario at the control period over [0, duration) and the sorted timed events."""
     n = max(1, math.ceil(duration / period - 1e-6))
-    t = np.arange(n) * period
     pieces = layout(scn.steering)
-    delta, rate, rel = steering_arrays(pieces, t)
-    v = speed_arrays(scn.speed, t)
     evs: list[tuple[float, int, TimedEvent]] = []
     order = 0
     for e in scn.lv:
@@ -488,8 +527,7 @@ def compile_scenario(scn: Scenario, faults: tuple[Fault, ...], period: float, du
             order += 1
     evs.sort(key=lambda x: (x[2].tick, x[0], x[1]))
     return CompiledScenario(
-        period=period, duration=duration, end=scenario_end(scn, faults), t=t, delta_cmd=delta,
-        delta_rate=rate, released=rel, v=v, events=tuple(e for _, _, e in evs), pieces=tuple(pieces),
-        speed_events=scn.speed, piece_starts=tuple(p.t0 for p in pieces),
+        period=period, duration=duration, end=scenario_end(scn, faults), n=n, events=tuple(e for _, _, e in evs),
+        pieces=tuple(pieces), speed_events=scn.speed, piece_starts=tuple(p.t0 for p in pieces),
     )
 
