@@ -351,7 +351,8 @@ def test_firmware_ecu_frames_match_candump_one_by_one(tmp_path, procs, contract,
 def test_injected_frames_are_detected(tmp_path, procs, contract, firmware):
     """cansend as a foreign sender: an unknown ID, a wrong DLC on 0x101 and a bad CRC on 0x101,
     into a running lockstep pair. The plant counts each by kind and reports them on the bus
-    (PlantStatus.E2eErrorCount, FaultFlags.e2e_error); the run itself is not disturbed."""
+    (unexpected_ids, bad_dlc; PlantStatus.E2eErrorCount for the CRC, FaultFlags.e2e_error); the run
+    itself is not disturbed."""
     dump = Candump(tmp_path, procs)
     fw = _start_firmware(firmware, tmp_path, procs)
     bus = _socketcan_bus()
@@ -389,7 +390,9 @@ def test_injected_frames_are_detected(tmp_path, procs, contract, firmware):
     assert (st.lockstep_timeouts, st.cmd_missed, st.stale_commands) == (0, 0, 0)  # the loop went on
     i = next(i for i, (f, d) in enumerate(frames) if (f, d) == (0x101, bytes(bad)))
     ps = next(v for f, v, ok in _decode(contract, frames[i:]) if f == 0x300 and ok)
-    assert ps["E2eErrorCount"] == 3 and ps["FaultFlags"] & FaultFlag.E2E_ERROR
+    # the bad CRC is the one E2E error (hil.contract.e2e_error_count); the unknown ID and the wrong
+    # DLC are frame errors, counted apart
+    assert ps["E2eErrorCount"] == 1 and ps["FaultFlags"] & FaultFlag.E2E_ERROR
     # the firmware heard the same: a foreign ID, and two frames on its own ID from someone else
     assert (c["unexpected_ids"], c["own_id_rx"], c["e2e_wrong_crc"]) == (1, 2, 0)
 
