@@ -3,6 +3,8 @@ MCAP log as the run goes (hil.driver's run loop calls it), and the log's file na
 
 from __future__ import annotations
 
+import hashlib
+import os
 import time
 from pathlib import Path
 from typing import Any, Mapping
@@ -19,12 +21,25 @@ from ._mcap import REALTIME_OPTIONS, RunLogger
 LEDGER_EVERY_S = 0.01  # s of run time between /ledger (and /ecu/status) records
 
 
+NAME_MAX = 255  # bytes in a file name (ext4, xfs, btrfs, tmpfs)
+PATH_MAX = 4096  # bytes in a path, its terminating NUL included (Linux)
+# What follows the stem in a log's name or a name made from it: "-YYYYmmdd-HHMMSS", "-N" for a
+# second log in the same second, and the longest suffix (`hil report`'s "<name>-report/"; ".mcap"
+# is shorter)
+_TAIL = len("-20260101-120000-99999-report")
+_HASH = 10  # hex digits of the full stem's sha256 that end a shortened stem
+
+
 def new_log_path(log_dir: Path, stem: str) -> Path:
-    """log_dir/stem-<local time>.mcap, with -1, -2 ... when that exists; creates log_dir."""
+    """log_dir/stem-<local time>.mcap, with -1, -2 ... when that exists; creates log_dir. A stem too
+    long for a file name (or for PATH_MAX under log_dir) keeps a readable prefix and ends with a
+    hash of the whole stem: the same stem gives the same name, two stems never share one."""
     try:
         log_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise LogError(f"log folder {log_dir}: {e.strerror or e}") from None
+    room = min(NAME_MAX, PATH_MAX - 2 - len(os.fsencode(os.path.abspath(log_dir)))) - _TAIL
+    stem = _fit(stem, room, log_dir)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     path = log_dir / f"{stem}-{stamp}.mcap"
     i = 1
@@ -32,6 +47,18 @@ def new_log_path(log_dir: Path, stem: str) -> Path:
         path = log_dir / f"{stem}-{stamp}-{i}.mcap"
         i += 1
     return path
+
+
+def _fit(stem: str, room: int, log_dir: Path) -> str:
+    """stem if it fits in `room` bytes, else its first bytes, "-" and the hash of all of it."""
+    raw = os.fsencode(stem)
+    if len(raw) <= room:
+        return stem
+    if room < _HASH + 2:
+        raise LogError(f"log folder {log_dir}: too deep for a log file name (a path has at most "
+                       f"{PATH_MAX - 1} bytes)")
+    digest = hashlib.sha256(raw).hexdigest()[:_HASH]
+    return f"{raw[:room - _HASH - 1].decode(errors='ignore')}-{digest}"
 
 
 class LogObserver(Observer):

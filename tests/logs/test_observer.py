@@ -1,0 +1,78 @@
+"""The logging observer's side of a run log: its file name (new_log_path) fits any file system,
+and `hil run` with a plan name as long as the name rule allows."""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+from hil.cli import main
+from hil.logs import new_log_path, open_log
+
+NAME_MAX = 255  # bytes in a file name on ext4, xfs, btrfs, tmpfs
+PATH_MAX = 4096  # bytes in a path, its NUL included (Linux)
+LONG_PLAN = "p" + "lan_name.long-" * 17 + "x" * 11  # 250 characters: the plan name rule allows any length
+
+
+def deep_folder(root: Path, total: int) -> Path:
+    """A folder under root whose absolute path is `total` bytes long (components of 200 bytes)."""
+    d = root.resolve()
+    while len(os.fsencode(d)) < total - 201:
+        d = d / ("d" * 200)
+    return d / ("e" * (total - len(os.fsencode(d)) - 1))
+
+
+def stem_of(path: Path) -> str:
+    """The name without its -YYYYmmdd-HHMMSS stamp (and counter) and suffix."""
+    return re.sub(r"-\d{8}-\d{6}(-\d+)?\.mcap$", "", path.name)
+
+
+def test_log_names_fit_any_file_system(tmp_path: Path) -> None:
+    assert len(LONG_PLAN) == 250
+    stem = f"{LONG_PLAN}-ladrc_slow"
+    for folder in (tmp_path / "logs", deep_folder(tmp_path, 3950)):
+        path = new_log_path(folder, stem)
+        assert len(os.fsencode(path.name)) <= NAME_MAX
+        assert len(os.fsencode(path)) < PATH_MAX
+        path.write_bytes(b"")  # the file system takes it: no ENAMETOOLONG
+        assert len(os.fsencode(f"{path.stem}-report")) <= NAME_MAX  # `hil report`'s default folder for it
+        short = stem_of(path)
+        assert short.startswith(LONG_PLAN[:20])  # readable: the plan's name first
+        again = new_log_path(folder, stem)  # deterministic: the same stem, the same short name
+        assert stem_of(again) == short and again != path
+        other = new_log_path(folder, stem.replace("ladrc_slow", "pi"))  # a hash of the whole stem
+        assert stem_of(other) != short
+
+
+def test_short_log_names_are_kept(tmp_path: Path) -> None:
+    path = new_log_path(tmp_path / "logs", "return_to_center-ladrc")
+    assert stem_of(path) == "return_to_center-ladrc" and path.parent.is_dir()
+
+
+def write_plan(folder: Path, name: str, duration: str = "0.3 s") -> Path:
+    """A short lockstep plan that passes."""
+    plan = folder / "plan.yaml"
+    plan.write_text(f"""\
+name: {name}
+duration: {duration}
+seed: 1
+scenario:
+  speed: 30 km/h
+  steering:
+    - {{ramp_to: 5 deg, over: 0.2 s}}
+controllers: [{{name: ladrc, label: ladrc_slow}}]
+assertions:
+  - {{max: u_dc_max, below: 13.6 V}}
+""")
+    return plan
+
+
+def test_hil_run_logs_a_long_plan_name_in_a_deep_folder(tmp_path: Path, capsys) -> None:
+    logs = deep_folder(tmp_path, 3900)
+    assert main(["run", str(write_plan(tmp_path, LONG_PLAN)), "--log-dir", str(logs), "--json"]) == 0
+    (path,) = logs.iterdir()
+    assert len(os.fsencode(path.name)) <= NAME_MAX
+    log = open_log(path)
+    assert log.complete and log.metadata["run"]["plan"] == LONG_PLAN  # the full name, in the metadata
+    assert str(path) in capsys.readouterr().out
