@@ -20,7 +20,9 @@ from typing import Any
 
 import can
 
-from ._mcap import RunLogger
+from hil.errors import LogError
+
+from ._mcap import RunLogger, log_error
 from ._read import open_log
 
 FORMATS: Mapping[str, type[can.io.generic.MessageWriter]] = {
@@ -102,17 +104,36 @@ class TeeWriter:
             log.truth(t, plant.truth())                # anything else: the RunLogger's method
 
     The text files are flushed whenever the RunLogger writes a chunk, so a kill loses about as
-    much of them as of the MCAP log (BLF keeps its own 128 KiB container buffer)."""
+    much of them as of the MCAP log (BLF keeps its own 128 KiB container buffer).
+
+    A file that cannot be written raises one LogError naming it, as the RunLogger does; close()
+    after that closes everything and raises nothing more."""
 
     def __init__(self, logger: RunLogger, outputs: Mapping[str, str | Path]) -> None:
         self.logger = logger
-        self.writers = [make_writer(fmt, out) for fmt, out in outputs.items()]
+        self.outputs = list(outputs.values())
+        self.writers: list[can.io.generic.MessageWriter] = []
+        self.failure: LogError | None = None  # the first python-can file that failed
         self._flushes = logger.flush_count
+        for fmt, out in outputs.items():
+            try:
+                self.writers.append(make_writer(fmt, out))
+            except OSError as e:
+                self._stop_writers()
+                raise log_error(out, e) from None
+
+    def _fail(self, out: object, e: OSError) -> LogError:
+        err = log_error(out, e)
+        if self.failure is None:
+            self.failure = err
+        return err
 
     def frame(self, t: float, arbitration_id: int, data: bytes | bytearray | list[int],
               direction: str = "rx", channel: object = "can0", *, is_extended: bool = False,
               is_fd: bool = False, is_error: bool = False, is_rtr: bool = False,
               dlc: int | None = None) -> None:
+        if self.failure is not None:
+            raise self.failure
         self.logger.frame(t, arbitration_id, data, direction, channel, is_extended=is_extended,
                           is_fd=is_fd, is_error=is_error, is_rtr=is_rtr, dlc=dlc)
         msg = can.Message(
@@ -121,8 +142,11 @@ class TeeWriter:
             dlc=len(data) if dlc is None else dlc, data=bytes(data),
             channel=channel, is_rx=direction == "rx", check=False,
         )
-        for w in self.writers:
-            w.on_message_received(msg)
+        for out, w in zip(self.outputs, self.writers):
+            try:
+                w.on_message_received(msg)
+            except OSError as e:
+                raise self._fail(out, e) from None
         if self.logger.flush_count != self._flushes:
             self._flushes = self.logger.flush_count
             self._flush_files()
@@ -130,21 +154,41 @@ class TeeWriter:
     frame_message = RunLogger.frame_message  # the same Message -> frame() mapping
 
     def _flush_files(self) -> None:
-        for w in self.writers:
+        for out, w in zip(self.outputs, self.writers):
             f = getattr(w, "file", None)
             if f is not None and not f.closed and not isinstance(w, can.BLFWriter):
-                f.flush()
+                try:
+                    f.flush()
+                except OSError as e:
+                    raise self._fail(out, e) from None
 
     def flush(self) -> None:
         self.logger.flush()
         self._flush_files()
 
     def close(self, error: BaseException | None = None) -> None:
+        """Close the MCAP log and the python-can files: all of them, whatever fails. The first
+        failure is raised, unless one was raised before (then the files are closed quietly)."""
+        failed = self.failure is not None or self.logger.failure is not None
+        first: LogError | None = None
         try:
             self.logger.close(error)
+        except LogError as e:
+            first = e
         finally:
-            for w in self.writers:
+            stopped = self._stop_writers()
+        first = first or stopped
+        if first is not None and not failed:
+            raise first
+
+    def _stop_writers(self) -> LogError | None:
+        first = None
+        for out, w in zip(self.outputs, self.writers):
+            try:
                 w.stop()
+            except OSError as e:  # a buffered write that did not fit
+                first = first or self._fail(out, e)
+        return first
 
     def __getattr__(self, name: str) -> Any:
         # everything but frames (truth, ledger, event, frames_logged ...) is the RunLogger's

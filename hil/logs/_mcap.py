@@ -18,6 +18,10 @@ defer_chunks=True both happen in idle(), which a realtime loop calls in its slac
 straight to the file descriptor (no user-space buffer), so a SIGKILL loses only the chunk in
 progress. `close()` (also on an exception or KeyboardInterrupt through the context manager)
 writes the summary and indices.
+
+A write that fails (a full disk) raises one LogError naming the log; from then on nothing more
+is written, and close() only cuts the file back to its last whole record, so that open_log reads
+it up to its last complete chunk.
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ from types import TracebackType
 from typing import Any
 
 from mcap.writer import CompressionType, Writer
+
+from hil.errors import LogError
 
 LOG_FORMAT_VERSION = "1"
 PROFILE = ""  # no MCAP profile: plain JSON channels
@@ -270,6 +276,11 @@ def _media_type(name: str) -> str:
 # ---------------------------------------------------------------------------- output
 
 
+def log_error(path: object, e: OSError) -> LogError:
+    """The one-line error for a log file that cannot be written: "log PATH: No space left on device"."""
+    return LogError(f"log {path}: {e.strerror or e}")
+
+
 class _DirectFile:
     """The mcap Writer's output: every write goes to the kernel at once (os.write), so what
     the Writer has written survives a SIGKILL of this process. The Writer writes only whole
@@ -295,10 +306,14 @@ class _DirectFile:
         if self.fsync:
             os.fsync(self.fd)
 
+    def cut(self) -> None:
+        """Drop what a failed write left after the last whole write."""
+        os.ftruncate(self.fd, self.pos)
+
     def close(self) -> None:
-        if self.fd >= 0:
-            os.close(self.fd)
-            self.fd = -1
+        fd, self.fd = self.fd, -1  # released even when close() fails (Linux)
+        if fd >= 0:
+            os.close(fd)
 
 
 @dataclass
@@ -356,7 +371,10 @@ class RunLogger:
         self._contract = contract
         self.chunk_size = chunk_size
         self.defer_chunks = defer_chunks
-        self._stream = _DirectFile(self.path, fsync)
+        try:
+            self._stream = _DirectFile(self.path, fsync)
+        except OSError as e:
+            raise log_error(self.path, e) from None
         self._writer = Writer(
             # deferred: the Writer's own size check is only the hard cap, idle() writes chunks
             self._stream, chunk_size=chunk_size * (4 if defer_chunks else 1),
@@ -373,6 +391,7 @@ class RunLogger:
         from plant_rt.plant import QUADRANT_NAMES, STAGE_NAMES
         self._label_names = (STAGE_NAMES, QUADRANT_NAMES)
         self._closed = False
+        self.failure: LogError | None = None  # the write that failed: nothing more is written
         self.frames_logged = 0
         self.frames_tx = 0
         self.frames_rx = 0
@@ -382,22 +401,31 @@ class RunLogger:
         self.records_flushed = 0
         self._last_t = 0.0
 
-        try:
-            self._writer.start(profile=PROFILE, library=f"sbw-hil mcaplog {LOG_FORMAT_VERSION}")
-            self._frames = self._register(TOPIC_FRAMES, FRAME_SCHEMA)
-            self._write_metadata(metadata, chunk_size, compression)
-            for name, content in (attachments or {}).items():
-                data = content.encode() if isinstance(content, str) else bytes(content)
-                now_ns = time.time_ns()
-                self._writer.add_attachment(now_ns, now_ns, name, _media_type(name), data)
-            self._writer.flush()  # header, metadata, attachments on disk before the first record
-        except BaseException:
-            self._stream.close()  # e.g. metadata that is not JSON-able: no fd left behind
-            raise
+        self._start(metadata, attachments or {}, chunk_size, compression)
         self._last_pos = self._stream.pos
         self._flush_due = self._clock() + self.flush_interval_s
 
     # ------------------------------------------------------------------ setup
+
+    def _start(self, metadata: Mapping[str, Mapping[str, object] | str], attachments: Mapping[str, str | bytes],
+               chunk_size: int, compression: str) -> None:
+        """Header, metadata and attachments, on disk before the first record."""
+        try:
+            self._writer.start(profile=PROFILE, library=f"sbw-hil mcaplog {LOG_FORMAT_VERSION}")
+            self._frames = self._register(TOPIC_FRAMES, FRAME_SCHEMA)
+            self._write_metadata(metadata, chunk_size, compression)
+            for name, content in attachments.items():
+                data = content.encode() if isinstance(content, str) else bytes(content)
+                now_ns = time.time_ns()
+                self._writer.add_attachment(now_ns, now_ns, name, _media_type(name), data)
+            self._writer.flush()
+        except OSError as e:
+            self._closed = True
+            self._release(self._fail(e))
+            raise self._fail(e) from None
+        except BaseException:
+            self._stream.close()  # e.g. metadata that is not JSON-able: no fd left behind
+            raise
 
     def _write_metadata(self, metadata: Mapping[str, Mapping[str, object] | str],
                         chunk_size: int, compression: str) -> None:
@@ -435,16 +463,32 @@ class RunLogger:
 
     # ------------------------------------------------------------------ writing
 
-    def _add(self, channel_id: int, t: float, payload: str, sequence: int = 0) -> None:
+    def _refuse(self) -> None:
         if self._closed:
             raise ValueError(f"{self.path}: log already closed")
+        assert self.failure is not None
+        raise self.failure
+
+    def _fail(self, e: OSError) -> LogError:
+        """The LogError of the first write that failed; the mcap Writer is left half way through
+        a record, so nothing is written after it."""
+        if self.failure is None:
+            self.failure = log_error(self.path, e)
+        return self.failure
+
+    def _add(self, channel_id: int, t: float, payload: str, sequence: int = 0) -> None:
+        if self._closed or self.failure is not None:
+            self._refuse()
         ns = round(t * 1e9)
         if ns < 0:
             raise ValueError(f"log time {t!r} s is negative")
         data = payload.encode()
         self.records_logged += 1
         self._last_t = t
-        self._writer.add_message(channel_id, ns, data, ns, sequence)
+        try:
+            self._writer.add_message(channel_id, ns, data, ns, sequence)
+        except OSError as e:  # the chunk it finished did not fit on the disk
+            raise self._fail(e) from None
         self._pending += len(data) + 31  # + the Message record header
         if self._stream.pos != self._last_pos:  # the Writer wrote a full chunk
             self._written()
@@ -475,7 +519,12 @@ class RunLogger:
         """Write the chunk in progress now (Writer.flush finishes it early)."""
         if self._closed:
             return
-        self._writer.flush()
+        if self.failure is not None:
+            raise self.failure
+        try:
+            self._writer.flush()
+        except OSError as e:
+            raise self._fail(e) from None
         if self._stream.pos != self._last_pos:
             self._written()
         else:
@@ -655,33 +704,61 @@ class RunLogger:
 
     def add_metadata(self, name: str, data: Mapping[str, object] | str) -> None:
         """One more metadata record (e.g. the verdict summary at the end of the run)."""
-        if self._closed:
-            raise ValueError(f"{self.path}: log already closed")
-        self._writer.add_metadata(name, _metadata_record(data))
+        if self._closed or self.failure is not None:
+            self._refuse()
+        try:
+            self._writer.add_metadata(name, _metadata_record(data))
+        except OSError as e:
+            raise self._fail(e) from None
         self._last_pos = self._stream.pos  # metadata goes outside chunks: no records written
 
     # ------------------------------------------------------------------ closing
 
     def close(self, error: BaseException | None = None) -> None:
-        """Write the last chunk, a "run_end" metadata record and the summary. Idempotent."""
+        """Write the last chunk, a "run_end" metadata record and the summary. Idempotent. A write
+        that fails here raises LogError; after an earlier failed write it writes nothing and
+        raises nothing (that failure was raised already)."""
         if self._closed:
             return
+        failed = self.failure is not None
         try:
-            if error is not None:
-                self.event(self._last_t, "log_aborted", f"{type(error).__name__}: {error}")
-            self._writer.add_metadata("run_end", {
-                "frames_logged": str(self.frames_logged),
-                "frames_tx": str(self.frames_tx),
-                "frames_rx": str(self.frames_rx),
-                "records_logged": str(self.records_logged),
-                "clean": "false" if error is not None else "true",
-                "error": "" if error is None else f"{type(error).__name__}: {error}",
-            })
-            self._writer.finish()
-            self._stream.flush()
+            if not failed:
+                self._finish(error)
+        except OSError as e:
+            self._fail(e)
+        except LogError:
+            pass  # self.failure, from the log_aborted event
         finally:
             self._closed = True
+            self._release(self.failure)
+        if self.failure is not None and not failed:
+            raise self.failure
+
+    def _finish(self, error: BaseException | None) -> None:
+        if error is not None:
+            self.event(self._last_t, "log_aborted", f"{type(error).__name__}: {error}")
+        self._writer.add_metadata("run_end", {
+            "frames_logged": str(self.frames_logged),
+            "frames_tx": str(self.frames_tx),
+            "frames_rx": str(self.frames_rx),
+            "records_logged": str(self.records_logged),
+            "clean": "false" if error is not None else "true",
+            "error": "" if error is None else f"{type(error).__name__}: {error}",
+        })
+        self._writer.finish()
+        self._stream.flush()
+
+    def _release(self, failure: LogError | None) -> None:
+        """Close the file; after a failed write, cut it back to its last whole record first."""
+        if failure is not None:
+            try:
+                self._stream.cut()
+            except OSError:
+                pass  # best effort: open_log stops at a partial last record anyway
+        try:
             self._stream.close()
+        except OSError as e:  # a file system that reports a lost write only here (NFS)
+            self._fail(e)
 
     @property
     def closed(self) -> bool:

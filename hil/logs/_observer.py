@@ -68,14 +68,15 @@ class LogObserver(Observer):
 
     def __init__(self, path: Path, *, metadata: Mapping[str, Any], attachments: Mapping[str, bytes],
                  contract: Contract, clock: RunClock, also: tuple[str, ...] = (), decoded: bool = True) -> None:
-        try:
-            # realtime: smaller chunks, written in idle() in the tick's slack
-            self.logger = RunLogger(path, metadata=metadata, attachments=attachments, contract=contract,
-                                    **({} if clock.lockstep else REALTIME_OPTIONS))
-        except OSError as e:
-            raise LogError(f"log {path}: {e.strerror or e}") from None
+        # realtime: smaller chunks, written in idle() in the tick's slack
+        self.logger = RunLogger(path, metadata=metadata, attachments=attachments, contract=contract,
+                                **({} if clock.lockstep else REALTIME_OPTIONS))
         self.path = path
-        self.tee = TeeWriter(self.logger, {f: path.with_suffix(SUFFIXES[f]) for f in also}) if also else None
+        try:
+            self.tee = TeeWriter(self.logger, {f: path.with_suffix(SUFFIXES[f]) for f in also}) if also else None
+        except BaseException:
+            self.logger.close()
+            raise
         self.clock = clock
         self.decoded = decoded
         self._frames = self.tee or self.logger
@@ -109,9 +110,6 @@ class LogObserver(Observer):
             logger.idle()
 
     def close(self, error: BaseException | None = None) -> None:
-        """Close the python-can files and the MCAP log (error: marks the log not clean)."""
-        try:
-            if self.tee is not None:
-                self.tee.close()
-        finally:
-            self.logger.close(error=error)
+        """Close the MCAP log and the python-can files (error: marks the log not clean). Raises
+        LogError only for a write that fails here, never a second time."""
+        self._frames.close(error)

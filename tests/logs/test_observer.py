@@ -7,8 +7,12 @@ import os
 import re
 from pathlib import Path
 
+import pytest
+
 from hil.cli import main
-from hil.logs import new_log_path, open_log
+from hil.driver import RunClock
+from hil.errors import LogError
+from hil.logs import LogObserver, new_log_path, open_log
 
 NAME_MAX = 255  # bytes in a file name on ext4, xfs, btrfs, tmpfs
 PATH_MAX = 4096  # bytes in a path, its NUL included (Linux)
@@ -76,3 +80,27 @@ def test_hil_run_logs_a_long_plan_name_in_a_deep_folder(tmp_path: Path, capsys) 
     log = open_log(path)
     assert log.complete and log.metadata["run"]["plan"] == LONG_PLAN  # the full name, in the metadata
     assert str(path) in capsys.readouterr().out
+
+
+def observer(path: Path, contract, also: tuple[str, ...] = ()) -> LogObserver:
+    return LogObserver(path, metadata={"plan": "observer"}, attachments={}, contract=contract,
+                       clock=RunClock(True, 0.0), also=also)
+
+
+def test_observer_close_with_also_marks_the_log_not_clean(tmp_path: Path, contract) -> None:
+    obs = observer(tmp_path / "run.mcap", contract, also=("candump",))
+    obs.logger.event(0.5, "fault_injected", "x")
+    obs.close(error=RuntimeError("boom"))
+    log = open_log(tmp_path / "run.mcap")
+    assert log.metadata["run_end"]["clean"] == "false" and "boom" in log.metadata["run_end"]["error"]
+    assert log.events()[-1]["kind"] == "log_aborted"
+    assert (tmp_path / "run.log").is_file()
+
+
+def test_observer_that_cannot_open_a_file_is_one_log_error(tmp_path: Path, contract) -> None:
+    with pytest.raises(LogError, match=f"^log {tmp_path}/gone/run.mcap: No such file or directory$"):
+        observer(tmp_path / "gone" / "run.mcap", contract)
+    (tmp_path / "run.log").mkdir()  # the candump file cannot be opened: the MCAP log is closed
+    with pytest.raises(LogError, match=f"^log {tmp_path}/run.log: Is a directory$"):
+        observer(tmp_path / "run.mcap", contract, also=("candump",))
+    assert open_log(tmp_path / "run.mcap").complete
