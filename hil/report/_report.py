@@ -89,6 +89,11 @@ ENERGY_ROWS: tuple[tuple[str, str, str], ...] = (
 PACING_KEYS = ("mode", "catch_up", "ticks", "lateness_p50_us", "lateness_p99_us", "lateness_max_us",
                "deadline_misses", "overruns", "skipped_ticks", "behind_ticks", "longest_stall_ms")
 ASSERTION_KINDS = ("assertion", "assertion_result")
+# The runner's verdicts and assertion statuses (docs/test_plans.md). The report adds INCOMPLETE:
+# a log without its verdict event (cut short, or the run died) and, with it, its assertions.
+VERDICTS = ("pass", "fail", "inconclusive", "error", "aborted")
+ASSERTION_RESULTS = ("pass", "fail", "inconclusive")
+INCOMPLETE = "INCOMPLETE"
 E2E_OK = frozenset(s.name for s in VALID_STATUSES)  # AUTOSAR: data usable, by name
 BATCH = 8192  # rows converted to numpy at a time
 
@@ -411,6 +416,8 @@ def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
     )
     run.assertions = [_assertion(e) for e in scan.events if e.get("kind") in ASSERTION_KINDS]
     run.verdict = _verdict(run)
+    for a in run.assertions:
+        a["result"] = INCOMPLETE if run.verdict == INCOMPLETE else _result(a)
     for e in reversed(scan.events):
         if e.get("kind") == "verdict" and isinstance(e.get("metrics"), dict):
             run.metrics = e["metrics"]
@@ -531,20 +538,55 @@ def _assertion(e: dict[str, Any]) -> dict[str, Any]:
 
 
 def _verdict(run: RunData) -> str:
-    """The logged verdict event; else FAIL/PASS from the logged assertions (marked so)."""
+    """The run's verdict event (the last one), as logged; INCOMPLETE for a plan run's log that
+    has none: whatever its assertions say, the run did not finish writing its verdict. "-" for
+    a log that is not a plan run's (no plan, no assertions, whole)."""
     for e in reversed(run.events):
         if e.get("kind") == "verdict":
+            text = str(e.get("verdict") or e.get("detail") or "").strip().lower()
+            word = text.split()[0] if text else ""
             passed = e.get("passed")
-            if isinstance(passed, bool):
-                return "PASS" if passed else "FAIL"
-            text = str(e.get("verdict") or e.get("detail") or "").strip()
-            return text.split()[0].upper() if text else "?"
-    if any(e.get("kind") == "log_aborted" for e in run.events):
-        return "ABORTED"
-    if run.assertions:
-        ok = all(bool(a.get("passed")) for a in run.assertions)
-        return ("PASS" if ok else "FAIL") + " (from the assertions; no verdict logged)"
-    return "INCOMPLETE" if run.truncated else "-"
+            if word not in VERDICTS and isinstance(passed, bool):  # an older log: only `passed`
+                word = "pass" if passed else "fail"
+            if word == "pass" and passed is False:  # an event that contradicts itself
+                return "UNKNOWN"
+            return word.upper() if word in VERDICTS else f"UNKNOWN ({text})" if text else "UNKNOWN"
+    if run.plan or run.assertions or run.truncated or _aborted(run):
+        return INCOMPLETE
+    return "-"
+
+
+def _result(a: dict[str, Any]) -> str:
+    """An assertion event's result: its `status`; an older event's `passed`. PASS only when the
+    event says pass and nothing in it says otherwise."""
+    passed = a.get("passed")
+    status = str(a.get("status") or "").lower()
+    if not status and isinstance(passed, bool):
+        status = "pass" if passed else "fail"
+    if status not in ASSERTION_RESULTS or (status == "pass" and passed is False):
+        return "UNKNOWN"
+    return status.upper()
+
+
+def _aborted(run: RunData) -> str:
+    """The log_aborted event's detail (the exception that ended the run), "" without one."""
+    return next((str(e.get("detail", "")) for e in run.events if e.get("kind") == "log_aborted"), "")
+
+
+def assertion_counts(run: RunData) -> dict[str, int]:
+    """Assertion results by kind: pass, fail, inconclusive, incomplete (and unknown, if any)."""
+    counts = Counter(str(a.get("result", "")).lower() for a in run.assertions)
+    return {k: counts.pop(k, 0) for k in (*ASSERTION_RESULTS, "incomplete")} | dict(counts)
+
+
+def incomplete_reason(run: RunData) -> str:
+    """Why a run's verdict is INCOMPLETE, as a phrase."""
+    why = _aborted(run)
+    if why:
+        return f"the run ended by {why}"
+    if run.truncated:
+        return "the log was cut short"
+    return "the run did not log one"
 
 
 # ---------------------------------------------------------------------------- tables
@@ -618,12 +660,13 @@ def _energy_table(runs: list[RunData], names: list[str]) -> Table:
 def _runs_table(runs: list[RunData], names: list[str]) -> Table:
     rows = []
     for n, r in zip(names, runs):
-        failed = sum(not a.get("passed") for a in r.assertions)
+        counts = assertion_counts(r)
+        judged = r.verdict != INCOMPLETE
         rows.append([n, r.path.name, r.plan or "—", r.controller, r.t_end,
-                     "yes" if not r.truncated else "NO (truncated)", r.verdict,
-                     f"{len(r.assertions) - failed}/{len(r.assertions)}" if r.assertions else "—"])
+                     "yes" if not r.truncated else "NO (truncated)", r.verdict]
+                    + [counts[k] if judged else None for k in ASSERTION_RESULTS])
     return Table("Runs", ["run", "log", "plan", "controller", "duration s", "complete", "verdict",
-                          "assertions passed"], rows)
+                          *ASSERTION_RESULTS], rows)
 
 
 def _assertion_table(runs: list[RunData], names: list[str]) -> Table:
@@ -632,7 +675,7 @@ def _assertion_table(runs: list[RunData], names: list[str]) -> Table:
         for a in r.assertions:
             rows.append([n, a.get("name", a.get("detail", "")), a.get("controller") or "", a.get("value"),
                          a.get("op") or "", a.get("limit"), a.get("unit") or "",
-                         "PASS" if a.get("passed") else "FAIL", a.get("detail", "")])
+                         a["result"], a.get("reason") or a.get("detail", "")])
     return Table("Assertions", ["run", "assertion", "controller", "value", "op", "limit", "unit", "result",
                                 "detail"], rows)
 
@@ -951,7 +994,8 @@ def _json(runs: list[RunData], names: list[str]) -> dict[str, Any]:
             "name": n, "log": str(r.path), "plan": r.plan, "controller": r.controller, "label": r.label,
             "complete": not r.truncated, "problem": r.problem(), "verdict": r.verdict,
             "duration_s": r.t_end, "ledger": r.ledger_final, "ledger_is_final": r.ledger_is_final,
-            "pacing": r.pacing_final, "assertions": r.assertions, "metrics": r.metrics,
+            "pacing": r.pacing_final, "assertions": r.assertions,
+            "assertion_counts": assertion_counts(r), "metrics": r.metrics,
             "ledger_mismatches": ledger_mismatches(r),
             "frames": {"tx": r.frames_tx, "rx": r.frames_rx, "error": r.error_frames},
             "run_end": r.run_end, "dbc": r.dbc,
@@ -961,6 +1005,19 @@ def _json(runs: list[RunData], names: list[str]) -> dict[str, Any]:
             "events": r.events,
         })
     return {"runs": out}
+
+
+def _verdict_section(runs: list[RunData], names: list[str], table: Table) -> list[str]:
+    md = ["## Verdict and assertions", "",
+          "Each verdict is the run's `verdict` event as logged (docs/reports.md); a log without one "
+          "is INCOMPLETE, and so are its assertions. INCONCLUSIVE: nothing failed, but something "
+          "could not be judged.", ""]
+    for n, r in zip(names, runs):
+        if r.verdict == INCOMPLETE:
+            md += [f"> **{n}: incomplete.** The log has no verdict event: {incomplete_reason(r)}. Its "
+                   f"{len(r.assertions)} logged assertion result(s) are in report.json as logged.", ""]
+    md += [table.markdown(), ""] if table.rows else ["No assertion results in the logs (/events).", ""]
+    return md
 
 
 def _markdown(runs, names, tables, figs, fig7, opt: ReportOptions) -> str:
@@ -974,11 +1031,7 @@ def _markdown(runs, names, tables, figs, fig7, opt: ReportOptions) -> str:
         if r.truncated:
             md += [f"> **Truncated log.** `{r.path.name}`: {r.problem()}.", ""]
     md += ["## Runs", "", tables["runs"].markdown(), ""]
-    md += ["## Verdict and assertions", ""]
-    if tables["assertions"].rows:
-        md += [tables["assertions"].markdown(), ""]
-    else:
-        md += ["No assertion results in the logs (/events).", ""]
+    md += _verdict_section(runs, names, tables["assertions"])
     e = tables["energy"]
     md += ["## Energy accounting", "",
            "Final `/plant/ledger` record of each run (J; eta and capture in %). The balance closes as "

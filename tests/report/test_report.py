@@ -28,6 +28,8 @@ from hil.report._report import (
     ReportOptions,
     Trace,
     fmt,
+    _result,
+    _verdict,
     ledger_mismatches,
     make_report,
     read_run,
@@ -236,7 +238,7 @@ def test_bus_statistics_against_the_dbc(two_runs, report2) -> None:
 def test_assertions_and_verdict_from_events(two_runs, report2) -> None:
     runs = {r[0]: r for r in report2.tables["runs"].rows}
     assert runs["ladrc"][6] == "PASS" and runs["pi"][6] == "FAIL"
-    assert runs["ladrc"][7] == "2/2" and runs["pi"][7] == "1/2"
+    assert runs["ladrc"][7:] == [2, 0, 0] and runs["pi"][7:] == [1, 1, 0]  # pass, fail, inconclusive
     rows = report2.tables["assertions"].rows
     assert [(r[0], r[1], r[7]) for r in rows] == [
         ("ladrc", "max(u_dc) < 13.6 V", "PASS"), ("ladrc", "E_R = 0 J", "PASS"),
@@ -409,3 +411,117 @@ def test_report_of_real_runner_logs_matches_its_json(tmp_path) -> None:
     bus = {(row[0], row[1], row[3]): row for row in res.tables["bus"].rows}
     assert bus[("ladrc", "PlantFast", "tx")][6] == pytest.approx(1.0, abs=1e-9)  # lockstep: exactly 1 ms
     assert {p.stem for p in res.files} >= {"fig5a_u_dc", "fig5d_leso", "fig6_profile"}
+
+
+# ---------------------------------------------------------------------------- verdicts you can trust
+
+
+def end_run(w: Written, results: list[tuple[str, str, str]], verdict: str | None, t: float,
+            flush_after: int | None = None) -> Path:
+    """The runner's end of a run on write_run(close=False)'s open log: one assertion event per
+    (name, status, reason) as hil.plans logs them, then the verdict event (None: none), then
+    close. flush_after: the chunk is written after that many assertions (a flush fell due)."""
+    log = w.logger
+    assert log is not None
+    for i, (name, status, reason) in enumerate(results, start=1):
+        log.event(t, "assertion", name, passed=status == "pass", status=status,
+                  value=None if status == "inconclusive" else 1.0, limit=2.0, reason=reason)
+        if i == flush_after:
+            log.flush()
+    if verdict is not None:
+        log.event(t, "verdict", verdict, metrics={"u_dc_max": 12.5})
+    log.close()
+    return w.path
+
+
+def cut_in_last_chunk(path: Path, out: Path, at: float) -> Path:
+    """A copy of a closed log cut inside its last chunk (at 0: at its first byte), as a kill or a
+    full disk during the final flush leaves it."""
+    last = open_log(path).chunks[-1]
+    out.write_bytes(path.read_bytes()[: last.offset + int(at * last.length)])
+    return out
+
+
+def results(md: str) -> list[str]:
+    """The page's verdict cells (Runs table), then its assertion result cells."""
+    assertions = md_table(md.split("## Verdict and assertions")[1], "run")
+    return [r[6] for r in md_table(md, "run")] + [r[7] for r in assertions]
+
+
+@pytest.mark.parametrize("at", [0.0, 0.5])
+def test_failing_run_cut_in_its_final_flush_is_incomplete_not_pass(tmp_path: Path, at: float) -> None:
+    """The first assertion (a pass) reached the disk in a chunk of its own; the failing one and
+    the verdict were in the last chunk, which the kill cut: no verdict event, so no PASS."""
+    w = write_run(tmp_path / "pi.mcap", "pi", duration=0.5, frames=False, close=False)
+    end_run(w, [("max(u_dc) < 13.6 V", "pass", ""), ("E_R = 0 J", "fail", "E_R 0.3 J")], "fail", 0.5,
+            flush_after=1)
+    cut = cut_in_last_chunk(w.path, tmp_path / "cut.mcap", at)
+    logged = open_log(cut).events()
+    assert [e["kind"] for e in logged][-1] == "assertion" and logged[-1]["passed"]  # the test's premise
+    res = make_report([cut], tmp_path / "rep")
+    run = res.runs[0]
+    assert run.verdict == "INCOMPLETE"
+    assert [a["result"] for a in run.assertions] == ["INCOMPLETE"]
+    md = res.markdown_path.read_text()
+    assert results(md) == ["INCOMPLETE", "INCOMPLETE"]
+    assert "no verdict event" in md
+    exact = json.loads((tmp_path / "rep" / "report.json").read_text())["runs"][0]
+    assert exact["verdict"] == "INCOMPLETE" and exact["assertions"][0]["result"] == "INCOMPLETE"
+    assert exact["assertions"][0]["passed"] is True  # the event itself, as logged
+    assert exact["assertion_counts"] == {"pass": 0, "fail": 0, "inconclusive": 0, "incomplete": 1}
+
+
+def test_run_without_a_verdict_event_is_incomplete(tmp_path: Path) -> None:
+    """A closed log whose run ended without a verdict (the runner died after its assertions)."""
+    w = write_run(tmp_path / "ladrc.mcap", "ladrc", duration=0.5, frames=False, close=False)
+    end_run(w, [("max(u_dc) < 13.6 V", "pass", "")], None, 0.5)
+    run = read_run(w.path)
+    assert not run.truncated and run.verdict == "INCOMPLETE"
+    assert [a["result"] for a in run.assertions] == ["INCOMPLETE"]
+
+
+def test_inconclusive_assertions_and_verdict_are_not_pass(tmp_path: Path) -> None:
+    w = write_run(tmp_path / "ladrc.mcap", "ladrc", duration=0.5, frames=False, close=False)
+    end_run(w, [("max(u_dc) < 13.6 V", "pass", ""), ("settling(delta_f) < 0.3 s", "inconclusive",
+                                                    "no sample in its window"),
+                ("fault drop acted", "inconclusive", "it injected nothing in the run")], "inconclusive", 0.5)
+    res = make_report([w.path], tmp_path / "rep")
+    run = res.runs[0]
+    assert run.verdict == "INCONCLUSIVE"
+    assert [a["result"] for a in run.assertions] == ["PASS", "INCONCLUSIVE", "INCONCLUSIVE"]
+    runs = res.tables["runs"]
+    row = runs.rows[0]
+    counts = {c: row[runs.columns.index(c)] for c in ("pass", "fail", "inconclusive")}
+    assert counts == {"pass": 1, "fail": 0, "inconclusive": 2}
+    md = res.markdown_path.read_text()
+    table = md_table(md.split("## Verdict and assertions")[1], "run")
+    assert [(r[1], r[7], r[8]) for r in table] == [
+        ("max(u_dc) < 13.6 V", "PASS", ""), ("settling(delta_f) < 0.3 s", "INCONCLUSIVE", "no sample in its window"),
+        ("fault drop acted", "INCONCLUSIVE", "it injected nothing in the run")]
+    assert md_table(md, "run")[0][6] == "INCONCLUSIVE"
+    exact = json.loads((tmp_path / "rep" / "report.json").read_text())["runs"][0]
+    assert exact["verdict"] == "INCONCLUSIVE"
+    assert exact["assertion_counts"] == {"pass": 1, "fail": 0, "inconclusive": 2, "incomplete": 0}
+    assert [a["result"] for a in exact["assertions"]] == ["PASS", "INCONCLUSIVE", "INCONCLUSIVE"]
+
+
+@pytest.mark.parametrize("events, verdict", [
+    ([{"kind": "verdict", "detail": "pass"}], "PASS"),
+    ([{"kind": "verdict", "detail": "PASS", "passed": True}], "PASS"),  # an older log
+    ([{"kind": "verdict", "detail": "", "passed": False}], "FAIL"),
+    ([{"kind": "verdict", "detail": "pass", "passed": False}], "UNKNOWN"),  # contradicts itself
+    ([{"kind": "verdict", "detail": "passed"}], "UNKNOWN (passed)"),
+    ([{"kind": "verdict", "detail": "fail"}, {"kind": "verdict", "detail": "pass"}], "PASS"),  # the last one
+    ([{"kind": "log_aborted", "detail": "RuntimeError: boom"}], "INCOMPLETE"),
+])
+def test_verdict_is_the_logged_event(report2, events, verdict) -> None:
+    assert _verdict(replace(report2.runs[0], events=events)) == verdict
+
+
+@pytest.mark.parametrize("event, result", [
+    ({"status": "pass", "passed": True}, "PASS"), ({"status": "inconclusive", "passed": False}, "INCONCLUSIVE"),
+    ({"passed": True}, "PASS"), ({"passed": False}, "FAIL"), ({"status": "pass", "passed": False}, "UNKNOWN"),
+    ({"status": "skipped"}, "UNKNOWN"), ({}, "UNKNOWN"),
+])
+def test_assertion_result_is_its_status(event, result) -> None:
+    assert _result(event) == result
