@@ -3,6 +3,8 @@ MCAP log as the run goes (hil.driver's run loop calls it), and the log's file na
 
 from __future__ import annotations
 
+import hashlib
+import os
 import time
 from pathlib import Path
 from typing import Any, Mapping
@@ -19,12 +21,25 @@ from ._mcap import REALTIME_OPTIONS, RunLogger
 LEDGER_EVERY_S = 0.01  # s of run time between /ledger (and /ecu/status) records
 
 
+NAME_MAX = 255  # bytes in a file name (ext4, xfs, btrfs, tmpfs)
+PATH_MAX = 4096  # bytes in a path, its terminating NUL included (Linux)
+# What follows the stem in a log's name or a name made from it: "-YYYYmmdd-HHMMSS", "-N" for a
+# second log in the same second, and the longest suffix (`hil report`'s "<name>-report/"; ".mcap"
+# is shorter)
+_TAIL = len("-20260101-120000-99999-report")
+_HASH = 10  # hex digits of the full stem's sha256 that end a shortened stem
+
+
 def new_log_path(log_dir: Path, stem: str) -> Path:
-    """log_dir/stem-<local time>.mcap, with -1, -2 ... when that exists; creates log_dir."""
+    """log_dir/stem-<local time>.mcap, with -1, -2 ... when that exists; creates log_dir. A stem too
+    long for a file name (or for PATH_MAX under log_dir) keeps a readable prefix and ends with a
+    hash of the whole stem: the same stem gives the same name, two stems never share one."""
     try:
         log_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise LogError(f"log folder {log_dir}: {e.strerror or e}") from None
+    room = min(NAME_MAX, PATH_MAX - 2 - len(os.fsencode(os.path.abspath(log_dir)))) - _TAIL
+    stem = _fit(stem, room, log_dir)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     path = log_dir / f"{stem}-{stamp}.mcap"
     i = 1
@@ -34,6 +49,18 @@ def new_log_path(log_dir: Path, stem: str) -> Path:
     return path
 
 
+def _fit(stem: str, room: int, log_dir: Path) -> str:
+    """stem if it fits in `room` bytes, else its first bytes, "-" and the hash of all of it."""
+    raw = os.fsencode(stem)
+    if len(raw) <= room:
+        return stem
+    if room < _HASH + 2:
+        raise LogError(f"log folder {log_dir}: too deep for a log file name (a path has at most "
+                       f"{PATH_MAX - 1} bytes)")
+    digest = hashlib.sha256(raw).hexdigest()[:_HASH]
+    return f"{raw[:room - _HASH - 1].decode(errors='ignore')}-{digest}"
+
+
 class LogObserver(Observer):
     """Writes what the run loop shows it into a RunLogger (and, with `also`, the same frames
     through python-can's writers next to it). The caller closes it with close() once the run's
@@ -41,14 +68,15 @@ class LogObserver(Observer):
 
     def __init__(self, path: Path, *, metadata: Mapping[str, Any], attachments: Mapping[str, bytes],
                  contract: Contract, clock: RunClock, also: tuple[str, ...] = (), decoded: bool = True) -> None:
-        try:
-            # realtime: smaller chunks, written in idle() in the tick's slack
-            self.logger = RunLogger(path, metadata=metadata, attachments=attachments, contract=contract,
-                                    **({} if clock.lockstep else REALTIME_OPTIONS))
-        except OSError as e:
-            raise LogError(f"log {path}: {e.strerror or e}") from None
+        # realtime: smaller chunks, written in idle() in the tick's slack
+        self.logger = RunLogger(path, metadata=metadata, attachments=attachments, contract=contract,
+                                **({} if clock.lockstep else REALTIME_OPTIONS))
         self.path = path
-        self.tee = TeeWriter(self.logger, {f: path.with_suffix(SUFFIXES[f]) for f in also}) if also else None
+        try:
+            self.tee = TeeWriter(self.logger, {f: path.with_suffix(SUFFIXES[f]) for f in also}) if also else None
+        except BaseException:
+            self.logger.close()
+            raise
         self.clock = clock
         self.decoded = decoded
         self._frames = self.tee or self.logger
@@ -82,9 +110,6 @@ class LogObserver(Observer):
             logger.idle()
 
     def close(self, error: BaseException | None = None) -> None:
-        """Close the python-can files and the MCAP log (error: marks the log not clean)."""
-        try:
-            if self.tee is not None:
-                self.tee.close()
-        finally:
-            self.logger.close(error=error)
+        """Close the MCAP log and the python-can files (error: marks the log not clean). Raises
+        LogError only for a write that fails here, never a second time."""
+        self._frames.close(error)
