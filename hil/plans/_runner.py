@@ -437,22 +437,43 @@ def run_plan(plan: Plan, opts: RunOptions | None = None, contract: Contract | No
             raise RunError(f"--controller {opts.controller!r}: unknown controller"
                            f"{did_you_mean(opts.controller, [*CONTROLLERS, 'external'])}")
     runs: list[ControllerRun] = []
-    records: dict[str, A.RunRecord] = {}
-    aborted = False
-    for spec in specs:
-        if aborted:
-            break
-        run = run_controller(plan, spec, opts, contract, stop)
-        runs.append(run)
-        records[spec.label] = run.record
-        aborted = run.outcome.verdict == "aborted"
+    try:
+        for spec in specs:
+            run = run_controller(plan, spec, opts, contract, stop)
+            runs.append(run)
+            if run.outcome.verdict == "aborted":
+                break
+        _judge(plan, runs)
+    except BaseException as e:  # a later run could not start: the earlier logs say so, closed
+        _finish_all(runs, e)
+        raise
+    _finish_all(runs)
+    return PlanResult(plan, [r.outcome for r in runs])
+
+
+def _judge(plan: Plan, runs: list[ControllerRun]) -> None:
+    records = {r.outcome.controller: r.record for r in runs}
     for run in runs:
         out = run.outcome
         others = {k: v for k, v in records.items() if k != out.controller}
         out.results = A.evaluate(plan.assertions, run.record, others) + _run_checks(run)
         out.verdict = _verdict(out)
-        run.finish()
-    return PlanResult(plan, [r.outcome for r in runs])
+
+
+def _finish_all(runs: list[ControllerRun], error: BaseException | None = None) -> None:
+    """Close every run's log, even when one of them failed to close; then raise the first error,
+    so no log is left open. error: the plan stopped before its verdicts (logs marked not clean)."""
+    first: BaseException | None = None
+    for run in runs:
+        try:
+            if error is None:
+                run.finish()
+            elif run.log is not None:
+                run.log.close(error=error)
+        except BaseException as e:  # noqa: BLE001 - re-raised below, after the others are closed
+            first = first or e
+    if first is not None and error is None:
+        raise first
 
 
 def _run_checks(run: ControllerRun) -> list[A.AssertionResult]:

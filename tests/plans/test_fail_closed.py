@@ -69,3 +69,26 @@ def test_a_run_over_its_timeout_is_an_error_with_its_log_closed(tmp_path):
 def test_a_run_within_its_timeout_is_judged_as_usual(tmp_path, timeout):
     (out,) = run_plan(_plan(tmp_path, f"fast{timeout}"), RunOptions(log_dir=None, timeout_s=timeout)).runs
     assert out.verdict == "pass" and out.error is None
+
+
+def test_a_run_that_cannot_start_closes_the_logs_of_the_runs_before_it(tmp_path, monkeypatch):
+    """Two controllers; the second cannot start: the first's log is closed (marked not clean)."""
+    import hil.plans._runner as runner
+    from hil.errors import RunError
+
+    plan = load_plan(write_plan(tmp_path, "two", controllers="[ladrc, pi]"))
+    real = runner.run_controller
+    calls = []
+
+    def second_fails(plan, spec, *a, **k):
+        calls.append(spec.label)
+        if spec.label == "pi":
+            raise RunError("pi: cannot start")
+        return real(plan, spec, *a, **k)
+
+    monkeypatch.setattr(runner, "run_controller", second_fails)
+    with pytest.raises(RunError):
+        run_plan(plan, RunOptions(log_dir=tmp_path / "logs"))
+    (log,) = (tmp_path / "logs").glob("*.mcap")
+    meta = open_log(log)
+    assert calls == ["ladrc", "pi"] and meta.complete and meta.metadata["run_end"]["clean"] == "false"
