@@ -197,6 +197,7 @@ class Plan:
     controllers: tuple[ControllerSpec, ...] = (ControllerSpec("ladrc", "ladrc"),)
     faults: tuple[S.Fault, ...] = ()
     assertions: tuple[A.Check, ...] = ()
+    source: bytes = field(default=b"", repr=False)  # the bytes read and validated: what a run logs
 
     @property
     def steps_per_period(self) -> int:
@@ -1072,12 +1073,34 @@ def _fault_starts(w: _Walker, faults: tuple[S.Fault, ...], duration: float) -> N
 
 def load_plan(path: str | Path, vocab: Vocabulary | None = None) -> Plan:
     """Read and validate one plan; raise PlanError (one line) on the first problem."""
-    p = Path(path)
+    return _load(path, vocab)[0]
+
+
+def _load(path: str | Path, vocab: Vocabulary | None) -> tuple[Plan, int]:
+    """The plan and the line of its 'name' key (1 without one). The file is read once: a pipe
+    (`hil run <(cat plan.yaml)`) gives its bytes once, and they are the bytes the plan keeps."""
     file = str(path)
+    source = _read(file)
+    root = _document(source, file)
     w = _Walker(file)
+    m = w.mapping(root, "", _TOP)
+    plan = _plan_of(w, root, m, vocab or vocabulary(), Path(path))
+    return replace(plan, source=source), _line(m["name"][0]) if "name" in m else 1
+
+
+def _read(file: str) -> bytes:
     try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
+        with open(file, "rb") as f:
+            return f.read()
+    except OSError as e:
+        raise PlanError(file, 0, "(file)", "a readable UTF-8 YAML file", f"{type(e).__name__}: {e}") from None
+
+
+def _document(source: bytes, file: str) -> yaml.Node:
+    """The YAML node tree of a plan's bytes."""
+    try:
+        text = source.decode("utf-8")
+    except UnicodeDecodeError as e:
         raise PlanError(file, 0, "(file)", "a readable UTF-8 YAML file", f"{type(e).__name__}: {e}") from None
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
@@ -1089,8 +1112,11 @@ def load_plan(path: str | Path, vocab: Vocabulary | None = None) -> Plan:
         raise PlanError(file, 0, "(document)", "valid YAML", str(e)) from None
     if root is None:
         raise PlanError(file, 1, "(document)", "a plan mapping (at least 'duration' or a scenario)", "an empty file")
-    vocab = vocab or vocabulary()
-    m = w.mapping(root, "", _TOP)
+    return root
+
+
+def _plan_of(w: _Walker, root: yaml.Node, m: Mapping[str, tuple[yaml.Node, yaml.Node]], vocab: Vocabulary,
+             p: Path) -> Plan:
     get = lambda k: m[k][1] if k in m else None  # noqa: E731
 
     name = p.stem
@@ -1146,19 +1172,10 @@ def load_plans(paths: Iterable[str | Path], vocab: Vocabulary | None = None) -> 
     plans: list[Plan] = []
     seen: dict[str, Path] = {}
     for f in files:
-        plan = load_plan(f, vocab)
+        plan, name_line = _load(f, vocab)
         if plan.name in seen:
-            raise PlanError(str(f), _name_line(f), "name", "plan names used once in a run",
+            raise PlanError(str(f), name_line, "name", "plan names used once in a run",
                             f"{plan.name!r} again (also {seen[plan.name]})")
         seen[plan.name] = f
         plans.append(plan)
     return plans
-
-
-def _name_line(path: Path) -> int:
-    root = yaml.compose(path.read_text(encoding="utf-8"), Loader=yaml.SafeLoader)
-    for k, _ in root.value:
-        if k.value == "name":
-            return _line(k)
-    return 1
-
