@@ -3,9 +3,10 @@
 Every error is a PlanError whose message is one line,
     FILE:LINE: key 'a.b.c': expected ..., found ...
 with a did-you-mean for misspelt keys and names.  Line numbers come from the composed YAML node
-tree (yaml.compose), which is walked here instead of being constructed into Python objects, so
-duplicate keys are seen and every key and value keeps its line.  Plan content is data only:
-scalars are built by yaml's SafeConstructor, nothing is evaluated.
+tree (hil.plans._document, which reads the file once and holds the input bounds), which is walked
+here instead of being constructed into Python objects, so duplicate keys are seen and every key
+and value keeps its line.  Plan content is data only: scalars are built by yaml's SafeConstructor,
+nothing is evaluated.
 
 The format is documented in docs/test_plans.md; units and the plain-number rule in
 hil/plans/_units.py.
@@ -25,6 +26,8 @@ from yaml.constructor import ConstructorError, SafeConstructor
 
 from hil.driver import COUNTER_METRICS, EVENTS, FIGURES, PLAN_FIGURES, TRUTH_CHANNELS
 from hil.errors import PlanError, did_you_mean
+from hil.controllers.registry import MAX_MAGNITUDE as CONTROLLER_MAGNITUDE
+from plant_rt.params import MAX_MAGNITUDE as PARAM_MAGNITUDE
 from plant_rt.params import (
     PARAMETER_SETS,
     SOURCES,
@@ -37,6 +40,7 @@ from plant_rt.params import (
 
 from . import _assertions as A
 from . import _scenario as S
+from ._document import compose, read_source
 from ._units import (
     DEG,
     KMH,
@@ -213,8 +217,12 @@ class Plan:
 
 # --------------------------------------------------------------------------- node walking
 
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
-_MAX_SEGMENTS = 1_000_000  # after repeats are expanded; beyond this a plan is a mistake
+MAX_NAME = 64  # plan names, controller labels, fault names
+MAX_ASSERTION_NAME = 256
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,%d}$" % (MAX_NAME - 1))
+_SHOWN = 120  # characters of a value shown in an error; the rest is cut
+_MAX_SEGMENTS = 100_000  # after repeats are expanded: a 4-hour soak of Fig. 8's cycle is 5760; laid out
+# and range-checked at ~0.1 ms each, more would make validating a plan take minutes
 
 
 def _t(seconds: float) -> str:
@@ -246,6 +254,8 @@ class _Walker:
         self.scalars = SafeConstructor()  # builds plain scalars only; one per file (it caches nodes)
 
     def error(self, node: yaml.Node | int, key: str, expected: str, found: str) -> PlanError:
+        if len(found) > _SHOWN:  # a 4 kB value or a number of thousands of digits: its start is enough
+            found = found[:_SHOWN] + f"... ({len(found)} characters)"
         return PlanError(self.file, node if isinstance(node, int) else _line(node), key, expected, found)
 
     def found(self, node: yaml.Node) -> str:
@@ -254,19 +264,29 @@ class _Walker:
         if isinstance(node, yaml.SequenceNode):
             return "a list"
         try:
-            v = self.scalars.construct_object(node, deep=True)
-        except ConstructorError:
+            v = self._construct(node)
+        except ValueError:
             return repr(node.value)
         return "nothing" if v is None else repr(v)
+
+    def _construct(self, node: yaml.ScalarNode) -> Any:
+        """A scalar built by yaml's safe constructor; ValueError if it cannot be."""
+        try:
+            return self.scalars.construct_object(node, deep=True)
+        except ConstructorError as e:
+            raise ValueError(f"{node.tag} ({e.problem})") from None
+        except Exception as e:  # noqa: BLE001 - on odd scalars ('!!bool maybe', '2001-13-45') yaml's
+            # constructors raise what their parsing does: KeyError, AttributeError, ValueError
+            raise ValueError(f"{node.tag} ({type(e).__name__}: {e})") from None
 
     def value(self, node: yaml.Node, key: str) -> Any:
         """A scalar's Python value (str, int, float, bool, None)."""
         if not isinstance(node, yaml.ScalarNode):
             raise self.error(node, key, "a single value", self.found(node))
         try:
-            v = self.scalars.construct_object(node, deep=True)
-        except ConstructorError as e:
-            raise self.error(node, key, "a plain YAML value", f"{node.tag} ({e.problem})") from None
+            v = self._construct(node)
+        except ValueError as e:
+            raise self.error(node, key, "a plain YAML value", str(e)) from None
         if not isinstance(v, (str, int, float, bool, type(None))):
             raise self.error(node, key, "a number, true/false or text", f"{node.value!r} ({type(v).__name__})")
         return v
@@ -325,10 +345,12 @@ class _Walker:
             raise self.error(node, key, "true or false", repr(v))
         return v
 
-    def text(self, node: yaml.Node, key: str) -> str:
+    def text(self, node: yaml.Node, key: str, most: int | None = None) -> str:
         v = self.value(node, key)
         if not isinstance(v, str) or not v:
             raise self.error(node, key, "a text", "nothing" if v is None else repr(v))
+        if most is not None and len(v) > most:
+            raise self.error(node, key, f"a text of at most {most} characters", f"{len(v)} characters")
         return v
 
     def choice(self, node: yaml.Node, key: str, choices: Sequence[str], what: str = "") -> str:
@@ -363,6 +385,7 @@ def _plant(w: _Walker, node: yaml.Node | None, key: str) -> PlantConfig:
             if name not in known:
                 raise w.error(knode, okey, "a plant parameter (plant_rt.params)", f"{name!r}{_hint(name, known)}")
             value = _param_value(w, vnode, okey, name, _param_default(params, name))
+            _magnitude(w, vnode, okey, value, PARAM_MAGNITUDE, "plant_rt.params")
             try:
                 params = apply_overrides(params, {name: value})
             except ParamError as e:
@@ -420,6 +443,13 @@ def _param_value(w: _Walker, node: yaml.Node, key: str, name: str, old: Any) -> 
         return parse_quantity(v, native, unit_required=False)
     except UnitError as e:
         raise w.error(node, key, e.expected, e.found) from None
+
+
+def _magnitude(w: _Walker, node: yaml.Node, key: str, v: Any, most: float, owner: str) -> None:
+    """A number for plant or controller parameters: finite and within their owner's bound, checked
+    here because a number of hundreds of digits overflows the float checks there."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and not abs(v) <= most:
+        raise w.error(node, key, f"a finite number of magnitude <= {most:g} ({owner})", repr(v))
 
 
 def _control_period(w: _Walker, node: yaml.Node | None, key: str, dt: float) -> float:
@@ -507,7 +537,8 @@ def _controllers(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary
             if "label" in m:
                 label = w.text(m["label"][1], _join(k, "label"))
                 if not _NAME.match(label):
-                    raise w.error(m["label"][1], _join(k, "label"), "a label of letters, digits, _ . -", repr(label))
+                    raise w.error(m["label"][1], _join(k, "label"), f"a label of at most {MAX_NAME} letters, "
+                                  "digits, _ . -", repr(label))
             overrides: dict[str, Any] = {}
             if "overrides" in m:
                 onode = m["overrides"][1]
@@ -526,7 +557,9 @@ def _controllers(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary
                     if v is None:
                         raise w.error(ov, okey, "a scalar (number, true/false or text)", "nothing")
                     parts = split(v) if isinstance(v, str) else None
-                    overrides[str(ok.value)] = parts[0] if parts is not None and not parts[1] else v
+                    v = parts[0] if parts is not None and not parts[1] else v
+                    _magnitude(w, ov, okey, v, CONTROLLER_MAGNITUDE, "hil.controllers")
+                    overrides[str(ok.value)] = v
             spec = ControllerSpec(name, label, overrides)
         if spec.label in labels:
             raise w.error(n, k, "each controller once (give a 'label' to run one twice)",
@@ -615,7 +648,7 @@ def _segments(w: _Walker, node: yaml.Node, key: str, ang: _Angles) -> tuple[S.Se
         else:
             if "segments" not in m:
                 raise w.error(n, _join(k, "segments"), "a 'segments' list to repeat", "none")
-            count = w.integer(m["repeat"][1], _join(k, "repeat"), lo=1)
+            count = w.integer(m["repeat"][1], _join(k, "repeat"), lo=1, hi=_MAX_SEGMENTS)
             body = _segments(w, m["segments"][1], _join(k, "segments"), ang)
             if not body:
                 raise w.error(m["segments"][1], _join(k, "segments"), "at least one segment", "an empty list")
@@ -708,6 +741,9 @@ def _scenario(w: _Walker, node: yaml.Node | None, key: str, params: PlantParams)
     wheel = w.boolean(m["steering_wheel"][1], _join(key, "steering_wheel")) if "steering_wheel" in m else False
     ang = _Angles(w, params.steering.i_s if wheel else 1.0)
     steering = _segments(w, m["steering"][1], _join(key, "steering"), ang) if "steering" in m else ()
+    if _count(steering) > _MAX_SEGMENTS:
+        raise w.error(m["steering"][1], _join(key, "steering"), f"at most {_MAX_SEGMENTS} segments after "
+                      "expansion", f"{_count(steering)}")
     try:
         pieces = S.layout(steering)
     except S.ScenarioError as e:
@@ -753,7 +789,7 @@ def _faults(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary) -> 
         dur = w.time(m["duration"][1], _join(k, "duration"), positive=True) if "duration" in m else None
         f = S.Fault(index=i, kind=kind, at=at, end=math.inf if dur is None else at + dur, duration=dur, line=_line(n))
         if "name" in m:
-            name = w.text(m["name"][1], _join(k, "name"))
+            name = w.text(m["name"][1], _join(k, "name"), MAX_NAME)
             if name in names:
                 raise w.error(m["name"][1], _join(k, "name"), "a fault name used once",
                               f"{name!r} again (first on line {names[name]})")
@@ -909,7 +945,7 @@ def _assertion(c: _Ctx, n: yaml.Node, k: str) -> A.Check:
     w = c.w
     kind = _kind(w, n, k, _ASSERT_KINDS, "assertion")
     m = w.mapping(n, k, _ASSERT_KINDS[kind])
-    name = w.text(m["name"][1], _join(k, "name")) if "name" in m else ""
+    name = w.text(m["name"][1], _join(k, "name"), MAX_ASSERTION_NAME) if "name" in m else ""
     line = _line(n)
     kn = m[kind][1]
     kk = _join(k, kind)
@@ -1080,39 +1116,12 @@ def _load(path: str | Path, vocab: Vocabulary | None) -> tuple[Plan, int]:
     """The plan and the line of its 'name' key (1 without one). The file is read once: a pipe
     (`hil run <(cat plan.yaml)`) gives its bytes once, and they are the bytes the plan keeps."""
     file = str(path)
-    source = _read(file)
-    root = _document(source, file)
+    source = read_source(file)
+    root = compose(source, file)
     w = _Walker(file)
     m = w.mapping(root, "", _TOP)
     plan = _plan_of(w, root, m, vocab or vocabulary(), Path(path))
     return replace(plan, source=source), _line(m["name"][0]) if "name" in m else 1
-
-
-def _read(file: str) -> bytes:
-    try:
-        with open(file, "rb") as f:
-            return f.read()
-    except OSError as e:
-        raise PlanError(file, 0, "(file)", "a readable UTF-8 YAML file", f"{type(e).__name__}: {e}") from None
-
-
-def _document(source: bytes, file: str) -> yaml.Node:
-    """The YAML node tree of a plan's bytes."""
-    try:
-        text = source.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise PlanError(file, 0, "(file)", "a readable UTF-8 YAML file", f"{type(e).__name__}: {e}") from None
-    try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.MarkedYAMLError as e:
-        mark = e.problem_mark or e.context_mark
-        line = mark.line + 1 if mark is not None else 0
-        raise PlanError(file, line, "(document)", "valid YAML", e.problem or str(e)) from None
-    except yaml.YAMLError as e:
-        raise PlanError(file, 0, "(document)", "valid YAML", str(e)) from None
-    if root is None:
-        raise PlanError(file, 1, "(document)", "a plan mapping (at least 'duration' or a scenario)", "an empty file")
-    return root
 
 
 def _plan_of(w: _Walker, root: yaml.Node, m: Mapping[str, tuple[yaml.Node, yaml.Node]], vocab: Vocabulary,
@@ -1123,8 +1132,8 @@ def _plan_of(w: _Walker, root: yaml.Node, m: Mapping[str, tuple[yaml.Node, yaml.
     if "name" in m:
         name = w.text(m["name"][1], "name")
     if not _NAME.match(name):
-        raise w.error(m["name"][1] if "name" in m else 1, "name", "a plan name of letters, digits, _ . - "
-                      "(it names the run's log directory)", repr(name))
+        raise w.error(m["name"][1] if "name" in m else 1, "name", f"a plan name of at most {MAX_NAME} letters, "
+                      "digits, _ . - (it names the run's log directory)", repr(name))
     description = w.text(m["description"][1], "description") if "description" in m else ""
     plant = _plant(w, get("plant"), "plant")
     period = _control_period(w, get("control_period"), "control_period", plant.params.dt)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 from dataclasses import dataclass
 
 from hil.errors import UnitError, did_you_mean
@@ -69,6 +70,7 @@ _DISPLAY = {
     "mass": ("kg", 1.0), "length": ("m", 1.0),
 }
 
+_FLOAT_MAX = int(sys.float_info.max)
 _NUMBER = re.compile(r"^\s*([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*(.*?)\s*$")
 
 
@@ -116,8 +118,10 @@ def split(value: object) -> tuple[float, str] | None:
     """(number, unit text) of a plan value, or None if it is not a number with an optional unit."""
     if isinstance(value, bool):
         return None
-    if isinstance(value, (int, float)):
-        return float(value), ""
+    if isinstance(value, float):
+        return value, ""
+    if isinstance(value, int):  # an integer no float holds is infinite: out of every range
+        return (float(value) if abs(value) <= _FLOAT_MAX else (math.inf if value > 0 else -math.inf)), ""
     if isinstance(value, str):
         m = _NUMBER.match(value)
         if m:
