@@ -44,6 +44,7 @@ from ._document import compose, read_source
 from ._units import (
     DEG,
     KMH,
+    MAGNITUDE,
     Native,
     UnitError,
     dimension_of,
@@ -221,6 +222,11 @@ MAX_NAME = 64  # plan names, controller labels, fault names
 MAX_ASSERTION_NAME = 256
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,%d}$" % (MAX_NAME - 1))
 _SHOWN = 120  # characters of a value shown in an error; the rest is cut
+MAX_DURATION = MAGNITUDE["time"][0]  # s, the longest run: 11.6 days; a 4-hour soak is 14400 s
+MAX_CONTROL_PERIOD = 0.1  # s
+MAX_STEPS_PER_PERIOD = 10_000  # plant steps (dt) in one control period
+MAX_CPU = 1023  # glibc's CPU_SETSIZE - 1
+FAST_MESSAGE = "PlantFast"  # the plant sends it every period; its other frames on their DBC cycle
 _MAX_SEGMENTS = 100_000  # after repeats are expanded: a 4-hour soak of Fig. 8's cycle is 5760; laid out
 # and range-checked at ~0.1 ms each, more would make validating a plan take minutes
 
@@ -452,16 +458,27 @@ def _magnitude(w: _Walker, node: yaml.Node, key: str, v: Any, most: float, owner
         raise w.error(node, key, f"a finite number of magnitude <= {most:g} ({owner})", repr(v))
 
 
-def _control_period(w: _Walker, node: yaml.Node | None, key: str, dt: float) -> float:
-    if node is None:
-        period = 1e-3
-    else:
-        period = w.time(node, key, positive=True)
+def _control_period(w: _Walker, node: yaml.Node | None, key: str, dt: float, vocab: Vocabulary) -> float:
+    period = 1e-3 if node is None else w.time(node, key, positive=True)
+    where = node if node is not None else 1
+    if period > MAX_CONTROL_PERIOD:
+        raise w.error(where, key, f"a control period of at most {_t(MAX_CONTROL_PERIOD)}", _t(period))
     n = round(period / dt)
     if n < 1 or abs(n * dt - period) > 1e-9 * max(period, dt):
-        where = node if node is not None else 1
         raise w.error(where, key, f"a whole number of plant steps of {_t(dt)} (plant dt)", _t(period))
+    if n > MAX_STEPS_PER_PERIOD:
+        raise w.error(where, key, f"at most {MAX_STEPS_PER_PERIOD} plant steps of {_t(dt)} (plant dt)",
+                      f"{n} steps")
+    for name, info in vocab.messages.items():
+        if info.sender == "PLANT" and name != FAST_MESSAGE and info.cycle > 0 and _ticks(info.cycle, n * dt) < 1:
+            raise w.error(where, key, f"a control period the plant's {name} fits in (its {_t(info.cycle)} "
+                          "cycle rounds to no period at all: the plant node refuses it)", _t(period))
     return n * dt
+
+
+def _ticks(seconds: float, period: float) -> int:
+    """A DBC time (cycle, start delay) in control periods, rounded as the plant node rounds it."""
+    return round(round(seconds * 1000) * 1e-3 / period)
 
 
 def _bus(w: _Walker, node: yaml.Node | None, key: str) -> BusConfig:
@@ -501,7 +518,7 @@ def _interfaces() -> list[str]:
     return sorted(can.VALID_INTERFACES)
 
 
-def _pacing(w: _Walker, node: yaml.Node | None, key: str) -> PacingConfig:
+def _pacing(w: _Walker, node: yaml.Node | None, key: str, period: float) -> PacingConfig:
     modes = ("lockstep", "realtime")
     if node is None:
         return PacingConfig()
@@ -510,11 +527,18 @@ def _pacing(w: _Walker, node: yaml.Node | None, key: str) -> PacingConfig:
     m = w.mapping(node, key, ("mode", "spin_tail", "catch_up", "fifo", "cpu"))
     return PacingConfig(
         mode=w.choice(m["mode"][1], _join(key, "mode"), modes) if "mode" in m else "lockstep",
-        spin_tail=w.time(m["spin_tail"][1], _join(key, "spin_tail")) if "spin_tail" in m else 0.0,
+        spin_tail=_spin_tail(w, m["spin_tail"][1], _join(key, "spin_tail"), period) if "spin_tail" in m else 0.0,
         catch_up=w.choice(m["catch_up"][1], _join(key, "catch_up"), ("skip", "burst")) if "catch_up" in m else "skip",
         fifo=w.boolean(m["fifo"][1], _join(key, "fifo")) if "fifo" in m else False,
-        cpu=w.integer(m["cpu"][1], _join(key, "cpu"), lo=0) if "cpu" in m else None,
+        cpu=w.integer(m["cpu"][1], _join(key, "cpu"), lo=0, hi=MAX_CPU) if "cpu" in m else None,
     )
+
+
+def _spin_tail(w: _Walker, node: yaml.Node, key: str, period: float) -> float:
+    tail = w.time(node, key)
+    if tail > period + 1e-12:  # longer, the pacer would spin through every period
+        raise w.error(node, key, f"a time of at most the control period ({_t(period)})", _t(tail))
+    return tail
 
 
 def _controllers(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary) -> tuple[ControllerSpec, ...]:
@@ -625,11 +649,11 @@ def _segments(w: _Walker, node: yaml.Node, key: str, ang: _Angles) -> tuple[S.Se
             if ("over" in m) == ("rate" in m):
                 raise w.error(n, k, f"'{kind}' with exactly one of 'over' (a time) or 'rate' (an angular rate)",
                               "both" if "over" in m else "neither")
-            over = w.time(m["over"][1], _join(k, "over")) if "over" in m else None
+            over = w.time(m["over"][1], _join(k, "over"), positive=True) if "over" in m else None
             rate = ang.rate(m["rate"][1], _join(k, "rate")) if "rate" in m else None
             out.append(S.Ramp(target, over, rate, "ramp" if kind == "ramp_to" else "return", at, line, k))
         elif kind == "hold":
-            out.append(S.Hold(w.time(m["hold"][1], _join(k, "hold")), at, line, k))
+            out.append(S.Hold(w.time(m["hold"][1], _join(k, "hold"), positive=True), at, line, k))
         elif kind == "release":
             if w.boolean(m["release"][1], _join(k, "release")) is not True:
                 raise w.error(m["release"][1], _join(k, "release"), "true (the driver lets go)", "false")
@@ -675,7 +699,7 @@ def _count(segs: tuple[S.Segment, ...]) -> int:
 _SPEED_KINDS = {"set": ("at", "set"), "ramp_to": ("at", "ramp_to", "over"), "sine": ("at", "sine")}
 
 
-def _speed(w: _Walker, node: yaml.Node, key: str) -> tuple[S.SpeedEvent, ...]:
+def _speed(w: _Walker, node: yaml.Node, key: str, period: float) -> tuple[S.SpeedEvent, ...]:
     if isinstance(node, yaml.ScalarNode):  # a constant: speed: 20 km/h
         return (S.SpeedSet(0.0, w.quantity(node, key, "speed", lo=0.0), _line(node), key),)
     out: list[S.SpeedEvent] = []
@@ -694,7 +718,7 @@ def _speed(w: _Walker, node: yaml.Node, key: str) -> tuple[S.SpeedEvent, ...]:
             if "over" not in m:
                 raise w.error(n, _join(k, "over"), "an 'over' time for the ramp", "none")
             out.append(S.SpeedRamp(at, w.quantity(m["ramp_to"][1], _join(k, "ramp_to"), "speed"),
-                                   w.time(m["over"][1], _join(k, "over")), _line(n), k))
+                                   w.time(m["over"][1], _join(k, "over"), positive=True), _line(n), k))
         else:
             sk = _join(k, "sine")
             sm = w.mapping(m["sine"][1], sk, ("amplitude", "frequency", "period", "cycles", "offset"),
@@ -705,9 +729,15 @@ def _speed(w: _Walker, node: yaml.Node, key: str) -> tuple[S.SpeedEvent, ...]:
                 w.quantity(sm["cycles"][1], _join(sk, "cycles"), "dimensionless", lo=0.0, lo_open=True),
                 w.quantity(sm["offset"][1], _join(sk, "offset"), "speed") if "offset" in sm else None,
                 _line(n), k))
-    for lo, _hi, e in S.speed_extremes(tuple(out)):
-        if lo < -1e-9:
-            raise w.error(e.line, e.key, "a speed profile that stays >= 0 km/h", f"{lo / KMH:.4g} km/h")
+            _nyquist(w, _line(n), sk, out[-1].frequency, period)
+        if S.speed_end(out[-1:]) > MAX_DURATION:
+            raise w.error(n, k, f"an event that ends within {MAGNITUDE['time'][1]} (the longest run)",
+                          f"an end at {_t(S.speed_end(out[-1:]))}")
+    top = MAGNITUDE["speed"][0]
+    for lo, hi, e in S.speed_extremes(tuple(out)):
+        if lo < -1e-9 or hi > top * (1 + 1e-12):
+            raise w.error(e.line, e.key, f"a speed profile that stays >= 0 km/h and at most {MAGNITUDE['speed'][1]}",
+                          f"{(lo if lo < 0 else hi) / KMH:.4g} km/h")
     return tuple(out)
 
 
@@ -734,20 +764,32 @@ def _lv(w: _Walker, node: yaml.Node, key: str) -> tuple[S.LvEvent, ...]:
     return tuple(out)
 
 
-def _scenario(w: _Walker, node: yaml.Node | None, key: str, params: PlantParams) -> S.Scenario:
+def _scenario(w: _Walker, node: yaml.Node | None, key: str, params: PlantParams, period: float) -> S.Scenario:
     if node is None:
         return S.Scenario()
     m = w.mapping(node, key, ("steering", "speed", "lv", "steering_wheel"))
     wheel = w.boolean(m["steering_wheel"][1], _join(key, "steering_wheel")) if "steering_wheel" in m else False
-    ang = _Angles(w, params.steering.i_s if wheel else 1.0)
-    steering = _segments(w, m["steering"][1], _join(key, "steering"), ang) if "steering" in m else ()
+    steering = _steering(w, m["steering"][1], _join(key, "steering"), params, wheel, period) if "steering" in m else ()
+    speed = _speed(w, m["speed"][1], _join(key, "speed"), period) if "speed" in m else ()
+    lv = _lv(w, m["lv"][1], _join(key, "lv")) if "lv" in m else ()
+    return S.Scenario(steering, speed, lv, wheel)
+
+
+def _steering(w: _Walker, node: yaml.Node, key: str, params: PlantParams, wheel: bool, period: float
+              ) -> tuple[S.Segment, ...]:
+    steering = _segments(w, node, key, _Angles(w, params.steering.i_s if wheel else 1.0))
     if _count(steering) > _MAX_SEGMENTS:
-        raise w.error(m["steering"][1], _join(key, "steering"), f"at most {_MAX_SEGMENTS} segments after "
-                      "expansion", f"{_count(steering)}")
+        raise w.error(node, key, f"at most {_MAX_SEGMENTS} segments after expansion", f"{_count(steering)}")
     try:
         pieces = S.layout(steering)
     except S.ScenarioError as e:
         raise w.error(e.line, e.key, e.expected, e.found) from None
+    for p in pieces:
+        if p.t1 > MAX_DURATION:  # a slow rate, a long sine, or segments that add up
+            raise w.error(p.line, p.key, f"a segment that ends within {MAGNITUDE['time'][1]} (the longest run)",
+                          f"an end at {_t(p.t1)}")
+        if p.kind == "sine":
+            _nyquist(w, p.line, p.key + ".sine", p.frequency, period)
     limit = params.steering.delta_max
     for a, p in S.demand_extremes(pieces):
         if a > limit + 1e-12:
@@ -755,9 +797,14 @@ def _scenario(w: _Walker, node: yaml.Node | None, key: str, params: PlantParams)
             where = p.key + {"ramp": ".ramp_to", "return": ".return_to", "sine": ".sine"}.get(p.kind, "")
             raise w.error(p.line, where, f"a road-wheel demand within +-{math.degrees(limit):.4g} deg "
                           f"(steering.delta_max){side}", f"{math.degrees(a):.4g} deg")
-    speed = _speed(w, m["speed"][1], _join(key, "speed")) if "speed" in m else ()
-    lv = _lv(w, m["lv"][1], _join(key, "lv")) if "lv" in m else ()
-    return S.Scenario(steering, speed, lv, wheel)
+    return steering
+
+
+def _nyquist(w: _Walker, line: int, key: str, frequency: float, period: float) -> None:
+    """A sine the control period can sample: faster, its samples are another, slower sine."""
+    if not frequency <= 0.5 / period:
+        raise w.error(line, key, f"a frequency of at most {0.5 / period:.4g} Hz (half the control rate)",
+                      f"{frequency:.4g} Hz")
 
 
 # ---- faults
@@ -787,6 +834,9 @@ def _faults(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary) -> 
         m = w.mapping(n, k, ("at", "duration", "kind", "name") + _FAULT_KEYS[kind], required=("at",))
         at = w.time(m["at"][1], _join(k, "at"))
         dur = w.time(m["duration"][1], _join(k, "duration"), positive=True) if "duration" in m else None
+        if dur is not None and at + dur > MAX_DURATION:
+            raise w.error(m["duration"][1], _join(k, "duration"), f"a fault that ends within "
+                          f"{MAGNITUDE['time'][1]} (the longest run)", f"an end at {_t(at + dur)}")
         f = S.Fault(index=i, kind=kind, at=at, end=math.inf if dur is None else at + dur, duration=dur, line=_line(n))
         if "name" in m:
             name = w.text(m["name"][1], _join(k, "name"), MAX_NAME)
@@ -855,13 +905,21 @@ class _Ctx:
     faults: tuple[S.Fault, ...]
 
 
-def _limit(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]], native: Native) -> A.Limit:
+def _limit(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]], native: Native,
+           of: str = "") -> A.Limit:
+    """The comparator and its value. of="time": a time within the run (a longer one passes or fails
+    whatever the run does); of="count": a count >= 0 (at_least: -1 passes whatever)."""
     ops = [o for o in _CMP if o in m]
     if len(ops) != 1:
         raise c.w.error(n, k, f"exactly one comparator ({', '.join(_CMP)})",
                         "none" if not ops else " and ".join(repr(o) for o in ops))
     op = ops[0]
     value = c.w.quantity(m[op][1], _join(k, op), native)
+    if of == "time" and not 0 <= value <= c.duration + 1e-9:
+        raise c.w.error(m[op][1], _join(k, op), f"a time of at most the run's duration ({_t(c.duration)})",
+                        _t(value))
+    if of == "count" and value < 0:
+        raise c.w.error(m[op][1], _join(k, op), "a count >= 0", repr(m[op][1].value))
     tol = 0.0
     if "tol" in m:
         if op != "equals":
@@ -929,16 +987,20 @@ def _fault_ref(c: _Ctx, node: yaml.Node, k: str) -> S.Fault:
 
 
 def _within(c: _Ctx, node: yaml.Node, k: str) -> float:
-    """A time, or a number of control periods ('5 periods')."""
+    """A time, or a number of control periods ('5 periods'), within the run."""
+    expected = f"a time or a number of control periods ('5 periods') of at most the run's duration ({_t(c.duration)})"
     v = c.w.value(node, k)
-    if isinstance(v, str):
-        parts = split(v)
-        if parts is not None and parts[1] in ("period", "periods") and parts[0] >= 0:
-            return parts[0] * c.period
-    try:
-        return c.w.time(node, k)
-    except PlanError as e:
-        raise c.w.error(node, k, "a time or a number of control periods ('5 periods')", e.found) from None
+    parts = split(v) if isinstance(v, str) else None
+    if parts is not None and parts[1] in ("period", "periods") and parts[0] >= 0:
+        within = parts[0] * c.period
+    else:
+        try:
+            within = c.w.time(node, k)
+        except PlanError as e:
+            raise c.w.error(node, k, expected, e.found) from None
+    if not within <= c.duration + 1e-9:  # '1e999 periods' too: it would pass whenever the event comes
+        raise c.w.error(node, k, expected, repr(v))
+    return within
 
 
 def _assertion(c: _Ctx, n: yaml.Node, k: str) -> A.Check:
@@ -958,7 +1020,7 @@ def _assertion(c: _Ctx, n: yaml.Node, k: str) -> A.Check:
             raise w.error(n, _join(k, "threshold"), "a 'threshold'", "none")
         thr = w.quantity(m["threshold"][1], _join(k, "threshold"), native)
         cont = w.boolean(m["continuous"][1], _join(k, "continuous")) if "continuous" in m else False
-        return A.TimeCheck(sig, native, kind == "time_above", thr, _limit(c, n, k, m, Native("time")), cont,
+        return A.TimeCheck(sig, native, kind == "time_above", thr, _limit(c, n, k, m, Native("time"), "time"), cont,
                            _window(c, m, k), name, _filter(c, m, k), line)
     if kind == "settling":
         sig, native = _signal_name(c, kn, kk)
@@ -976,7 +1038,7 @@ def _assertion(c: _Ctx, n: yaml.Node, k: str) -> A.Check:
                               f"{until:g} s")
         if after >= c.duration:
             raise w.error(m["after"][1], _join(k, "after"), f"a time before the end ({c.duration:g} s)", f"{after:g} s")
-        return A.SettlingCheck(sig, native, target, band, after, _limit(c, n, k, m, Native("time")), until, name,
+        return A.SettlingCheck(sig, native, target, band, after, _limit(c, n, k, m, Native("time"), "time"), until, name,
                                _filter(c, m, k), line)
     if kind in ("metric", "pacing"):
         table = c.vocab.metrics if kind == "metric" else c.vocab.pacing
@@ -1015,12 +1077,18 @@ def _bus_check(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, y
             raise w.error(m["tolerance"][0], _join(k, "tolerance"), "'tolerance' only with cycle_time_violations",
                           f"'tolerance' with {check!r}")
         tolerance = w.quantity(m["tolerance"][1], _join(k, "tolerance"), "ratio", lo=0.0, lo_open=True)
+        if tolerance > 1.0:  # beyond, a frame may come at no time at all and be on time
+            raise w.error(m["tolerance"][1], _join(k, "tolerance"), "a tolerance of at most 100 %",
+                          repr(m["tolerance"][1].value))
     timeout = None
     if "timeout" in m:
         if check != "timeouts":
             raise w.error(m["timeout"][0], _join(k, "timeout"), "'timeout' only with timeouts", f"'timeout' with {check!r}")
         timeout = w.time(m["timeout"][1], _join(k, "timeout"), positive=True)
-    lim = _limit(c, n, k, m, Native("dimensionless"))
+        if timeout > c.duration + 1e-9:
+            raise w.error(m["timeout"][1], _join(k, "timeout"), f"a time of at most the run's duration "
+                          f"({_t(c.duration)})", _t(timeout))
+    lim = _limit(c, n, k, m, Native("dimensionless"), "count")
     return A.BusCheck(check, tuple(msgs), lim, tolerance, timeout, _window(c, m, k), name, _filter(c, m, k), line,
                       named="message" in m)
 
@@ -1070,7 +1138,7 @@ def _event(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.
                             _filter(c, m, k), line)
     if fault is not None and "window" in m:
         raise w.error(m["window"][0], _join(k, "window"), "'after_fault' or 'window', not both", "both")
-    lim = _limit(c, n, k, m, Native("dimensionless"))
+    lim = _limit(c, n, k, m, Native("dimensionless"), "count")
     if fault is not None:
         win = A.Window(fault.at, None if fault.end >= c.duration else fault.end)
         return A.EventCheck(event, lim, fault.at, fault.label, None, win, name, _filter(c, m, k), line)
@@ -1105,6 +1173,9 @@ def _fault_starts(w: _Walker, faults: tuple[S.Fault, ...], duration: float) -> N
         if f.at >= duration - 1e-12:
             raise w.error(f.line, f"faults[{f.index}].at", f"a start before the end of the run ({_t(duration)})",
                           _t(f.at))
+        if f.by > duration + 1e-9:  # held longer than the run, a delayed frame is a dropped one
+            raise w.error(f.line, f"faults[{f.index}].by", f"a time of at most the run's duration ({_t(duration)})",
+                          _t(f.by))
 
 
 def load_plan(path: str | Path, vocab: Vocabulary | None = None) -> Plan:
@@ -1136,16 +1207,16 @@ def _plan_of(w: _Walker, root: yaml.Node, m: Mapping[str, tuple[yaml.Node, yaml.
                       "digits, _ . - (it names the run's log directory)", repr(name))
     description = w.text(m["description"][1], "description") if "description" in m else ""
     plant = _plant(w, get("plant"), "plant")
-    period = _control_period(w, get("control_period"), "control_period", plant.params.dt)
+    period = _control_period(w, get("control_period"), "control_period", plant.params.dt, vocab)
     seed = w.integer(m["seed"][1], "seed", lo=0, hi=2**32 - 1) if "seed" in m else 0
     bus = _bus(w, get("bus"), "bus")
-    pacing = _pacing(w, get("pacing"), "pacing")
+    pacing = _pacing(w, get("pacing"), "pacing", period)
     noise = True
     if "sensors" in m:
         sm = w.mapping(m["sensors"][1], "sensors", ("noise",))
         noise = w.boolean(sm["noise"][1], "sensors.noise") if "noise" in sm else True
     controllers = _controllers(w, get("controllers"), "controllers", vocab)
-    scn = _scenario(w, get("scenario"), "scenario", plant.params)
+    scn = _scenario(w, get("scenario"), "scenario", plant.params, period)
     faults = _faults(w, get("faults"), "faults", vocab)
 
     end = S.scenario_end(scn, faults)

@@ -58,6 +58,19 @@ _ALIASES = {
 }
 
 DIMENSIONS = tuple(_TABLE)
+
+# The largest magnitude a value of each dimension may have, in SI, and as the docs write it
+# (docs/test_plans.md, "Ranges"): far beyond a steer-by-wire bench, far below what overflows, so
+# a value that is finite but absurd ('1e300 V') is an error where it was written, not an
+# infinity three conversions later.
+MAGNITUDE: dict[str, tuple[float, str]] = {
+    "voltage": (1e3, "1 kV"), "current": (1e3, "1 kA"), "time": (1e6, "1e6 s"), "speed": (500 * KMH, "500 km/h"),
+    "angle": (3600 * DEG, "3600 deg"), "angular_rate": (1e4, "1e4 rad/s"), "power": (1e6, "1 MW"),
+    "energy": (1e9, "1e9 J"), "capacitance": (100.0, "100 F"), "resistance": (1e9, "1e9 ohm"),
+    "frequency": (1e6, "1 MHz"), "ratio": (1e6, "1e6 (1e8 %)"), "bitrate": (1e9, "1e9 bit/s"),
+    "dimensionless": (1e12, "1e12"), "inductance": (10.0, "10 H"), "flux": (10.0, "10 Wb"),
+    "torque": (1e4, "1e4 N m"), "force": (1e6, "1e6 N"), "mass": (1e5, "1e5 kg"), "length": (1e4, "1e4 m"),
+}
 UNIT_REQUIRED = frozenset({"angle", "angular_rate", "speed"})
 
 # How each dimension is shown in reports: (unit, size in SI).  Time picks ms/us below 1 s.
@@ -148,16 +161,25 @@ def parse_quantity(value: object, native: Native | str, *, unit_required: bool |
         if needs and x != 0.0:
             example = {"angle": "'9 deg'", "angular_rate": "'15 deg/s'", "speed": "'30 km/h'"}.get(dim, "")
             raise UnitError(f"{describe(dim)} with a unit, e.g. {example}", f"{_found(value)} (no unit)")
+        _within_magnitude(x * nat.scale, dim, value)
         return x  # a plain number is already in the native unit
     units = _TABLE[dim][1]
     u = _normalise(unit)
     if u in units:
+        _within_magnitude(x * units[u], dim, value)
         return x * units[u] / nat.scale
     other = dimension_of(u)
     if other is not None:
         raise UnitError(describe(dim), f"{_found(value)} ({_TABLE[other[0]][0]})")
     # case slips first ("uf", "kv"): units are case-sensitive (ms vs Ms), so only a hint
     raise UnitError(describe(dim), f"{_found(value)} (unknown unit {unit!r}{did_you_mean(u, units)})")
+
+
+def _within_magnitude(si: float, dim: str, value: object) -> None:
+    """Finite after the conversion ('1e308 h' is not) and within the dimension's MAGNITUDE."""
+    most, text = MAGNITUDE[dim]
+    if not abs(si) <= most:
+        raise UnitError(f"{describe(dim)} within +-{text}", _found(value))
 
 
 def to_si(value: object, dimension: str, *, unit_required: bool | None = None) -> float:
