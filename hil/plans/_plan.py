@@ -110,6 +110,7 @@ PARAM_UNITS: dict[str, Native] = {
 class MessageInfo:
     sender: str  # DBC node: PLANT | ECU | HARNESS
     cycle: float  # s, GenMsgCycleTime; 0 = event-driven
+    offset: float = 0.0  # s, GenMsgStartDelayTime: sent in the periods k with k % cycle == offset
 
 
 @dataclass(frozen=True)
@@ -140,7 +141,7 @@ def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Na
         from hil.contract import load_contract
 
         contract = load_contract()
-    messages = {m.name: MessageInfo(m.sender, m.cycle_ms / 1000.0) for m in contract.messages}
+    messages = {m.name: MessageInfo(m.sender, m.cycle_ms / 1000.0, m.offset_ms / 1000.0) for m in contract.messages}
     dbc_signals = {s.name: _dbc_native(s.unit) for m in contract.messages for s in m.signals}
     known = {**TRUTH_SIGNALS, **dbc_signals}
     if signals is None:
@@ -210,10 +211,15 @@ class Plan:
 
     @property
     def n_periods(self) -> int:
-        return max(1, math.ceil(self.duration / self.control_period - 1e-6))
+        return n_periods(self.duration, self.control_period)
 
     def compile(self) -> S.CompiledScenario:
         return S.compile_scenario(self.scenario, self.faults, self.control_period, self.duration)
+
+
+def n_periods(duration: float, period: float) -> int:
+    """Control periods in a run (the scenario's rule: hil.plans._scenario.compile_scenario)."""
+    return max(1, math.ceil(duration / period - 1e-6))
 
 
 # --------------------------------------------------------------------------- node walking
@@ -1168,14 +1174,44 @@ _TOP = ("name", "description", "bus", "pacing", "control_period", "duration", "s
         "scenario", "controllers", "faults", "assertions")
 
 
-def _fault_starts(w: _Walker, faults: tuple[S.Fault, ...], duration: float) -> None:
+def _timed_events(w: _Walker, lv: tuple[S.LvEvent, ...], faults: tuple[S.Fault, ...], duration: float,
+                  period: float, vocab: Vocabulary) -> None:
+    """LV events and faults that would change nothing, known at load: they start in no period of
+    the run, or (faults) act in none once rounded to periods as the scenario rounds them, or wait
+    for a frame of the plant's that its schedule never sends in their window."""
+    n = n_periods(duration, period)
+    for e in lv:
+        if S.tick_of(e.at, period) >= n:
+            raise w.error(e.line, e.key + ".at", f"an LV event before the end of the run ({_t(duration)})",
+                          f"{e.at:.9g} s (period {S.tick_of(e.at, period)}; the run's are 0 .. {n - 1})")
     for f in faults:
-        if f.at >= duration - 1e-12:
-            raise w.error(f.line, f"faults[{f.index}].at", f"a start before the end of the run ({_t(duration)})",
-                          _t(f.at))
+        k = f"faults[{f.index}]"
+        start, stop = S.tick_of(f.at, period), S.tick_of(f.end, period)
+        if start >= n:
+            raise w.error(f.line, k + ".at", f"a start before the end of the run ({_t(duration)})",
+                          f"{f.at:.9g} s (period {start}; the run's are 0 .. {n - 1})")
+        if stop <= start:
+            raise w.error(f.line, k + ".duration", f"a fault of at least one control period ({_t(period)}): rounded "
+                          "to periods it acts in none", f"{_t(f.end - f.at)} at {f.at:.9g} s (from the start of "
+                          f"period {start} to the start of period {stop})")
         if f.by > duration + 1e-9:  # held longer than the run, a delayed frame is a dropped one
-            raise w.error(f.line, f"faults[{f.index}].by", f"a time of at most the run's duration ({_t(duration)})",
-                          _t(f.by))
+            raise w.error(f.line, k + ".by", f"a time of at most the run's duration ({_t(duration)})", _t(f.by))
+        if f.message:
+            _frame_in_window(w, f, start, stop, period, vocab)
+
+
+def _frame_in_window(w: _Walker, f: S.Fault, start: int, stop: int, period: float, vocab: Vocabulary) -> None:
+    """A frame fault on a frame the plant sends acts only in the periods that frame goes out: every
+    period for PlantFast, k % cycle == start delay for the others (the plant node's schedule). The
+    ECU's frames (an external ECU's) are not known here: the run reports a fault that met none."""
+    info = vocab.messages[f.message]
+    if info.sender != "PLANT" or f.message == FAST_MESSAGE or info.cycle <= 0:
+        return
+    cycle = _ticks(info.cycle, period)
+    offset = _ticks(info.offset, period) % cycle
+    if start + (offset - start) % cycle >= stop:  # the first period at or after start that sends it
+        raise w.error(f.line, f"faults[{f.index}]", f"a window in which the plant sends {f.message} (every "
+                      f"{cycle} periods, in periods k with k % {cycle} == {offset})", f"periods {start} .. {stop - 1}")
 
 
 def load_plan(path: str | Path, vocab: Vocabulary | None = None) -> Plan:
@@ -1222,16 +1258,14 @@ def _plan_of(w: _Walker, root: yaml.Node, m: Mapping[str, tuple[yaml.Node, yaml.
     end = S.scenario_end(scn, faults)
     if "duration" in m:
         duration = w.time(m["duration"][1], "duration", positive=True)
-        _fault_starts(w, faults, duration)
-        if duration < end - 1e-9:
-            raise w.error(m["duration"][1], "duration", f"a duration covering the scenario (>= {_t(end)})",
-                          _t(duration))
     elif end > 0:
         duration = end
-        _fault_starts(w, faults, duration)
     else:
         raise w.error(root, "duration", "a 'duration' (or a scenario whose end gives one)", "none")
     faults = tuple(replace(f, end=min(f.end, duration)) for f in faults)
+    _timed_events(w, scn.lv, faults, duration, period, vocab)
+    if duration < end - 1e-9:
+        raise w.error(m["duration"][1], "duration", f"a duration covering the scenario (>= {_t(end)})", _t(duration))
 
     ctx = _Ctx(w, vocab, duration, period, tuple(s.label for s in controllers), faults)
     checks = _assertions(ctx, get("assertions"), "assertions")
