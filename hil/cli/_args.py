@@ -152,16 +152,22 @@ def node_bus(args: argparse.Namespace) -> Iterator[tuple[Any, Any]]:
 
 
 def load_plans_from(paths: list[str]) -> list[Any]:
-    """The plans named on the command line (files or folders), validated (else PlanError)."""
-    from hil.plans import load_plans
+    """The plans named on the command line (files or folders), validated (else PlanError). A
+    folder that holds no plan is a mistake in the command, not a run that passed or failed."""
+    from hil.plans import load_plans, plan_files
 
+    files: list[Path] = []
     for p in paths:
         if not Path(p).exists():
             raise UsageError(f"{p}: no such file or folder")
-    try:
-        return load_plans(paths)
-    except OSError as e:  # an unreadable plan
-        raise file_error(e) from None
+        if Path(p).is_dir():
+            found = plan_files(p)
+            if not found:
+                raise UsageError(f"no test plans in {p} (*.yaml, *.yml, in sub-folders too)")
+            files += found
+        else:
+            files.append(Path(p))
+    return load_plans(files)  # an unreadable plan is a PlanError naming it
 
 
 def file_error(e: OSError, path: object = None) -> UsageError:

@@ -19,14 +19,14 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    from hil.plans import PlanError, load_plan
+    from hil.plans import PlanError, load_plan, plan_files
 
     dirs = [Path(d) for d in (args.dirs or [str(_args.DEFAULT_PLAN_DIR)])]
     rc = 0
     for d in dirs:
         if not d.is_dir():
             raise UsageError(f"{d}: not a folder")
-        for f in sorted(d.rglob("*.yaml")):
+        for f in plan_files(d):
             try:
                 p = load_plan(f)
             except PlanError as e:

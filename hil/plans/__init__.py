@@ -2,7 +2,7 @@
 that builds a run from a plan, and the sweep that runs a plan at several values of its keys."""
 
 from ._assertions import AssertionResult, BusLog, RunRecord, evaluate, format_table
-from ._plan import ControllerSpec, Plan, PlanError, load_plan, load_plans, vocabulary
+from ._plan import ControllerSpec, Plan, PlanError, load_plan, load_plans, plan_files, vocabulary
 from ._runner import METRIC_KEYS, PlanResult, RunError, RunOptions, RunOutcome, run_plan
 from ._sweep import Param, SweepPoint, parse_param, sweep
 from ._sweep import format_table as format_sweep
@@ -10,7 +10,7 @@ from ._units import UnitError, format_quantity, parse_quantity, to_si
 
 __all__ = [
     "AssertionResult", "BusLog", "RunRecord", "evaluate", "format_table",
-    "ControllerSpec", "Plan", "PlanError", "load_plan", "load_plans", "vocabulary",
+    "ControllerSpec", "Plan", "PlanError", "load_plan", "load_plans", "plan_files", "vocabulary",
     "METRIC_KEYS", "PlanResult", "RunError", "RunOptions", "RunOutcome", "run_plan",
     "Param", "SweepPoint", "format_sweep", "parse_param", "sweep",
     "UnitError", "format_quantity", "parse_quantity", "to_si",

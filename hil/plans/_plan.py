@@ -15,6 +15,7 @@ hil/plans/_units.py.
 from __future__ import annotations
 
 import math
+import os
 import re
 import uuid
 from dataclasses import dataclass, field, replace
@@ -1274,15 +1275,27 @@ def _plan_of(w: _Walker, root: yaml.Node, m: Mapping[str, tuple[yaml.Node, yaml.
                 controllers=controllers, faults=faults, assertions=checks)
 
 
+def plan_files(folder: str | Path) -> list[Path]:
+    """The *.yaml and *.yml files under a folder, in sub-folders too, sorted. A folder that cannot
+    be listed is a PlanError naming it (Path.rglob would skip it, and its plans with it)."""
+
+    def unreadable(e: OSError) -> None:
+        raise PlanError(str(e.filename or folder), 0, "(folder)", "a readable folder",
+                        f"{type(e).__name__}: {e.strerror or e}")
+
+    out: list[Path] = []
+    for top, _, names in os.walk(folder, onerror=unreadable):
+        out += [Path(top, n) for n in names if n.endswith((".yaml", ".yml"))]
+    return sorted(out)
+
+
 def load_plans(paths: Iterable[str | Path], vocab: Vocabulary | None = None) -> list[Plan]:
-    """Load every plan (a directory means its *.yaml, in sub-folders too, sorted) and validate all
-    before returning.
+    """Load every plan (a directory means its plan_files) and validate all before returning.
     Plan names must be unique (they name the log directories)."""
     vocab = vocab or vocabulary()
     files: list[Path] = []
     for path in paths:
-        q = Path(path)
-        files += sorted([*q.rglob("*.yaml"), *q.rglob("*.yml")]) if q.is_dir() else [q]
+        files += plan_files(path) if Path(path).is_dir() else [Path(path)]
     plans: list[Plan] = []
     seen: dict[str, Path] = {}
     for f in files:
