@@ -497,7 +497,7 @@ def _bus(w: _Walker, node: yaml.Node | None, key: str) -> BusConfig:
         interface = w.choice(m["interface"][1], _join(key, "interface"), _interfaces(), "a python-can interface:")
     if "channel" in m:
         ch = w.value(m["channel"][1], _join(key, "channel"))
-        if isinstance(ch, bool) or ch is None or ch == "":
+        if isinstance(ch, (bool, float)) or ch is None or ch == "":  # .inf would be channel 'inf'
             raise w.error(m["channel"][1], _join(key, "channel"), "a channel name or number", repr(ch))
         channel = str(ch)
     elif interface == "virtual":
@@ -579,6 +579,8 @@ def _controllers(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary
                 if not isinstance(onode, yaml.MappingNode):
                     raise w.error(onode, _join(k, "overrides"), "a mapping of parameter: value", w.found(onode))
                 for ok, ov in onode.value:
+                    if not isinstance(ok, yaml.ScalarNode):
+                        raise w.error(ok, _join(k, "overrides"), "a parameter name", w.found(ok))
                     okey = _join(_join(k, "overrides"), str(ok.value))
                     if str(ok.value) in overrides:
                         raise w.error(ok, okey, "each parameter once", f"a second {ok.value!r}")
@@ -624,6 +626,8 @@ def _kind(w: _Walker, node: yaml.Node, key: str, kinds: Mapping[str, Sequence[st
         raise w.error(node, key, f"exactly one of {', '.join(kinds)}", " and ".join(repr(p) for p in present))
     everything = sorted({k for ks in kinds.values() for k in ks} | set(kinds))
     for k, _ in node.value:
+        if not isinstance(k, yaml.ScalarNode):
+            raise w.error(k, key, "a text key", w.found(k))
         name = str(k.value)
         if name not in everything:
             raise w.error(k, _join(key, name), f"a {what} with {_one_of(kinds)}", f"{name!r}{_hint(name, kinds)}")
