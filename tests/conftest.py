@@ -8,6 +8,11 @@
   ``hil.driver.run_closed_loop``.
 * ``check_unclosed_virtual_channel`` (autouse): a test that leaves a virtual channel open
   (``can.interfaces.virtual.channels``) errors at its teardown, naming the channel.
+
+Hypothesis profiles: "default" (100 examples, no deadline: the VM stalls up to 190 ms), "ci"
+(the same, derandomized: loaded when the environment variable CI is set) and "fuzz" (many more
+examples, for the tests marked ``fuzz``, which take it with ``settings(FUZZ)``; derandomized under
+CI too).
 """
 
 from __future__ import annotations
@@ -19,8 +24,15 @@ import re
 import can
 import pytest
 from can.interfaces import virtual
+from hypothesis import settings
 
 from hil.contract import load_contract
+
+settings.register_profile("default", max_examples=100, deadline=None)
+settings.register_profile("ci", settings.get_profile("default"), derandomize=True)
+_BASE = "ci" if os.environ.get("CI") else "default"
+settings.register_profile("fuzz", settings.get_profile(_BASE), max_examples=3000)
+settings.load_profile(_BASE)
 
 _channel_ids = itertools.count()
 _blamed: set[object] = set()  # channels already reported for an earlier test
