@@ -3,9 +3,10 @@
 Every error is a PlanError whose message is one line,
     FILE:LINE: key 'a.b.c': expected ..., found ...
 with a did-you-mean for misspelt keys and names.  Line numbers come from the composed YAML node
-tree (yaml.compose), which is walked here instead of being constructed into Python objects, so
-duplicate keys are seen and every key and value keeps its line.  Plan content is data only:
-scalars are built by yaml's SafeConstructor, nothing is evaluated.
+tree (hil.plans._document, which reads the file once and holds the input bounds), which is walked
+here instead of being constructed into Python objects, so duplicate keys are seen and every key
+and value keeps its line.  Plan content is data only: scalars are built by yaml's SafeConstructor,
+nothing is evaluated.
 
 The format is documented in docs/test_plans.md; units and the plain-number rule in
 hil/plans/_units.py.
@@ -14,6 +15,7 @@ hil/plans/_units.py.
 from __future__ import annotations
 
 import math
+import os
 import re
 import uuid
 from dataclasses import dataclass, field, replace
@@ -25,6 +27,8 @@ from yaml.constructor import ConstructorError, SafeConstructor
 
 from hil.driver import COUNTER_METRICS, EVENTS, FIGURES, PLAN_FIGURES, TRUTH_CHANNELS
 from hil.errors import PlanError, did_you_mean
+from hil.controllers.registry import MAX_MAGNITUDE as CONTROLLER_MAGNITUDE
+from plant_rt.params import MAX_MAGNITUDE as PARAM_MAGNITUDE
 from plant_rt.params import (
     PARAMETER_SETS,
     SOURCES,
@@ -37,9 +41,11 @@ from plant_rt.params import (
 
 from . import _assertions as A
 from . import _scenario as S
+from ._document import compose, read_source
 from ._units import (
     DEG,
     KMH,
+    MAGNITUDE,
     Native,
     UnitError,
     dimension_of,
@@ -105,6 +111,7 @@ PARAM_UNITS: dict[str, Native] = {
 class MessageInfo:
     sender: str  # DBC node: PLANT | ECU | HARNESS
     cycle: float  # s, GenMsgCycleTime; 0 = event-driven
+    offset: float = 0.0  # s, GenMsgStartDelayTime: sent in the periods k with k % cycle == offset
 
 
 @dataclass(frozen=True)
@@ -135,7 +142,7 @@ def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Na
         from hil.contract import load_contract
 
         contract = load_contract()
-    messages = {m.name: MessageInfo(m.sender, m.cycle_ms / 1000.0) for m in contract.messages}
+    messages = {m.name: MessageInfo(m.sender, m.cycle_ms / 1000.0, m.offset_ms / 1000.0) for m in contract.messages}
     dbc_signals = {s.name: _dbc_native(s.unit) for m in contract.messages for s in m.signals}
     known = {**TRUTH_SIGNALS, **dbc_signals}
     if signals is None:
@@ -197,6 +204,7 @@ class Plan:
     controllers: tuple[ControllerSpec, ...] = (ControllerSpec("ladrc", "ladrc"),)
     faults: tuple[S.Fault, ...] = ()
     assertions: tuple[A.Check, ...] = ()
+    source: bytes = field(default=b"", repr=False)  # the bytes read and validated: what a run logs
 
     @property
     def steps_per_period(self) -> int:
@@ -204,16 +212,30 @@ class Plan:
 
     @property
     def n_periods(self) -> int:
-        return max(1, math.ceil(self.duration / self.control_period - 1e-6))
+        return n_periods(self.duration, self.control_period)
 
     def compile(self) -> S.CompiledScenario:
         return S.compile_scenario(self.scenario, self.faults, self.control_period, self.duration)
 
 
+def n_periods(duration: float, period: float) -> int:
+    """Control periods in a run (the scenario's rule: hil.plans._scenario.compile_scenario)."""
+    return max(1, math.ceil(duration / period - 1e-6))
+
+
 # --------------------------------------------------------------------------- node walking
 
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
-_MAX_SEGMENTS = 1_000_000  # after repeats are expanded; beyond this a plan is a mistake
+MAX_NAME = 64  # plan names, controller labels, fault names
+MAX_ASSERTION_NAME = 256
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,%d}$" % (MAX_NAME - 1))
+_SHOWN = 120  # characters of a value shown in an error; the rest is cut
+MAX_DURATION = MAGNITUDE["time"][0]  # s, the longest run: 11.6 days; a 4-hour soak is 14400 s
+MAX_CONTROL_PERIOD = 0.1  # s
+MAX_STEPS_PER_PERIOD = 10_000  # plant steps (dt) in one control period
+MAX_CPU = 1023  # glibc's CPU_SETSIZE - 1
+FAST_MESSAGE = "PlantFast"  # the plant sends it every period; its other frames on their DBC cycle
+_MAX_SEGMENTS = 100_000  # after repeats are expanded: a 4-hour soak of Fig. 8's cycle is 5760; laid out
+# and range-checked at ~0.1 ms each, more would make validating a plan take minutes
 
 
 def _t(seconds: float) -> str:
@@ -245,6 +267,8 @@ class _Walker:
         self.scalars = SafeConstructor()  # builds plain scalars only; one per file (it caches nodes)
 
     def error(self, node: yaml.Node | int, key: str, expected: str, found: str) -> PlanError:
+        if len(found) > _SHOWN:  # a 4 kB value or a number of thousands of digits: its start is enough
+            found = found[:_SHOWN] + f"... ({len(found)} characters)"
         return PlanError(self.file, node if isinstance(node, int) else _line(node), key, expected, found)
 
     def found(self, node: yaml.Node) -> str:
@@ -253,19 +277,29 @@ class _Walker:
         if isinstance(node, yaml.SequenceNode):
             return "a list"
         try:
-            v = self.scalars.construct_object(node, deep=True)
-        except ConstructorError:
+            v = self._construct(node)
+        except ValueError:
             return repr(node.value)
         return "nothing" if v is None else repr(v)
+
+    def _construct(self, node: yaml.ScalarNode) -> Any:
+        """A scalar built by yaml's safe constructor; ValueError if it cannot be."""
+        try:
+            return self.scalars.construct_object(node, deep=True)
+        except ConstructorError as e:
+            raise ValueError(f"{node.tag} ({e.problem})") from None
+        except Exception as e:  # noqa: BLE001 - on odd scalars ('!!bool maybe', '2001-13-45') yaml's
+            # constructors raise what their parsing does: KeyError, AttributeError, ValueError
+            raise ValueError(f"{node.tag} ({type(e).__name__}: {e})") from None
 
     def value(self, node: yaml.Node, key: str) -> Any:
         """A scalar's Python value (str, int, float, bool, None)."""
         if not isinstance(node, yaml.ScalarNode):
             raise self.error(node, key, "a single value", self.found(node))
         try:
-            v = self.scalars.construct_object(node, deep=True)
-        except ConstructorError as e:
-            raise self.error(node, key, "a plain YAML value", f"{node.tag} ({e.problem})") from None
+            v = self._construct(node)
+        except ValueError as e:
+            raise self.error(node, key, "a plain YAML value", str(e)) from None
         if not isinstance(v, (str, int, float, bool, type(None))):
             raise self.error(node, key, "a number, true/false or text", f"{node.value!r} ({type(v).__name__})")
         return v
@@ -324,10 +358,12 @@ class _Walker:
             raise self.error(node, key, "true or false", repr(v))
         return v
 
-    def text(self, node: yaml.Node, key: str) -> str:
+    def text(self, node: yaml.Node, key: str, most: int | None = None) -> str:
         v = self.value(node, key)
         if not isinstance(v, str) or not v:
             raise self.error(node, key, "a text", "nothing" if v is None else repr(v))
+        if most is not None and len(v) > most:
+            raise self.error(node, key, f"a text of at most {most} characters", f"{len(v)} characters")
         return v
 
     def choice(self, node: yaml.Node, key: str, choices: Sequence[str], what: str = "") -> str:
@@ -362,6 +398,7 @@ def _plant(w: _Walker, node: yaml.Node | None, key: str) -> PlantConfig:
             if name not in known:
                 raise w.error(knode, okey, "a plant parameter (plant_rt.params)", f"{name!r}{_hint(name, known)}")
             value = _param_value(w, vnode, okey, name, _param_default(params, name))
+            _magnitude(w, vnode, okey, value, PARAM_MAGNITUDE, "plant_rt.params")
             try:
                 params = apply_overrides(params, {name: value})
             except ParamError as e:
@@ -421,16 +458,34 @@ def _param_value(w: _Walker, node: yaml.Node, key: str, name: str, old: Any) -> 
         raise w.error(node, key, e.expected, e.found) from None
 
 
-def _control_period(w: _Walker, node: yaml.Node | None, key: str, dt: float) -> float:
-    if node is None:
-        period = 1e-3
-    else:
-        period = w.time(node, key, positive=True)
+def _magnitude(w: _Walker, node: yaml.Node, key: str, v: Any, most: float, owner: str) -> None:
+    """A number for plant or controller parameters: finite and within their owner's bound, checked
+    here because a number of hundreds of digits overflows the float checks there."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and not abs(v) <= most:
+        raise w.error(node, key, f"a finite number of magnitude <= {most:g} ({owner})", repr(v))
+
+
+def _control_period(w: _Walker, node: yaml.Node | None, key: str, dt: float, vocab: Vocabulary) -> float:
+    period = 1e-3 if node is None else w.time(node, key, positive=True)
+    where = node if node is not None else 1
+    if period > MAX_CONTROL_PERIOD:
+        raise w.error(where, key, f"a control period of at most {_t(MAX_CONTROL_PERIOD)}", _t(period))
     n = round(period / dt)
     if n < 1 or abs(n * dt - period) > 1e-9 * max(period, dt):
-        where = node if node is not None else 1
         raise w.error(where, key, f"a whole number of plant steps of {_t(dt)} (plant dt)", _t(period))
+    if n > MAX_STEPS_PER_PERIOD:
+        raise w.error(where, key, f"at most {MAX_STEPS_PER_PERIOD} plant steps of {_t(dt)} (plant dt)",
+                      f"{n} steps")
+    for name, info in vocab.messages.items():
+        if info.sender == "PLANT" and name != FAST_MESSAGE and info.cycle > 0 and _ticks(info.cycle, n * dt) < 1:
+            raise w.error(where, key, f"a control period the plant's {name} fits in (its {_t(info.cycle)} "
+                          "cycle rounds to no period at all: the plant node refuses it)", _t(period))
     return n * dt
+
+
+def _ticks(seconds: float, period: float) -> int:
+    """A DBC time (cycle, start delay) in control periods, rounded as the plant node rounds it."""
+    return round(round(seconds * 1000) * 1e-3 / period)
 
 
 def _bus(w: _Walker, node: yaml.Node | None, key: str) -> BusConfig:
@@ -442,7 +497,7 @@ def _bus(w: _Walker, node: yaml.Node | None, key: str) -> BusConfig:
         interface = w.choice(m["interface"][1], _join(key, "interface"), _interfaces(), "a python-can interface:")
     if "channel" in m:
         ch = w.value(m["channel"][1], _join(key, "channel"))
-        if isinstance(ch, bool) or ch is None or ch == "":
+        if isinstance(ch, (bool, float)) or ch is None or ch == "":  # .inf would be channel 'inf'
             raise w.error(m["channel"][1], _join(key, "channel"), "a channel name or number", repr(ch))
         channel = str(ch)
     elif interface == "virtual":
@@ -470,7 +525,7 @@ def _interfaces() -> list[str]:
     return sorted(can.VALID_INTERFACES)
 
 
-def _pacing(w: _Walker, node: yaml.Node | None, key: str) -> PacingConfig:
+def _pacing(w: _Walker, node: yaml.Node | None, key: str, period: float) -> PacingConfig:
     modes = ("lockstep", "realtime")
     if node is None:
         return PacingConfig()
@@ -479,11 +534,18 @@ def _pacing(w: _Walker, node: yaml.Node | None, key: str) -> PacingConfig:
     m = w.mapping(node, key, ("mode", "spin_tail", "catch_up", "fifo", "cpu"))
     return PacingConfig(
         mode=w.choice(m["mode"][1], _join(key, "mode"), modes) if "mode" in m else "lockstep",
-        spin_tail=w.time(m["spin_tail"][1], _join(key, "spin_tail")) if "spin_tail" in m else 0.0,
+        spin_tail=_spin_tail(w, m["spin_tail"][1], _join(key, "spin_tail"), period) if "spin_tail" in m else 0.0,
         catch_up=w.choice(m["catch_up"][1], _join(key, "catch_up"), ("skip", "burst")) if "catch_up" in m else "skip",
         fifo=w.boolean(m["fifo"][1], _join(key, "fifo")) if "fifo" in m else False,
-        cpu=w.integer(m["cpu"][1], _join(key, "cpu"), lo=0) if "cpu" in m else None,
+        cpu=w.integer(m["cpu"][1], _join(key, "cpu"), lo=0, hi=MAX_CPU) if "cpu" in m else None,
     )
+
+
+def _spin_tail(w: _Walker, node: yaml.Node, key: str, period: float) -> float:
+    tail = w.time(node, key)
+    if tail > period + 1e-12:  # longer, the pacer would spin through every period
+        raise w.error(node, key, f"a time of at most the control period ({_t(period)})", _t(tail))
+    return tail
 
 
 def _controllers(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary) -> tuple[ControllerSpec, ...]:
@@ -506,7 +568,8 @@ def _controllers(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary
             if "label" in m:
                 label = w.text(m["label"][1], _join(k, "label"))
                 if not _NAME.match(label):
-                    raise w.error(m["label"][1], _join(k, "label"), "a label of letters, digits, _ . -", repr(label))
+                    raise w.error(m["label"][1], _join(k, "label"), f"a label of at most {MAX_NAME} letters, "
+                                  "digits, _ . -", repr(label))
             overrides: dict[str, Any] = {}
             if "overrides" in m:
                 onode = m["overrides"][1]
@@ -516,6 +579,8 @@ def _controllers(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary
                 if not isinstance(onode, yaml.MappingNode):
                     raise w.error(onode, _join(k, "overrides"), "a mapping of parameter: value", w.found(onode))
                 for ok, ov in onode.value:
+                    if not isinstance(ok, yaml.ScalarNode):
+                        raise w.error(ok, _join(k, "overrides"), "a parameter name", w.found(ok))
                     okey = _join(_join(k, "overrides"), str(ok.value))
                     if str(ok.value) in overrides:
                         raise w.error(ok, okey, "each parameter once", f"a second {ok.value!r}")
@@ -525,7 +590,9 @@ def _controllers(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary
                     if v is None:
                         raise w.error(ov, okey, "a scalar (number, true/false or text)", "nothing")
                     parts = split(v) if isinstance(v, str) else None
-                    overrides[str(ok.value)] = parts[0] if parts is not None and not parts[1] else v
+                    v = parts[0] if parts is not None and not parts[1] else v
+                    _magnitude(w, ov, okey, v, CONTROLLER_MAGNITUDE, "hil.controllers")
+                    overrides[str(ok.value)] = v
             spec = ControllerSpec(name, label, overrides)
         if spec.label in labels:
             raise w.error(n, k, "each controller once (give a 'label' to run one twice)",
@@ -559,6 +626,8 @@ def _kind(w: _Walker, node: yaml.Node, key: str, kinds: Mapping[str, Sequence[st
         raise w.error(node, key, f"exactly one of {', '.join(kinds)}", " and ".join(repr(p) for p in present))
     everything = sorted({k for ks in kinds.values() for k in ks} | set(kinds))
     for k, _ in node.value:
+        if not isinstance(k, yaml.ScalarNode):
+            raise w.error(k, key, "a text key", w.found(k))
         name = str(k.value)
         if name not in everything:
             raise w.error(k, _join(key, name), f"a {what} with {_one_of(kinds)}", f"{name!r}{_hint(name, kinds)}")
@@ -591,11 +660,11 @@ def _segments(w: _Walker, node: yaml.Node, key: str, ang: _Angles) -> tuple[S.Se
             if ("over" in m) == ("rate" in m):
                 raise w.error(n, k, f"'{kind}' with exactly one of 'over' (a time) or 'rate' (an angular rate)",
                               "both" if "over" in m else "neither")
-            over = w.time(m["over"][1], _join(k, "over")) if "over" in m else None
+            over = w.time(m["over"][1], _join(k, "over"), positive=True) if "over" in m else None
             rate = ang.rate(m["rate"][1], _join(k, "rate")) if "rate" in m else None
             out.append(S.Ramp(target, over, rate, "ramp" if kind == "ramp_to" else "return", at, line, k))
         elif kind == "hold":
-            out.append(S.Hold(w.time(m["hold"][1], _join(k, "hold")), at, line, k))
+            out.append(S.Hold(w.time(m["hold"][1], _join(k, "hold"), positive=True), at, line, k))
         elif kind == "release":
             if w.boolean(m["release"][1], _join(k, "release")) is not True:
                 raise w.error(m["release"][1], _join(k, "release"), "true (the driver lets go)", "false")
@@ -614,7 +683,7 @@ def _segments(w: _Walker, node: yaml.Node, key: str, ang: _Angles) -> tuple[S.Se
         else:
             if "segments" not in m:
                 raise w.error(n, _join(k, "segments"), "a 'segments' list to repeat", "none")
-            count = w.integer(m["repeat"][1], _join(k, "repeat"), lo=1)
+            count = w.integer(m["repeat"][1], _join(k, "repeat"), lo=1, hi=_MAX_SEGMENTS)
             body = _segments(w, m["segments"][1], _join(k, "segments"), ang)
             if not body:
                 raise w.error(m["segments"][1], _join(k, "segments"), "at least one segment", "an empty list")
@@ -641,7 +710,7 @@ def _count(segs: tuple[S.Segment, ...]) -> int:
 _SPEED_KINDS = {"set": ("at", "set"), "ramp_to": ("at", "ramp_to", "over"), "sine": ("at", "sine")}
 
 
-def _speed(w: _Walker, node: yaml.Node, key: str) -> tuple[S.SpeedEvent, ...]:
+def _speed(w: _Walker, node: yaml.Node, key: str, period: float) -> tuple[S.SpeedEvent, ...]:
     if isinstance(node, yaml.ScalarNode):  # a constant: speed: 20 km/h
         return (S.SpeedSet(0.0, w.quantity(node, key, "speed", lo=0.0), _line(node), key),)
     out: list[S.SpeedEvent] = []
@@ -660,7 +729,7 @@ def _speed(w: _Walker, node: yaml.Node, key: str) -> tuple[S.SpeedEvent, ...]:
             if "over" not in m:
                 raise w.error(n, _join(k, "over"), "an 'over' time for the ramp", "none")
             out.append(S.SpeedRamp(at, w.quantity(m["ramp_to"][1], _join(k, "ramp_to"), "speed"),
-                                   w.time(m["over"][1], _join(k, "over")), _line(n), k))
+                                   w.time(m["over"][1], _join(k, "over"), positive=True), _line(n), k))
         else:
             sk = _join(k, "sine")
             sm = w.mapping(m["sine"][1], sk, ("amplitude", "frequency", "period", "cycles", "offset"),
@@ -671,9 +740,15 @@ def _speed(w: _Walker, node: yaml.Node, key: str) -> tuple[S.SpeedEvent, ...]:
                 w.quantity(sm["cycles"][1], _join(sk, "cycles"), "dimensionless", lo=0.0, lo_open=True),
                 w.quantity(sm["offset"][1], _join(sk, "offset"), "speed") if "offset" in sm else None,
                 _line(n), k))
-    for lo, _hi, e in S.speed_extremes(tuple(out)):
-        if lo < -1e-9:
-            raise w.error(e.line, e.key, "a speed profile that stays >= 0 km/h", f"{lo / KMH:.4g} km/h")
+            _nyquist(w, _line(n), sk, out[-1].frequency, period)
+        if S.speed_end(out[-1:]) > MAX_DURATION:
+            raise w.error(n, k, f"an event that ends within {MAGNITUDE['time'][1]} (the longest run)",
+                          f"an end at {_t(S.speed_end(out[-1:]))}")
+    top = MAGNITUDE["speed"][0]
+    for lo, hi, e in S.speed_extremes(tuple(out)):
+        if lo < -1e-9 or hi > top * (1 + 1e-12):
+            raise w.error(e.line, e.key, f"a speed profile that stays >= 0 km/h and at most {MAGNITUDE['speed'][1]}",
+                          f"{(lo if lo < 0 else hi) / KMH:.4g} km/h")
     return tuple(out)
 
 
@@ -700,17 +775,32 @@ def _lv(w: _Walker, node: yaml.Node, key: str) -> tuple[S.LvEvent, ...]:
     return tuple(out)
 
 
-def _scenario(w: _Walker, node: yaml.Node | None, key: str, params: PlantParams) -> S.Scenario:
+def _scenario(w: _Walker, node: yaml.Node | None, key: str, params: PlantParams, period: float) -> S.Scenario:
     if node is None:
         return S.Scenario()
     m = w.mapping(node, key, ("steering", "speed", "lv", "steering_wheel"))
     wheel = w.boolean(m["steering_wheel"][1], _join(key, "steering_wheel")) if "steering_wheel" in m else False
-    ang = _Angles(w, params.steering.i_s if wheel else 1.0)
-    steering = _segments(w, m["steering"][1], _join(key, "steering"), ang) if "steering" in m else ()
+    steering = _steering(w, m["steering"][1], _join(key, "steering"), params, wheel, period) if "steering" in m else ()
+    speed = _speed(w, m["speed"][1], _join(key, "speed"), period) if "speed" in m else ()
+    lv = _lv(w, m["lv"][1], _join(key, "lv")) if "lv" in m else ()
+    return S.Scenario(steering, speed, lv, wheel)
+
+
+def _steering(w: _Walker, node: yaml.Node, key: str, params: PlantParams, wheel: bool, period: float
+              ) -> tuple[S.Segment, ...]:
+    steering = _segments(w, node, key, _Angles(w, params.steering.i_s if wheel else 1.0))
+    if _count(steering) > _MAX_SEGMENTS:
+        raise w.error(node, key, f"at most {_MAX_SEGMENTS} segments after expansion", f"{_count(steering)}")
     try:
         pieces = S.layout(steering)
     except S.ScenarioError as e:
         raise w.error(e.line, e.key, e.expected, e.found) from None
+    for p in pieces:
+        if p.t1 > MAX_DURATION:  # a slow rate, a long sine, or segments that add up
+            raise w.error(p.line, p.key, f"a segment that ends within {MAGNITUDE['time'][1]} (the longest run)",
+                          f"an end at {_t(p.t1)}")
+        if p.kind == "sine":
+            _nyquist(w, p.line, p.key + ".sine", p.frequency, period)
     limit = params.steering.delta_max
     for a, p in S.demand_extremes(pieces):
         if a > limit + 1e-12:
@@ -718,9 +808,14 @@ def _scenario(w: _Walker, node: yaml.Node | None, key: str, params: PlantParams)
             where = p.key + {"ramp": ".ramp_to", "return": ".return_to", "sine": ".sine"}.get(p.kind, "")
             raise w.error(p.line, where, f"a road-wheel demand within +-{math.degrees(limit):.4g} deg "
                           f"(steering.delta_max){side}", f"{math.degrees(a):.4g} deg")
-    speed = _speed(w, m["speed"][1], _join(key, "speed")) if "speed" in m else ()
-    lv = _lv(w, m["lv"][1], _join(key, "lv")) if "lv" in m else ()
-    return S.Scenario(steering, speed, lv, wheel)
+    return steering
+
+
+def _nyquist(w: _Walker, line: int, key: str, frequency: float, period: float) -> None:
+    """A sine the control period can sample: faster, its samples are another, slower sine."""
+    if not frequency <= 0.5 / period:
+        raise w.error(line, key, f"a frequency of at most {0.5 / period:.4g} Hz (half the control rate)",
+                      f"{frequency:.4g} Hz")
 
 
 # ---- faults
@@ -750,9 +845,12 @@ def _faults(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary) -> 
         m = w.mapping(n, k, ("at", "duration", "kind", "name") + _FAULT_KEYS[kind], required=("at",))
         at = w.time(m["at"][1], _join(k, "at"))
         dur = w.time(m["duration"][1], _join(k, "duration"), positive=True) if "duration" in m else None
+        if dur is not None and at + dur > MAX_DURATION:
+            raise w.error(m["duration"][1], _join(k, "duration"), f"a fault that ends within "
+                          f"{MAGNITUDE['time'][1]} (the longest run)", f"an end at {_t(at + dur)}")
         f = S.Fault(index=i, kind=kind, at=at, end=math.inf if dur is None else at + dur, duration=dur, line=_line(n))
         if "name" in m:
-            name = w.text(m["name"][1], _join(k, "name"))
+            name = w.text(m["name"][1], _join(k, "name"), MAX_NAME)
             if name in names:
                 raise w.error(m["name"][1], _join(k, "name"), "a fault name used once",
                               f"{name!r} again (first on line {names[name]})")
@@ -818,13 +916,21 @@ class _Ctx:
     faults: tuple[S.Fault, ...]
 
 
-def _limit(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]], native: Native) -> A.Limit:
+def _limit(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]], native: Native,
+           of: str = "") -> A.Limit:
+    """The comparator and its value. of="time": a time within the run (a longer one passes or fails
+    whatever the run does); of="count": a count >= 0 (at_least: -1 passes whatever)."""
     ops = [o for o in _CMP if o in m]
     if len(ops) != 1:
         raise c.w.error(n, k, f"exactly one comparator ({', '.join(_CMP)})",
                         "none" if not ops else " and ".join(repr(o) for o in ops))
     op = ops[0]
     value = c.w.quantity(m[op][1], _join(k, op), native)
+    if of == "time" and not 0 <= value <= c.duration + 1e-9:
+        raise c.w.error(m[op][1], _join(k, op), f"a time of at most the run's duration ({_t(c.duration)})",
+                        _t(value))
+    if of == "count" and value < 0:
+        raise c.w.error(m[op][1], _join(k, op), "a count >= 0", repr(m[op][1].value))
     tol = 0.0
     if "tol" in m:
         if op != "equals":
@@ -892,23 +998,27 @@ def _fault_ref(c: _Ctx, node: yaml.Node, k: str) -> S.Fault:
 
 
 def _within(c: _Ctx, node: yaml.Node, k: str) -> float:
-    """A time, or a number of control periods ('5 periods')."""
+    """A time, or a number of control periods ('5 periods'), within the run."""
+    expected = f"a time or a number of control periods ('5 periods') of at most the run's duration ({_t(c.duration)})"
     v = c.w.value(node, k)
-    if isinstance(v, str):
-        parts = split(v)
-        if parts is not None and parts[1] in ("period", "periods") and parts[0] >= 0:
-            return parts[0] * c.period
-    try:
-        return c.w.time(node, k)
-    except PlanError as e:
-        raise c.w.error(node, k, "a time or a number of control periods ('5 periods')", e.found) from None
+    parts = split(v) if isinstance(v, str) else None
+    if parts is not None and parts[1] in ("period", "periods") and parts[0] >= 0:
+        within = parts[0] * c.period
+    else:
+        try:
+            within = c.w.time(node, k)
+        except PlanError as e:
+            raise c.w.error(node, k, expected, e.found) from None
+    if not within <= c.duration + 1e-9:  # '1e999 periods' too: it would pass whenever the event comes
+        raise c.w.error(node, k, expected, repr(v))
+    return within
 
 
 def _assertion(c: _Ctx, n: yaml.Node, k: str) -> A.Check:
     w = c.w
     kind = _kind(w, n, k, _ASSERT_KINDS, "assertion")
     m = w.mapping(n, k, _ASSERT_KINDS[kind])
-    name = w.text(m["name"][1], _join(k, "name")) if "name" in m else ""
+    name = w.text(m["name"][1], _join(k, "name"), MAX_ASSERTION_NAME) if "name" in m else ""
     line = _line(n)
     kn = m[kind][1]
     kk = _join(k, kind)
@@ -921,7 +1031,7 @@ def _assertion(c: _Ctx, n: yaml.Node, k: str) -> A.Check:
             raise w.error(n, _join(k, "threshold"), "a 'threshold'", "none")
         thr = w.quantity(m["threshold"][1], _join(k, "threshold"), native)
         cont = w.boolean(m["continuous"][1], _join(k, "continuous")) if "continuous" in m else False
-        return A.TimeCheck(sig, native, kind == "time_above", thr, _limit(c, n, k, m, Native("time")), cont,
+        return A.TimeCheck(sig, native, kind == "time_above", thr, _limit(c, n, k, m, Native("time"), "time"), cont,
                            _window(c, m, k), name, _filter(c, m, k), line)
     if kind == "settling":
         sig, native = _signal_name(c, kn, kk)
@@ -939,7 +1049,7 @@ def _assertion(c: _Ctx, n: yaml.Node, k: str) -> A.Check:
                               f"{until:g} s")
         if after >= c.duration:
             raise w.error(m["after"][1], _join(k, "after"), f"a time before the end ({c.duration:g} s)", f"{after:g} s")
-        return A.SettlingCheck(sig, native, target, band, after, _limit(c, n, k, m, Native("time")), until, name,
+        return A.SettlingCheck(sig, native, target, band, after, _limit(c, n, k, m, Native("time"), "time"), until, name,
                                _filter(c, m, k), line)
     if kind in ("metric", "pacing"):
         table = c.vocab.metrics if kind == "metric" else c.vocab.pacing
@@ -978,12 +1088,18 @@ def _bus_check(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, y
             raise w.error(m["tolerance"][0], _join(k, "tolerance"), "'tolerance' only with cycle_time_violations",
                           f"'tolerance' with {check!r}")
         tolerance = w.quantity(m["tolerance"][1], _join(k, "tolerance"), "ratio", lo=0.0, lo_open=True)
+        if tolerance > 1.0:  # beyond, a frame may come at no time at all and be on time
+            raise w.error(m["tolerance"][1], _join(k, "tolerance"), "a tolerance of at most 100 %",
+                          repr(m["tolerance"][1].value))
     timeout = None
     if "timeout" in m:
         if check != "timeouts":
             raise w.error(m["timeout"][0], _join(k, "timeout"), "'timeout' only with timeouts", f"'timeout' with {check!r}")
         timeout = w.time(m["timeout"][1], _join(k, "timeout"), positive=True)
-    lim = _limit(c, n, k, m, Native("dimensionless"))
+        if timeout > c.duration + 1e-9:
+            raise w.error(m["timeout"][1], _join(k, "timeout"), f"a time of at most the run's duration "
+                          f"({_t(c.duration)})", _t(timeout))
+    lim = _limit(c, n, k, m, Native("dimensionless"), "count")
     return A.BusCheck(check, tuple(msgs), lim, tolerance, timeout, _window(c, m, k), name, _filter(c, m, k), line,
                       named="message" in m)
 
@@ -1033,7 +1149,7 @@ def _event(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.
                             _filter(c, m, k), line)
     if fault is not None and "window" in m:
         raise w.error(m["window"][0], _join(k, "window"), "'after_fault' or 'window', not both", "both")
-    lim = _limit(c, n, k, m, Native("dimensionless"))
+    lim = _limit(c, n, k, m, Native("dimensionless"), "count")
     if fault is not None:
         win = A.Window(fault.at, None if fault.end >= c.duration else fault.end)
         return A.EventCheck(event, lim, fault.at, fault.label, None, win, name, _filter(c, m, k), line)
@@ -1063,69 +1179,98 @@ _TOP = ("name", "description", "bus", "pacing", "control_period", "duration", "s
         "scenario", "controllers", "faults", "assertions")
 
 
-def _fault_starts(w: _Walker, faults: tuple[S.Fault, ...], duration: float) -> None:
+def _timed_events(w: _Walker, lv: tuple[S.LvEvent, ...], faults: tuple[S.Fault, ...], duration: float,
+                  period: float, vocab: Vocabulary) -> None:
+    """LV events and faults that would change nothing, known at load: they start in no period of
+    the run, or (faults) act in none once rounded to periods as the scenario rounds them, or wait
+    for a frame of the plant's that its schedule never sends in their window."""
+    n = n_periods(duration, period)
+    for e in lv:
+        if S.tick_of(e.at, period) >= n:
+            raise w.error(e.line, e.key + ".at", f"an LV event before the end of the run ({_t(duration)})",
+                          f"{e.at:.9g} s (period {S.tick_of(e.at, period)}; the run's are 0 .. {n - 1})")
     for f in faults:
-        if f.at >= duration - 1e-12:
-            raise w.error(f.line, f"faults[{f.index}].at", f"a start before the end of the run ({_t(duration)})",
-                          _t(f.at))
+        k = f"faults[{f.index}]"
+        start, stop = S.tick_of(f.at, period), S.tick_of(f.end, period)
+        if start >= n:
+            raise w.error(f.line, k + ".at", f"a start before the end of the run ({_t(duration)})",
+                          f"{f.at:.9g} s (period {start}; the run's are 0 .. {n - 1})")
+        if stop <= start:
+            raise w.error(f.line, k + ".duration", f"a fault of at least one control period ({_t(period)}): rounded "
+                          "to periods it acts in none", f"{_t(f.end - f.at)} at {f.at:.9g} s (from the start of "
+                          f"period {start} to the start of period {stop})")
+        if f.by > duration + 1e-9:  # held longer than the run, a delayed frame is a dropped one
+            raise w.error(f.line, k + ".by", f"a time of at most the run's duration ({_t(duration)})", _t(f.by))
+        if f.message:
+            _frame_in_window(w, f, start, stop, period, vocab)
+
+
+def _frame_in_window(w: _Walker, f: S.Fault, start: int, stop: int, period: float, vocab: Vocabulary) -> None:
+    """A frame fault on a frame the plant sends acts only in the periods that frame goes out: every
+    period for PlantFast, k % cycle == start delay for the others (the plant node's schedule). The
+    ECU's frames (an external ECU's) are not known here: the run reports a fault that met none."""
+    info = vocab.messages[f.message]
+    if info.sender != "PLANT" or f.message == FAST_MESSAGE or info.cycle <= 0:
+        return
+    cycle = _ticks(info.cycle, period)
+    offset = _ticks(info.offset, period) % cycle
+    if start + (offset - start) % cycle >= stop:  # the first period at or after start that sends it
+        raise w.error(f.line, f"faults[{f.index}]", f"a window in which the plant sends {f.message} (every "
+                      f"{cycle} periods, in periods k with k % {cycle} == {offset})", f"periods {start} .. {stop - 1}")
 
 
 def load_plan(path: str | Path, vocab: Vocabulary | None = None) -> Plan:
     """Read and validate one plan; raise PlanError (one line) on the first problem."""
-    p = Path(path)
+    return _load(path, vocab)[0]
+
+
+def _load(path: str | Path, vocab: Vocabulary | None) -> tuple[Plan, int]:
+    """The plan and the line of its 'name' key (1 without one). The file is read once: a pipe
+    (`hil run <(cat plan.yaml)`) gives its bytes once, and they are the bytes the plan keeps."""
     file = str(path)
+    source = read_source(file)
+    root = compose(source, file)
     w = _Walker(file)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise PlanError(file, 0, "(file)", "a readable UTF-8 YAML file", f"{type(e).__name__}: {e}") from None
-    try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.MarkedYAMLError as e:
-        mark = e.problem_mark or e.context_mark
-        line = mark.line + 1 if mark is not None else 0
-        raise PlanError(file, line, "(document)", "valid YAML", e.problem or str(e)) from None
-    except yaml.YAMLError as e:
-        raise PlanError(file, 0, "(document)", "valid YAML", str(e)) from None
-    if root is None:
-        raise PlanError(file, 1, "(document)", "a plan mapping (at least 'duration' or a scenario)", "an empty file")
-    vocab = vocab or vocabulary()
     m = w.mapping(root, "", _TOP)
+    plan = _plan_of(w, root, m, vocab or vocabulary(), Path(path))
+    return replace(plan, source=source), _line(m["name"][0]) if "name" in m else 1
+
+
+def _plan_of(w: _Walker, root: yaml.Node, m: Mapping[str, tuple[yaml.Node, yaml.Node]], vocab: Vocabulary,
+             p: Path) -> Plan:
     get = lambda k: m[k][1] if k in m else None  # noqa: E731
 
     name = p.stem
     if "name" in m:
         name = w.text(m["name"][1], "name")
     if not _NAME.match(name):
-        raise w.error(m["name"][1] if "name" in m else 1, "name", "a plan name of letters, digits, _ . - "
-                      "(it names the run's log directory)", repr(name))
+        raise w.error(m["name"][1] if "name" in m else 1, "name", f"a plan name of at most {MAX_NAME} letters, "
+                      "digits, _ . - (it names the run's log directory)", repr(name))
     description = w.text(m["description"][1], "description") if "description" in m else ""
     plant = _plant(w, get("plant"), "plant")
-    period = _control_period(w, get("control_period"), "control_period", plant.params.dt)
+    period = _control_period(w, get("control_period"), "control_period", plant.params.dt, vocab)
     seed = w.integer(m["seed"][1], "seed", lo=0, hi=2**32 - 1) if "seed" in m else 0
     bus = _bus(w, get("bus"), "bus")
-    pacing = _pacing(w, get("pacing"), "pacing")
+    pacing = _pacing(w, get("pacing"), "pacing", period)
     noise = True
     if "sensors" in m:
         sm = w.mapping(m["sensors"][1], "sensors", ("noise",))
         noise = w.boolean(sm["noise"][1], "sensors.noise") if "noise" in sm else True
     controllers = _controllers(w, get("controllers"), "controllers", vocab)
-    scn = _scenario(w, get("scenario"), "scenario", plant.params)
+    scn = _scenario(w, get("scenario"), "scenario", plant.params, period)
     faults = _faults(w, get("faults"), "faults", vocab)
 
     end = S.scenario_end(scn, faults)
     if "duration" in m:
         duration = w.time(m["duration"][1], "duration", positive=True)
-        _fault_starts(w, faults, duration)
-        if duration < end - 1e-9:
-            raise w.error(m["duration"][1], "duration", f"a duration covering the scenario (>= {_t(end)})",
-                          _t(duration))
     elif end > 0:
         duration = end
-        _fault_starts(w, faults, duration)
     else:
         raise w.error(root, "duration", "a 'duration' (or a scenario whose end gives one)", "none")
     faults = tuple(replace(f, end=min(f.end, duration)) for f in faults)
+    _timed_events(w, scn.lv, faults, duration, period, vocab)
+    if duration < end - 1e-9:
+        raise w.error(m["duration"][1], "duration", f"a duration covering the scenario (>= {_t(end)})", _t(duration))
 
     ctx = _Ctx(w, vocab, duration, period, tuple(s.label for s in controllers), faults)
     checks = _assertions(ctx, get("assertions"), "assertions")
@@ -1134,31 +1279,34 @@ def load_plan(path: str | Path, vocab: Vocabulary | None = None) -> Plan:
                 controllers=controllers, faults=faults, assertions=checks)
 
 
+def plan_files(folder: str | Path) -> list[Path]:
+    """The *.yaml and *.yml files under a folder, in sub-folders too, sorted. A folder that cannot
+    be listed is a PlanError naming it (Path.rglob would skip it, and its plans with it)."""
+
+    def unreadable(e: OSError) -> None:
+        raise PlanError(str(e.filename or folder), 0, "(folder)", "a readable folder",
+                        f"{type(e).__name__}: {e.strerror or e}")
+
+    out: list[Path] = []
+    for top, _, names in os.walk(folder, onerror=unreadable):
+        out += [Path(top, n) for n in names if n.endswith((".yaml", ".yml"))]
+    return sorted(out)
+
+
 def load_plans(paths: Iterable[str | Path], vocab: Vocabulary | None = None) -> list[Plan]:
-    """Load every plan (a directory means its *.yaml, in sub-folders too, sorted) and validate all
-    before returning.
+    """Load every plan (a directory means its plan_files) and validate all before returning.
     Plan names must be unique (they name the log directories)."""
     vocab = vocab or vocabulary()
     files: list[Path] = []
     for path in paths:
-        q = Path(path)
-        files += sorted([*q.rglob("*.yaml"), *q.rglob("*.yml")]) if q.is_dir() else [q]
+        files += plan_files(path) if Path(path).is_dir() else [Path(path)]
     plans: list[Plan] = []
     seen: dict[str, Path] = {}
     for f in files:
-        plan = load_plan(f, vocab)
+        plan, name_line = _load(f, vocab)
         if plan.name in seen:
-            raise PlanError(str(f), _name_line(f), "name", "plan names used once in a run",
+            raise PlanError(str(f), name_line, "name", "plan names used once in a run",
                             f"{plan.name!r} again (also {seen[plan.name]})")
         seen[plan.name] = f
         plans.append(plan)
     return plans
-
-
-def _name_line(path: Path) -> int:
-    root = yaml.compose(path.read_text(encoding="utf-8"), Loader=yaml.SafeLoader)
-    for k, _ in root.value:
-        if k.value == "name":
-            return _line(k)
-    return 1
-
