@@ -206,6 +206,7 @@ class Contract:
     protocol_version: int
     bitrate: int
     database: cantools.database.can.Database = field(repr=False, compare=False)
+    source: bytes = field(default=b"", repr=False, compare=False)  # the bytes loaded: what a run logs
 
     def message(self, name: str) -> MessageSpec:
         for msg in self.messages:
@@ -346,8 +347,9 @@ def load_contract(path: str | Path | None = None) -> Contract:
     dbc_path = Path(path) if path is not None else DEFAULT_DBC
     if not dbc_path.is_file():
         raise ContractError(dbc_path, "file not found" if not dbc_path.exists() else "not a file")
-    try:
-        db = cantools.database.load_file(str(dbc_path), database_format="dbc", strict=True)
+    try:  # read once: the bytes checked are the bytes a run logs
+        source = dbc_path.read_bytes()
+        db = cantools.database.load_string(source.decode("cp1252"), database_format="dbc", strict=True)
     except cantools.database.Error as exc:
         # cantools wraps the parser message as 'DBC: "Invalid syntax at line N, column M: ..."'.
         raise ContractError(dbc_path, " ".join(str(exc).split())) from None
@@ -388,6 +390,7 @@ def load_contract(path: str | Path | None = None) -> Contract:
         protocol_version=int(version) if isinstance(version, int) else 0,
         bitrate=int(bitrate) if isinstance(bitrate, int) and bitrate > 0 else DEFAULT_BITRATE,
         database=db,
+        source=source,
     )
 
 

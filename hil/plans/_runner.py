@@ -201,7 +201,7 @@ def _open_log(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Cont
         return None
     path = new_log_path(opts.log_dir, f"{plan.name}-{spec.label}")
     return LogObserver(path, metadata=_metadata(plan, spec, params, contract, where),
-                       attachments={"plan.yaml": plan.path.read_bytes(), "sbw_hil.dbc": contract.path.read_bytes()},
+                       attachments={"plan.yaml": plan.source, "sbw_hil.dbc": contract.source},
                        contract=contract, clock=clock, also=opts.also, decoded=opts.log_decoded)
 
 
@@ -378,8 +378,8 @@ def _metadata(plan: Plan, spec: ControllerSpec, params: PlantParams, contract: C
         "run": {"plan": plan.name, "plan_path": str(plan.path), "controller": spec.label,
                 "controller_name": spec.name, "seed": str(plan.seed), "pacing": plan.pacing.mode,
                 "control_period_s": repr(plan.control_period), "duration_s": repr(plan.duration), "bus": where},
-        "plan": plan.path.read_text(),
-        "dbc": contract.path.read_text(),
+        "plan": plan.source.decode("utf-8"),  # the loader checked it is UTF-8
+        "dbc": contract.source.decode("cp1252"),
         "params": {k: repr(v) for k, v in _flatten(asdict(params)).items()},
         "controller_overrides": {k: repr(v) for k, v in dict(spec.overrides).items()},
         "host": {"node": platform.node(), "python": platform.python_version()},

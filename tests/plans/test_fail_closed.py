@@ -92,3 +92,22 @@ def test_a_run_that_cannot_start_closes_the_logs_of_the_runs_before_it(tmp_path,
     (log,) = (tmp_path / "logs").glob("*.mcap")
     meta = open_log(log)
     assert calls == ["ladrc", "pi"] and meta.complete and meta.metadata["run_end"]["clean"] == "false"
+
+
+def test_a_run_logs_the_bytes_it_ran_even_when_the_files_change(tmp_path):
+    """The plan and the DBC are read once: the log attaches those bytes, not the file as it is later."""
+    import shutil
+
+    from hil.contract import DEFAULT_DBC, load_contract
+
+    dbc = tmp_path / "copy.dbc"
+    shutil.copy(DEFAULT_DBC, dbc)
+    plan_path = write_plan(tmp_path, "edited")
+    plan, contract = load_plan(plan_path), load_contract(dbc)
+    ran_plan, ran_dbc = plan_path.read_bytes(), dbc.read_bytes()
+    plan_path.write_text("# edited after loading\n")
+    dbc.write_text("VERSION \"\"\n")
+    (out,) = run_plan(plan, RunOptions(log_dir=tmp_path), contract=contract).runs
+    log = open_log(out.log)
+    assert log.attachments["plan.yaml"] == ran_plan and log.attachments["sbw_hil.dbc"] == ran_dbc
+    assert log.metadata["plan"]["text"] == ran_plan.decode()
