@@ -1,7 +1,7 @@
 """The argument groups several commands share, each defined once, and what reads them.
 
     bus          --interface --channel --bitrate      plant, ecu, doctor; run (the plan's bus overridden)
-    dbc          --dbc                                plant, ecu, doctor, dbc
+    dbc          --dbc --map                          plant, ecu, doctor, dbc, run
     pacing       --pacing                             plant, ecu
     realtime     --fifo --cpu                         plant, ecu, doctor
     parameters   --params --set                       simulate, plant (plant parameters); ecu (controller)
@@ -43,7 +43,18 @@ def add_bus(p: argparse.ArgumentParser, helps: dict[str, str] = NODE_BUS) -> Non
 
 
 def add_dbc(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--dbc", default=None, help="DBC file (default: the packaged dbc/sbw_hil.dbc)")
+    p.add_argument("--dbc", default=None,
+                   help="DBC file (default: the map's; without --map the packaged dbc/sbw_hil.dbc)")
+    p.add_argument("--map", default=None, metavar="FILE",
+                   help="I/O map binding the harness's quantities to the DBC (default: dbc/sbw_hil.map.yaml; "
+                        "docs/ecu-integration.md)")
+
+
+def contract_from(args: argparse.Namespace) -> Any:
+    """The contract --dbc and --map name (the default one without either); ContractError else."""
+    from hil.contract import load_contract
+
+    return load_contract(getattr(args, "dbc", None), getattr(args, "map", None))
 
 
 def add_pacing(p: argparse.ArgumentParser) -> None:
@@ -138,9 +149,7 @@ def apply_realtime(args: argparse.Namespace) -> Any:
 def node_bus(args: argparse.Namespace) -> Iterator[tuple[Any, Any]]:
     """What a node does around its run: load the DBC, apply --fifo/--cpu (their report on stderr),
     open the bus; the bus is shut down on the way out, also after an error or Ctrl-C."""
-    from hil.contract import load_contract
-
-    contract = load_contract(args.dbc)
+    contract = contract_from(args)
     report = apply_realtime(args)
     if report is not None:
         print("\n".join(report.lines()), file=sys.stderr)
@@ -151,10 +160,11 @@ def node_bus(args: argparse.Namespace) -> Iterator[tuple[Any, Any]]:
         bus.shutdown()
 
 
-def load_plans_from(paths: list[str]) -> list[Any]:
-    """The plans named on the command line (files or folders), validated (else PlanError). A
-    folder that holds no plan is a mistake in the command, not a run that passed or failed."""
-    from hil.plans import load_plans, plan_files
+def load_plans_from(paths: list[str], contract: Any = None) -> list[Any]:
+    """The plans named on the command line (files or folders), validated (else PlanError) against
+    `contract` (--dbc/--map) or each plan's own. A folder that holds no plan is a mistake in the
+    command, not a run that passed or failed."""
+    from hil.plans import load_plans, plan_files, vocabulary
 
     files: list[Path] = []
     for p in paths:
@@ -167,7 +177,8 @@ def load_plans_from(paths: list[str]) -> list[Any]:
             files += found
         else:
             files.append(Path(p))
-    return load_plans(files)  # an unreadable plan is a PlanError naming it
+    # an unreadable plan is a PlanError naming it
+    return load_plans(files, vocabulary(contract) if contract is not None else None)
 
 
 def file_error(e: OSError, path: object = None) -> UsageError:

@@ -26,7 +26,7 @@ def cmd_dbc(args: argparse.Namespace) -> int:
 
     if args.bitrate <= 0:
         raise UsageError(f"--bitrate must be > 0 bit/s, got {args.bitrate}")
-    contract = load_contract(args.dbc)
+    contract = _args.contract_from(args)
     print(format_schedule(contract, args.bitrate))
     fits = busiest_tick(contract, args.bitrate).wire_us <= 1000.0
     return 0 if bus_load(contract, args.bitrate) <= LOAD_LIMIT_PERCENT and fits else 1

@@ -138,30 +138,40 @@ def measure_lateness(rate_hz: float, seconds: float) -> Any:
 
 def measure_rtt(bus: Any, contract: Any, n: int = N_PROBES, timeout_s: float = PROBE_TIMEOUT_S,
                 listen_s: float = LISTEN_S) -> Rtt:
-    """Send PlantFast probes (counters 0..n-1 mod 16) and time each EcuCommand that echoes one."""
+    """Send tick probes (PlantFast by default, counters 0..n-1) and time each command that
+    answers one (by its echo of the counter, or the first after it where the map pairs by order)."""
     import can
 
-    from hil.contract import Codec, crc_ok
+    from hil.contract import Codec
 
     codec = Codec(contract)
-    fast_id, slow_id = codec.frame_id("PlantFast"), codec.frame_id("PlantSlow")
-    cmd = codec.messages["EcuCommand"].spec
+    tick, cmd = contract.role("tick"), contract.role("command")
+    tick_codec, cmd_codec = codec.messages[tick.name], codec.messages[cmd.name]
+    mod = tick.protection.modulus or 1
+    echo = cmd.binding("seq_echo") if cmd.pairing == "echo" else None
+
+    def frame(spec: Any, data: bytes) -> Any:
+        return can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended, is_fd=spec.is_fd,
+                           bitrate_switch=spec.is_fd, data=data)
+
+    def values(spec: Any, q: dict) -> dict:
+        return {b.signal: q[b.quantity] * b.factor for b in spec.bindings if b.quantity in q}
+
     end = time.monotonic() + listen_s
     while (left := end - time.monotonic()) > 0:  # is somebody else the plant?
         msg = bus.recv(left)
-        if msg is not None and msg.arbitration_id == fast_id and not msg.is_extended_id:
-            return Rtt(skipped="a plant is already sending PlantFast on this bus")
+        if msg is not None and msg.arbitration_id == tick.frame_id and msg.is_extended_id == tick.is_extended:
+            return Rtt(skipped=f"a plant is already sending {tick.name} on this bus")
     res = Rtt(timeout_s=timeout_s)
-
-    def send(fid: int, data: bytes) -> None:
-        bus.send(can.Message(arbitration_id=fid, is_extended_id=False, data=data))
-
-    # a PlantSlow first, as a plant's tick 0, so the ECU holds sane slow values
-    send(slow_id, codec.encode("PlantSlow", {"PlantState": 0, "VehicleSpeed": 0.0}))
+    # the plant's other frames first, as a plant's tick 0, so the ECU holds sane slow values
+    for spec in contract.sent_by("plant"):
+        if spec.role != "tick":
+            bus.send(frame(spec, codec.messages[spec.name].encode(values(spec, {"plant_state": 0,
+                                                                                "vehicle_speed": 0.0}))))
     for k in range(n):
-        data = codec.encode("PlantFast", {"PlantFast_State": 0, "BusVoltage": 12.0}, counter=k & 15)
+        data = tick_codec.encode(values(tick, {"plant_state": 0, "bus_voltage": 12.0}), counter=k % mod)
         t0 = time.perf_counter()
-        send(fast_id, data)
+        bus.send(frame(tick, data))
         res.sent += 1
         deadline = time.monotonic() + timeout_s
         while (left := deadline - time.monotonic()) > 0:
@@ -169,8 +179,10 @@ def measure_rtt(bus: Any, contract: Any, n: int = N_PROBES, timeout_s: float = P
             if msg is None:
                 break
             d = bytes(msg.data)
-            if (msg.arbitration_id == cmd.frame_id and len(d) == cmd.dlc and crc_ok(d, cmd.data_id_list)
-                    and d[1] >> 4 == k & 15):
+            if (msg.arbitration_id != cmd.frame_id or msg.is_extended_id != cmd.is_extended or len(d) != cmd.dlc
+                    or not cmd.protection.crc_ok(d)):
+                continue
+            if echo is None or round(cmd_codec.decode_values(d)[echo.signal] / echo.factor) == k % mod:
                 res.samples_ms.append((time.perf_counter() - t0) * 1e3)
                 res.answered += 1
                 break
@@ -228,7 +240,7 @@ def _measure(args: argparse.Namespace, bus: Any) -> tuple[Any, Rtt | None]:
         return stats, None
     from hil.contract import load_contract
 
-    rtt = measure_rtt(bus, load_contract(args.dbc), timeout_s=args.probe_timeout)
+    rtt = measure_rtt(bus, _args.contract_from(args), timeout_s=args.probe_timeout)
     print(f"ecu       {rtt.line()}")
     return stats, rtt
 

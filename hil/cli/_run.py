@@ -28,6 +28,7 @@ def add_subparser(subparsers: Any) -> None:
     r.add_argument("plans", nargs="*", metavar="PLAN",
                    help="YAML plan files or folders (default: test_plans/return_to_center.yaml)")
     _args.add_bus(r, _args.PLAN_BUS)
+    _args.add_dbc(r)
     r.add_argument("--controller", help="run only this controller (or another one on the plan's scenario)")
     r.add_argument("--log-dir", default="logs", help="where MCAP logs go (default logs/)")
     r.add_argument("--no-log", action="store_true", help="write no MCAP log")
@@ -70,7 +71,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from hil.plans import RunOptions, format_table, run_plan
 
     paths = args.plans or [str(_args.DEFAULT_PLAN_DIR / "return_to_center.yaml")]
-    plans = _args.load_plans_from(paths)
+    contract = _args.contract_from(args) if args.dbc or args.map else None  # else each plan's own
+    plans = _args.load_plans_from(paths, contract)
     progress = _Progress(not args.quiet and not args.json)
     opts = RunOptions(interface=args.interface, channel=args.channel, bitrate=args.bitrate,
                       controller=args.controller, log_dir=None if args.no_log else Path(args.log_dir),
@@ -88,7 +90,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             if stop.is_set():
                 interrupted = True
                 break
-            res = run_plan(plan, opts, stop=stop.is_set)
+            res = run_plan(plan, opts, contract=contract, stop=stop.is_set)
             progress.done()
             results.append(res)
             for out in res.runs:

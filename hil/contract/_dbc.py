@@ -1,9 +1,12 @@
-"""The sbw-hil CAN contract (dbc/sbw_hil.dbc): loading, validation, fast codec, bus schedule.
+"""The CAN contract: a DBC and its I/O map (hil.contract._map) loaded and checked, the codec,
+the bus schedule. The default is dbc/sbw_hil.dbc with dbc/sbw_hil.map.yaml.
 
-cantools parses and validates the DBC once; the per-frame path does not use cantools: every
-contract signal is Intel byte order on a <= 8 byte classic frame, so a frame is one
-little-endian integer and each message gets a generated shift/mask/scale function. See
-docs/can.md for the measured timings (python -m hil.contract._dbc --bench).
+cantools parses and validates the DBC once. Where a message's signals are Intel integers and
+not multiplexed (every message of dbc/sbw_hil.dbc), the per-frame path does not use cantools: a
+frame is one little-endian integer (classic or FD) and each message gets a generated
+shift/mask/scale function; elsewhere (Motorola, float, multiplexed) cantools' codec serves
+behind the same interface (CantoolsMessageCodec). See docs/can.md for the measured timings
+(python -m hil.contract._dbc --bench).
 """
 
 from __future__ import annotations
@@ -30,27 +33,15 @@ from e2e.p02 import e2e_p02_check, e2e_p02_protect
 from hil.errors import ContractError
 
 from ._e2e import DATA_ID_LIST_LEN, E2EReceiver, E2EStatus, e2e_error_count
+from ._map import Binding, IoMap, load_map
+from ._protect import Protection
 
 DEFAULT_DBC = Path(__file__).resolve().parents[2] / "dbc" / "sbw_hil.dbc"
+DEFAULT_MAP = DEFAULT_DBC.with_name("sbw_hil.map.yaml")
+EXTENDED_KEY = 1 << 29  # above every 29-bit ID: a node's table key for an extended frame
+SIDES = ("plant", "ecu", "harness")
 DEFAULT_BITRATE = 500_000
 LOAD_LIMIT_PERCENT = 60.0
-
-# Signals the harness relies on, per message. <Msg>_CRC and <Msg>_Counter are added below.
-REQUIRED_SIGNALS: Mapping[str, tuple[str, ...]] = {
-    "HarnessControl": ("RunControl", "Pacing", "Seed", "ProtocolVersion"),
-    "PlantFast": ("PlantFast_State", "BusVoltage", "CurrentQ", "CurrentD", "MotorSpeed"),
-    "EcuCommand": ("SeqEcho", "VoltageDRef", "VoltageQRef", "CurrentQRef", "CommandMode"),
-    "PlantSlow": ("SteerAngle", "SteerAngleCmd", "VehicleSpeed", "BrakeDuty", "PlantState", "DriverHandsOff"),
-    "EcuStatus": (
-        "LesoDisturbance",
-        "LesoBusVoltage",
-        "Derating",
-        "ControllerState",
-        "ControllerType",
-    ),
-    "PlantStatus": ("FaultFlags", "CmdTimeoutCount", "E2eErrorCount"),
-}
-
 
 class PlantState(enum.IntEnum):
     INIT = 0
@@ -131,6 +122,20 @@ class SignalSpec:
     maximum: float
     unit: str
     choices: Mapping[str, int] = field(default_factory=dict, hash=False)  # label -> raw
+    byte_order: str = "little_endian"  # or "big_endian" (Motorola): cantools' codec path
+    is_float: bool = False
+    multiplexer_ids: tuple[int, ...] = ()  # the multiplexer values whose frames carry it
+    is_multiplexer: bool = False
+
+    def bits(self) -> frozenset[int]:
+        """The frame bits it occupies (byte * 8 + bit, bit 0 the LSB of byte 0)."""
+        if self.byte_order == "little_endian":
+            return frozenset(range(self.start, self.start + self.length))
+        out, pos = set(), self.start  # Motorola: from the MSB at `start`, down through each byte
+        for _ in range(self.length):
+            out.add(pos)
+            pos = pos + 15 if pos % 8 == 0 else pos - 1
+        return frozenset(out)
 
     @property
     def raw_min(self) -> int:
@@ -182,14 +187,33 @@ class MessageSpec:
     data_id_list: bytes
     signals: tuple[SignalSpec, ...]
     comment: str = ""
+    side: str = ""  # "plant", "ecu" or "harness": the map's node that sends it
+    role: str | None = None  # tick, command, plant_status, ecu_status, control (hil.contract._map)
+    protection: Protection = field(default_factory=Protection)
+    bindings: tuple[Binding, ...] = ()
+    pairing: str | None = None  # command: "echo" or "order"
+    is_extended: bool = False
+    is_fd: bool = False
+    owned: tuple[str, ...] = ()  # signals the protection writes (CRC, counter): the codec's own
 
     @property
-    def crc_signal(self) -> str:
-        return f"{self.name}_CRC"
+    def key(self) -> int:
+        """The frame's key in the nodes' tables: the ID, with EXTENDED_KEY set for 29-bit IDs."""
+        return self.frame_id | EXTENDED_KEY if self.is_extended else self.frame_id
 
     @property
-    def counter_signal(self) -> str:
-        return f"{self.name}_Counter"
+    def fast(self) -> bool:
+        """True where the generated codec applies: Intel integer signals, not multiplexed.
+        Elsewhere (Motorola, float or multiplexed signals) cantools' codec serves."""
+        return all(s.byte_order == "little_endian" and not s.is_float and not s.multiplexer_ids
+                   and not s.is_multiplexer for s in self.signals)
+
+    @property
+    def multiplexer(self) -> SignalSpec | None:
+        return next((s for s in self.signals if s.is_multiplexer), None)
+
+    def binding(self, quantity: str) -> Binding | None:
+        return next((b for b in self.bindings if b.quantity == quantity), None)
 
     def signal(self, name: str) -> SignalSpec:
         for sig in self.signals:
@@ -200,13 +224,27 @@ class MessageSpec:
 
 @dataclass(frozen=True)
 class Contract:
+    """A DBC with the I/O map that binds the harness's quantities to it (hil.contract._map):
+    the messages are the mapped ones, in DBC order; the DBC's others are `ignored_keys`."""
+
     path: Path
     messages: tuple[MessageSpec, ...]
     nodes: tuple[str, ...]
     protocol_version: int
     bitrate: int
     database: cantools.database.can.Database = field(repr=False, compare=False)
-    source: bytes = field(default=b"", repr=False, compare=False)  # the bytes loaded: what a run logs
+    source: bytes = field(default=b"", repr=False, compare=False)  # the DBC's bytes: what a run logs
+    map: IoMap | None = field(default=None, repr=False, compare=False)
+    node_names: Mapping[str, str] = field(default_factory=dict)  # "plant" | "ecu" | "harness" -> DBC node
+    ignored_keys: frozenset[int] = frozenset()  # DBC messages the map leaves out: never sent, ignored
+
+    @property
+    def map_path(self) -> Path | None:
+        return self.map.path if self.map is not None else None
+
+    @property
+    def map_source(self) -> bytes:
+        return self.map.source if self.map is not None else b""
 
     def message(self, name: str) -> MessageSpec:
         for msg in self.messages:
@@ -219,6 +257,29 @@ class Contract:
             if msg.frame_id == frame_id:
                 return msg
         return None
+
+    def role(self, role: str) -> MessageSpec | None:
+        """The message of a role (tick, command, plant_status, ecu_status, control), or None."""
+        return next((m for m in self.messages if m.role == role), None)
+
+    def sent_by(self, side: str) -> tuple[MessageSpec, ...]:
+        return tuple(m for m in self.messages if m.side == side)
+
+    def received_by(self, side: str) -> tuple[MessageSpec, ...]:
+        """A node receives every mapped message it does not send."""
+        return tuple(m for m in self.messages if m.side != side)
+
+    def carrier(self, quantity: str) -> tuple[MessageSpec, Binding] | None:
+        """The message and signal that carry a quantity (the first, for plant_state)."""
+        for m in self.messages:
+            b = m.binding(quantity)
+            if b is not None:
+                return m, b
+        return None
+
+    def signal_quantity(self) -> dict[str, tuple[str, float]]:
+        """DBC signal name -> (quantity, factor) for every bound signal."""
+        return {b.signal: (b.quantity, b.factor) for m in self.messages for b in m.bindings}
 
 
 # ---------------------------------------------------------------------------- loading
@@ -243,90 +304,66 @@ def _network_attr(db: cantools.database.can.Database, name: str) -> object | Non
     return None if definition is None else definition.default_value
 
 
-def _parse_data_id_list(text: object) -> bytes | None:
-    if not isinstance(text, str) or len(text) != 2 * DATA_ID_LIST_LEN:
-        return None
-    try:
-        return bytes.fromhex(text)
-    except ValueError:
-        return None
-
-
-def _signal_spec(
-    msg_name: str, sig: cantools.database.can.Signal, problems: list[str]
-) -> SignalSpec:
+def _signal_spec(msg_name: str, sig: cantools.database.can.Signal, problems: list[str]) -> SignalSpec:
     where = f"signal {msg_name}.{sig.name}"
-    if sig.byte_order != "little_endian":
-        problems.append(f"{where} is big-endian (the contract is Intel byte order)")
-    if sig.is_float:
-        problems.append(f"{where} is a float signal (the contract uses scaled integers)")
-    if sig.multiplexer_ids or sig.is_multiplexer:
-        problems.append(f"{where} is multiplexed (not supported)")
-    if not sig.unit:
-        problems.append(f"{where} has no unit")
-    if sig.minimum is None or sig.maximum is None:
-        problems.append(f"{where} has no [min|max] range")
     if sig.scale == 0:
         problems.append(f"{where} has factor 0")
     numbers = (sig.scale, sig.offset, sig.minimum or 0.0, sig.maximum or 0.0)
     if not all(math.isfinite(float(v)) for v in numbers):
         problems.append(f"{where} has a non-finite factor, offset or range")
     choices = {str(label): int(raw) for raw, label in (sig.choices or {}).items()}
+    scale = float(sig.scale) if sig.scale != 0 else 1.0
+    raw_lo = -(1 << (sig.length - 1)) if sig.is_signed else 0
+    raw_hi = (1 << (sig.length - 1)) - 1 if sig.is_signed else (1 << sig.length) - 1
+    ends = sorted((raw_lo * scale + sig.offset, raw_hi * scale + sig.offset))
     spec = SignalSpec(
         name=sig.name,
         start=sig.start,
         length=sig.length,
         signed=sig.is_signed,
-        scale=float(sig.scale) if sig.scale != 0 else 1.0,
+        scale=scale,
         offset=float(sig.offset),
-        minimum=float(sig.minimum if sig.minimum is not None else 0.0),
-        maximum=float(sig.maximum if sig.maximum is not None else 0.0),
+        # no [min|max] in the DBC: the raw range (what the bits hold)
+        minimum=float(sig.minimum if sig.minimum is not None else ends[0]),
+        maximum=float(sig.maximum if sig.maximum is not None else ends[1]),
         unit=sig.unit or "",
         choices=choices,
+        byte_order=sig.byte_order,
+        is_float=bool(sig.is_float),
+        multiplexer_ids=tuple(sig.multiplexer_ids or ()),
+        is_multiplexer=bool(sig.is_multiplexer),
     )
-    if sig.minimum is not None and sig.maximum is not None and sig.scale != 0:
+    if not sig.is_float and sig.scale != 0:
         lo = (spec.minimum - spec.offset) / spec.scale
         hi = (spec.maximum - spec.offset) / spec.scale
         lo, hi = min(lo, hi), max(lo, hi)
         if spec.minimum > spec.maximum:
             problems.append(f"{where} has min {spec.minimum} > max {spec.maximum}")
         elif round(lo) < spec.raw_min or round(hi) > spec.raw_max:
-            problems.append(
-                f"{where} range [{spec.minimum}|{spec.maximum}] does not fit {spec.length} bits"
-            )
+            problems.append(f"{where} range [{spec.minimum}|{spec.maximum}] does not fit {spec.length} bits")
     return spec
 
 
-def _message_spec(msg: cantools.database.can.Message, problems: list[str]) -> MessageSpec:
+def _message_spec(msg: cantools.database.can.Message, mapped: Any, problems: list[str]) -> MessageSpec:
+    """The spec of a mapped message (`mapped`: its hil.contract._map.MappedMessage)."""
     where = f"message {msg.name}"
-    if msg.is_extended_frame:
-        problems.append(f"{where} uses an extended (29-bit) ID")
-    if msg.is_fd or msg.length > 8:
-        problems.append(f"{where} is not a classic CAN frame (DLC {msg.length})")
-    if msg.length < 2:
-        problems.append(f"{where} is shorter than the 2 bytes E2E needs")
-    if msg.is_multiplexed():
-        problems.append(f"{where} is multiplexed (not supported)")
-    if len(msg.senders) != 1:
-        problems.append(f"{where} must have exactly one sender, has {msg.senders}")
     cycle = _dbc_attr(msg, "GenMsgCycleTime")
-    if cycle is None:
-        problems.append(f"{where} has no GenMsgCycleTime attribute")
     offset = _dbc_attr(msg, "GenMsgStartDelayTime") or 0
     cyclic = isinstance(cycle, int) and cycle > 0
     if cyclic and not (isinstance(offset, int) and 0 <= offset < cycle):
         problems.append(f"{where} GenMsgStartDelayTime {offset} is not within its cycle {cycle} ms")
-    ids = _parse_data_id_list(_dbc_attr(msg, "E2E_DataIDList"))
-    if ids is None:
-        problems.append(f"{where} has no valid E2E_DataIDList attribute (32 hex chars)")
+    if mapped.role not in ("tick", "command", "control") and not cyclic:
+        problems.append(f"{where} has no GenMsgCycleTime: the {mapped.sender} sends it cyclically")
     signals = tuple(_signal_spec(msg.name, s, problems) for s in msg.signals)
-    by_name = {s.name: s for s in signals}
-    crc = by_name.get(f"{msg.name}_CRC")
-    if crc is not None and (crc.start, crc.length, crc.signed) != (0, 8, False):
-        problems.append(f"signal {msg.name}_CRC must be unsigned 8 bit at start bit 0")
-    counter = by_name.get(f"{msg.name}_Counter")
-    if counter is not None and (counter.start, counter.length, counter.signed) != (8, 4, False):
-        problems.append(f"signal {msg.name}_Counter must be unsigned 4 bit at start bit 8")
+    prot = mapped.protection
+    header = prot.bits()
+    owned = tuple(s.name for s in signals if s.bits() & header)
+    bound = {b.signal for b in mapped.bindings}
+    for name in owned:
+        if name in bound:
+            problems.append(f"signal {msg.name}.{name} carries a quantity but lies in the {prot.kind} header")
+    if max(header, default=-1) >= 8 * msg.length:
+        problems.append(f"{where}: its {prot.kind} protection does not fit {msg.length} bytes")
     receivers = sorted({r for s in msg.signals for r in s.receivers})
     return MessageSpec(
         name=msg.name,
@@ -336,61 +373,57 @@ def _message_spec(msg: cantools.database.can.Message, problems: list[str]) -> Me
         receivers=tuple(receivers),
         cycle_ms=int(cycle) if isinstance(cycle, (int, float)) else 0,
         offset_ms=int(offset) if isinstance(offset, int) else 0,
-        data_id_list=ids if ids is not None else bytes(DATA_ID_LIST_LEN),
+        data_id_list=prot.data_id_list if prot.kind == "P02" else b"",
         signals=signals,
         comment=msg.comment or "",
+        side=mapped.sender,
+        role=mapped.role,
+        protection=prot,
+        bindings=mapped.bindings,
+        pairing=mapped.pairing,
+        is_extended=bool(msg.is_extended_frame),
+        is_fd=bool(msg.is_fd),
+        owned=owned,
     )
 
 
-def load_contract(path: str | Path | None = None) -> Contract:
-    """Load and validate the contract; raise ContractError naming the file and the problem."""
-    dbc_path = Path(path) if path is not None else DEFAULT_DBC
-    if not dbc_path.is_file():
-        raise ContractError(dbc_path, "file not found" if not dbc_path.exists() else "not a file")
-    try:  # read once: the bytes checked are the bytes a run logs
-        source = dbc_path.read_bytes()
-        db = cantools.database.load_string(source.decode("cp1252"), database_format="dbc", strict=True)
-    except cantools.database.Error as exc:
-        # cantools wraps the parser message as 'DBC: "Invalid syntax at line N, column M: ..."'.
-        raise ContractError(dbc_path, " ".join(str(exc).split())) from None
-    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
-        raise ContractError(dbc_path, f"{type(exc).__name__}: {exc}") from None
-
+def load_contract(path: str | Path | None = None, map_path: str | Path | None = None) -> Contract:
+    """Load and check a DBC and its I/O map; raise ContractError naming the file (and for the
+    map its line and key). No map: the default one (dbc/sbw_hil.map.yaml), on `path` if given
+    (a DBC with the sbw-hil names); no path: the map's own `dbc:`."""
+    iomap = load_map(map_path if map_path is not None else DEFAULT_MAP, dbc=path)
+    db = iomap.database
     problems: list[str] = []
-    messages = tuple(_message_spec(m, problems) for m in db.messages)
-    by_name = {m.name: m for m in messages}
-    for msg_name, needed in REQUIRED_SIGNALS.items():
-        msg = by_name.get(msg_name)
-        if msg is None:
-            problems.append(f"required message {msg_name} is missing")
-            continue
-        have = {s.name for s in msg.signals}
-        for sig_name in (f"{msg_name}_CRC", f"{msg_name}_Counter", *needed):
-            if sig_name not in have:
-                problems.append(f"message {msg_name} lacks required signal {sig_name}")
-    # AUTOSAR: a data ID identifies one message, so no two may share one at the same counter.
-    # (Skipped if lists are already reported broken: their placeholders would all clash.)
-    for i, a in enumerate(messages if not problems else ()):
-        for b in messages[i + 1 :]:
-            if any(x == y for x, y in zip(a.data_id_list, b.data_id_list)):
+    mapped = {m.name: m for m in iomap.messages}
+    messages = tuple(_message_spec(m, mapped[m.name], problems) for m in db.messages if m.name in mapped)
+    # AUTOSAR: a data ID identifies one message (P02: no two share one at the same counter)
+    for i, a in enumerate(messages):
+        for b in messages[i + 1:]:
+            pa, pb = a.protection, b.protection
+            if pa.kind == pb.kind == "P02" and any(x == y for x, y in zip(a.data_id_list, b.data_id_list)):
                 problems.append(f"messages {a.name} and {b.name} share an E2E data ID")
-    nodes = tuple(n.name for n in db.nodes)
-    for node in ("PLANT", "ECU", "HARNESS"):
-        if node not in nodes:
-            problems.append(f"node {node} is missing")
+            elif pa.kind not in ("none", "counter", "P02") and pa.kind == pb.kind and pa.data_id == pb.data_id:
+                problems.append(f"messages {a.name} and {b.name} share the {pa.kind} data ID {pa.data_id:#x}")
+    keys = {m.key for m in messages}
+    if len(keys) != len(messages):
+        problems.append("two mapped messages share a frame ID")
     if problems:
-        raise ContractError(dbc_path, "; ".join(problems))
-
+        raise ContractError(iomap.dbc, "; ".join(problems))
     version = _network_attr(db, "SbwHilProtocolVersion")
     bitrate = _network_attr(db, "Baudrate")
+    ignored = frozenset(m.frame_id | EXTENDED_KEY if m.is_extended_frame else m.frame_id
+                        for m in db.messages if m.name not in mapped)
     return Contract(
-        path=dbc_path,
+        path=iomap.dbc,
         messages=messages,
-        nodes=nodes,
+        nodes=tuple(n.name for n in db.nodes),
         protocol_version=int(version) if isinstance(version, int) else 0,
         bitrate=int(bitrate) if isinstance(bitrate, int) and bitrate > 0 else DEFAULT_BITRATE,
         database=db,
-        source=source,
+        source=iomap.dbc_source,
+        map=iomap,
+        node_names=dict(iomap.nodes),
+        ignored_keys=ignored - keys,
     )
 
 
@@ -409,12 +442,27 @@ class Saturation:
         return sum(self.encode.values()) + sum(self.decode.values())
 
 
-class MessageCodec:
+class _CodecState:
+    """What every codec of a message holds: its spec, the E2E receiver, the saturation counts
+    and the tx counter (0 .. modulus - 1)."""
+
+    def __init__(self, spec: MessageSpec, max_delta_counter: int, timeout_cycles: float) -> None:
+        self.spec = spec
+        self.receiver = make_receiver(spec, max_delta_counter, timeout_cycles)
+        self.saturation = Saturation()
+        self.last_counter = -1
+        self._next_counter = 0
+        self.modulus = spec.protection.modulus or 1
+        self._owned = frozenset(spec.owned)
+
+
+class MessageCodec(_CodecState):
     """Encode/decode of one message with E2E: a tx counter and an E2EReceiver.
 
     encode(): physical values in (missing signals -> 0 clamped into range, labels accepted for
     signals with a VAL_ table), clamped to DBC [min|max], rounded to nearest, counter and CRC
-    added. The <Msg>_CRC and <Msg>_Counter keys are owned by the codec and ignored if given.
+    added. The signals of the protection's header (`spec.owned`: <Msg>_CRC and <Msg>_Counter
+    in dbc/sbw_hil.dbc) are the codec's own and ignored if given.
     decode(): physical values out (int for factor-1 signals), clamped likewise, E2E checked.
 
     The per-frame functions are generated once from the SignalSpecs with every shift, mask
@@ -425,25 +473,20 @@ class MessageCodec:
     def __init__(
         self, spec: MessageSpec, max_delta_counter: int = 1, timeout_cycles: float = 3.0
     ) -> None:
-        self.spec = spec
-        self.receiver = E2EReceiver(
-            spec.data_id_list,
-            max_delta_counter=max_delta_counter,
-            cycle_s=spec.cycle_ms / 1000.0 if spec.cycle_ms else None,
-            timeout_cycles=timeout_cycles,
-        )
-        self.saturation = Saturation()
-        self.last_counter = -1
-        self._next_counter = 0
-        self._owned = frozenset((spec.crc_signal, spec.counter_signal))
+        if not spec.fast:
+            raise ValueError(f"message {spec.name}: Motorola, float or multiplexed signals (CantoolsMessageCodec)")
+        super().__init__(spec, max_delta_counter, timeout_cycles)
         self._names = frozenset(s.name for s in spec.signals) - self._owned
         self.payload = tuple(s.name for s in spec.signals if s.name not in self._owned)
         self.source = _encoder_source(spec, self._owned) + "\n" + _decoder_source(spec)
+        p02 = spec.protection.standard_p02
         namespace: dict[str, object] = {
             "_codec": self,
             "_crc8h2f": calculate_crc8_h2f,
-            "_did": tuple(b << (8 * (spec.dlc - 1)) for b in spec.data_id_list),  # after the payload
+            "_did": tuple(b << (8 * (spec.dlc - 1)) for b in spec.data_id_list) if p02 else (),  # after the payload
             "_protect": e2e_p02_protect,
+            "_prot": spec.protection.protect,  # any other protection: counter and CRC written in place
+            "_mod": self.modulus,
             "_ids": spec.data_id_list,
             "_sat_enc": self._saturated_encode,
             "_sat_dec": self._saturated_decode,
@@ -504,12 +547,12 @@ class MessageCodec:
     def encode(self, values: Mapping[str, float | int | str], counter: int | None = None) -> bytes:
         """Physical values -> protected frame. `counter` overrides the tx counter (fault
         injection, resync); the next frame continues from it."""
-        c = self._next_counter if counter is None else counter & 0x0F
+        c = self._next_counter if counter is None else counter % self.modulus
         data, used = self._encode(values, c)
         if used != len(values):
             self._reject_unknown(values)
         self.last_counter = c
-        self._next_counter = (c + 1) & 0x0F
+        self._next_counter = (c + 1) % self.modulus
         return data
 
     def _reject_unknown(self, values: Mapping[str, object]) -> None:
@@ -522,9 +565,116 @@ class MessageCodec:
         return self.decode_values(data), self.receiver.check(data, now)
 
 
+def make_receiver(spec: MessageSpec, max_delta_counter: int = 1, timeout_cycles: float = 3.0) -> E2EReceiver:
+    """The receiver state machine for a message's protection (P02 at its standard layout with the
+    DataIDList directly; every other protection through its Protection)."""
+    cycle_s = spec.cycle_ms / 1000.0 if spec.cycle_ms else None
+    if spec.protection.standard_p02:
+        return E2EReceiver(spec.data_id_list, max_delta_counter=max_delta_counter, cycle_s=cycle_s,
+                           timeout_cycles=timeout_cycles)
+    return E2EReceiver(b"", max_delta_counter=max_delta_counter, cycle_s=cycle_s, timeout_cycles=timeout_cycles,
+                       protection=spec.protection)
+
+
+class CantoolsMessageCodec(_CodecState):
+    """MessageCodec's interface on cantools' codec: Motorola, float and multiplexed signals.
+
+    The same rules as the generated codec: values clamped to [min|max] (counted in
+    `saturation`), NaN -> the signal's default, the protection's counter and CRC written after
+    encoding. A multiplexed message sent without its multiplexer's value takes the next of
+    `mux_cycle` (the multiplexer values the map binds, in turn): one frame per cycle, each
+    carrying its own signals. decode_values() returns only the signals of the frame's mux value.
+    """
+
+    def __init__(self, spec: MessageSpec, message: Any, max_delta_counter: int = 1,
+                 timeout_cycles: float = 3.0) -> None:
+        super().__init__(spec, max_delta_counter, timeout_cycles)
+        self._msg = message
+        self._signals = {x.name: x for x in spec.signals}
+        self.payload = tuple(x.name for x in spec.signals if x.name not in self._owned)
+        self._defaults = {x.name: x.to_raw(0.0) * x.scale + x.offset for x in spec.signals}
+        mux = spec.multiplexer
+        self._mux = mux.name if mux is not None else None
+        ids = [b.mux for b in spec.bindings if b.mux is not None]
+        self.mux_cycle = tuple(dict.fromkeys(ids)) or tuple(
+            dict.fromkeys(i for x in spec.signals for i in x.multiplexer_ids))[:1]
+        self._turn = 0
+        self.source = f"# cantools codec of {spec.name}"
+        self.pack = self.packer(self.payload)
+        self.unpack = self.unpacker(self.payload)
+
+    def packer(self, names: Sequence[str]) -> Callable[..., bytes]:
+        names = tuple(names)
+        unknown = [n for n in names if n not in self._signals or n in self._owned]
+        if unknown:
+            raise KeyError(f"message {self.spec.name}: cannot pack {', '.join(unknown)}")
+        return lambda *xs, counter=None: self.encode(dict(zip(names, xs)), counter)
+
+    def unpacker(self, names: Sequence[str]) -> Callable[[bytes], tuple]:
+        names = tuple(names)
+        unknown = [n for n in names if n not in self._signals]
+        if unknown:
+            raise KeyError(f"message {self.spec.name}: cannot unpack {', '.join(unknown)}")
+
+        def unpack(data: bytes) -> tuple:
+            d = self.decode_values(data)
+            return tuple(d.get(n) for n in names)
+
+        return unpack
+
+    def encode(self, values: Mapping[str, float | int | str], counter: int | None = None) -> bytes:
+        unknown = [k for k in values if k not in self._signals]
+        if unknown:
+            raise KeyError(f"message {self.spec.name} has no signal(s) {', '.join(sorted(unknown))}")
+        full = dict(self._defaults)
+        counts = self.saturation.encode
+        for name, x in values.items():
+            if name in self._owned:
+                continue
+            sig = self._signals[name]
+            if type(x) is str:
+                x = sig.choices[x] * sig.scale + sig.offset
+            if not sig.minimum <= x <= sig.maximum:
+                counts[name] = counts.get(name, 0) + 1
+                x = sig.maximum if x > sig.maximum else sig.minimum if x < sig.minimum else self._defaults[name]
+            full[name] = x
+        if self._mux is not None and self._mux not in values and self.mux_cycle:
+            full[self._mux] = self.mux_cycle[self._turn % len(self.mux_cycle)]
+            self._turn += 1
+        c = self._next_counter if counter is None else counter % self.modulus
+        buf = bytearray(self._msg.encode(full, scaling=True, padding=False, strict=False))
+        buf.extend(bytes(self.spec.dlc - len(buf)))
+        self.spec.protection.protect(buf, c)
+        self.last_counter = c
+        self._next_counter = (c + 1) % self.modulus
+        return bytes(buf)
+
+    def decode_values(self, data: bytes) -> dict[str, float | int]:
+        d = self._msg.decode(bytes(data), decode_choices=False, scaling=True)
+        counts = self.saturation.decode
+        for name, x in d.items():
+            sig = self._signals[name]
+            if not sig.minimum <= x <= sig.maximum:
+                counts[name] = counts.get(name, 0) + 1
+                d[name] = sig.maximum if x > sig.maximum else sig.minimum
+        return d
+
+    def decode(self, data: bytes, now: float) -> tuple[dict[str, float | int], E2EStatus]:
+        return self.decode_values(data), self.receiver.check(data, now)
+
+
+def make_codec(spec: MessageSpec, database: Any, max_delta_counter: int = 1,
+               timeout_cycles: float = 3.0) -> MessageCodec | CantoolsMessageCodec:
+    """The generated codec where it applies (MessageSpec.fast), cantools' elsewhere."""
+    if spec.fast:
+        return MessageCodec(spec, max_delta_counter, timeout_cycles)
+    return CantoolsMessageCodec(spec, database.get_message_by_name(spec.name), max_delta_counter, timeout_cycles)
+
+
 def _encoder_source(spec: MessageSpec, owned: frozenset[str]) -> str:
     """encode(values, counter) -> (frame, number of payload keys used)."""
-    lines = ["def encode(values, counter):", "    raw = counter << 8", "    used = 0"]
+    p02 = spec.protection.standard_p02
+    lines = ["def encode(values, counter):", "    raw = counter << 8" if p02 else "    raw = 0", "    used = 0"]
     for s in spec.signals:
         if s.name in owned:
             continue
@@ -537,7 +687,7 @@ def _encoder_source(spec: MessageSpec, owned: frozenset[str]) -> str:
         lines += _signal_encode_lines(s, "x", "        ")
     lines += [
         f"    buf = bytearray(raw.to_bytes({spec.dlc}, 'little'))",
-        "    _protect(buf, _ids, increment_counter=False)",
+        "    _protect(buf, _ids, increment_counter=False)" if p02 else "    _prot(buf, counter)",
         "    return bytes(buf), used",
     ]
     return "\n".join(lines) + "\n"
@@ -588,24 +738,26 @@ def _packer_source(spec: MessageSpec, names: tuple[str, ...]) -> str:
     """pack(x0, x1, ..., counter=None) -> frame: encode() with the signals `names` positional (any
     payload signal not named is missing, as a key left out of encode's dict), counter included."""
     args = [f"x{i}" for i in range(len(names))]
+    p02 = spec.protection.standard_p02
     lines = [f"def pack({', '.join(args + ['counter=None'])}):",
-             "    c = _codec._next_counter if counter is None else counter & 15",
-             "    raw = c << 8"]
+             "    c = _codec._next_counter if counter is None else counter % _mod",
+             "    raw = c << 8" if p02 else "    raw = 0"]
     for s in spec.signals:  # DBC order, as encode (saturation counts in the same order)
         if s.name in names:
             lines += _signal_encode_lines(s, args[names.index(s.name)], "    ")
-        elif s.name not in (spec.crc_signal, spec.counter_signal):
+        elif s.name not in spec.owned:
             default_raw = s.to_raw(0.0)
             if default_raw:
                 lines.append(f"    raw |= {(default_raw & ((1 << s.length) - 1)) << s.start}")
-    # E2E Profile 2 CRC as e2e_p02_protect computes it (CRC8H2F over bytes 1..DLC-1, then
-    # DataIDList[counter]), on one little-endian integer: no bytearray, no keyword call
-    lines += [
-        "    _codec.last_counter = c",
-        "    _codec._next_counter = (c + 1) & 15",
-        f"    crc = _crc8h2f(((raw >> 8) | _did[c]).to_bytes({spec.dlc}, 'little'))",
-        f"    return (raw | crc).to_bytes({spec.dlc}, 'little')",
-    ]
+    lines += ["    _codec.last_counter = c", "    _codec._next_counter = (c + 1) % _mod"]
+    if p02:
+        # E2E Profile 2 CRC as e2e_p02_protect computes it (CRC8H2F over bytes 1..DLC-1, then
+        # DataIDList[counter]), on one little-endian integer: no bytearray, no keyword call
+        lines += [f"    crc = _crc8h2f(((raw >> 8) | _did[c]).to_bytes({spec.dlc}, 'little'))",
+                  f"    return (raw | crc).to_bytes({spec.dlc}, 'little')"]
+    else:
+        lines += [f"    buf = bytearray(raw.to_bytes({spec.dlc}, 'little'))", "    _prot(buf, c)",
+                  "    return bytes(buf)"]
     return "\n".join(lines) + "\n"
 
 
@@ -672,18 +824,25 @@ _MESSAGE_POSITIONAL = list(inspect.signature(can.Message.__init__).parameters)[1
     "channel", "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator"]
 
 
-def tx_frame(frame_id: int, dlc: int) -> TxFrame:
-    """A reusable standard-ID frame of `dlc` zero bytes (a node assigns .data before each send)."""
-    msg = TxFrame(arbitration_id=frame_id, is_extended_id=False, dlc=dlc)
+def tx_frame(frame_id: int, dlc: int, extended: bool = False, fd: bool = False) -> TxFrame:
+    """A reusable frame of `dlc` zero bytes (a node assigns .data before each send); CAN FD
+    frames with bit-rate switching."""
+    msg = TxFrame(arbitration_id=frame_id, is_extended_id=extended, dlc=dlc, is_fd=fd, bitrate_switch=fd)
     msg.data = bytes(dlc)  # bytes, not the bytearray can.Message makes: copied for free
     return msg
+
+
+def spec_frame(spec: MessageSpec) -> TxFrame:
+    """The reusable frame of a message (its ID, extended or not, classic or FD)."""
+    return tx_frame(spec.frame_id, spec.dlc, spec.is_extended, spec.is_fd)
 
 
 class Codec:
     """All messages of a contract for one node: encode by name, decode by frame ID.
 
     One Codec per participant (plant, ECU model, harness sniffer): it owns that node's tx
-    counters and rx E2E state. `node` only selects which receivers `poll_timeouts` watches.
+    counters and rx E2E state. `node` ("plant", "ecu", "harness" or None) only selects which
+    receivers `poll_timeouts` watches: those of the messages it does not send.
     """
 
     def __init__(
@@ -693,17 +852,18 @@ class Codec:
         max_delta_counter: int = 1,
         timeout_cycles: float = 3.0,
     ) -> None:
-        if node is not None and node not in contract.nodes:
-            raise ValueError(f"unknown node {node!r}; contract nodes: {', '.join(contract.nodes)}")
+        side_of = {v: k for k, v in contract.node_names.items()}
+        node = side_of.get(node, node)  # a DBC node name (PLANT) for its side (plant)
+        if node is not None and node not in SIDES:
+            raise ValueError(f"unknown node {node!r}: one of {', '.join(SIDES)}")
         self.contract = contract
         self.node = node
-        self.messages: dict[str, MessageCodec] = {
-            m.name: MessageCodec(m, max_delta_counter, timeout_cycles) for m in contract.messages
+        self.messages: dict[str, MessageCodec | CantoolsMessageCodec] = {
+            m.name: make_codec(m, contract.database, max_delta_counter, timeout_cycles) for m in contract.messages
         }
-        self._by_id: dict[int, MessageCodec] = {c.spec.frame_id: c for c in self.messages.values()}
-        self._watched = tuple(
-            c for c in self.messages.values() if node is None or node in c.spec.receivers
-        )
+        self._by_id: dict[int, MessageCodec | CantoolsMessageCodec] = {
+            c.spec.key: c for c in self.messages.values()}
+        self._watched = tuple(c for c in self.messages.values() if node is None or c.spec.side != node)
         self.frame_errors: dict[FrameStatus, int] = {
             FrameStatus.UNKNOWN_ID: 0,
             FrameStatus.BAD_DLC: 0,
@@ -726,7 +886,7 @@ class Codec:
 
     def check_frame(self, frame_id: int, dlc: int, is_extended: bool = False) -> FrameStatus:
         """Frame-level check before decoding; never raises."""
-        codec = None if is_extended else self._by_id.get(frame_id)
+        codec = self._by_id.get(frame_id | EXTENDED_KEY if is_extended else frame_id)
         if codec is None:
             return FrameStatus.UNKNOWN_ID
         return FrameStatus.OK if dlc == codec.spec.dlc else FrameStatus.BAD_DLC
@@ -742,7 +902,7 @@ class Codec:
         (name, {}, BAD_DLC); else the E2E status (values are decoded even on an E2E error,
         for logging: use them only if status.valid). `now` defaults to time.monotonic();
         use one clock per Codec (simulated time in lockstep)."""
-        codec = None if is_extended else self._by_id.get(frame_id)
+        codec = self._by_id.get(frame_id | EXTENDED_KEY if is_extended else frame_id)
         if codec is None:
             self.frame_errors[FrameStatus.UNKNOWN_ID] += 1
             return None, {}, FrameStatus.UNKNOWN_ID
@@ -867,7 +1027,7 @@ def _sample_values(spec: MessageSpec) -> dict[str, float]:
     return {
         s.name: s.minimum + (s.maximum - s.minimum) * 0.37
         for s in spec.signals
-        if s.name not in (spec.crc_signal, spec.counter_signal)
+        if s.name not in spec.owned
     }
 
 
@@ -881,7 +1041,7 @@ def benchmark(contract: Contract, n: int = 20000) -> dict[str, dict[str, float]]
         values = _sample_values(spec)
         frames = [tx.encode(spec.name, values) for _ in range(16)]
         msg = contract.database.get_message_by_frame_id(spec.frame_id)
-        full = {**values, spec.crc_signal: 0, spec.counter_signal: 0}
+        full = {**values, **dict.fromkeys(spec.owned, 0)}
         raw = {s.name: s.to_raw(full[s.name]) for s in spec.signals}
         ids = spec.data_id_list
 

@@ -1,9 +1,9 @@
-"""AUTOSAR E2E Profile 2 for the sbw-hil CAN contract.
+"""The E2E receiver state machine (ours, for every protection) and AUTOSAR E2E Profile 2.
 
-Frame layout (every message of dbc/sbw_hil.dbc): byte 0 = CRC8H2F (polynomial 0x2F),
+Profile 2's layout (every message of dbc/sbw_hil.dbc): byte 0 = CRC8H2F (polynomial 0x2F),
 low nibble of byte 1 = counter 0..15. The CRC covers bytes 1..DLC-1 plus DataIDList[counter].
-The CRC itself comes from the autosar-e2e C extension; this module only adds the counter
-handling and the receiver state machine.
+The CRCs come from the autosar-e2e C extension (hil.contract._protect for the other profiles);
+this module adds the counter handling and the receiver state machine.
 """
 
 from __future__ import annotations
@@ -124,6 +124,10 @@ class E2EReceiver:
 
     __slots__ = (
         "data_id_list",
+        "protection",
+        "modulus",
+        "_crc_ok",
+        "_counter",
         "max_delta_counter",
         "timeout_s",
         "counts",
@@ -139,10 +143,23 @@ class E2EReceiver:
         max_delta_counter: int = 1,
         cycle_s: float | None = None,
         timeout_cycles: float = 3.0,
+        protection: object = None,
     ) -> None:
-        if not 1 <= max_delta_counter <= COUNTER_MODULO - 1:
-            raise ValueError(f"max_delta_counter must be 1..15, got {max_delta_counter}")
-        self.data_id_list = _check_data_id_list(data_id_list)
+        """protection: a hil.contract Protection (any profile, a plain counter, none); None is
+        Profile 2 with `data_id_list` at its standard layout."""
+        self.protection = protection
+        if protection is None:
+            self.data_id_list = ids = _check_data_id_list(data_id_list)
+            self.modulus = COUNTER_MODULO
+            self._crc_ok = lambda data: e2e_p02_check(data, ids)  # length 0 (the default): the whole frame
+            self._counter = lambda data: data[1] & 0x0F
+        else:
+            self.data_id_list = b""
+            self.modulus = protection.modulus  # 0: no counter
+            self._crc_ok = protection.crc_ok
+            self._counter = protection.counter if self.modulus else (lambda data: 0)
+        if self.modulus and not 1 <= max_delta_counter <= self.modulus - 1:
+            raise ValueError(f"max_delta_counter must be 1..{self.modulus - 1}, got {max_delta_counter}")
         self.max_delta_counter = max_delta_counter
         # cycle_s None or 0: event message, no timeout supervision.
         self.timeout_s: float | None = (
@@ -165,7 +182,7 @@ class E2EReceiver:
     def check(self, data: bytes, now: float) -> E2EStatus:
         """Check one received frame (full DLC, CRC in byte 0) at time `now` [s]."""
         counts = self.counts
-        if not e2e_p02_check(data, self.data_id_list):  # length 0 (the default): the whole frame
+        if not self._crc_ok(data):
             counts.wrong_crc += 1
             self.status = _WRONGCRC
             return _WRONGCRC
@@ -181,15 +198,19 @@ class E2EReceiver:
             self._timed_out = True
             counts.timeouts += 1
         self._last_rx = now
-        counter = data[1] & 0x0F
+        counter = self._counter(data)
         last = self._last_counter
         self._last_counter = counter
+        mod = self.modulus
         if last < 0 or self._timed_out:
             self._timed_out = False
             counts.initial += 1
             status = _INITIAL
+        elif not mod:  # no counter: every CRC-valid frame is fresh data
+            counts.ok += 1
+            status = _OK
         else:
-            delta = (counter - last) & 0x0F
+            delta = (counter - last) % mod
             if delta == 1:
                 counts.ok += 1
                 status = _OK
@@ -226,3 +247,4 @@ class E2EReceiver:
             self.counts.timeouts += 1
         self.status = E2EStatus.NONEWDATA
         return True
+

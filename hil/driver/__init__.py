@@ -27,7 +27,7 @@ from ._loop import (
 from ._observers import (
     CHANNELS,
     EVENTS,
-    SIGNAL_CHANNELS,
+    QUANTITY_CHANNELS,
     TRUTH_CHANNELS,
     E2EErrorTimes,
     EventEdges,
@@ -43,7 +43,7 @@ __all__ = [
     "COUNTER_METRICS", "FIGURES", "JSON_METRICS", "PLAN_FIGURES", "Figure", "PeakFigures", "run_metrics", "trace_figures",
     "LOOP_FIELDS", "LoopEnd", "LoopResult", "Nodes", "manoeuvre_demand", "open_nodes", "run_closed_loop", "run_loop",
     "virtual_bus_factory",
-    "CHANNELS", "EVENTS", "SIGNAL_CHANNELS", "TRUTH_CHANNELS", "E2EErrorTimes", "EventEdges", "FrameTimes", "Observer", "Progress", "RunClock",
+    "CHANNELS", "EVENTS", "QUANTITY_CHANNELS", "TRUTH_CHANNELS", "E2EErrorTimes", "EventEdges", "FrameTimes", "Observer", "Progress", "RunClock",
     "TraceRecorder",
     "TRACE_FIELDS", "Manoeuvre", "PlantOnly", "SimResult", "format_result", "run_manoeuvre",
 ]

@@ -78,6 +78,10 @@ def run_loop(node: PlantNode, ecu: EcuNode | None, n_periods: int, observers: Se
                 stopped = True
                 break
     finally:
+        try:
+            node.finish()  # the run protocol's stop (or reset), seen by the observers' frame hook
+        except can.CanError:
+            pass  # a bus gone bad: the run's own error says so
         for o in observers:
             o.stop()
     return LoopEnd(node.k, stopped, node.fault, time.perf_counter() - wall0)

@@ -14,6 +14,7 @@ node.delta_cmd, node.hands_off, node.state, node.command and node.ecu_status.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from typing import Any, Callable, Iterable, Mapping
@@ -108,20 +109,21 @@ DETAIL_CHANNELS: dict[str, tuple[str, Any, str]] = {
     "u_d": ("aux", M.A_UD, "voltage"), "u_q": ("aux", M.A_UQ, "voltage"),
     "state": ("node", "state", "dimensionless"), "u_dc_meas": ("meas", S_UDC, "voltage"),
 }
-# DBC signals as the plant published or last received them, in the DBC's units:
-SIGNAL_CHANNELS: dict[str, tuple[str, Any, str]] = {
-    "BusVoltage": ("meas", S_UDC, "voltage"), "CurrentQ": ("meas", S_IQ, "current"),
-    "CurrentD": ("meas", S_ID, "current"), "MotorSpeed": ("meas", S_OMEGA, "angular_rate"),
-    "SteerAngle": ("meas", S_DELTA_DEG, "angle"), "VehicleSpeed": ("meas", S_V_KMH, "speed"),
-    "SteerAngleCmd": ("node", "delta_cmd", "angle"), "BrakeDuty": ("aux", M.A_DUTY, "ratio"),
-    "DriverHandsOff": ("node", "hands_off", "dimensionless"), "PlantState": ("node", "state", "dimensionless"),
-    "PlantFast_State": ("node", "state", "dimensionless"),
-    "CommandMode": ("cmd", 0, "dimensionless"), "VoltageDRef": ("cmd", 1, "voltage"),
-    "VoltageQRef": ("cmd", 2, "voltage"), "CurrentQRef": ("cmd", 3, "current"),
-    **{k: ("ecu", k, "dimensionless") for k in ("LesoDisturbance", "LesoBusVoltage", "Derating",
-                                                 "ControllerState", "ControllerType")},
+# The harness's quantities (hil.contract's QUANTITIES) as the plant published or last received
+# them, in their native units (deg, km/h); a DBC signal bound to one is that channel times the
+# binding's factor (TraceRecorder's `signals`).
+QUANTITY_CHANNELS: dict[str, tuple[str, Any, str]] = {
+    "bus_voltage": ("meas", S_UDC, "voltage"), "current_q": ("meas", S_IQ, "current"),
+    "current_d": ("meas", S_ID, "current"), "motor_speed": ("meas", S_OMEGA, "angular_rate"),
+    "steer_angle": ("meas", S_DELTA_DEG, "angle"), "vehicle_speed": ("meas", S_V_KMH, "speed"),
+    "steer_angle_cmd": ("node", "delta_cmd", "angle"), "brake_duty": ("aux", M.A_DUTY, "ratio"),
+    "hands_off": ("node", "hands_off", "dimensionless"), "plant_state": ("node", "state", "dimensionless"),
+    "command_mode": ("cmd", 0, "dimensionless"), "voltage_d_ref": ("cmd", 1, "voltage"),
+    "voltage_q_ref": ("cmd", 2, "voltage"), "current_q_ref": ("cmd", 3, "current"),
+    **{k: ("ecu", k, "dimensionless") for k in ("leso_disturbance", "leso_bus_voltage", "derating",
+                                                 "controller_state", "controller_type")},
 }
-CHANNELS = {**TRUTH_CHANNELS, **DETAIL_CHANNELS, **SIGNAL_CHANNELS}
+CHANNELS = {**TRUTH_CHANNELS, **DETAIL_CHANNELS, **QUANTITY_CHANNELS}
 
 
 def _post(params: Any) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
@@ -129,7 +131,7 @@ def _post(params: Any) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
         "omega_m": lambda a: params[M.P_KAPPA] * a,  # motor speed from the road-wheel rate
         "P_rec": lambda a: np.maximum(-a, 0.0),  # power the bus receives from the machine
         "v": lambda a: np.maximum(a, params[M.P_VMIN]),  # the model's floor on the speed
-        "SteerAngleCmd": np.degrees,
+        "steer_angle_cmd": np.degrees,  # the node holds the demand in rad, the quantity is in deg
     }
 
 
@@ -141,10 +143,14 @@ class TraceRecorder(Observer):
     n_periods, into chunks of TRACE_CHUNK periods allocated as the run goes."""
 
     def __init__(self, names: Iterable[str], n_periods: int,
-                 on_bus: Mapping[str, Callable[[np.ndarray], np.ndarray]] | None = None) -> None:
-        """on_bus: for the signals a node publishes, what a receiver decodes from the values
-        (hil.contract's SignalSpec.on_bus): their traces are the values that were on the bus."""
-        self.names = sorted(n for n in set(names) if n in CHANNELS)
+                 on_bus: Mapping[str, Callable[[np.ndarray], np.ndarray]] | None = None,
+                 signals: Mapping[str, tuple[str, float]] | None = None) -> None:
+        """on_bus: for the signals (and quantities) a node publishes, what a receiver decodes from
+        the values (hil.contract's SignalSpec.on_bus): their traces are the values that were on
+        the bus. signals: DBC signal -> (quantity, factor), the contract's bindings
+        (Contract.signal_quantity()); a signal's channel is its quantity's times the factor."""
+        self.signals = dict(signals) if signals is not None else _default_signals()
+        self.names = sorted(n for n in set(names) if n in CHANNELS or n in self.signals)
         self.on_bus = dict(on_bus or {})
         self.n_periods = n_periods
         self._chunks: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []  # full ones
@@ -160,7 +166,7 @@ class TraceRecorder(Observer):
         plant = node.plant
         self._params = plant.p
         for name in self.names:
-            source, key, _ = CHANNELS[name]
+            source, key, _ = CHANNELS[name] if name in CHANNELS else QUANTITY_CHANNELS[self.signals[name][0]]
             if source in ("x", "aux", "u"):
                 self._sources.append((name, getattr(plant, source), key))
             elif source == "meas":  # the sensor model's output array, updated in place
@@ -200,12 +206,26 @@ class TraceRecorder(Observer):
         out = {}
         for k in self.names:
             v = np.concatenate([d[k] for _, d in parts]) if len(parts) > 1 else parts[0][1][k]
-            out[k] = post[k](v) if k in post else v
+            q, factor = self.signals.get(k, (k, 1.0)) if k not in CHANNELS else (k, 1.0)
+            v = post[q](v) if q in post else v
+            out[k] = v if factor == 1.0 else v * factor
         for k, to_bus in self.on_bus.items():
-            if k in out and k in SIGNAL_CHANNELS:
+            if k in out and (k in self.signals or k in QUANTITY_CHANNELS):
                 out[k] = to_bus(out[k])
         out["t"] = np.concatenate([t for t, _ in parts]) if len(parts) > 1 else parts[0][0]
         return out
+
+
+@functools.lru_cache(maxsize=1)
+def _default_signals_cached() -> tuple[tuple[str, tuple[str, float]], ...]:
+    from hil.contract import load_contract
+
+    return tuple(load_contract().signal_quantity().items())
+
+
+def _default_signals() -> dict[str, tuple[str, float]]:
+    """The default contract's bindings (dbc/sbw_hil.dbc with its map), read once."""
+    return dict(_default_signals_cached())
 
 
 def _reader(node: Any, source: str, key: Any) -> Callable[[Any], float]:
@@ -258,8 +278,8 @@ class EventEdges(Observer):
             "source_lost": lambda n: u[M.U_SRCON] < 0.5,
             "braking": lambda n: aux[M.A_DUTY] > 0.0,
             "regen": lambda n: aux[M.A_REGEN] > 0.5,
-            "derating": lambda n: bool(n.ecu_status.get("Derating", 0)),
-            "controller_fault": lambda n: n.ecu_status.get("ControllerState", 0) == CONTROLLER_FAULT,
+            "derating": lambda n: bool(n.ecu_status.get("derating", 0)),
+            "controller_fault": lambda n: n.ecu_status.get("controller_state", 0) == CONTROLLER_FAULT,
         }
         self._flags = [flags[k] for k in EVENTS]
 

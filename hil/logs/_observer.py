@@ -11,7 +11,7 @@ from typing import Any, Mapping
 
 import can
 
-from hil.contract import Contract, crc_ok
+from hil.contract import EXTENDED_KEY, Contract
 from hil.driver import Observer, RunClock
 from hil.errors import LogError
 
@@ -80,7 +80,7 @@ class LogObserver(Observer):
         self.clock = clock
         self.decoded = decoded
         self._frames = self.tee or self.logger
-        self._decoders = {m.frame_id: (m.name, m.dlc, m.data_id_list) for m in contract.messages}
+        self._decoders = {m.key: (m.name, m.dlc, m.protection.crc_ok) for m in contract.messages}
         self._codecs: dict[str, Any] = {}
         self._node: Any = None
         self._every = 1
@@ -94,10 +94,10 @@ class LogObserver(Observer):
         t = self.clock.frame_time(msg)
         self._frames.frame_message(msg, direction=direction, t=t)
         if self.decoded:
-            d = self._decoders.get(msg.arbitration_id)
+            d = self._decoders.get(msg.arbitration_id | EXTENDED_KEY if msg.is_extended_id else msg.arbitration_id)
             if d is not None and len(msg.data) == d[1]:
                 self.logger.decoded(t, d[0], self._codecs[d[0]].decode_values(msg.data),
-                                    "OK" if crc_ok(msg.data, d[2]) else "WRONGCRC", direction)
+                                    "OK" if d[2](msg.data) else "WRONGCRC", direction)
 
     def after_period(self, node: Any) -> None:
         t, logger = node.t, self.logger

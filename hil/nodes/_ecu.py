@@ -1,9 +1,16 @@
-"""The reference ECU as a CAN node: a controller from hil.controllers behind the sbw-hil contract.
+"""The reference ECU as a CAN node: a controller from hil.controllers behind a contract (a DBC
+and its I/O map; by default dbc/sbw_hil.dbc).
 
-Every E2E-valid PlantFast is one ECU tick: build a Measurement from it and the latest PlantSlow
-(held between its 10 ms updates), step the controller, answer with exactly one EcuCommand whose
-SeqEcho is that PlantFast's counter, and after every 10th answer at phase 5 (the DBC's
-GenMsgStartDelayTime) send EcuStatus. Bad frames are counted, never raised. docs/nodes.md.
+Every E2E-valid tick frame (PlantFast) is one ECU tick: build a Measurement from it and the
+latest values of the plant's other frames (PlantSlow, held between its 10 ms updates), step the
+controller, answer with exactly one command frame (EcuCommand; its echo signal, where the map
+has one, is the tick's counter), and send the ECU's other messages (EcuStatus) on their DBC
+cycle and phase (GenMsgStartDelayTime) in answered ticks. Bad frames are counted, never raised.
+
+The run protocol (docs/ecu-integration.md): a control frame (HarnessControl) with run_control
+start, stop or reset, or a tick with counter 0 and plant state init after the ECU has answered
+ticks, starts the ECU afresh: controller reset, E2E receivers resynchronised, its clock at 0.
+So one ECU process serves any number of runs. docs/nodes.md.
 """
 
 from __future__ import annotations
@@ -17,21 +24,61 @@ import can
 
 from hil.contract import VALID_STATUSES as _VALID
 from hil.contract import (
+    EXTENDED_KEY,
     Codec,
     Contract,
     ControllerType,
     MessageCodec,
     PlantState,
-    tx_frame,
+    RunControl,
+    spec_frame,
 )
 from hil.controllers.base import Controller, Measurement
 from hil.errors import NodeError, RunFault
 
+from ._io import quantity_decoder
 from ._stats import EcuStats
 
 _DEG = math.pi / 180.0
-_SAFE = int(PlantState.SAFE_STATE)
-_FAST_SIGNALS = ("PlantFast_State", "BusVoltage", "CurrentQ", "CurrentD", "MotorSpeed")
+_SAFE, _INIT = int(PlantState.SAFE_STATE), int(PlantState.INIT)
+_TICK_QUANTITIES = ("plant_state", "bus_voltage", "current_q", "current_d", "motor_speed")
+_TICK_DEFAULTS = (0, math.nan, 0.0, 0.0, 0.0)
+_CMD_ARGS = ("seq_echo", "voltage_d_ref", "voltage_q_ref", "current_q_ref", "command_mode")  # _answer's order
+
+
+def _tick_decoder(mc) -> Callable[[bytes], tuple]:
+    """decode(data) -> (state, u_dc, i_q, i_d, omega_m) from the tick frame: the generated unpacker
+    where the tick carries exactly those in the quantities' units (dbc/sbw_hil.dbc)."""
+    names: list[str] = []
+    post: list[str] = []
+    for q, default in zip(_TICK_QUANTITIES, _TICK_DEFAULTS):
+        b = mc.spec.binding(q)
+        if b is None:
+            post.append(repr(default) if default == default else "_nan")
+        else:
+            post.append(f"v[{len(names)}]" + ("" if b.factor == 1.0 else f" / {b.factor!r}"))
+            names.append(b.signal)
+    unpack = mc.unpacker(names)
+    if post == [f"v[{i}]" for i in range(len(_TICK_QUANTITIES))]:
+        return unpack
+    return eval(f"lambda data: (lambda v: ({', '.join(post)},))(unpack(data))",  # noqa: S307 - our own text
+                {"unpack": unpack, "_nan": math.nan})
+
+
+def _command_packer(mc) -> Callable[..., bytes]:
+    """pack(seq, u_d, u_q, i_q, mode) -> the command frame, each in its signal's unit; a
+    quantity the map leaves out is not sent."""
+    names: list[str] = []
+    args: list[str] = []
+    for i, q in enumerate(_CMD_ARGS):
+        b = mc.spec.binding(q)
+        if b is not None:
+            names.append(b.signal)
+            args.append(f"a{i}" if b.factor == 1.0 else f"a{i} * {b.factor!r}")
+    pack = mc.packer(names)
+    if args == [f"a{i}" for i in range(len(_CMD_ARGS))]:
+        return pack
+    return eval(f"lambda a0, a1, a2, a3, a4: pack({', '.join(args)})", {"pack": pack})  # noqa: S307
 
 
 
@@ -66,33 +113,37 @@ class EcuNode:
         self.period = period
         self.frame_hook = frame_hook
         # ticks are whole periods: a timeout of n + 0.5 cycles never sits on a float boundary
-        self.codec = Codec(contract, node="ECU", max_delta_counter=max_delta_counter,
+        self.codec = Codec(contract, node="ecu", max_delta_counter=max_delta_counter,
                            timeout_cycles=timeout_cycles)
-        self._own_ids = frozenset(m.frame_id for m in contract.messages if m.sender == "ECU")
-        self._rx: dict[int, MessageCodec] = {
-            m.frame_id: self.codec.messages[m.name] for m in contract.messages
-            if "ECU" in m.receivers and m.sender != "ECU"
-        }
-        self._fast_id = contract.message("PlantFast").frame_id
-        # per received ID: (dlc, E2E check, decoder); PlantFast decodes straight to the tuple
-        # _answer takes (the values decode_values has, without the dict)
+        self._own_ids = frozenset(m.key for m in contract.sent_by("ecu"))
+        self._rx: dict[int, MessageCodec] = {m.key: self.codec.messages[m.name] for m in contract.received_by("ecu")}
+        self._ignored = contract.ignored_keys
+        tick, cmd = contract.role("tick"), contract.role("command")
+        self._fast_id = tick.key
+        p = tick.protection
+        # the tick's counter, echoed in the answer (P02 at its standard layout: byte 1's low nibble)
+        self._tick_counter = (lambda d: d[1] & 0x0F) if p.standard_p02 else (p.counter if p.modulus else (lambda d: 0))
+        self._tick_crc = p.crc_ok
+        control = contract.role("control")
+        self._control_id = control.key if control is not None else -1
+        # per received key: (dlc, E2E check, decoder); the tick decodes straight to the tuple
+        # _answer takes (the values decode_values has, without the dict), the others to quantities
         self._rx_entry = {fid: (mc.spec.dlc, mc.receiver.check,
-                                mc.unpacker(_FAST_SIGNALS) if fid == self._fast_id else mc.decode_values)
+                                _tick_decoder(mc) if fid == self._fast_id else quantity_decoder(mc))
                           for fid, mc in self._rx.items()}
-        self._slow_id = contract.message("PlantSlow").frame_id
-        self._status_id = contract.message("PlantStatus").frame_id
-        self._cmd = self.codec.messages["EcuCommand"]
-        self._stat = self.codec.messages["EcuStatus"]
-        spec = self._stat.spec
+        self._cmd = self.codec.messages[cmd.name]
+        self._cmd_msg = spec_frame(cmd)
+        self._cmd_pack = _command_packer(self._cmd)
         ms = round(period * 1e3, 9)
-        self._stat_cycle = max(1, round(spec.cycle_ms / ms)) if spec.cycle_ms else 0
-        self._stat_offset = round(spec.offset_ms / ms) % self._stat_cycle if self._stat_cycle else 0
         self._type = int(status_type if status_type is not None else controller_type(controller.name))
-        self._cmd_msg = tx_frame(self._cmd.spec.frame_id, self._cmd.spec.dlc)
-        self._stat_msg = tx_frame(spec.frame_id, spec.dlc)
-        # EcuCommand positional: the frame encode({"SeqEcho": ..., ...}) gives
-        self._cmd_pack = self._cmd.packer(("SeqEcho", "VoltageDRef", "VoltageQRef", "CurrentQRef",
-                                           "CommandMode"))
+        # the ECU's other messages (EcuStatus): (cycle in ticks, phase, codec, frame, bindings)
+        self._cyclic = []
+        for m in contract.sent_by("ecu"):
+            if m.role == "command" or not m.cycle_ms:
+                continue
+            cyc = max(1, round(m.cycle_ms / ms))
+            self._cyclic.append((cyc, round(m.offset_ms / ms) % cyc, self.codec.messages[m.name], spec_frame(m),
+                                 tuple((b.signal, b.quantity, b.factor) for b in m.bindings)))
         self.counters = EcuStats()
         self.ticks = 0
         # slow-frame values, held between PlantSlow frames (SI)
@@ -102,6 +153,8 @@ class EcuNode:
         self.v = 0.0
         self.plant_state = PlantState.INIT
         self.last_command = None
+        self.runs = 1  # runs served: each start, stop or reset (or a fresh tick 0) after answers begins another
+        self._fresh = True
 
     @property
     def t(self) -> float:
@@ -154,10 +207,10 @@ class EcuNode:
 
     # ------------------------------------------------------------------ frames
     def handle(self, msg: can.Message) -> bool:
-        """One received frame; True if it was a PlantFast that got answered."""
+        """One received frame; True if it was a tick that got answered."""
         st = self.counters
-        fid = msg.arbitration_id
-        if fid in self._own_ids and not msg.is_extended_id:
+        fid = msg.arbitration_id | EXTENDED_KEY if msg.is_extended_id else msg.arbitration_id
+        if fid in self._own_ids:
             st.own_id_rx += 1
             return False
         st.frames_rx += 1
@@ -169,33 +222,64 @@ class EcuNode:
             else:
                 st.remote_frames += 1
             return False
-        entry = None if msg.is_extended_id else self._rx_entry.get(fid)
+        entry = self._rx_entry.get(fid)
         if entry is None:
-            st.unexpected_ids += 1
+            if fid in self._ignored:
+                st.ignored_rx += 1
+            else:
+                st.unexpected_ids += 1
             return False
         dlc, check, decode = entry
         data = msg.data
         if len(data) != dlc:
             st.bad_dlc += 1
             return False
+        if (fid == self._fast_id and not self._fresh and self._tick_counter(data) == 0 and self._tick_crc(data)
+                and decode(data)[0] == _INIT):
+            self.new_run()  # a plant starting afresh without the run protocol (docs/ecu-integration.md)
         if check(data, self.ticks * self.period) not in _VALID:
             return False
         v = decode(data)
         if fid == self._fast_id:
-            self._answer(data[1] & 0x0F, v)
+            self._answer(self._tick_counter(data), v)
             return True
-        if fid == self._slow_id:
-            self.delta_f = v["SteerAngle"] * _DEG
-            self.delta_cmd = v["SteerAngleCmd"] * _DEG
-            self.hands_off = v["DriverHandsOff"] != 0
-            self.v = v["VehicleSpeed"] / 3.6
-            self.plant_state = v["PlantState"]
-        elif fid == self._status_id:
-            st.plant_fault_flags |= v["FaultFlags"]
+        if fid == self._control_id:
+            if v.get("run_control") in (RunControl.START, RunControl.STOP, RunControl.RESET):
+                self.new_run()
+            return False
+        q = v.get
+        if "steer_angle" in v:
+            self.delta_f = v["steer_angle"] * _DEG
+        if "steer_angle_cmd" in v:
+            self.delta_cmd = v["steer_angle_cmd"] * _DEG
+        if "hands_off" in v:
+            self.hands_off = v["hands_off"] != 0
+        if "vehicle_speed" in v:
+            self.v = v["vehicle_speed"] / 3.6
+        if "plant_state" in v:
+            self.plant_state = v["plant_state"]
+        if q("fault_flags") is not None:
+            st.plant_fault_flags |= int(v["fault_flags"])
         return False
 
+    def new_run(self) -> None:
+        """Forget the run: controller, E2E receivers, the clock and the held plant values. The
+        counters and statistics go on (they describe the ECU process)."""
+        if self._fresh:
+            return  # no tick answered since the last start: nothing to forget
+        self._fresh = True
+        self.runs += 1
+        self.controller.reset()
+        for mc in self.codec.messages.values():
+            mc.receiver.reset()
+        self.ticks = 0
+        self.delta_f = self.delta_cmd = self.v = 0.0
+        self.hands_off = False
+        self.plant_state = PlantState.INIT
+        self.last_command = None
+
     def _answer(self, seq: int, v: tuple) -> None:
-        """v: the PlantFast values of _FAST_SIGNALS."""
+        """v: the tick's (state, u_dc, i_q, i_d, omega_m), _TICK_QUANTITIES."""
         st = self.counters
         state, u_dc, i_q, i_d, omega_m = v
         self.plant_state = state
@@ -222,25 +306,28 @@ class EcuNode:
         else:
             self._send(self._cmd_msg, data)
         self.ticks = tick + 1
+        self._fresh = False
         st.answered += 1
-        if self._stat_cycle and tick % self._stat_cycle == self._stat_offset:
-            s = self.controller.status()
-            if not math.isfinite(s.leso_disturbance + s.leso_u_dc):
-                raise RunFault(f"non-finite controller state (LESO disturbance {s.leso_disturbance}, "
-                               f"u_dc estimate {s.leso_u_dc}) at t = {m.t:.4f} s")
-            self._send(self._stat_msg, self._stat.encode({
-                "LesoDisturbance": s.leso_disturbance, "LesoBusVoltage": s.leso_u_dc,
-                "Derating": int(bool(s.derating)), "ControllerState": int(s.state),
-                "ControllerType": self._type,
-            }))
+        for cyc, off, mc, frame, binds in self._cyclic:
+            if tick % cyc == off:
+                self._send(frame, mc.encode(self._status_values(m.t, binds)))
+
+    def _status_values(self, t: float, binds: tuple) -> dict:
+        s = self.controller.status()
+        if not math.isfinite(s.leso_disturbance + s.leso_u_dc):
+            raise RunFault(f"non-finite controller state (LESO disturbance {s.leso_disturbance}, "
+                           f"u_dc estimate {s.leso_u_dc}) at t = {t:.4f} s")
+        q = {"leso_disturbance": s.leso_disturbance, "leso_bus_voltage": s.leso_u_dc,
+             "derating": int(bool(s.derating)), "controller_state": int(s.state), "controller_type": self._type}
+        return {sig: q[name] if f == 1.0 else q[name] * f for sig, name, f in binds if name in q}
 
     def _send(self, msg: can.Message, data: bytes) -> None:
         hook = self.frame_hook
         if hook is None:
             msg.data = data  # reused Message: VirtualBus copies it, SocketCAN packs it at once
         else:
-            msg = can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id,
-                              is_extended_id=False, dlc=len(data), data=data, is_rx=False)
+            msg = can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                              is_fd=msg.is_fd, bitrate_switch=msg.bitrate_switch, dlc=len(data), data=data, is_rx=False)
         try:
             self.bus.send(msg)
         except can.CanError:

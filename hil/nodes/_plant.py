@@ -20,13 +20,16 @@ import can
 
 from hil.contract import VALID_STATUSES as _VALID
 from hil.contract import (
+    EXTENDED_KEY,
     Codec,
     Contract,
+    E2EStatus,
     FaultFlag,
     MessageCodec,
     PlantState,
+    RunControl,
     e2e_error_count,
-    tx_frame,
+    spec_frame,
 )
 from hil.errors import NodeError
 from plant_rt import model as M
@@ -43,13 +46,23 @@ from plant_rt.sensors import (
 )
 
 from ._faults import SENSOR_INDEX, ArmedFault, FaultSet, corrupt
+from ._io import quantity_decoder
 from ._pacing import LockstepPacer, Pacer, make_pacer
 from ._stats import PlantStats
 
 PACING_MODES = ("lockstep", "realtime")
-_CMD_SIGNALS = ("SeqEcho", "CommandMode", "VoltageDRef", "VoltageQRef", "CurrentQRef")
+# what a command decodes to, in this order, and the value of a quantity the map leaves out
+_CMD_QUANTITIES = (("seq_echo", -1), ("command_mode", 0), ("voltage_d_ref", 0.0), ("voltage_q_ref", 0.0),
+                   ("current_q_ref", 0.0))
+_STATUS_QUANTITIES = frozenset(("fault_flags", "cmd_timeout_count", "e2e_error_count"))
+# a tick quantity as an expression of the node n and its measurement m (_tick_values)
+_TICK_EXPR = {"plant_state": "n.state", "bus_voltage": f"m[{S_UDC}]", "current_q": f"m[{S_IQ}]",
+              "current_d": f"m[{S_ID}]", "motor_speed": f"m[{S_OMEGA}]", "steer_angle": f"m[{S_DELTA_DEG}]",
+              "vehicle_speed": f"m[{S_V_KMH}]", "steer_angle_cmd": "_deg(n.delta_cmd)",
+              "brake_duty": f"float(n.plant.aux[{M.A_DUTY}])", "hands_off": "int(n.hands_off)"}
 _U16 = 0xFFFF
 _NEVER = 1 << 62
+_UNUSABLE = frozenset((E2EStatus.WRONGCRC, E2EStatus.WRONGSEQUENCE))  # an answer that came unusable
 _INIT, _RUN, _SAFE, _FAULT = PlantState.INIT, PlantState.RUN, PlantState.SAFE_STATE, PlantState.FAULT
 _A_UDC_MAX, _A_OVERSPEED, _A_DIODE, _A_DUTY, _A_NONFINITE = (M.A_UDC_MAX, M.A_OVERSPEED, M.A_DIODE, M.A_DUTY,
                                                          M.A_NONFINITE)
@@ -58,6 +71,36 @@ F_CMD_TIMEOUT, F_E2E, F_OVERVOLTAGE, F_OVERSPEED, F_SAFE, F_LOCKSTEP, F_DIODE, F
     int(FaultFlag.CMD_TIMEOUT), int(FaultFlag.E2E_ERROR), int(FaultFlag.OVERVOLTAGE),
     int(FaultFlag.OVERSPEED), int(FaultFlag.SAFE_STATE), int(FaultFlag.LOCKSTEP_TIMEOUT),
     int(FaultFlag.DIODE_CONDUCTION), int(FaultFlag.SOURCE_LOST))
+
+
+# ------------------------------------------------------------------------------------ map glue
+
+
+def _tick_values(spec) -> Callable:
+    """values(n, m) -> the tick's quantities, as its bindings order them, in the signals' units."""
+    parts = []
+    for b in spec.bindings:
+        expr = _TICK_EXPR.get(b.quantity, f"n._quantities(True)[{b.quantity!r}]")
+        parts.append(expr if b.factor == 1.0 else f"{expr} * {b.factor!r}")
+    return eval(f"lambda n, m: ({', '.join(parts)},)", {"_deg": math.degrees})  # noqa: S307 - our own text
+
+
+def _command_decoder(mc) -> Callable:
+    """decode(data) -> (seq, mode, u_d, u_q, i_q) of a command frame in the quantities' units;
+    a quantity the map leaves out has its default (seq -1: no echo)."""
+    names: list[str] = []
+    post: list[str] = []
+    for q, default in _CMD_QUANTITIES:
+        b = mc.spec.binding(q)
+        if b is None:
+            post.append(repr(default))
+        else:
+            post.append(f"v[{len(names)}]" + ("" if b.factor == 1.0 else f" / {b.factor!r}"))
+            names.append(b.signal)
+    unpack = mc.unpacker(names)
+    if post == [f"v[{i}]" for i in range(len(_CMD_QUANTITIES))]:
+        return unpack  # the signals are the quantities: the generated unpacker alone
+    return eval(f"lambda data: (lambda v: ({', '.join(post)},))(unpack(data))", {"unpack": unpack})  # noqa: S307
 
 
 # ------------------------------------------------------------------------------------ node
@@ -122,6 +165,7 @@ class PlantNode:
         self.lockstep_timeout_s = float(lockstep_timeout_s)
         self.silence_abort_periods = silence_abort_periods
         self.demand = demand
+        self.seed = seed
         self.frame_hook = frame_hook
         self._n_sub = n_sub
         self.plant = Plant(self.params, jit=jit)
@@ -146,48 +190,71 @@ class PlantNode:
 
     # ------------------------------------------------------------------ set-up helpers
     def _bind_codecs(self, contract: Contract, max_delta_counter: int) -> None:
-        """One MessageCodec per message, its hot-path methods bound once (the Codec's per-frame
-        fast path, without the dict lookups)."""
+        """One codec per message, its hot-path methods bound once (the Codec's per-frame fast
+        path, without the dict lookups). The map's roles say which message is which: tick (sent
+        every period), command (the answer), and the plant's other messages on their DBC cycle."""
         # E2E NONEWDATA after more than cmd_timeout_periods + 0.5 cycles: the same instant as the
         # command timeout, and never on the float boundary of a whole number of ticks
-        self.codec = Codec(contract, node="PLANT", max_delta_counter=max_delta_counter,
+        self.codec = Codec(contract, node="plant", max_delta_counter=max_delta_counter,
                            timeout_cycles=self.cmd_timeout_periods + 0.5)
-        tx = [m for m in contract.messages if m.sender == "PLANT"]
-        self._own_ids = frozenset(m.frame_id for m in tx)
-        self._rx: dict[int, MessageCodec] = {
-            m.frame_id: self.codec.messages[m.name] for m in contract.messages
-            if "PLANT" in m.receivers and m.sender != "PLANT"
-        }
-        self._fast = self.codec.messages["PlantFast"]
-        self._slow_codec = self.codec.messages["PlantSlow"]
-        self._status_codec = self.codec.messages["PlantStatus"]
-        self._cmd_codec = self.codec.messages["EcuCommand"]
-        self._cmd_id = self._cmd_codec.spec.frame_id
+        tx = contract.sent_by("plant")
+        self._own_ids = frozenset(m.key for m in tx)
+        self._rx: dict[int, MessageCodec] = {m.key: self.codec.messages[m.name] for m in contract.received_by("plant")}
+        self._ignored = contract.ignored_keys
+        tick, cmd = contract.role("tick"), contract.role("command")
+        self._fast = self.codec.messages[tick.name]
+        self._tick_mod = tick.protection.modulus or 1  # the tick's counter: k mod this
+        self._slow_codecs = [self.codec.messages[m.name] for m in tx if m.role != "tick"]
+        self._cmd_codec = self.codec.messages[cmd.name]
+        self._cmd_id = cmd.key
         self._cmd_rx = self._cmd_codec.receiver
-        self._ecu_status_id = contract.message("EcuStatus").frame_id
-        # per received ID: (dlc, E2E check, decoder, is EcuCommand); EcuCommand decodes straight
-        # to the tuple of _CMD_SIGNALS (decode_values without the dict)
+        self._echo = cmd.pairing == "echo"
+        # per received key: (dlc, E2E check, decoder, is the command); the command decodes
+        # straight to the tuple (seq, mode, u_d, u_q, i_q) (decode_values without the dict)
         self._rx_entry = {fid: (mc.spec.dlc, mc.receiver.check,
-                                mc.unpacker(_CMD_SIGNALS) if fid == self._cmd_id else mc.decode_values,
+                                _command_decoder(mc) if fid == self._cmd_id else quantity_decoder(mc),
                                 fid == self._cmd_id)
                           for fid, mc in self._rx.items()}
         # reused frames: VirtualBus.send copies, SocketCAN packs at once; with a frame_hook every
         # send gets a fresh Message, because a hook may keep it
-        self._tx_msg = {m.frame_id: tx_frame(m.frame_id, m.dlc) for m in tx}
-        # PlantFast positional: the frame encode({"PlantFast_State": ..., ...}, counter) gives
-        self._fast_pack = self._fast.packer(("PlantFast_State", "BusVoltage", "CurrentQ", "CurrentD",
-                                             "MotorSpeed"))
-        self._fast_id = self._fast.spec.frame_id
+        self._tx_msg = {m.key: spec_frame(m) for m in tx}
+        self._tx_spec = {m.key: m for m in tx}
+        # the tick positional: the frame encode({signal: quantity value, ...}, counter) gives
+        self._fast_pack = self._fast.packer(tuple(b.signal for b in tick.bindings))
+        self._fast_values = _tick_values(tick)
+        self._fast_id = tick.key
         self._fast_msg = self._tx_msg[self._fast_id]
+        # the driver's demand is sampled with the frame that carries it (PlantSlow by default)
+        carrier = contract.carrier("steer_angle_cmd") or contract.carrier("steer_angle")
+        self._demand_codec = self.codec.messages[carrier[0].name] if carrier and carrier[0].role != "tick" else None
+        control = contract.role("control")
+        self._control = self.codec.messages[control.name] if control is not None else None
+        self._control_id = control.key if control is not None else -1
+        if control is not None:  # the harness's frame: this node puts it on the bus for the harness
+            self._tx_msg[control.key] = spec_frame(control)
+            self._tx_spec[control.key] = control
+            self._own_ids |= {control.key}
 
     def _build_schedule(self) -> None:
-        """Slow frames due in tick k: k % cycle == offset (DBC cycle time and GenMsgStartDelayTime)."""
+        """The plant's cyclic frames due in tick k: k % cycle == offset (DBC cycle time and
+        GenMsgStartDelayTime), in DBC order."""
         self._slow: list[tuple[int, int, MessageCodec, Callable[[], dict]]] = []
-        for mc, build in ((self._slow_codec, self._slow_values), (self._status_codec, self._status_values)):
+        for mc in self._slow_codecs:
             cyc, off = self._ticks(mc.spec.cycle_ms), self._ticks(mc.spec.offset_ms)
             if cyc < 1:
                 raise NodeError(f"{mc.spec.name}: cycle {mc.spec.cycle_ms} ms shorter than the period")
-            self._slow.append((cyc, off % cyc, mc, build))
+            status = any(b.quantity in _STATUS_QUANTITIES for b in mc.spec.bindings)
+            self._slow.append((cyc, off % cyc, mc, self._values_builder(mc.spec, status)))
+
+    def _values_builder(self, spec, status: bool) -> Callable[[], dict]:
+        """{signal: value} of a plant message from the quantities it carries (times its factor)."""
+        binds = tuple((b.signal, b.quantity, b.factor) for b in spec.bindings)
+
+        def build() -> dict:
+            q = self._quantities(status)
+            return {sig: q[name] if f == 1.0 else q[name] * f for sig, name, f in binds}
+
+        return build
 
     def _reset_run_state(self) -> None:
         self.counters = PlantStats()
@@ -198,6 +265,7 @@ class PlantNode:
         self.fault: str | None = None
         self.started = False
         self.stopped = False
+        self._finished = False
         self.delta_cmd = 0.0
         self.hands_off = False
         self._next_slow = 0
@@ -207,6 +275,7 @@ class PlantNode:
         self._cmd = (0, 0.0, 0.0, 0.0)  # mode, u_d, u_q, i_q of the last valid command
         self._fresh = False
         self._expect = 0
+        self._answer_gone = False
         self._missed = 0
         self._valid_run = 0
         self._silent = 0
@@ -226,10 +295,10 @@ class PlantNode:
             spec = by_name.get(f.message)
             if spec is None:
                 raise NodeError(f"fault on unknown message {f.message!r}; known: {', '.join(by_name)}")
-            mine = spec.frame_id in self._own_ids
+            mine = spec.key in self._own_ids
             if (f.direction == "tx") != mine:
                 raise NodeError(f"fault {f.direction} {f.message}: the plant {'sends' if mine else 'receives'} it")
-            (tx if f.direction == "tx" else rx).setdefault(spec.frame_id, []).append(armed)
+            (tx if f.direction == "tx" else rx).setdefault(spec.key, []).append(armed)
         self._tx_faults = tx or None
         self._rx_faults = rx or None
         events = []  # (tick, order, index, offset, stuck): in one tick, ends before starts
@@ -271,12 +340,33 @@ class PlantNode:
         s.pacing = replace(p, ticks=s.periods) if isinstance(self.pacer, LockstepPacer) else p
         return s
 
+    def announce(self, control: RunControl) -> None:
+        """The run protocol (docs/ecu-integration.md): the harness's control frame (HarnessControl
+        by default) with run_control = start before tick 0, stop after the last period, reset
+        after a run that ended early; the pacing mode, the seed and the protocol version with it.
+        Nothing where the map has no control message."""
+        mc = self._control
+        if mc is None:
+            return
+        now = {"run_control": int(control), "pacing_mode": 0 if self.lockstep else 1, "seed": self.seed & _U16,
+               "protocol_version": self.contract.protocol_version}
+        values = {b.signal: now[b.quantity] * b.factor if b.factor != 1.0 else now[b.quantity]
+                  for b in mc.spec.bindings}
+        self._send_raw(mc.spec.key, mc.encode(values))
+
+    def finish(self) -> None:
+        """After the last period: announce stop (reset if the node stopped on a fault)."""
+        if self.started and not self._finished:
+            self._finished = True
+            self.announce(RunControl.RESET if self.fault is not None else RunControl.STOP)
+
     def start(self) -> None:
-        """Sample the initial state and publish tick 0. The first kernel call (numba may compile
-        or load it, ~1 s) happens before the pacer's clock starts."""
+        """Announce the run, sample the initial state and publish tick 0. The first kernel call
+        (numba may compile or load it, ~1 s) happens before the pacer's clock starts."""
         if self.started:
             raise RuntimeError("plant node already started")
         self.started = True
+        self.announce(RunControl.START)
         self._set_demand(0)
         self._apply_sensor_events(0)
         meas = self.plant.period(0, self.sensors)
@@ -297,7 +387,9 @@ class PlantNode:
         st = self.counters
         k_prev = self.k
         if self.lockstep:
-            if self._collect(k_prev & 0x0F, self.lockstep_timeout_s if wait_s is None else wait_s, pump):
+            if self._collect(k_prev % self._tick_mod, self.lockstep_timeout_s if wait_s is None else wait_s, pump):
+                self._silent = 0
+            elif self._answer_gone:  # the answer came and was unusable, or a fault of ours took it: no wait
                 self._silent = 0
             else:
                 st.lockstep_timeouts += 1
@@ -350,15 +442,20 @@ class PlantNode:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             msg = self.bus.recv(0.05)
-            if msg is not None and msg.arbitration_id == self._cmd_id:
+            if msg is not None and (msg.arbitration_id | EXTENDED_KEY if msg.is_extended_id
+                                    else msg.arbitration_id) == self._cmd_id:
                 self._receive(msg)
                 return True
         return False
 
     # ------------------------------------------------------------------ receive
     def _collect(self, expect: int, wait_s: float, pump: Callable[[float], int] | None = None) -> bool:
-        """Lockstep: handle frames until the command with SeqEcho == expect, at most wait_s."""
+        """Lockstep: handle frames until the command answering tick `expect` (its echo, or the
+        first after the tick), at most wait_s. An answer that came unusable (WRONGCRC,
+        WRONGSEQUENCE) or that a fault of the harness dropped, delayed or corrupted ends the
+        wait at once (`_answer_gone`): nothing else will answer this tick."""
         self._expect = expect
+        self._answer_gone = False
         if self._delayed and self._delayed[0][0] <= self.k + 1:
             self._release_delayed(self.k + 1, "rx")
         if self._fresh:  # a delayed frame released just now answered this period
@@ -372,7 +469,7 @@ class PlantNode:
                 msg = recv(0.0)
             if pump is None or not pump(0.0):
                 break
-        if wait_s <= 0.0:
+        if wait_s <= 0.0 or self._answer_gone:
             return False
         deadline = time.monotonic() + wait_s
         while True:
@@ -382,6 +479,8 @@ class PlantNode:
             msg = recv(left)
             if msg is not None and self._receive(msg):
                 return True
+            if self._answer_gone:
+                return False
 
     def _drain(self) -> None:
         """Realtime: everything that arrived since the last tick, without blocking."""
@@ -396,8 +495,8 @@ class PlantNode:
 
     def _receive(self, msg: can.Message) -> bool:
         """One frame off the bus. True if it is the valid command this period waits for."""
-        fid = msg.arbitration_id
-        if fid in self._own_ids and not msg.is_extended_id:
+        fid = msg.arbitration_id | EXTENDED_KEY if msg.is_extended_id else msg.arbitration_id
+        if fid in self._own_ids:
             self.counters.own_id_rx += 1  # our own frame echoed (receive_own_messages) or a second plant
             return False
         self.counters.frames_rx += 1
@@ -410,54 +509,72 @@ class PlantNode:
                 self.counters.remote_frames += 1
             return False
         if self._rx_faults is not None and fid in self._rx_faults:
-            return self._fault_rx(fid, bytes(msg.data), msg.is_extended_id)
-        return self._process(fid, msg.data, msg.is_extended_id)
+            return self._fault_rx(fid, bytes(msg.data))
+        return self._process(fid, msg.data)
 
-    def _process(self, fid: int, data: bytes | bytearray, extended: bool) -> bool:
-        entry = None if extended else self._rx_entry.get(fid)
+    def _process(self, fid: int, data: bytes | bytearray) -> bool:
+        """fid: the frame's key (its ID, EXTENDED_KEY set for a 29-bit one)."""
+        entry = self._rx_entry.get(fid)
         if entry is None:
-            self.counters.unexpected_ids += 1
+            if fid in self._ignored:
+                self.counters.ignored_rx += 1  # a DBC message the map leaves out
+            else:
+                self.counters.unexpected_ids += 1
             return False
         dlc, check, decode, is_cmd = entry
         if len(data) != dlc:
             self.counters.bad_dlc += 1
             return False
-        if check(data, self.t) not in _VALID:
+        status = check(data, self.t)
+        if status not in _VALID:
+            if is_cmd and status in _UNUSABLE:
+                self._answer_gone = True  # an answer, but not one to use
             return False  # counted by kind in the receiver
         v = decode(data)
         if not is_cmd:
-            if fid == self._ecu_status_id:
-                self.ecu_status = v
-            else:
+            if fid == self._control_id:
                 self.harness_control = v
+            else:  # the ECU's status (a multiplexed one carries part of it per frame)
+                self.ecu_status = {**self.ecu_status, **v}
             return False
-        seq = v[0]  # v: the values of _CMD_SIGNALS
+        seq = v[0]  # v: (seq, mode, u_d, u_q, i_q), _CMD_QUANTITIES
         if self.lockstep:
-            if seq != self._expect:
+            if self._echo and seq != self._expect:
                 self.counters.stale_commands += 1
                 return False
-        else:
-            self._latency[(self.k - seq) & 0x0F] += 1
-        self._cmd = v[1:]  # (CommandMode, VoltageDRef, VoltageQRef, CurrentQRef)
+        elif self._echo:
+            self._latency[min((self.k - seq) % self._tick_mod, 15)] += 1
+        self._cmd = v[1:]  # (mode, u_d, u_q, i_q)
         self._fresh = True
         return True
 
-    def _fault_rx(self, fid: int, data: bytes, extended: bool) -> bool:
+    def _fault_rx(self, fid: int, data: bytes) -> bool:
         k = self.k + 1  # the tick this frame is collected for
         for af in self._rx_faults[fid]:  # type: ignore[index]
             if af.hits(k):
                 self.counters.faults_injected += 1
                 f = af.f
+                if fid == self._cmd_id and f.action != "duplicate" and self._answers(data):
+                    self._answer_gone = True  # the harness took this tick's answer: do not wait for it
                 if f.action == "drop":
                     return False
                 if f.action == "delay":
                     self._hold(k + f.periods, "rx", fid, data)
                     return False
                 if f.action == "duplicate":
-                    first = self._process(fid, data, extended)
-                    return self._process(fid, data, extended) or first
+                    first = self._process(fid, data)
+                    return self._process(fid, data) or first
                 data = corrupt(data, f)
-        return self._process(fid, data, extended)
+        return self._process(fid, data)
+
+    def _answers(self, data: bytes) -> bool:
+        """Lockstep: the command frame answers the tick collected now (its echo, or any by order)."""
+        if self._expect < 0:
+            return False
+        if not self._echo:
+            return True
+        entry = self._rx_entry[self._cmd_id]
+        return len(data) == entry[0] and entry[2](data)[0] == self._expect
 
     def _hold(self, tick: int, direction: str, fid: int, data: bytes) -> None:
         self._delay_seq += 1
@@ -468,7 +585,7 @@ class PlantNode:
         for item in self._delayed:
             if item[0] <= k and item[2] == direction:
                 if direction == "rx":
-                    self._process(item[3], item[4], False)
+                    self._process(item[3], item[4])
                 else:
                     self._send_raw(item[3], item[4])
             else:
@@ -525,8 +642,8 @@ class PlantNode:
         self.state = PlantState.FAULT
         self.stopped = True
         self.plant.gates_off()
-        self._send(self._slow_codec, self._slow_values())
-        self._send(self._status_codec, self._status_values())
+        for _, _, mc, build in self._slow:
+            self._send(mc, build())
 
     # ------------------------------------------------------------------ transmit
     def _set_demand(self, k: int) -> None:
@@ -545,13 +662,19 @@ class PlantNode:
             s.stuck[idx] = stuck
         self._next_sensor_tick = ev[0][0] if ev else _NEVER
 
-    def _slow_values(self) -> dict:
+    def _quantities(self, status: bool) -> dict:
+        """The plant's quantities now, in their native units (hil.contract's QUANTITIES); with
+        status, also the status ones, which read and reset the FaultFlags window."""
         m = self.measurement
-        return {"PlantState": int(self.state), "SteerAngle": m[S_DELTA_DEG],
-                "SteerAngleCmd": math.degrees(self.delta_cmd), "VehicleSpeed": m[S_V_KMH],
-                "BrakeDuty": float(self.plant.aux[_A_DUTY]), "DriverHandsOff": int(self.hands_off)}
+        q = {"plant_state": int(self.state), "steer_angle": m[S_DELTA_DEG],
+             "steer_angle_cmd": math.degrees(self.delta_cmd), "vehicle_speed": m[S_V_KMH],
+             "brake_duty": float(self.plant.aux[_A_DUTY]), "hands_off": int(self.hands_off),
+             "bus_voltage": m[S_UDC], "current_q": m[S_IQ], "current_d": m[S_ID], "motor_speed": m[S_OMEGA]}
+        if status:
+            q.update(self._status_quantities())
+        return q
 
-    def _status_values(self) -> dict:
+    def _status_quantities(self) -> dict:
         flags = self._window
         if self.state is _SAFE:
             flags |= F_SAFE
@@ -563,8 +686,8 @@ class PlantNode:
             flags |= F_E2E
         self._e2e_reported = e2e
         self._window = 0
-        return {"FaultFlags": int(flags), "CmdTimeoutCount": min(st.cmd_missed, _U16),
-                "E2eErrorCount": min(e2e, _U16)}
+        return {"fault_flags": int(flags), "cmd_timeout_count": min(st.cmd_missed, _U16),
+                "e2e_error_count": min(e2e, _U16)}
 
     def _publish(self, k: int, m: list[float]) -> None:
         self.measurement = m
@@ -572,7 +695,9 @@ class PlantNode:
             self._release_delayed(k, "tx")
         if k >= self._next_slow:
             self._publish_slow(k)
-        data = self._fast_pack(self.state, m[S_UDC], m[S_IQ], m[S_ID], m[S_OMEGA], counter=k & 0x0F)
+        if self._demand_codec is None:
+            self._set_demand(k)  # no cyclic frame carries the demand: sampled every period
+        data = self._fast_pack(*self._fast_values(self, m), counter=k % self._tick_mod)
         if self._tx_faults is None and self.frame_hook is None:  # _transmit and _send_raw, inlined
             msg = self._fast_msg
             msg.data = data
@@ -591,7 +716,7 @@ class PlantNode:
         nxt = _NEVER
         for cyc, off, mc, build in self._slow:
             if k % cyc == off:
-                if mc is self._slow_codec:
+                if mc is self._demand_codec:
                     self._set_demand(k)
                 self._send(mc, build())
             due = k + ((off - k) % cyc or cyc)
@@ -626,8 +751,9 @@ class PlantNode:
             msg = self._tx_msg[fid]
             msg.data = data  # bytes: VirtualBus's deepcopy of bytes is free, of a bytearray not
         else:
-            msg = can.Message(timestamp=time.time(), arbitration_id=fid, is_extended_id=False,
-                              dlc=len(data), data=data, is_rx=False)
+            spec = self._tx_spec[fid]
+            msg = can.Message(timestamp=time.time(), arbitration_id=spec.frame_id, is_extended_id=spec.is_extended,
+                              is_fd=spec.is_fd, bitrate_switch=spec.is_fd, dlc=len(data), data=data, is_rx=False)
         try:
             self.bus.send(msg)
         except can.CanError:

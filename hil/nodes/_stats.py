@@ -26,6 +26,7 @@ class PlantStats:
     tx_errors: int = 0  # bus.send raised (frame lost)
     own_id_rx: int = 0  # frames with an ID this node sends (own echo or an impostor): not received
     unexpected_ids: int = 0
+    ignored_rx: int = 0  # frames of DBC messages the I/O map leaves out (ignored on receive)
     bad_dlc: int = 0
     remote_frames: int = 0
     error_frames: int = 0
@@ -86,6 +87,7 @@ class EcuStats:
     answered: int = 0  # PlantFast frames answered (the ECU's ticks)
     own_id_rx: int = 0
     unexpected_ids: int = 0
+    ignored_rx: int = 0  # frames of DBC messages the I/O map leaves out (ignored on receive)
     bad_dlc: int = 0
     remote_frames: int = 0
     error_frames: int = 0

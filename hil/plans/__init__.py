@@ -6,7 +6,7 @@ from ._plan import ControllerSpec, Plan, PlanError, load_plan, load_plans, plan_
 from ._runner import METRIC_KEYS, PlanResult, RunError, RunOptions, RunOutcome, run_plan
 from ._sweep import Param, SweepPoint, parse_param, sweep
 from ._sweep import format_table as format_sweep
-from ._units import UnitError, format_quantity, parse_quantity, to_si
+from hil.units import UnitError, format_quantity, parse_quantity, to_si
 
 __all__ = [
     "AssertionResult", "BusLog", "RunRecord", "evaluate", "format_table",

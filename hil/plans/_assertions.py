@@ -14,7 +14,7 @@ from typing import Mapping, Sequence, Union
 
 import numpy as np
 
-from ._units import Native, display_scale, display_unit, format_quantity
+from hil.units import Native, display_scale, display_unit, format_quantity
 
 OPS = {"below": "<", "at_most": "<=", "above": ">", "at_least": ">=", "equals": "=="}
 DEFAULT_TOL = 1e-9  # absolute, native unit: `equals` without `tol` means equal up to float noise

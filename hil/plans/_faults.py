@@ -12,14 +12,15 @@ from typing import Any, Callable
 
 from hil.driver import Observer
 from hil.errors import RunError
+from hil.contract import Contract, load_contract
 from hil.nodes import SENSOR_INDEX, FaultSet, FrameFault, SensorFault
 from plant_rt import model as M
 
 from ._plan import Plan
 from ._scenario import tick_of
 
-SENSOR_OF_SIGNAL = {"BusVoltage": "u_dc", "CurrentQ": "i_q", "CurrentD": "i_d", "MotorSpeed": "omega_m",
-                    "SteerAngle": "delta_deg", "VehicleSpeed": "v_kmh"}
+SENSOR_OF_QUANTITY = {"bus_voltage": "u_dc", "current_q": "i_q", "current_d": "i_d", "motor_speed": "omega_m",
+                      "steer_angle": "delta_deg", "vehicle_speed": "v_kmh"}
 _CORRUPT_BYTE = {"crc": 0, "counter": 1, "data": -1, "": 0}
 
 Timed = tuple[int, int, Any]  # (start tick, stop tick, plan fault)
@@ -29,8 +30,8 @@ class PlanFaults:
     """A plan's faults as the run injects them: the node's FaultSet (frame and sensor faults),
     the timed plant changes for FaultSchedule, and which plan fault each piece came from."""
 
-    def __init__(self, plan: Plan) -> None:
-        self.node, self.timed, self.frame_owner = fault_set(plan)
+    def __init__(self, plan: Plan, contract: Contract | None = None) -> None:
+        self.node, self.timed, self.frame_owner = fault_set(plan, contract)
         self.plan_faults = plan.faults
         self.T = plan.control_period
 
@@ -50,10 +51,13 @@ class PlanFaults:
         return out
 
 
-def fault_set(plan: Plan) -> tuple[FaultSet, list[Timed], list[Any]]:
+def fault_set(plan: Plan, contract: Contract | None = None) -> tuple[FaultSet, list[Timed], list[Any]]:
     """Frame and sensor faults for the node; the rest (timed plant changes) for FaultSchedule;
-    the plan fault behind each FrameFault."""
+    the plan fault behind each FrameFault. `contract` (default: the default one) names the ECU's
+    messages a silenced controller's frames are."""
     T = plan.control_period
+    if any(f.kind == "silence_controller" for f in plan.faults):
+        ecu_messages = [m.name for m in (contract or load_contract()).sent_by("ecu")]
     frames: list[FrameFault] = []
     owners: list[Any] = []
     sensors: list[SensorFault] = []
@@ -71,10 +75,10 @@ def fault_set(plan: Plan) -> tuple[FaultSet, list[Timed], list[Any]]:
             frames.append(FrameFault(f.kind, f.message, direction, start, stop, **kw))
         elif f.kind == "silence_controller":
             # the plant hears nothing from the ECU: same as every ECU frame lost, for any ECU
-            frames.append(FrameFault("drop", "EcuCommand", "rx", start, stop))
-            frames.append(FrameFault("drop", "EcuStatus", "rx", start, stop))
+            for m in ecu_messages:
+                frames.append(FrameFault("drop", m, "rx", start, stop))
         elif f.kind in ("sensor_offset", "sensor_stuck"):
-            sensor = SENSOR_OF_SIGNAL.get(f.signal)
+            sensor = SENSOR_OF_QUANTITY.get(f.sensor)
             if sensor is None:
                 raise RunError(f"{plan.path}:{f.line}: {f.label}: signal {f.signal!r} has no sensor")
             if f.kind == "sensor_offset":
@@ -150,7 +154,7 @@ def _apply_fault(node: Any, f: Any) -> Callable[[], None]:
         plant.set_load(float(f.value))
         return lambda: plant.set_load(old)
     if f.kind == "sensor_stuck":
-        idx = SENSOR_INDEX[SENSOR_OF_SIGNAL[f.signal]]
+        idx = SENSOR_INDEX[SENSOR_OF_QUANTITY[f.sensor]]
         s = node.sensors
         s.stuck[idx] = float(s.out[idx])  # a stuck fault with a value is the node's SensorFault
 

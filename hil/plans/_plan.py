@@ -9,23 +9,25 @@ and value keeps its line.  Plan content is data only: scalars are built by yaml'
 nothing is evaluated.
 
 The format is documented in docs/test_plans.md; units and the plain-number rule in
-hil/plans/_units.py.
+hil/units.py.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import re
 import uuid
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import yaml
 from yaml.constructor import ConstructorError, SafeConstructor
 
-from hil.driver import COUNTER_METRICS, EVENTS, FIGURES, PLAN_FIGURES, TRUTH_CHANNELS
+from hil.contract import QUANTITIES
+from hil.driver import COUNTER_METRICS, EVENTS, FIGURES, PLAN_FIGURES, QUANTITY_CHANNELS, TRUTH_CHANNELS
 from hil.errors import PlanError, did_you_mean
 from hil.controllers.registry import MAX_MAGNITUDE as CONTROLLER_MAGNITUDE
 from plant_rt.params import MAX_MAGNITUDE as PARAM_MAGNITUDE
@@ -42,7 +44,7 @@ from plant_rt.params import (
 from . import _assertions as A
 from . import _scenario as S
 from ._document import compose, read_source
-from ._units import (
+from hil.units import (
     DEG,
     KMH,
     MAGNITUDE,
@@ -82,7 +84,11 @@ PACING_METRICS: dict[str, Native] = {
     "lateness_max_us": Native("time", 1e-6), "longest_stall_ms": Native("time", 1e-3),
 }
 
-SENSOR_SIGNALS = ("BusVoltage", "CurrentQ", "CurrentD", "MotorSpeed", "SteerAngle", "VehicleSpeed")
+# the plant's sensors, by quantity (a sensor fault may also name the DBC signal bound to one)
+SENSOR_QUANTITIES = ("bus_voltage", "current_q", "current_d", "motor_speed", "steer_angle", "vehicle_speed")
+DEFAULT_SENSORS = {**{q: q for q in SENSOR_QUANTITIES}, "BusVoltage": "bus_voltage", "CurrentQ": "current_q",
+                   "CurrentD": "current_d", "MotorSpeed": "motor_speed", "SteerAngle": "steer_angle",
+                   "VehicleSpeed": "vehicle_speed"}  # dbc/sbw_hil.dbc's signals (vocabulary() reads the map)
 
 # Units of plant parameters, so overrides may be written with units.  Native scale = the unit
 # params.py stores (deg for *_deg, km/h for *_kmh).  Not listed: plain numbers only.
@@ -109,9 +115,11 @@ PARAM_UNITS: dict[str, Native] = {
 
 @dataclass(frozen=True)
 class MessageInfo:
-    sender: str  # DBC node: PLANT | ECU | HARNESS
+    sender: str  # the map's node that sends it: plant | ecu | harness
     cycle: float  # s, GenMsgCycleTime; 0 = event-driven
     offset: float = 0.0  # s, GenMsgStartDelayTime: sent in the periods k with k % cycle == offset
+    name: str = ""  # the DBC message (what a role names)
+    role: str | None = None  # tick, command, plant_status, ecu_status, control
 
 
 @dataclass(frozen=True)
@@ -120,6 +128,8 @@ class Vocabulary:
 
     signals: Mapping[str, Native]
     messages: Mapping[str, MessageInfo]
+    roles: Mapping[str, str] = field(default_factory=dict)  # message role -> DBC message name
+    sensors: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_SENSORS))  # name -> sensor quantity
     metrics: Mapping[str, Native] = field(default_factory=lambda: dict(METRICS))
     pacing: Mapping[str, Native] = field(default_factory=lambda: dict(PACING_METRICS))
     controllers: tuple[str, ...] = CONTROLLERS
@@ -142,16 +152,34 @@ def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Na
         from hil.contract import load_contract
 
         contract = load_contract()
-    messages = {m.name: MessageInfo(m.sender, m.cycle_ms / 1000.0, m.offset_ms / 1000.0) for m in contract.messages}
-    dbc_signals = {s.name: _dbc_native(s.unit) for m in contract.messages for s in m.signals}
-    known = {**TRUTH_SIGNALS, **dbc_signals}
+    messages = {m.name: MessageInfo(m.side, m.cycle_ms / 1000.0, m.offset_ms / 1000.0, m.name, m.role)
+                for m in contract.messages}
+    roles = {m.role: m.name for m in contract.messages if m.role}
+    # the signals the map binds (recorded as their quantity times the factor, hil.driver) and the quantities
+    dbc_signals = {b.signal: _dbc_native(m.signal(b.signal).unit) for m in contract.messages for b in m.bindings}
+    quantities = {name: _quantity_native(q.unit) for name, q in QUANTITIES.items() if name in QUANTITY_CHANNELS}
+    sensors = {q: q for q in SENSOR_QUANTITIES}
+    sensors.update({b.signal: b.quantity for m in contract.messages for b in m.bindings if b.quantity in sensors})
+    known = {**TRUTH_SIGNALS, **quantities, **dbc_signals}
     if signals is None:
         sig: dict[str, Native] = known
     elif isinstance(signals, Mapping):
         sig = dict(signals)
     else:
         sig = {n: known.get(n, Native("dimensionless")) for n in signals}
-    return Vocabulary(signals=sig, messages=messages)
+    return Vocabulary(signals=sig, messages=messages, roles=roles, sensors=sensors)
+
+
+def _quantity_native(unit: str) -> Native:
+    """A quantity's native unit (hil.contract's QUANTITIES: deg, km/h, V ...) as plans read it."""
+    return _dbc_native("" if unit == "-" else unit)
+
+
+def _message(w: _Walker, node: yaml.Node, key: str, vocab: Vocabulary) -> str:
+    """A DBC message or a message role (tick, command, ...) -> the DBC message's name."""
+    name = w.choice(node, key, [*vocab.messages, *(r for r in vocab.roles if r not in vocab.messages)],
+                    "a DBC message or role:")
+    return vocab.roles.get(name, name) if name not in vocab.messages else name
 
 
 # --------------------------------------------------------------------------- the plan
@@ -205,6 +233,7 @@ class Plan:
     faults: tuple[S.Fault, ...] = ()
     assertions: tuple[A.Check, ...] = ()
     source: bytes = field(default=b"", repr=False)  # the bytes read and validated: what a run logs
+    contract_files: tuple[Path | None, Path | None] = (None, None)  # `contract: {dbc, map}`, resolved
 
     @property
     def steps_per_period(self) -> int:
@@ -233,7 +262,6 @@ MAX_DURATION = MAGNITUDE["time"][0]  # s, the longest run: 11.6 days; a 4-hour s
 MAX_CONTROL_PERIOD = 0.1  # s
 MAX_STEPS_PER_PERIOD = 10_000  # plant steps (dt) in one control period
 MAX_CPU = 1023  # glibc's CPU_SETSIZE - 1
-FAST_MESSAGE = "PlantFast"  # the plant sends it every period; its other frames on their DBC cycle
 _MAX_SEGMENTS = 100_000  # after repeats are expanded: a 4-hour soak of Fig. 8's cycle is 5760; laid out
 # and range-checked at ~0.1 ms each, more would make validating a plan take minutes
 
@@ -477,7 +505,7 @@ def _control_period(w: _Walker, node: yaml.Node | None, key: str, dt: float, voc
         raise w.error(where, key, f"at most {MAX_STEPS_PER_PERIOD} plant steps of {_t(dt)} (plant dt)",
                       f"{n} steps")
     for name, info in vocab.messages.items():
-        if info.sender == "PLANT" and name != FAST_MESSAGE and info.cycle > 0 and _ticks(info.cycle, n * dt) < 1:
+        if info.sender == "plant" and info.role != "tick" and info.cycle > 0 and _ticks(info.cycle, n * dt) < 1:
             raise w.error(where, key, f"a control period the plant's {name} fits in (its {_t(info.cycle)} "
                           "cycle rounds to no period at all: the plant node refuses it)", _t(period))
     return n * dt
@@ -826,7 +854,7 @@ _FAULT_KEYS = {
     "silence_controller": (), "sensor_offset": ("signal", "value"), "sensor_stuck": ("signal", "value"),
     "source_loss": (), "capacitance": ("value",), "load_step": ("value",),
 }
-_DIRECTIONS = {"PLANT": "plant_to_ecu", "ECU": "ecu_to_plant", "HARNESS": "harness"}
+_DIRECTIONS = {"plant": "plant_to_ecu", "ecu": "ecu_to_plant", "harness": "harness"}
 
 
 def _faults(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary) -> tuple[S.Fault, ...]:
@@ -859,7 +887,7 @@ def _faults(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary) -> 
         if kind in _BUS_FAULTS:
             if "message" not in m:
                 raise w.error(n, _join(k, "message"), f"the DBC message to {kind}", "none")
-            msg = w.choice(m["message"][1], _join(k, "message"), list(vocab.messages), "a DBC message:")
+            msg = _message(w, m["message"][1], _join(k, "message"), vocab)
             f = replace(f, message=msg, direction=_DIRECTIONS.get(vocab.messages[msg].sender, "unknown"))
             if kind == "delay":
                 if "by" not in m:
@@ -870,15 +898,16 @@ def _faults(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary) -> 
                 f = replace(f, what=what)
         elif kind in ("sensor_offset", "sensor_stuck"):
             if "signal" not in m:
-                raise w.error(n, _join(k, "signal"), f"a sensor signal: {_one_of(SENSOR_SIGNALS)}", "none")
-            sig = w.choice(m["signal"][1], _join(k, "signal"), SENSOR_SIGNALS, "a sensor signal:")
-            native = vocab.signals.get(sig, Native("dimensionless"))
+                raise w.error(n, _join(k, "signal"), f"a sensor signal: {_one_of(list(vocab.sensors))}", "none")
+            sig = w.choice(m["signal"][1], _join(k, "signal"), list(vocab.sensors), "a sensor signal:")
+            sensor = vocab.sensors[sig]
+            native = _quantity_native(QUANTITIES[sensor].unit)  # the sensor's unit (plant_rt.sensors)
             if "value" in m:
-                f = replace(f, signal=sig, value=w.quantity(m["value"][1], _join(k, "value"), native))
+                f = replace(f, signal=sig, sensor=sensor, value=w.quantity(m["value"][1], _join(k, "value"), native))
             elif kind == "sensor_offset":
                 raise w.error(n, _join(k, "value"), "the offset 'value'", "none")
             else:
-                f = replace(f, signal=sig)  # stuck at the last sample
+                f = replace(f, signal=sig, sensor=sensor)  # stuck at the last sample
         elif kind in ("capacitance", "load_step"):
             if "value" not in m:
                 raise w.error(n, _join(k, "value"), "a 'value'", "none")
@@ -1074,7 +1103,7 @@ def _bus_check(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, y
     if "message" in m:
         node = m["message"][1]
         for x in node.value if isinstance(node, yaml.SequenceNode) else [node]:
-            msg = w.choice(x, _join(k, "message"), list(c.vocab.messages), "a DBC message:")
+            msg = _message(w, x, _join(k, "message"), c.vocab)
             cyc = c.vocab.messages[msg].cycle
             if timed and cyc <= 0:
                 raise w.error(x, _join(k, "message"), "a cyclic message (GenMsgCycleTime > 0)",
@@ -1175,7 +1204,7 @@ def _assertions(c: _Ctx, node: yaml.Node | None, key: str) -> tuple[A.Check, ...
 
 # --------------------------------------------------------------------------- entry points
 
-_TOP = ("name", "description", "bus", "pacing", "control_period", "duration", "seed", "plant", "sensors",
+_TOP = ("name", "description", "contract", "bus", "pacing", "control_period", "duration", "seed", "plant", "sensors",
         "scenario", "controllers", "faults", "assertions")
 
 
@@ -1210,7 +1239,7 @@ def _frame_in_window(w: _Walker, f: S.Fault, start: int, stop: int, period: floa
     period for PlantFast, k % cycle == start delay for the others (the plant node's schedule). The
     ECU's frames (an external ECU's) are not known here: the run reports a fault that met none."""
     info = vocab.messages[f.message]
-    if info.sender != "PLANT" or f.message == FAST_MESSAGE or info.cycle <= 0:
+    if info.sender != "plant" or info.role == "tick" or info.cycle <= 0:
         return
     cycle = _ticks(info.cycle, period)
     offset = _ticks(info.offset, period) % cycle
@@ -1224,7 +1253,8 @@ def load_plan(path: str | Path, vocab: Vocabulary | None = None) -> Plan:
     return _load(path, vocab)[0]
 
 
-def _load(path: str | Path, vocab: Vocabulary | None) -> tuple[Plan, int]:
+def _load(path: str | Path, vocab: Vocabulary | None,
+          default: Callable[[], Vocabulary] = lambda: vocabulary()) -> tuple[Plan, int]:
     """The plan and the line of its 'name' key (1 without one). The file is read once: a pipe
     (`hil run <(cat plan.yaml)`) gives its bytes once, and they are the bytes the plan keeps."""
     file = str(path)
@@ -1232,8 +1262,38 @@ def _load(path: str | Path, vocab: Vocabulary | None) -> tuple[Plan, int]:
     root = compose(source, file)
     w = _Walker(file)
     m = w.mapping(root, "", _TOP)
-    plan = _plan_of(w, root, m, vocab or vocabulary(), Path(path))
-    return replace(plan, source=source), _line(m["name"][0]) if "name" in m else 1
+    files: tuple[Path | None, Path | None] = (None, None)
+    if "contract" in m:
+        files = _contract_files(w, m["contract"][1], "contract", Path(path))
+        if vocab is None:  # the command line's --dbc/--map (a vocabulary given) win over the plan's
+            vocab = vocabulary(_plan_contract(w, m["contract"][1], files))
+    plan = _plan_of(w, root, m, vocab or default(), Path(path))
+    return replace(plan, source=source, contract_files=files), _line(m["name"][0]) if "name" in m else 1
+
+
+def _contract_files(w: _Walker, node: yaml.Node, key: str, plan: Path) -> tuple[Path | None, Path | None]:
+    """`contract: {dbc: FILE, map: FILE}`, each relative to the plan's folder."""
+    cm = w.mapping(node, key, ("dbc", "map"))
+    out = []
+    for k in ("dbc", "map"):
+        if k in cm:
+            text = w.text(cm[k][1], _join(key, k))
+            out.append((plan.parent / text) if not Path(text).is_absolute() else Path(text))
+        else:
+            out.append(None)
+    if out == [None, None]:
+        raise w.error(node, key, "a dbc, a map or both", "neither")
+    return out[0], out[1]
+
+
+def _plan_contract(w: _Walker, node: yaml.Node, files: tuple[Path | None, Path | None]) -> Any:
+    from hil.contract import load_contract
+    from hil.errors import ContractError
+
+    try:
+        return load_contract(*files)
+    except ContractError as e:
+        raise w.error(node, "contract", "a DBC and I/O map that load", str(e)) from None
 
 
 def _plan_of(w: _Walker, root: yaml.Node, m: Mapping[str, tuple[yaml.Node, yaml.Node]], vocab: Vocabulary,
@@ -1296,14 +1356,14 @@ def plan_files(folder: str | Path) -> list[Path]:
 def load_plans(paths: Iterable[str | Path], vocab: Vocabulary | None = None) -> list[Plan]:
     """Load every plan (a directory means its plan_files) and validate all before returning.
     Plan names must be unique (they name the log directories)."""
-    vocab = vocab or vocabulary()
+    default = functools.cache(vocabulary)  # the default contract's, read once for all the plans
     files: list[Path] = []
     for path in paths:
         files += plan_files(path) if Path(path).is_dir() else [Path(path)]
     plans: list[Plan] = []
     seen: dict[str, Path] = {}
     for f in files:
-        plan, name_line = _load(f, vocab)
+        plan, name_line = _load(f, vocab, default)
         if plan.name in seen:
             raise PlanError(str(f), name_line, "name", "plan names used once in a run",
                             f"{plan.name!r} again (also {seen[plan.name]})")

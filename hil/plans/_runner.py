@@ -183,9 +183,8 @@ def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, par
     return _Observers(
         clock=clock,
         schedule=FaultSchedule(plan, timed, emit),
-        traces=TraceRecorder(signals, plan.n_periods,  # u_dc_max the metric is streamed apart
-                             on_bus={s.name: s.on_bus for m in contract.messages if m.sender == "PLANT"
-                                     for s in m.signals}),
+        traces=TraceRecorder(signals, plan.n_periods, on_bus=_on_bus(contract),  # u_dc_max is streamed apart
+                             signals=contract.signal_quantity()),
         peaks=PeakFigures(),
         e2e=E2EErrorTimes(),
         events=EventEdges(params.bus.U_br, emit),
@@ -193,6 +192,18 @@ def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, par
         log=log,
         progress=Progress(opts.progress, label, plan.duration) if opts.progress is not None else None,
     )
+
+
+def _on_bus(contract: Contract) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
+    """What a receiver decodes of each signal and quantity the plant publishes (its trace)."""
+    out: dict[str, Callable[[np.ndarray], np.ndarray]] = {}
+    for m in contract.sent_by("plant"):
+        for b in m.bindings:
+            to_bus = m.signal(b.signal).on_bus
+            out[b.signal] = to_bus
+            out.setdefault(b.quantity, to_bus if b.factor == 1.0 else
+                           (lambda x, to_bus=to_bus, f=b.factor: to_bus(x * f) / f))
+    return out
 
 
 def _open_log(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Contract, params: PlantParams,
@@ -236,7 +247,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     factory, where = _bus_factory(plan, opts)
     clock = RunClock(plan.pacing.mode == "lockstep", time.time())  # frames carry wall-clock stamps
     log = _open_log(plan, spec, opts, contract, params, where, clock)
-    faults = PlanFaults(plan)
+    faults = PlanFaults(plan, contract)
     obs = _observers(plan, spec.label, opts, contract, params, faults.timed, log, clock)
     halt = _Stop(stop, opts.timeout_s)
     wall0 = time.perf_counter()
@@ -428,7 +439,7 @@ def _select(plan: Plan, name: str | None) -> list[ControllerSpec]:
 def run_plan(plan: Plan, opts: RunOptions | None = None, contract: Contract | None = None,
              stop: Callable[[], bool] | None = None) -> PlanResult:
     opts = opts or RunOptions()
-    contract = contract or load_contract()
+    contract = contract or load_contract(*plan.contract_files)  # the command line's, the plan's or the default
     specs = _select(plan, opts.controller)
     if opts.controller is not None and not any(opts.controller in (c.label, c.name) for c in plan.controllers):
         from hil.controllers.registry import CONTROLLERS

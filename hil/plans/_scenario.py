@@ -152,9 +152,10 @@ class Fault:
     drop / delay / duplicate / corrupt: message (DBC name), direction ("plant_to_ecu",
       "ecu_to_plant", "harness"; from the DBC sender), by (delay, s), what (corrupt: "crc" |
       "counter" | "data")
-    sensor_offset / sensor_stuck: signal (DBC name), value in the signal's DBC unit, which is the
-      unit of plant_rt.sensors (deg, km/h, V, A, rad/s); sensor_stuck with value None freezes
-      the last sample
+    sensor_offset / sensor_stuck: signal (a sensor quantity or the DBC signal bound to one, as
+      written), sensor (that quantity), value in the quantity's native unit, which is the unit of
+      plant_rt.sensors (deg, km/h, V, A, rad/s); sensor_stuck with value None freezes the last
+      sample
     capacitance: value F; load_step: value W; silence_controller, source_loss: no fields
     """
 
@@ -169,6 +170,7 @@ class Fault:
     by: float = 0.0
     what: str = ""
     signal: str = ""
+    sensor: str = ""
     value: float | None = None
     line: int = field(default=0, compare=False)
 

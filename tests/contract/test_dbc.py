@@ -12,7 +12,6 @@ from cantools.autosar.end_to_end import compute_profile2_crc
 
 from hil.contract._dbc import (
     DEFAULT_DBC,
-    REQUIRED_SIGNALS,
     Codec,
     CommandMode,
     ContractError,
@@ -73,7 +72,9 @@ def test_strict_load_nodes_and_messages(db) -> None:
         frame_id, sender, dlc, _ = EXPECTED[m.name]
         assert (m.frame_id, m.senders, m.length) == (frame_id, [sender], dlc)
         assert not m.is_extended_frame and not m.is_fd
-        assert set(REQUIRED_SIGNALS[m.name]) <= {s.name for s in m.signals}
+    mapped = {m.name: {b.signal for b in m.bindings} for m in load_contract().messages}
+    for m in db.messages:  # the default map binds signals of every message
+        assert mapped[m.name] and mapped[m.name] <= {s.name for s in m.signals}
 
 
 def test_every_signal_has_unit_range_intel_order(db) -> None:
@@ -182,7 +183,7 @@ def test_busiest_tick_fits_one_millisecond(contract, tmp_path) -> None:
 def _random_physical(rng: random.Random, spec) -> dict[str, float]:
     values = {}
     for s in spec.signals:
-        if s.name in (spec.crc_signal, spec.counter_signal):
+        if s.name in spec.owned:
             continue
         if s.is_integer:
             values[s.name] = rng.randint(int(s.minimum), int(s.maximum))
@@ -209,8 +210,8 @@ def test_round_trip_every_message_within_half_lsb(contract, db) -> None:
             assert name == spec.name
             assert status is (E2EStatus.INITIAL if i == 0 else E2EStatus.OK)
             reference = msg.decode(data, decode_choices=False)  # independent decoder
-            assert decoded[spec.counter_signal] == i & 15
-            assert decoded[spec.crc_signal] == reference[spec.crc_signal]
+            assert decoded[f"{spec.name}_Counter"] == i & 15
+            assert decoded[f"{spec.name}_CRC"] == reference[f"{spec.name}_CRC"]
             for k, v in values.items():
                 half_lsb = spec.signal(k).scale / 2 + 1e-9
                 assert abs(decoded[k] - v) <= half_lsb, (spec.name, k, v, decoded[k])
@@ -349,7 +350,7 @@ def test_missing_required_signal_is_named(tmp_path) -> None:
     lines = [ln for ln in DBC_PATH.read_text().splitlines() if "SG_ SeqEcho" not in ln]
     lines = [ln for ln in lines if "CM_ SG_ 257 SeqEcho" not in ln]
     path = _write(tmp_path, "\n".join(lines) + "\n")
-    with pytest.raises(ContractError, match="EcuCommand lacks required signal SeqEcho") as err:
+    with pytest.raises(ContractError, match="messages.EcuCommand.signals.SeqEcho': no signal 'SeqEcho'") as err:
         load_contract(path)
     assert str(path) in str(err.value)
 
@@ -359,14 +360,14 @@ def test_missing_message_missing_file_and_bad_attributes(tmp_path) -> None:
         load_contract(tmp_path / "nope.dbc")
     text = DBC_PATH.read_text()
     no_ids = "\n".join(ln for ln in text.splitlines() if 'E2E_DataIDList" BO_ 513' not in ln)
-    with pytest.raises(ContractError, match="message EcuStatus has no valid E2E_DataIDList"):
+    with pytest.raises(ContractError, match="P02 needs a 16-byte DataIDList .* E2E_DataIDList attribute of EcuStatus"):
         load_contract(_write(tmp_path, no_ids, "a.dbc"))
     no_cycle = "\n".join(ln for ln in text.splitlines() if 'GenMsgCycleTime" BO_ 512' not in ln)
     with pytest.raises(ContractError, match="message PlantSlow has no GenMsgCycleTime"):
         load_contract(_write(tmp_path, no_cycle, "b.dbc"))
     motorola = text.replace("SG_ ProtocolVersion : 32|8@1+", "SG_ ProtocolVersion : 39|8@0+")
-    with pytest.raises(ContractError, match="HarnessControl.ProtocolVersion is big-endian"):
-        load_contract(_write(tmp_path, motorola, "c.dbc"))
+    control = load_contract(_write(tmp_path, motorola, "c.dbc")).message("HarnessControl")
+    assert not control.fast  # a Motorola signal: cantools' codec serves the message
     late = text.replace('GenMsgStartDelayTime" BO_ 513 5', 'GenMsgStartDelayTime" BO_ 513 10')
     with pytest.raises(ContractError, match="EcuStatus GenMsgStartDelayTime 10 is not within"):
         load_contract(_write(tmp_path, late, "e.dbc"))
@@ -374,7 +375,7 @@ def test_missing_message_missing_file_and_bad_attributes(tmp_path) -> None:
     with pytest.raises(ContractError, match="PlantFast and EcuCommand share an E2E data ID"):
         load_contract(_write(tmp_path, clash, "f.dbc"))
     renamed = text.replace("BO_ 768 PlantStatus:", "BO_ 768 PlantStat:")
-    with pytest.raises(ContractError, match="required message PlantStatus is missing"):
+    with pytest.raises(ContractError, match="no message 'PlantStatus' in .*d.dbc.*did you mean 'PlantStat'"):
         load_contract(_write(tmp_path, renamed, "d.dbc"))
 
 

@@ -14,7 +14,7 @@ from hil.contract import Codec, load_contract
 CONTRACT = load_contract()
 CODEC = Codec(CONTRACT)
 SIGNALS = [(m.name, s) for m in CONTRACT.messages for s in m.signals
-           if s.name not in (m.crc_signal, m.counter_signal) and not s.choices]
+           if s.name not in m.owned and not s.choices]
 
 
 def _decoded(message: str, name: str, x: float) -> float:

@@ -82,7 +82,7 @@ def test_clean_run_has_no_errors_and_consistent_frame_counts(runs):
     n = res.periods + 1  # PlantFast frames sent: ticks 0..n-1
     slow = sum(1 for k in range(n) if k % 10 == 0)
     status = sum(1 for k in range(n) if k % 100 == 2)
-    assert ps.frames_tx == n + slow + status
+    assert ps.frames_tx == n + slow + status + 2  # and HarnessControl start and stop (the run protocol)
     assert es.frames_tx == ps.frames_rx == es.answered + sum(1 for k in range(es.answered) if k % 10 == 5)
     assert res.ledger.residual_rel == pytest.approx(0.0, abs=1e-4)
 

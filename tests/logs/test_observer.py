@@ -16,7 +16,8 @@ from hil.logs import LogObserver, new_log_path, open_log
 
 NAME_MAX = 255  # bytes in a file name on ext4, xfs, btrfs, tmpfs
 PATH_MAX = 4096  # bytes in a path, its NUL included (Linux)
-LONG_PLAN = "p" + "lan_name.long-" * 17 + "x" * 11  # 250 characters: the plan name rule allows any length
+LONG_PLAN = "p" + "lan_name.long-" * 17 + "x" * 11  # 250 characters: a log stem new_log_path must shorten
+LONGEST_NAME = "n" * 64  # the longest plan name the loader takes (docs/test_plans.md, "Input bounds")
 
 
 def deep_folder(root: Path, total: int) -> Path:
@@ -74,11 +75,11 @@ assertions:
 
 def test_hil_run_logs_a_long_plan_name_in_a_deep_folder(tmp_path: Path, capsys) -> None:
     logs = deep_folder(tmp_path, 3900)
-    assert main(["run", str(write_plan(tmp_path, LONG_PLAN)), "--log-dir", str(logs), "--json"]) == 0
+    assert main(["run", str(write_plan(tmp_path, LONGEST_NAME)), "--log-dir", str(logs), "--json"]) == 0
     (path,) = logs.iterdir()
     assert len(os.fsencode(path.name)) <= NAME_MAX
     log = open_log(path)
-    assert log.complete and log.metadata["run"]["plan"] == LONG_PLAN  # the full name, in the metadata
+    assert log.complete and log.metadata["run"]["plan"] == LONGEST_NAME  # the full name, in the metadata
     assert str(path) in capsys.readouterr().out
 
 

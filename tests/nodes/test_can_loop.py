@@ -139,11 +139,11 @@ def test_ecu_never_crashes_on_garbage(contract, virtual_bus):
 def test_plant_node_counts_its_own_echo_as_not_received(contract, virtual_bus):
     bus = virtual_bus(receive_own_messages=True)
     node = PlantNode(bus, contract, silence_abort_periods=None)
-    node.start()  # tick 0: PlantSlow + PlantFast, both echoed into our own queue
-    node.step(0.0)  # reads the two echoes, no command: a lockstep timeout; sends PlantFast 1
+    node.start()  # HarnessControl start, tick 0: PlantSlow + PlantFast, all echoed into our own queue
+    node.step(0.0)  # reads the three echoes, no command: a lockstep timeout; sends PlantFast 1
     st = node.stats()
-    assert st.frames_tx == 3
-    assert st.frames_rx == 0 and st.own_id_rx == 2
+    assert st.frames_tx == 4
+    assert st.frames_rx == 0 and st.own_id_rx == 3
     assert st.lockstep_timeouts == 1 and st.cmd_missed == 1
 
 

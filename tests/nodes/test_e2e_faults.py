@@ -35,7 +35,8 @@ def test_corrupted_command_is_wrong_crc_then_a_gap(contract):
     ps = res.plant_stats
     # the CRC error leaves the sequence untouched, so the next command is a jump of 2
     _only(ps.e2e_errors(), wrong_crc=1, wrong_sequence=1)
-    assert ps.faults_injected == 1 and ps.cmd_missed == ps.lockstep_timeouts == 2
+    assert ps.faults_injected == 1 and ps.cmd_missed == 2
+    assert ps.lockstep_timeouts == 0  # the harness corrupted one answer, the next came unusable: no wait
     assert ps.safe_state_entries == 0 and res.fault is None
 
 
@@ -64,7 +65,8 @@ def test_delayed_command_is_stale_by_its_seq_echo(contract):
     res = _run(contract, FrameFault("delay", "EcuCommand", "rx", start=100, count=1, periods=1))
     ps = res.plant_stats
     _only(ps.e2e_errors())  # in order and CRC-valid: only the lockstep sequence tells
-    assert ps.stale_commands == 1 and ps.cmd_missed == ps.lockstep_timeouts == 1
+    assert ps.stale_commands == 1 and ps.cmd_missed == 1
+    assert ps.lockstep_timeouts == 0  # the harness held the answer back: nothing to wait for
 
 
 def test_long_delay_is_out_of_sequence(contract):
@@ -157,7 +159,7 @@ def test_controller_silence_enters_safe_state_within_n_periods(contract, virtual
     assert status[0]["FaultFlags"] & (FaultFlag.CMD_TIMEOUT | FaultFlag.SAFE_STATE) == 0
     flags = FaultFlag(status[2]["FaultFlags"])
     assert FaultFlag.CMD_TIMEOUT in flags and FaultFlag.SAFE_STATE in flags
-    assert FaultFlag.LOCKSTEP_TIMEOUT in flags
+    assert FaultFlag.LOCKSTEP_TIMEOUT not in flags  # the harness dropped the answers: no lockstep wait
     assert status[2]["CmdTimeoutCount"] == 202 - silent_from + 1
     slow = [v for n, v in frames if n == "PlantSlow"]
     assert slow[-1]["PlantState"] == PlantState.SAFE_STATE
@@ -177,17 +179,28 @@ def test_safe_state_is_left_after_resume_periods_valid_commands(contract):
 
 
 def test_lockstep_abort_after_consecutive_timeouts(contract, virtual_bus):
-    def run(factory):
-        return _run(contract, FrameFault("drop", "EcuCommand", "rx", start=40), duration=0.3,
-                    bus_factory=factory, silence_abort_periods=12)
+    """No ECU on the bus: every period's wait is a lockstep timeout, and the 12th aborts."""
+    from hil.nodes import PlantNode
 
-    res, frames = _sniff(contract, run, virtual_bus)
-    assert res.fault is not None and res.fault.startswith("controller silent: no EcuCommand for 12 periods")
-    assert res.plant_stats.lockstep_timeouts == 12
-    assert res.periods == 40 + 11 - 1  # ticks 1..50 advanced; the 12th timeout stops before 51
+    bus, sniffer = virtual_bus(), virtual_bus()
+    node = PlantNode(bus, contract, silence_abort_periods=12)
+    node.start()
+    steps = 0
+    while node.step(0.0):
+        steps += 1
+    assert node.fault is not None and node.fault.startswith("controller silent: no EcuCommand for 12 periods")
+    assert node.stats().lockstep_timeouts == 12 and steps == 11
+    codec, frames = Codec(contract), []
+    while (msg := sniffer.recv(0.0)) is not None:
+        name, values, _ = codec.decode(msg.arbitration_id, bytes(msg.data), 0.0)
+        frames.append((name, values))
+    assert frames[0] == ("HarnessControl", frames[0][1]) and frames[0][1]["RunControl"] == 1  # start
     assert frames[-2][0] == "PlantSlow" and frames[-2][1]["PlantState"] == PlantState.FAULT
     assert frames[-1][0] == "PlantStatus"
     assert FaultFlag.LOCKSTEP_TIMEOUT in FaultFlag(frames[-1][1]["FaultFlags"])
+    node.finish()  # the run protocol: a run that ended on a fault is followed by reset
+    name, values, _ = codec.decode(*(lambda m: (m.arbitration_id, bytes(m.data), 0.0))(sniffer.recv(1.0)))
+    assert name == "HarnessControl" and values["RunControl"] == 3
 
 
 # ------------------------------------------------------------------ flags and sensor faults

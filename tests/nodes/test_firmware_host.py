@@ -223,7 +223,7 @@ def test_contract_tables_match_the_dbc(lib, contract):
         spec = contract.message(cm.name.decode())
         assert (cm.id, cm.dlc, cm.cycle_ms, cm.offset_ms) == (spec.frame_id, spec.dlc, spec.cycle_ms, spec.offset_ms)
         assert bytes(cm.data_id_list) == spec.data_id_list
-        payload = [s for s in spec.signals if s.name not in (spec.crc_signal, spec.counter_signal)]
+        payload = [s for s in spec.signals if s.name not in spec.owned]
         assert cm.n_signals == len(payload)
         for i, s in enumerate(payload):
             c = cm.signals[i]

@@ -11,7 +11,7 @@ import pytest
 from hil.plans._assertions import (AssertionResult, BusLog, Limit, RunRecord, StatCheck, Window, evaluate, format_table,
                             onsets)
 from hil.plans import load_plan, vocabulary
-from hil.plans._units import Native
+from hil.units import Native
 
 T = 1e-3
 N = 3000  # 3 s at 1 ms

@@ -1,4 +1,4 @@
-"""Plan loading and validation (hil.plans._plan), units (hil.plans._units), scenario compilation (hil.plans._scenario)."""
+"""Plan loading and validation (hil.plans._plan), units (hil.units), scenario compilation (hil.plans._scenario)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 
 from hil.plans import _scenario as S
 from hil.plans import PlanError, load_plan, load_plans
-from hil.plans._units import DEG, KMH, Native, UnitError, format_quantity, parse_quantity, to_si
+from hil.units import DEG, KMH, Native, UnitError, format_quantity, parse_quantity, to_si
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "test_plans.md"
 

@@ -28,7 +28,7 @@ from hil.plans import Plan, PlanError, load_plan
 from hil.plans import _assertions as A
 from hil.plans import _scenario as S
 from hil.plans._plan import MAX_CONTROL_PERIOD, MAX_DURATION, MAX_STEPS_PER_PERIOD, n_periods
-from hil.plans._units import _TABLE, MAGNITUDE
+from hil.units import _TABLE, MAGNITUDE
 
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")  # numpy on an inf or a nan: a bug
 

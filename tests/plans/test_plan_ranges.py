@@ -1,5 +1,5 @@
 """Every number of a plan finite after unit conversion and inside its documented range
-(docs/test_plans.md, "Ranges"; hil.plans._units.MAGNITUDE, hil.plans._plan): a value outside is
+(docs/test_plans.md, "Ranges"; hil.units.MAGNITUDE, hil.plans._plan): a value outside is
 a one-line PlanError at its line, so nothing infinite or absurd reaches an assertion."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from hil.plans import PlanError, load_plan
-from hil.plans._units import MAGNITUDE, UnitError, to_si
+from hil.units import MAGNITUDE, UnitError, to_si
 
 RUN = "duration: 2 s\n"
 FAULT = "duration: 2 s\nfaults:\n  - {at: 1 s, duration: 100 ms, kind: silence_controller, name: s}\n"
