@@ -1,6 +1,7 @@
 """The argument groups several commands share, each defined once, and what reads them.
 
     bus          --interface --channel --bitrate      plant, ecu, doctor; run (the plan's bus overridden)
+                 --bus-kwargs                         (more can.Bus keyword arguments, as python-can's tools take them)
     dbc          --dbc                                plant, ecu, doctor, dbc
     pacing       --pacing                             plant, ecu
     realtime     --fifo --cpu                         plant, ecu, doctor
@@ -11,6 +12,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -40,6 +42,9 @@ def add_bus(p: argparse.ArgumentParser, helps: dict[str, str] = NODE_BUS) -> Non
     p.add_argument("--interface", default=None, help=helps["interface"])
     p.add_argument("--channel", default=None, help=helps["channel"])
     p.add_argument("--bitrate", type=int, default=None, help=helps["bitrate"])
+    p.add_argument("--bus-kwargs", nargs="+", action="extend", default=[], metavar="NAME=VALUE",
+                   help="more keyword arguments for can.Bus, as python-can's own tools take them, e.g. "
+                        "--bus-kwargs port=43113 hop_limit=0 (udp_multicast; docs/bench.md)")
 
 
 def add_dbc(p: argparse.ArgumentParser) -> None:
@@ -119,10 +124,34 @@ def manoeuvre(args: argparse.Namespace, **more: Any) -> Any:
                      t_return=args.return_time, t_after=args.after, **more)
 
 
+_BUS_KWARG = re.compile(r"(?P<name>[A-Za-z_][A-Za-z0-9_]*)=(?P<value>.*)")
+_BUS_FLAGS = {"interface": "--interface", "channel": "--channel", "bitrate": "--bitrate"}
+
+
+def bus_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """--bus-kwargs NAME=VALUE... as can.Bus keyword arguments, each value cast as python-can's
+    own --bus-kwargs casts it (can.util.cast_from_string: int, float, true/false, else a string)."""
+    from can.util import cast_from_string
+
+    out: dict[str, Any] = {}
+    for item in args.bus_kwargs:
+        m = _BUS_KWARG.fullmatch(item)
+        if m is None:
+            raise UsageError(f"--bus-kwargs {item!r}: expected NAME=VALUE, e.g. port=43113 (a plan file after "
+                             "--bus-kwargs is taken for one: put the plans first, or end the list with --)")
+        name = m["name"]
+        if name in _BUS_FLAGS:
+            raise UsageError(f"--bus-kwargs {item!r}: {name} has its own option, {_BUS_FLAGS[name]}")
+        if name in out:
+            raise UsageError(f"--bus-kwargs {name} given twice")
+        out[name] = cast_from_string(m["value"])
+    return out
+
+
 def open_bus_from(args: argparse.Namespace) -> Any:
     from hil.contract import open_bus
 
-    return open_bus(args.interface, args.channel, bitrate=args.bitrate)
+    return open_bus(args.interface, args.channel, bitrate=args.bitrate, **bus_kwargs(args))
 
 
 def apply_realtime(args: argparse.Namespace) -> Any:

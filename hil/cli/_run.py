@@ -69,11 +69,12 @@ class _Progress:
 def cmd_run(args: argparse.Namespace) -> int:
     from hil.plans import RunOptions, format_table, run_plan
 
+    bus_kwargs = _args.bus_kwargs(args)  # first: a plan taken for one is named before plans are looked for
     paths = args.plans or [str(_args.DEFAULT_PLAN_DIR / "return_to_center.yaml")]
     plans = _args.load_plans_from(paths)
     progress = _Progress(not args.quiet and not args.json)
     opts = RunOptions(interface=args.interface, channel=args.channel, bitrate=args.bitrate,
-                      controller=args.controller, log_dir=None if args.no_log else Path(args.log_dir),
+                      bus_kwargs=bus_kwargs, controller=args.controller, log_dir=None if args.no_log else Path(args.log_dir),
                       also=tuple(args.also), progress=progress, timeout_s=args.timeout)
     if args.timeout is not None and not args.timeout > 0:
         raise UsageError(f"--timeout must be > 0 s, got {args.timeout}")

@@ -10,7 +10,9 @@ exactly as `can.Bus()` would.
 
 from __future__ import annotations
 
+import contextlib
 import errno
+import ipaddress
 import logging
 from typing import Any
 
@@ -20,14 +22,32 @@ import can.util
 from hil.errors import BusError, did_you_mean
 
 
-def _configured(interface: str | None, channel: object, kw: dict[str, Any]) -> tuple[object, object]:
-    """What python-can will use once its configuration fills the gaps (for the message only)."""
+def _config(interface: str | None, channel: object, kw: dict[str, Any]) -> dict[str, Any]:
+    """What python-can will use once its configuration fills the gaps (for messages only)."""
     given = {k: v for k, v in (("interface", interface), ("channel", channel)) if v is not None}
     try:
-        cfg = can.util.load_config(config={**kw, **given})
+        cfg = dict(can.util.load_config(config={**kw, **given}))
     except Exception:  # noqa: BLE001 - naming only; the real error comes from can.Bus
-        return interface, channel
-    return cfg.get("interface", interface), cfg.get("channel", channel)
+        cfg = {**kw, **given}
+    return {"interface": interface, "channel": channel, **{k: v for k, v in cfg.items() if v is not None}}
+
+
+def _multicast_cause(exc: BaseException, channel: object) -> str | None:
+    """udp_multicast: a channel that is no multicast group, or a group the host cannot join."""
+    try:
+        group = ipaddress.ip_address(str(channel))
+    except ValueError:
+        group = None
+    if group is None or not group.is_multicast:
+        return (f"channel {channel!s} is not a multicast group address: udp_multicast takes an IPv4 group in "
+                "224.0.0.0/4 (e.g. 239.74.163.2) or an IPv6 one in ff00::/8")
+    os_error = exc.__cause__ if isinstance(exc.__cause__, OSError) else None
+    if os_error is not None and os_error.errno == errno.ENODEV:
+        return (f"cannot join multicast group {channel!s}: no interface routes it (ENODEV); on one machine: "
+                f"ip route add {'239.0.0.0/8' if group.version == 4 else 'ff00::/8'} dev lo")
+    if os_error is not None:
+        return f"cannot open multicast group {channel!s}: {os_error.strerror or os_error}"
+    return None
 
 
 def _cause(exc: BaseException, interface: object, channel: object) -> str:
@@ -41,7 +61,13 @@ def _cause(exc: BaseException, interface: object, channel: object) -> str:
             known = sorted(can.interfaces.VALID_INTERFACES)
             hint = did_you_mean(interface, known)
             return f"unknown interface {interface!r}{hint} (python-can knows: {', '.join(known)})"
+        if "msgpack" in text:  # udp_multicast without python-can's [multicast] extra
+            return f"interface not available: {text} (pip install 'python-can[multicast]'; sbw-hil installs it)"
         return f"interface not available: {text}"
+    if interface == "udp_multicast" and isinstance(exc, (OSError, can.CanInitializationError)):
+        cause = _multicast_cause(exc, channel)
+        if cause is not None:
+            return cause
     if isinstance(exc, OSError):
         code = exc.errno
         if code == errno.EAFNOSUPPORT:
@@ -60,6 +86,19 @@ def _cause(exc: BaseException, interface: object, channel: object) -> str:
     if isinstance(exc, can.CanInitializationError):
         return f"device could not be initialised: {text}"
     return f"{type(exc).__name__}: {text}"
+
+
+def _shut_half_open(exc: BaseException) -> None:
+    """A backend whose __init__ raised leaves a half-built bus (udp_multicast does, after
+    BusABC.__init__) that logs "... was not properly shut down" when it is collected: a second
+    line after ours. Shut it down now, as BusABC.__del__ would, while its logs are held."""
+    tb = exc.__traceback__
+    while tb is not None:
+        obj = tb.tb_frame.f_locals.get("self")
+        if isinstance(obj, can.BusABC) and not getattr(obj, "_is_shutdown", False):
+            with contextlib.suppress(Exception):
+                obj.shutdown()
+        tb = tb.tb_next
 
 
 class _Capture(logging.Handler):
@@ -96,7 +135,9 @@ def open_bus(
     try:
         bus = can.Bus(interface=interface, channel=channel, **kw)
     except Exception as exc:  # noqa: BLE001 - every backend raises its own types (even NameError)
-        shown_if, shown_ch = _configured(interface, channel, kw)
+        _shut_half_open(exc)
+        cfg = _config(interface, channel, kw)
+        shown_if, shown_ch = cfg["interface"], cfg["channel"]
         cause = _cause(exc, shown_if, shown_ch)
         warned = [r.getMessage() for r in capture.records if r.levelno >= logging.WARNING]
         if warned and cause.startswith(type(exc).__name__):
@@ -107,4 +148,15 @@ def open_bus(
         log.propagate = propagate
     for record in capture.records:
         log.handle(record)
+    if bus.channel_info == "unknown":  # udp_multicast and others name nothing: say what was opened
+        _name(bus, _config(interface, channel, kw))
     return bus
+
+
+def _name(bus: can.BusABC, cfg: dict[str, Any]) -> None:
+    """bus.channel_info from the configuration it was opened with (interface, channel, port=...)."""
+    more = " ".join(f"{k}={v}" for k, v in cfg.items() if k not in ("interface", "channel", "bitrate", "fd"))
+    try:
+        bus.channel_info = " ".join(str(x) for x in (cfg["interface"], cfg["channel"], more) if x not in (None, ""))
+    except AttributeError:  # a backend whose channel_info is a read-only property
+        pass

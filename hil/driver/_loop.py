@@ -85,11 +85,11 @@ def run_loop(node: PlantNode, ecu: EcuNode | None, n_periods: int, observers: Se
 
 # ------------------------------------------------------------------------------------ nodes
 
-def virtual_bus_factory(channel: str | None = None) -> BusFactory:
+def virtual_bus_factory(channel: str | None = None, **kw: Any) -> BusFactory:
     """Each call opens another python-can virtual bus instance on one channel private to this
-    factory (so concurrent runs in one process never hear each other)."""
+    factory (so concurrent runs in one process never hear each other); kw go to can.Bus."""
     name = channel or f"sbw-hil-{os.getpid()}-{next(_channel_ids)}-{uuid.uuid4().hex[:8]}"
-    return lambda: can.Bus(interface="virtual", channel=name)
+    return lambda: can.Bus(interface="virtual", channel=name, **kw)
 
 
 @dataclass

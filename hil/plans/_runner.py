@@ -54,6 +54,7 @@ class RunOptions:
     interface: str | None = None  # override the plan's bus
     channel: str | None = None
     bitrate: int | None = None
+    bus_kwargs: dict[str, Any] = field(default_factory=dict)  # more can.Bus arguments (udp_multicast's port, ...)
     controller: str | None = None  # run only this controller label/name
     log_dir: Path | None = Path("logs")  # None: no MCAP log
     also: tuple[str, ...] = ()  # extra log formats written alongside: candump, asc, blf, csv
@@ -148,10 +149,11 @@ def _bus_factory(plan: Plan, opts: RunOptions) -> tuple[Callable[[], can.BusABC]
     channel = opts.channel or plan.bus.channel
     bitrate = opts.bitrate or plan.bus.bitrate
     if interface == "virtual":
-        return virtual_bus_factory(channel or None), f"virtual:{channel or 'private'}"
+        return virtual_bus_factory(channel or None, **opts.bus_kwargs), f"virtual:{channel or 'private'}"
+    kw = {"fd": plan.bus.fd, **opts.bus_kwargs}
 
     def factory() -> can.BusABC:
-        return open_bus(interface, channel or None, bitrate=bitrate, fd=plan.bus.fd)
+        return open_bus(interface, channel or None, bitrate=bitrate, **kw)
 
     return factory, f"{interface}:{channel}"
 
