@@ -28,12 +28,12 @@ DEFAULT_PLAN_DIR = Path("test_plans")
 # names unless told otherwise; a plan names its own bus, which these override
 NODE_BUS = {
     "interface": "python-can interface, e.g. socketcan (default: python-can's configuration)",
-    "channel": "e.g. can0, vcan0 (default: python-can's configuration)",
+    "channel": "e.g. can0, vcan0, or a multicast group for udp_multicast (default: python-can's configuration)",
     "bitrate": "bit/s, for interfaces that set it",
 }
 PLAN_BUS = {
     "interface": "python-can interface, overrides the plan's bus (e.g. socketcan, pcan, virtual)",
-    "channel": "python-can channel (e.g. can0, vcan0, PCAN_USBBUS1)",
+    "channel": "python-can channel (e.g. can0, vcan0, PCAN_USBBUS1, 239.74.163.2 for udp_multicast)",
     "bitrate": "bit/s",
 }
 
