@@ -18,12 +18,12 @@ scenario:
 controllers: [ladrc, pi, dissipation]
 assertions:
   # the plant tells the ECU the driver let go, from the release to the end
-  - {max: DriverHandsOff, window: [0 s, 2.19 s], below: 0.5}
-  - {min: DriverHandsOff, window: [2.2 s, end], above: 0.5}
+  - {max: hands_off, window: [0 s, 2.19 s], below: 0.5}
+  - {min: hands_off, window: [2.2 s, end], above: 0.5}
   # the ECU returns the wheel on its own ramp, not as a step to 0: 0.3 s in, still above 7 deg
   # (model: ~9.5 deg), centred by the end
-  - {min: SteerAngle, window: [2.2 s, 2.5 s], above: 7 deg}
-  - {final: SteerAngle, window: [3.5 s, end], below: 0.5 deg}
+  - {min: steer_angle, window: [2.2 s, 2.5 s], above: 7 deg}
+  - {final: steer_angle, window: [3.5 s, end], below: 0.5 deg}
   # the bus laws hold the bus below the chopper threshold (model: LADRC 12.72 V, PI 13.14 V)
   - {max: u_dc_max, below: 13.6 V, controller: [ladrc, pi]}
   - {metric: E_R, equals: 0 J, tol: 1e-9 J, controller: [ladrc, pi]}

@@ -25,6 +25,6 @@ assertions:
   - {metric: E_R, equals: 0 J, tol: 1e-9 J}
   - {metric: ledger_residual_rel, below: 0.1 %}
   - {metric: E_rec_gross, above: 0.5 J}
-  - {max: SteerAngle, below: 9.5 deg}
+  - {max: steer_angle, below: 9.5 deg}
   - {bus: e2e_errors, at_most: 0}
   - {metric: cmd_timeouts, equals: 0}

@@ -110,7 +110,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(_summary(runs))
     if interrupted:
         return 130
-    return exit_status([o.verdict for o in runs])
+    return exit_status([o.verdict for o in runs if not o.reference])
 
 
 def exit_status(verdicts: list[str]) -> int:
@@ -124,8 +124,9 @@ def exit_status(verdicts: list[str]) -> int:
 
 
 def _print_run(out: Any, format_table: Any) -> None:
+    ref = "  [reference for the comparisons: not in the exit status]" if out.reference else ""
     print(f"== {out.plan} / {out.controller}: {out.verdict.upper()}  "
-          f"(simulated {out.sim_time_s:.3f} s in {out.wall_time_s:.2f} s wall)")
+          f"(simulated {out.sim_time_s:.3f} s in {out.wall_time_s:.2f} s wall){ref}")
     if out.error:
         print(f"   run error: {out.error}")
     if out.results:
@@ -147,6 +148,7 @@ def _print_run(out: Any, format_table: Any) -> None:
 
 
 def _summary(runs: list[Any]) -> str:
+    runs = [o for o in runs if not o.reference]  # the references' verdicts are shown above theirs
     n_pass = sum(o.verdict == "pass" for o in runs)
     others = [f"{o.plan}/{o.controller}: {o.verdict}" for o in runs if o.verdict != "pass"]
     tail = f"; not passed: {', '.join(others)}" if others else ""

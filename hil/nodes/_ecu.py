@@ -153,7 +153,7 @@ class EcuNode:
         self.v = 0.0
         self.plant_state = PlantState.INIT
         self.last_command = None
-        self.runs = 1  # runs served: each start, stop or reset (or a fresh tick 0) after answers begins another
+        self.runs = 0  # runs served: ticks answered after a start (the run protocol), counted at the first
         self._fresh = True
 
     @property
@@ -268,7 +268,6 @@ class EcuNode:
         if self._fresh:
             return  # no tick answered since the last start: nothing to forget
         self._fresh = True
-        self.runs += 1
         self.controller.reset()
         for mc in self.codec.messages.values():
             mc.receiver.reset()
@@ -306,7 +305,9 @@ class EcuNode:
         else:
             self._send(self._cmd_msg, data)
         self.ticks = tick + 1
-        self._fresh = False
+        if self._fresh:
+            self._fresh = False
+            self.runs += 1
         st.answered += 1
         for cyc, off, mc, frame, binds in self._cyclic:
             if tick % cyc == off:

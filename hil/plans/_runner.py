@@ -78,6 +78,7 @@ class RunOutcome:
     wall_time_s: float = 0.0
     log: str | None = None
     error: str | None = None
+    reference: bool = False  # run only for the comparisons of the controller --controller chose
 
     def as_json(self) -> dict[str, Any]:
         return {
@@ -91,6 +92,7 @@ class RunOutcome:
             "wall_time_s": round(self.wall_time_s, 3),
             "log": self.log,
             "error": self.error,
+            **({"reference": True} if self.reference else {}),
         }
 
 
@@ -449,10 +451,14 @@ def run_plan(plan: Plan, opts: RunOptions | None = None, contract: Contract | No
         if opts.controller not in (*CONTROLLERS, "external"):
             raise RunError(f"--controller {opts.controller!r}: unknown controller"
                            f"{did_you_mean(opts.controller, [*CONTROLLERS, 'external'])}")
+    chosen = {c.label for c in specs if opts.controller in (c.label, c.name)} if opts.controller else None
     runs: list[ControllerRun] = []
     try:
         for spec in specs:
             run = run_controller(plan, spec, opts, contract, stop)
+            # a reference: its verdict is shown but the exit status is the chosen controller's,
+            # whose comparisons read it (inconclusive there if the reference could not be judged)
+            run.outcome.reference = chosen is not None and spec.label not in chosen
             runs.append(run)
             if run.outcome.verdict == "aborted":
                 break

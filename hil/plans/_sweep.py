@@ -18,6 +18,7 @@ would hear each other, so a plan on a non-virtual bus runs with --jobs 1 only.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 import os
@@ -207,12 +208,10 @@ def sweep(plan_path: str | Path, params: Sequence[Param], *, jobs: int | None = 
 
     path = Path(plan_path)
     try:
-        text = path.read_text(encoding="utf-8")
         base = load_plan(path)
-    except OSError as e:
-        raise SweepError(f"{path}: {e.strerror or e}") from None
     except PlanError as e:
         raise SweepError(str(e)) from None
+    text = base.source.decode("utf-8")  # the bytes validated, read once (the loader checked UTF-8)
     if not params:
         raise SweepError("nothing to sweep: give at least one --param KEY=V1,V2,...")
     combos = variants(params)
@@ -225,8 +224,10 @@ def sweep(plan_path: str | Path, params: Sequence[Param], *, jobs: int | None = 
         names: set[str] = set()
         for values in combos:
             name = base.name + "-" + "-".join(f"{k.split('.')[-1]}{_slug(v)}" for k, v in values.items())
+            if len(name) > 64:  # the plan name rule (docs/test_plans.md, "Input bounds"): a readable prefix + hash
+                name = f"{name[:53]}-{hashlib.sha1(name.encode()).hexdigest()[:10]}"
             while name in names:
-                name += "_"
+                name = name[:-1] + "_" if len(name) >= 64 else name + "_"
             names.add(name)
             desc = ", ".join(f"{k}={v}" for k, v in values.items())
             f = Path(tmp) / f"{name}.yaml"

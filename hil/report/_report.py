@@ -509,7 +509,11 @@ class _Scan:
         self.ledger.add([ns * 1e-9] + [rec.get(k) for k in LEDGER_KEYS])
 
     def ecu_record(self, ns: int, rec: dict[str, Any]) -> None:
+        """/ecu/status: the ECU's quantities (leso_disturbance, controller_type, ...; older logs: DBC names)."""
         self.ecu.add((ns * 1e-9, rec.get("leso_disturbance", rec.get("LesoDisturbance")), rec.get("control_action")))
+        ct = rec.get("controller_type")
+        if isinstance(ct, (int, float)) and math.isfinite(ct):
+            self.ecu_type = int(ct)
 
     def pacing_record(self, ns: int, rec: dict[str, Any]) -> None:
         self.pacing_last = rec

@@ -12,9 +12,9 @@ scenario:
     - {hold: 0.3 s}
 controllers: ladrc
 faults:
-  - {at: 1.0 s, duration: 10 ms, kind: corrupt, message: EcuCommand, what: crc, name: bad_crc}
+  - {at: 1.0 s, duration: 10 ms, kind: corrupt, message: command, what: crc, name: bad_crc}
 assertions:
-  - {bus: e2e_errors, message: EcuCommand, at_least: 10}
+  - {bus: e2e_errors, message: command, at_least: 10}
   - {event: e2e_error, after_fault: bad_crc, within: 1 periods}
   - {event: safe_state, after_fault: bad_crc, within: 4 periods}
   - {event: safe_state, window: [0 s, 0.99 s], at_most: 0}

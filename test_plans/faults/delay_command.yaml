@@ -12,7 +12,7 @@ scenario:
     - {hold: 0.3 s}
 controllers: ladrc
 faults:
-  - {at: 1.0 s, duration: 20 ms, kind: delay, message: EcuCommand, by: 2 ms, name: late}
+  - {at: 1.0 s, duration: 20 ms, kind: delay, message: command, by: 2 ms, name: late}
 assertions:
   - {metric: stale_commands, at_least: 1}
   - {event: safe_state, after_fault: late, within: 5 periods}

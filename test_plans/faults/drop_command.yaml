@@ -12,11 +12,11 @@ scenario:
     - {hold: 0.3 s}
 controllers: ladrc
 faults:
-  - {at: 1.0 s, duration: 10 ms, kind: drop, message: EcuCommand, name: lost}
+  - {at: 1.0 s, duration: 10 ms, kind: drop, message: command, name: lost}
 assertions:
   - {event: cmd_timeout, after_fault: lost, within: 4 periods}
   - {event: safe_state, after_fault: lost, within: 4 periods}
   - {event: safe_state, window: [0 s, 0.99 s], at_most: 0}
   - {metric: cmd_timeouts, equals: 1}
-  - {bus: e2e_errors, message: EcuCommand, at_least: 1}
+  - {bus: e2e_errors, message: command, at_least: 1}
   - {max: u_dc_max, below: 13.6 V}

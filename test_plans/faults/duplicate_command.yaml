@@ -12,8 +12,8 @@ scenario:
     - {hold: 0.3 s}
 controllers: ladrc
 faults:
-  - {at: 1.0 s, duration: 50 ms, kind: duplicate, message: EcuCommand, name: dup}
+  - {at: 1.0 s, duration: 50 ms, kind: duplicate, message: command, name: dup}
 assertions:
-  - {bus: e2e_errors, message: EcuCommand, at_least: 40}
+  - {bus: e2e_errors, message: command, at_least: 40}
   - {event: safe_state, at_most: 0}
   - {metric: cmd_timeouts, equals: 0}

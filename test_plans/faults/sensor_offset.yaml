@@ -12,9 +12,9 @@ scenario:
     - {hold: 0.3 s}
 controllers: ladrc
 faults:
-  - {at: 0.8 s, duration: 0.5 s, kind: sensor_offset, signal: BusVoltage, value: 0.5 V, name: offset}
+  - {at: 0.8 s, duration: 0.5 s, kind: sensor_offset, signal: bus_voltage, value: 0.5 V, name: offset}
 assertions:
-  - {mean: BusVoltage, window: [0.9 s, 1.25 s], above: 12.3 V}
+  - {mean: bus_voltage, window: [0.9 s, 1.25 s], above: 12.3 V}
   - {mean: u_dc, window: [0.9 s, 1.25 s], below: 12.1 V}
   - {event: safe_state, at_most: 0}
   - {max: u_dc_max, below: 13.6 V}

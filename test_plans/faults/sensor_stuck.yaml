@@ -12,9 +12,9 @@ scenario:
     - {hold: 0.3 s}
 controllers: ladrc
 faults:
-  - {at: 0.9 s, duration: 0.3 s, kind: sensor_stuck, signal: MotorSpeed, value: 0 rad/s, name: stuck}
+  - {at: 0.9 s, duration: 0.3 s, kind: sensor_stuck, signal: motor_speed, value: 0 rad/s, name: stuck}
 assertions:
-  - {max: MotorSpeed, window: [0.91 s, 1.19 s], at_most: 0 rad/s}
-  - {min: MotorSpeed, window: [0.91 s, 1.19 s], at_least: 0 rad/s}
+  - {max: motor_speed, window: [0.91 s, 1.19 s], at_most: 0 rad/s}
+  - {min: motor_speed, window: [0.91 s, 1.19 s], at_least: 0 rad/s}
   - {event: safe_state, at_most: 0}
   - {max: u_dc_max, below: 13.6 V}

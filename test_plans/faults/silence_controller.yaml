@@ -17,5 +17,5 @@ assertions:
   - {event: cmd_timeout, after_fault: silent, within: 4 periods}
   - {event: safe_state, after_fault: silent, within: 4 periods}
   - {metric: safe_state_entries, equals: 1}
-  - {max: PlantState, window: [1.2 s, end], below: 2}
+  - {max: plant_state, window: [1.2 s, end], below: 2}
   - {max: u_dc_max, below: 13.6 V}

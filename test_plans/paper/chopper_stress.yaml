@@ -62,8 +62,8 @@ assertions:
   - {event: controller_fault, at_most: 0}
   - {event: safe_state, at_most: 0}
   - {event: diode_conduction, at_most: 0}
-  - {max: SteerAngle, below: 9.5 deg}
-  - {final: SteerAngle, window: [3.5 s, end], below: 0.5 deg}
+  - {max: steer_angle, below: 9.5 deg}
+  - {final: steer_angle, window: [3.5 s, end], below: 0.5 deg}
   - {metric: ledger_residual_rel, below: 0.1 %}
   - {metric: e2e_errors, equals: 0}
   - {metric: cmd_timeouts, equals: 0}

@@ -49,15 +49,15 @@ assertions:
   - {metric: P_rec_peak, below: 32 W, controller: [ladrc, pi, pid]}
   - {metric: P_rec_peak, above: 32 W, controller: dissipation}
   # Fig. 5d: the LESO's total disturbance z3 changes sign in the regenerative interval only
-  - {min: LesoDisturbance, window: [0.5 s, 2.15 s], above: 0, controller: ladrc}
-  - {min: LesoDisturbance, window: [2.2 s, 2.8 s], below: -100000, controller: ladrc}
+  - {min: leso_disturbance, window: [0.5 s, 2.15 s], above: 0, controller: ladrc}
+  - {min: leso_disturbance, window: [2.2 s, 2.8 s], below: -100000, controller: ladrc}
   # the net recovered energy is the same with or without the bus law (within 0.3 J of 5 J):
   # what the LADRC buys is an idle chopper, not more energy (docs/controllers.md)
   - {metric: E_rec_net, above: 4 J}
   - {compare: E_rec_net, controller: ladrc, equals: dissipation, tol: 0.3 J}
   # Fig. 6 / housekeeping: the wheel follows the command, the ledger of eq (16) closes, the bus is clean
-  - {max: SteerAngle, below: 9.5 deg}
-  - {final: SteerAngle, window: [3.5 s, end], below: 0.5 deg}
+  - {max: steer_angle, below: 9.5 deg}
+  - {final: steer_angle, window: [3.5 s, end], below: 0.5 deg}
   - {metric: ledger_residual_rel, below: 0.1 %}
   - {metric: e2e_errors, equals: 0}
   - {metric: cmd_timeouts, equals: 0}

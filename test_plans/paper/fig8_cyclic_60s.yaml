@@ -47,8 +47,8 @@ assertions:
   - {compare: E_rec_gross, equals: dissipation, tol: 0.5 J}
   - {time_above: P_rec, threshold: 1 W, window: [0 s, 60 s], at_least: 5 s}
   # the wheel follows the +-25 deg command; the ledger of eq (16) closes
-  - {max: SteerAngle, below: 26 deg}
-  - {min: SteerAngle, above: -26 deg}
+  - {max: steer_angle, below: 26 deg}
+  - {min: steer_angle, above: -26 deg}
   - {metric: ledger_residual_rel, below: 0.1 %}
   - {metric: e2e_errors, equals: 0}
   - {metric: cmd_timeouts, equals: 0}

@@ -40,8 +40,8 @@ assertions:
   - {max: u_dc_max, below: 12.2 V}
   - {metric: E_R, equals: 0 J, tol: 1e-9 J}
   # the wheel returns on the command; the ledger of eq (16) closes
-  - {max: SteerAngle, below: 9.5 deg}
-  - {final: SteerAngle, window: [9 s, end], below: 0.5 deg}
+  - {max: steer_angle, below: 9.5 deg}
+  - {final: steer_angle, window: [9 s, end], below: 0.5 deg}
   - {metric: ledger_residual_rel, below: 0.1 %}
   - {metric: e2e_errors, equals: 0}
   - {metric: cmd_timeouts, equals: 0}

@@ -93,3 +93,57 @@ def test_hil_run_also_offers_exactly_the_export_formats():
     from hil.cli._run import EXPORT_FORMATS
 
     assert EXPORT_FORMATS == tuple(FORMATS) == tuple(SUFFIXES)
+
+
+def test_a_run_with_no_assertion_that_applies_is_inconclusive_exit_3_and_a_junit_error(tmp_path, capsys):
+    """Nothing judged is not a pass (docs/test_plans.md, "Verdicts and exit statuses")."""
+    from hil.cli import main
+
+    plan = write_plan(tmp_path, "unjudged", assertions="  []")  # a plan without assertions
+    junit = tmp_path / "out.xml"
+    assert main(["run", str(plan), "--no-log", "--json", "--junit", str(junit)]) == 3
+    (line,) = capsys.readouterr().out.strip().splitlines()
+    assert json.loads(line)["verdict"] == "inconclusive"
+    case = ET.parse(junit).getroot().find("testsuite/testcase")
+    assert case.find("error") is not None and "inconclusive" in case.find("error").get("message")
+
+
+def test_controller_runs_the_references_its_comparisons_need_without_their_verdict(tmp_path, capsys):
+    """--controller ladrc pulls in pi for the comparison; pi, with no assertion of its own, is a
+    reference: shown, not in the exit status. The comparison is judged (not None)."""
+    from hil.cli import main
+
+    plan = write_plan(tmp_path, "compared", controllers="[ladrc, pi]",
+                      assertions="  - {max: u_dc_max, below: 13.6 V, controller: ladrc}\n"
+                                 "  - {compare: E_SAT_ava, equals: pi, tol: 1 J, controller: ladrc}")
+    assert main(["run", str(plan), "--no-log", "--json", "--controller", "ladrc"]) == 0
+    runs = [json.loads(x) for x in capsys.readouterr().out.strip().splitlines()]
+    assert [(r["controller"], r.get("reference", False)) for r in runs] == [("ladrc", False), ("pi", True)]
+    ladrc = runs[0]
+    assert ladrc["verdict"] == "pass" and all(a["status"] == "pass" for a in ladrc["assertions"])
+    assert runs[1]["verdict"] == "inconclusive"  # its own verdict, shown as it is
+
+
+def test_a_plan_names_its_contract_and_the_command_line_overrides_it(tmp_path, capsys):
+    """`contract: {map: ...}` in a plan (relative to it); a broken map is one line at file:line:key."""
+    import shutil
+
+    from hil.cli import main
+    from hil.contract import DEFAULT_DBC, DEFAULT_MAP
+
+    shutil.copy(DEFAULT_DBC, tmp_path / "copy.dbc")
+    (tmp_path / "my.map.yaml").write_text(DEFAULT_MAP.read_text().replace("dbc: sbw_hil.dbc", "dbc: copy.dbc"))
+    plan = write_plan(tmp_path, "own_contract")
+    plan.write_text(plan.read_text().replace("duration:", "contract: {map: my.map.yaml}\nduration:", 1))
+    assert main(["run", str(plan), "--no-log", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["verdict"] == "pass"
+    broken = tmp_path / "broken.map.yaml"
+    broken.write_text((tmp_path / "my.map.yaml").read_text().replace("      BusVoltage: bus_voltage", "      BusVolts: bus_voltage"))
+    assert main(["run", str(plan), "--no-log", "--map", str(broken)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and f"{broken}:" in err and "messages.PlantFast.signals.BusVolts" in err
+    assert "did you mean 'BusVoltage'" in err
+    plan.write_text(plan.read_text().replace("my.map.yaml", "missing.yaml"))
+    assert main(["validate", str(plan)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "key 'contract'" in err and "missing.yaml" in err

@@ -109,7 +109,7 @@ def test_failing_stat_and_angle_units(checks):
 def test_missing_signal_or_time_fails(checks):
     c = checks("- {max: P_R, below: 1 W}")
     r = one(evaluate(c, run()))
-    assert not r.passed and math.isnan(r.value) and "signal 'P_R' not recorded" in r.detail
+    assert not r.passed and r.status == "inconclusive" and math.isnan(r.value) and "signal 'P_R' not recorded" in r.detail
     rec = RunRecord("ladrc", traces={"P_R": np.zeros(3)})
     assert "no time trace" in one(evaluate(c, rec)).detail
     rec = RunRecord("ladrc", traces={"t": t, "P_R": np.zeros(5)})
@@ -119,7 +119,7 @@ def test_missing_signal_or_time_fails(checks):
 def test_empty_window_fails():
     c = StatCheck("max", "u_dc", Native("voltage"), Limit("below", 13.0), Window(5.0, 6.0), "late")
     r = one(evaluate([c], run()))
-    assert not r.passed and "no samples" in r.detail
+    assert not r.passed and r.status == "inconclusive" and "no samples" in r.detail
 
 
 # --------------------------------------------------------------------------- time above / settling

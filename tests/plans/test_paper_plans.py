@@ -157,3 +157,13 @@ def test_hil_sweep_command_json_and_exit_status(tmp_path, capsys):
     assert "U_src" in out.out and "1 of 2 runs passed" in out.err
     assert main(["sweep", str(plan), "--param", "speed=fast"]) == 2
     assert "with scenario.speed=fast" in capsys.readouterr().err
+
+
+def test_sweep_names_long_variants_within_the_plan_name_bound(tmp_path):
+    """A 60-character plan swept over a long key: each variant's name stays <= 64 characters and unique."""
+    plan = tmp_path / "p.yaml"
+    plan.write_text(f"name: {'n' * 60}\nduration: 0.05 s\ncontrollers: [dissipation]\n"
+                    "assertions:\n  - {max: u_dc_max, below: 13.6 V}\n")
+    points = sweep(plan, [Param("plant.overrides.bus.C_dc", (0.0047, 0.0048))], jobs=1)
+    names = [p.plan for p in points]
+    assert len(set(names)) == 2 and all(len(n) <= 64 for n in names) and all(n.startswith("n" * 53) for n in names)
