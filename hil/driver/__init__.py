@@ -36,6 +36,7 @@ from ._observers import (
     Progress,
     RunClock,
     TraceRecorder,
+    channel_reader,
 )
 from ._simulate import TRACE_FIELDS, Manoeuvre, PlantOnly, SimResult, format_result, run_manoeuvre
 
@@ -44,6 +45,6 @@ __all__ = [
     "LOOP_FIELDS", "LoopEnd", "LoopResult", "Nodes", "manoeuvre_demand", "open_nodes", "run_closed_loop", "run_loop",
     "virtual_bus_factory",
     "CHANNELS", "EVENTS", "SIGNAL_CHANNELS", "TRUTH_CHANNELS", "E2EErrorTimes", "EventEdges", "FrameTimes", "Observer", "Progress", "RunClock",
-    "TraceRecorder",
+    "TraceRecorder", "channel_reader",
     "TRACE_FIELDS", "Manoeuvre", "PlantOnly", "SimResult", "format_result", "run_manoeuvre",
 ]

@@ -208,6 +208,34 @@ class TraceRecorder(Observer):
         return out
 
 
+def channel_reader(node: Any, name: str, on_bus: Mapping[str, Callable[[np.ndarray], np.ndarray]] | None = None
+                   ) -> Callable[[], float]:
+    """The value channel `name` has now, as TraceRecorder records it (its derived quantity; for a
+    signal a node publishes, what a receiver decodes from the bus): for what a run judges while it
+    goes (a plan's waits). `t` is the node's time. KeyError for a name CHANNELS does not have."""
+    if name == "t":
+        return lambda: float(node.t)
+    source, key, _ = CHANNELS[name]
+    if source in ("x", "aux", "u", "meas"):  # arrays the plant and the sensor model update in place
+        arr = node.sensors.out if source == "meas" else getattr(node.plant, source)
+        raw = lambda: float(arr[key])  # noqa: E731
+    else:
+        read = _reader(node, source, key)
+        raw = lambda: read(node)  # noqa: E731
+    fix = [f for f in (_post(node.plant.p).get(name), (on_bus or {}).get(name) if name in SIGNAL_CHANNELS else None)
+           if f is not None]
+    if not fix:
+        return raw
+
+    def value() -> float:
+        a = np.array([raw()])
+        for f in fix:
+            a = f(a)
+        return float(a[0])
+
+    return value
+
+
 def _reader(node: Any, source: str, key: Any) -> Callable[[Any], float]:
     if source == "node":
         return lambda n: float(getattr(n, key))

@@ -36,6 +36,24 @@ class Limit:
 
 
 @dataclass(frozen=True)
+class Condition:
+    """`signal <op> value` (|signal| with abs) on one sample: what a scenario's wait_until step
+    waits for. value in the signal's native unit, as for an assertion on it."""
+
+    signal: str
+    native: Native
+    limit: Limit
+    abs: bool = False
+
+    def holds(self, x: float) -> bool:
+        return self.limit.holds(abs(x) if self.abs else x)
+
+    def text(self) -> str:
+        """'|SteerAngle| < 0.5 deg', as the plan wrote it."""
+        return f"{f'|{self.signal}|' if self.abs else self.signal} {_lim(self.native, self.limit)}"
+
+
+@dataclass(frozen=True)
 class Window:
     start: float = 0.0  # s
     end: float | None = None  # s; None = the end of the record

@@ -612,6 +612,7 @@ _SEGMENT_KINDS = {
     "release": ("release", "at"),
     "sine": ("sine", "at"),
     "repeat": ("repeat", "segments", "at"),
+    "wait_until": ("wait_until", "below", "at_most", "above", "at_least", "equals", "tol", "abs", "timeout", "at"),
 }
 
 
@@ -647,7 +648,8 @@ class _Angles:
         return self.w.quantity(node, key, "angular_rate", lo=0.0, lo_open=True) / self.ratio
 
 
-def _segments(w: _Walker, node: yaml.Node, key: str, ang: _Angles) -> tuple[S.Segment, ...]:
+def _segments(w: _Walker, node: yaml.Node, key: str, ang: _Angles, signals: Mapping[str, Native]
+              ) -> tuple[S.Segment, ...]:
     out: list[S.Segment] = []
     for i, n in enumerate(w.seq(node, key, "steering segments")):
         k = f"{key}[{i}]"
@@ -669,6 +671,8 @@ def _segments(w: _Walker, node: yaml.Node, key: str, ang: _Angles) -> tuple[S.Se
             if w.boolean(m["release"][1], _join(k, "release")) is not True:
                 raise w.error(m["release"][1], _join(k, "release"), "true (the driver lets go)", "false")
             out.append(S.Release(at, line, k))
+        elif kind == "wait_until":
+            out.append(_wait(w, n, k, m, signals, at))
         elif kind == "sine":
             sk = _join(k, "sine")
             sm = w.mapping(m["sine"][1], sk, ("amplitude", "frequency", "period", "cycles", "offset"),
@@ -684,7 +688,7 @@ def _segments(w: _Walker, node: yaml.Node, key: str, ang: _Angles) -> tuple[S.Se
             if "segments" not in m:
                 raise w.error(n, _join(k, "segments"), "a 'segments' list to repeat", "none")
             count = w.integer(m["repeat"][1], _join(k, "repeat"), lo=1, hi=_MAX_SEGMENTS)
-            body = _segments(w, m["segments"][1], _join(k, "segments"), ang)
+            body = _segments(w, m["segments"][1], _join(k, "segments"), ang, signals)
             if not body:
                 raise w.error(m["segments"][1], _join(k, "segments"), "at least one segment", "an empty list")
             if count * _count(body) > _MAX_SEGMENTS:
@@ -692,6 +696,24 @@ def _segments(w: _Walker, node: yaml.Node, key: str, ang: _Angles) -> tuple[S.Se
                               f"at most {_MAX_SEGMENTS} segments after expansion", f"{count} x {_count(body)}")
             out.append(S.Repeat(count, body, at, line, k))
     return tuple(out)
+
+
+def _wait(w: _Walker, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]],
+          signals: Mapping[str, Native], at: float | None) -> S.Wait:
+    """{wait_until: SteerAngle, below: 0.5 deg, abs: true, timeout: 2 s}: a condition written as
+    an assertion's limit on one sample of a signal the vocabulary knows."""
+    sig, native = _signal_of(w, signals, m["wait_until"][1], _join(k, "wait_until"))
+    lim = _comparator(w, n, k, m, native)
+    absolute = w.boolean(m["abs"][1], _join(k, "abs")) if "abs" in m else False
+    # |x| < 0 never holds: such a wait could only time out
+    if absolute and ((lim.op == "below" and lim.value <= 0) or (lim.op in ("at_most", "equals")
+                                                                 and lim.value + lim.tol < 0)):
+        raise w.error(m[lim.op][1], _join(k, lim.op), "a limit an absolute value can meet (abs: true)",
+                      repr(m[lim.op][1].value))
+    if "timeout" not in m:
+        raise w.error(n, _join(k, "timeout"), "a 'timeout' (the longest the wait may take)", "none")
+    timeout = w.time(m["timeout"][1], _join(k, "timeout"), positive=True)
+    return S.Wait(A.Condition(sig, native, lim, absolute), timeout, at, _line(n), k)
 
 
 def _frequency(w: _Walker, node: yaml.Node, key: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]]) -> float:
@@ -775,20 +797,22 @@ def _lv(w: _Walker, node: yaml.Node, key: str) -> tuple[S.LvEvent, ...]:
     return tuple(out)
 
 
-def _scenario(w: _Walker, node: yaml.Node | None, key: str, params: PlantParams, period: float) -> S.Scenario:
+def _scenario(w: _Walker, node: yaml.Node | None, key: str, params: PlantParams, period: float,
+              signals: Mapping[str, Native]) -> S.Scenario:
     if node is None:
         return S.Scenario()
     m = w.mapping(node, key, ("steering", "speed", "lv", "steering_wheel"))
     wheel = w.boolean(m["steering_wheel"][1], _join(key, "steering_wheel")) if "steering_wheel" in m else False
-    steering = _steering(w, m["steering"][1], _join(key, "steering"), params, wheel, period) if "steering" in m else ()
+    steering = (_steering(w, m["steering"][1], _join(key, "steering"), params, wheel, period, signals)
+                if "steering" in m else ())
     speed = _speed(w, m["speed"][1], _join(key, "speed"), period) if "speed" in m else ()
     lv = _lv(w, m["lv"][1], _join(key, "lv")) if "lv" in m else ()
     return S.Scenario(steering, speed, lv, wheel)
 
 
-def _steering(w: _Walker, node: yaml.Node, key: str, params: PlantParams, wheel: bool, period: float
-              ) -> tuple[S.Segment, ...]:
-    steering = _segments(w, node, key, _Angles(w, params.steering.i_s if wheel else 1.0))
+def _steering(w: _Walker, node: yaml.Node, key: str, params: PlantParams, wheel: bool, period: float,
+              signals: Mapping[str, Native]) -> tuple[S.Segment, ...]:
+    steering = _segments(w, node, key, _Angles(w, params.steering.i_s if wheel else 1.0), signals)
     if _count(steering) > _MAX_SEGMENTS:
         raise w.error(node, key, f"at most {_MAX_SEGMENTS} segments after expansion", f"{_count(steering)}")
     try:
@@ -920,22 +944,30 @@ def _limit(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.
            of: str = "") -> A.Limit:
     """The comparator and its value. of="time": a time within the run (a longer one passes or fails
     whatever the run does); of="count": a count >= 0 (at_least: -1 passes whatever)."""
-    ops = [o for o in _CMP if o in m]
-    if len(ops) != 1:
-        raise c.w.error(n, k, f"exactly one comparator ({', '.join(_CMP)})",
-                        "none" if not ops else " and ".join(repr(o) for o in ops))
-    op = ops[0]
-    value = c.w.quantity(m[op][1], _join(k, op), native)
+    lim = _comparator(c.w, n, k, m, native)
+    op, value = lim.op, lim.value
     if of == "time" and not 0 <= value <= c.duration + 1e-9:
         raise c.w.error(m[op][1], _join(k, op), f"a time of at most the run's duration ({_t(c.duration)})",
                         _t(value))
     if of == "count" and value < 0:
         raise c.w.error(m[op][1], _join(k, op), "a count >= 0", repr(m[op][1].value))
+    return lim
+
+
+def _comparator(w: _Walker, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]],
+                native: Native) -> A.Limit:
+    """Exactly one of below, at_most, above, at_least, equals (with an optional tol) in `native`."""
+    ops = [o for o in _CMP if o in m]
+    if len(ops) != 1:
+        raise w.error(n, k, f"exactly one comparator ({', '.join(_CMP)})",
+                      "none" if not ops else " and ".join(repr(o) for o in ops))
+    op = ops[0]
+    value = w.quantity(m[op][1], _join(k, op), native)
     tol = 0.0
     if "tol" in m:
         if op != "equals":
-            raise c.w.error(m["tol"][0], _join(k, "tol"), "'tol' only with 'equals'", f"'tol' with {op!r}")
-        tol = c.w.quantity(m["tol"][1], _join(k, "tol"), native, lo=0.0)
+            raise w.error(m["tol"][0], _join(k, "tol"), "'tol' only with 'equals'", f"'tol' with {op!r}")
+        tol = w.quantity(m["tol"][1], _join(k, "tol"), native, lo=0.0)
     elif op == "equals":
         tol = A.DEFAULT_TOL
     return A.Limit(op, value, tol)
@@ -967,12 +999,16 @@ def _word(c: _Ctx, node: yaml.Node, word: str) -> bool:
 
 
 def _signal_name(c: _Ctx, node: yaml.Node, k: str) -> tuple[str, Native]:
-    v = c.w.value(node, k)
-    if not isinstance(v, str) or v not in c.vocab.signals:
+    return _signal_of(c.w, c.vocab.signals, node, k)
+
+
+def _signal_of(w: _Walker, signals: Mapping[str, Native], node: yaml.Node, k: str) -> tuple[str, Native]:
+    v = w.value(node, k)
+    if not isinstance(v, str) or v not in signals:
         shown = repr(v) if v is not None else "nothing"
-        hint = _hint(v, c.vocab.signals) if isinstance(v, str) else ""
-        raise c.w.error(node, k, "a recorded signal (truth channel or DBC signal name)", f"{shown}{hint}")
-    return v, c.vocab.signals[v]
+        hint = _hint(v, signals) if isinstance(v, str) else ""
+        raise w.error(node, k, "a recorded signal (truth channel or DBC signal name)", f"{shown}{hint}")
+    return v, signals[v]
 
 
 def _filter(c: _Ctx, m: Mapping[str, tuple[yaml.Node, yaml.Node]], k: str) -> tuple[str, ...]:
@@ -1205,6 +1241,16 @@ def _timed_events(w: _Walker, lv: tuple[S.LvEvent, ...], faults: tuple[S.Fault, 
             _frame_in_window(w, f, start, stop, period, vocab)
 
 
+def _wait_timeouts(w: _Walker, scn: S.Scenario, duration: float) -> None:
+    """Each wait's timeout ends within the run, the wait starting where the layout puts it (the
+    waits before it taking no time): a longer one could never time out, the run would end first."""
+    for p in S.layout(scn.steering):
+        if p.wait is not None and p.t0 + p.wait.timeout > duration + 1e-9:
+            raise w.error(p.line, p.key + ".timeout", f"a timeout that ends within the run (the wait starts at "
+                          f"{_t(p.t0)}, the run lasts {_t(duration)}: at most {_t(max(0.0, duration - p.t0))})",
+                          _t(p.wait.timeout))
+
+
 def _frame_in_window(w: _Walker, f: S.Fault, start: int, stop: int, period: float, vocab: Vocabulary) -> None:
     """A frame fault on a frame the plant sends acts only in the periods that frame goes out: every
     period for PlantFast, k % cycle == start delay for the others (the plant node's schedule). The
@@ -1257,7 +1303,7 @@ def _plan_of(w: _Walker, root: yaml.Node, m: Mapping[str, tuple[yaml.Node, yaml.
         sm = w.mapping(m["sensors"][1], "sensors", ("noise",))
         noise = w.boolean(sm["noise"][1], "sensors.noise") if "noise" in sm else True
     controllers = _controllers(w, get("controllers"), "controllers", vocab)
-    scn = _scenario(w, get("scenario"), "scenario", plant.params, period)
+    scn = _scenario(w, get("scenario"), "scenario", plant.params, period, vocab.signals)
     faults = _faults(w, get("faults"), "faults", vocab)
 
     end = S.scenario_end(scn, faults)
@@ -1271,6 +1317,7 @@ def _plan_of(w: _Walker, root: yaml.Node, m: Mapping[str, tuple[yaml.Node, yaml.
     _timed_events(w, scn.lv, faults, duration, period, vocab)
     if duration < end - 1e-9:
         raise w.error(m["duration"][1], "duration", f"a duration covering the scenario (>= {_t(end)})", _t(duration))
+    _wait_timeouts(w, scn, duration)
 
     ctx = _Ctx(w, vocab, duration, period, tuple(s.label for s in controllers), faults)
     checks = _assertions(ctx, get("assertions"), "assertions")

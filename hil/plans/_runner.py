@@ -45,6 +45,8 @@ from plant_rt.plant import Ledger
 
 from ._faults import FaultSchedule, PlanFaults
 from ._plan import ControllerSpec, Plan
+from ._scenario import CompiledScenario
+from ._waits import WaitSteps
 
 METRIC_KEYS = JSON_METRICS  # the --json "metrics" object (README), defined with the run figures
 
@@ -169,29 +171,30 @@ class _Observers:
     frames: FrameTimes | None
     log: LogObserver | None
     progress: Progress | None
+    waits: WaitSteps | None = None  # only for a plan with wait_until steps
 
     def all(self) -> list[Observer]:
         return [o for o in (self.clock, self.schedule, self.traces, self.peaks, self.e2e, self.events, self.frames,
-                            self.log, self.progress) if o is not None]
+                            self.waits, self.log, self.progress) if o is not None]
 
 
 def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, params: PlantParams,
-               timed: list, log: LogObserver | None, clock: RunClock) -> _Observers:
+               timed: list, log: LogObserver | None, clock: RunClock, comp: CompiledScenario) -> _Observers:
     emit = log.logger.event if log is not None else None
     signals = {c.signal for c in plan.assertions if isinstance(c, (A.StatCheck, A.TimeCheck, A.SettlingCheck))}
     bus_checks = any(isinstance(c, A.BusCheck) for c in plan.assertions)
+    on_bus = {s.name: s.on_bus for m in contract.messages if m.sender == "PLANT" for s in m.signals}
     return _Observers(
         clock=clock,
         schedule=FaultSchedule(plan, timed, emit),
-        traces=TraceRecorder(signals, plan.n_periods,  # u_dc_max the metric is streamed apart
-                             on_bus={s.name: s.on_bus for m in contract.messages if m.sender == "PLANT"
-                                     for s in m.signals}),
+        traces=TraceRecorder(signals, plan.n_periods, on_bus=on_bus),  # u_dc_max the metric is streamed apart
         peaks=PeakFigures(),
         e2e=E2EErrorTimes(),
         events=EventEdges(params.bus.U_br, emit),
         frames=FrameTimes({m.frame_id: m.name for m in contract.messages}, clock) if bus_checks else None,
         log=log,
         progress=Progress(opts.progress, label, plan.duration) if opts.progress is not None else None,
+        waits=WaitSteps(comp, str(plan.path), on_bus, emit) if comp.waits else None,
     )
 
 
@@ -237,13 +240,23 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     clock = RunClock(plan.pacing.mode == "lockstep", time.time())  # frames carry wall-clock stamps
     log = _open_log(plan, spec, opts, contract, params, where, clock)
     faults = PlanFaults(plan)
-    obs = _observers(plan, spec.label, opts, contract, params, faults.timed, log, clock)
+    comp = plan.compile()
+    try:
+        obs = _observers(plan, spec.label, opts, contract, params, faults.timed, log, clock, comp)
+    except BaseException as e:
+        if log is not None:
+            log.close(error=e)
+        raise
     halt = _Stop(stop, opts.timeout_s)
+    waits = obs.waits
+    # a wait that timed out stops the loop too; without waits the loop's stop() is the same as before
+    loop_stop = halt if waits is None else (lambda: halt() or waits.failed is not None)
+    demand = comp.demand(waits.clock if waits is not None else None)
     wall0 = time.perf_counter()
     nodes, aborted, fault = None, False, None
     try:
         nodes, aborted, fault = _drive(plan, opts, contract, params, controller, factory, where, faults.node, obs,
-                                       halt)
+                                       loop_stop, demand)
     except BaseException as e:
         if log is not None:  # never lose what the log already holds
             log.close(error=e)
@@ -264,14 +277,18 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     node = nodes.plant
     if halt.timed_out:
         aborted, fault = False, f"the run exceeded --timeout {opts.timeout_s:g} s (wall clock) at t = {node.t:.3f} s"
+    elif waits is not None and waits.failed is not None:  # the loop stopped for it, not for Ctrl-C
+        aborted, fault = False, waits.failed
+    elif waits is not None and not aborted and fault is None and node.fault is None:  # it ran to its end
+        fault = waits.unfinished(node.t)
     run = _collect(plan, spec, nodes, obs, wall, aborted, log, fault)
     run.idle_faults = faults.idle(node.frames_faulted(), node.k)
     return run
 
 
 def _drive(plan: Plan, opts: RunOptions, contract: Contract, params: PlantParams, controller: Any,
-           factory: Callable[[], can.BusABC], where: str, faults: Any, obs: _Observers, halt: _Stop
-           ) -> tuple[Nodes | None, bool, str | None]:
+           factory: Callable[[], can.BusABC], where: str, faults: Any, obs: _Observers, halt: Callable[[], bool],
+           demand: Callable[[float], tuple[float, float, bool]]) -> tuple[Nodes | None, bool, str | None]:
     """Open the nodes and run the loop: (the nodes or None, aborted, why the run failed or None)."""
     external = controller is None
     nodes, restore = None, (lambda: None)
@@ -282,7 +299,7 @@ def _drive(plan: Plan, opts: RunOptions, contract: Contract, params: PlantParams
                                catch_up=plan.pacing.catch_up)
             restore = _realtime_setup(plan, obs.log.logger if obs.log is not None else None)
         nodes = open_nodes(factory, contract, params, controller, obs.all(), period=plan.control_period,
-                           pacing=plan.pacing.mode, seed=plan.seed, pacer=pacer, demand=plan.compile().demand(),
+                           pacing=plan.pacing.mode, seed=plan.seed, pacer=pacer, demand=demand,
                            faults=faults or None, lockstep_timeout_s=opts.lockstep_timeout_s if external else 0.0,
                            silence_abort_periods=10 if external else None)
         node = nodes.plant

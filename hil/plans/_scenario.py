@@ -16,6 +16,13 @@ EcuParams.return_rate from the demand they were holding, docs/controllers.md).
 Time base: sample k of the compiled arrays is t_k = k * period, the start of control period k,
 when the command for that period is taken.  A timed event at t takes effect at the start of the
 first period with t_k >= t (see `tick_of`).
+
+Waits: a wait_until step takes no time in the layout (the steering's own time axis).  In a run
+the demand holds its value there until the run's WaitSteps observer (hil.plans._waits) finds
+the condition held, and the steering segments after it continue shifted by the periods the wait
+took (`SteeringClock`, which the demand reads).  Speed, LV events and faults keep the plan's
+absolute time.  Everything here stays a pure function of the plan; the clock is the one piece
+of run state, owned by the run.
 """
 
 from __future__ import annotations
@@ -28,6 +35,8 @@ from typing import Callable, Union
 import numpy as np
 
 from hil.errors import ScenarioError
+
+from ._assertions import Condition
 
 DEFAULT_SPEED = 30.0 / 3.6  # m/s
 _EPS = 1e-9  # s, tolerance on times written in decimal (0.1 + 0.2 != 0.3)
@@ -90,7 +99,19 @@ class Repeat:
     key: str = field(default="", compare=False)
 
 
-Segment = Union[Ramp, Hold, Release, Sine, Repeat]
+@dataclass(frozen=True)
+class Wait:
+    """Hold the demand and the release state until `condition` holds on what the plant published
+    or received, at most `timeout` s (then the run ends in error). Takes no time in the layout."""
+
+    condition: Condition
+    timeout: float  # s
+    at: float | None = None
+    line: int = field(default=0, compare=False)
+    key: str = field(default="", compare=False)
+
+
+Segment = Union[Ramp, Hold, Release, Sine, Repeat, Wait]
 
 # --------------------------------------------------------------------------- speed, LV, faults
 
@@ -196,7 +217,7 @@ class Piece:
 
     t0: float
     t1: float
-    kind: str  # "ramp" | "return" | "hold" | "release" | "sine"
+    kind: str  # "ramp" | "return" | "hold" | "release" | "sine" | "wait"
     start: float  # demand at t0, rad
     end: float  # demand at t1, rad
     released: bool
@@ -205,6 +226,7 @@ class Piece:
     offset: float = 0.0
     line: int = 0
     key: str = ""
+    wait: Wait | None = None  # kind "wait": the step
 
 
 def _flatten(segments: tuple[Segment, ...], inside_repeat: bool) -> list[Segment]:
@@ -250,6 +272,8 @@ def layout(segments: tuple[Segment, ...]) -> list[Piece]:
         elif isinstance(s, Release):
             demand, released = 0.0, True
             pieces.append(Piece(t, t, "release", 0.0, 0.0, True, line=s.line, key=s.key))
+        elif isinstance(s, Wait):
+            pieces.append(Piece(t, t, "wait", demand, demand, released, line=s.line, key=s.key, wait=s))
         elif isinstance(s, Ramp):
             dur = s.over if s.over is not None else abs(s.target - demand) / s.rate  # type: ignore[operator]
             pieces.append(Piece(t, t + dur, s.kind, demand, s.target, False, line=s.line, key=s.key))
@@ -417,10 +441,72 @@ CHUNK = 4096  # periods of demand computed at a time: memory does not grow with 
 
 
 @dataclass(frozen=True)
+class WaitPoint:
+    """A wait as a run meets it: from period `tick` of the steering's own time axis (tick_of its
+    instant `t`) the demand holds `delta` and `released`, until the condition held."""
+
+    tick: int
+    t: float  # s, the wait's instant in the layout
+    delta: float  # rad
+    released: bool
+    step: Wait
+
+
+class SteeringClock:
+    """Which period of the steering's own time axis run period k plays: k - offset, `offset` being
+    the periods the waits so far took; None while the pending wait holds the demand. The run's
+    WaitSteps observer advances it (`done`); the demand only reads it."""
+
+    def __init__(self, waits: tuple[WaitPoint, ...]) -> None:
+        self.waits = waits
+        self.i = 0  # index of the pending wait; len(waits) once all are over
+        self.offset = 0  # periods
+
+    @property
+    def pending(self) -> WaitPoint | None:
+        return self.waits[self.i] if self.i < len(self.waits) else None
+
+    def waiting(self, k: int) -> bool:
+        """Run period k is held by the pending wait (it has begun and not held yet)."""
+        w = self.pending
+        return w is not None and k - self.offset >= w.tick
+
+    def start(self) -> int:
+        """The run period the pending wait began (or will begin) in."""
+        return self.waits[self.i].tick + self.offset
+
+    def done(self, k: int) -> None:
+        """The pending wait held: run period k plays its period, the segments after it follow."""
+        self.offset = k - self.waits[self.i].tick
+        self.i += 1
+
+    def steering_tick(self, k: int) -> int | None:
+        return None if self.waiting(k) else k - self.offset
+
+
+class _Chunks:
+    """Arrays f(k0, k1) over periods k0 .. k1-1, computed CHUNK periods at a time, one chunk held."""
+
+    def __init__(self, f: Callable[[int, int], tuple[np.ndarray, ...]]) -> None:
+        self.f = f
+        self.k0 = self.k1 = -1
+        self.arrays: tuple[np.ndarray, ...] = ()
+
+    def at(self, k: int) -> tuple:
+        if not self.k0 <= k < self.k1:
+            k0 = k - k % CHUNK
+            self.arrays = self.f(k0, k0 + CHUNK)
+            self.k0, self.k1 = k0, k0 + len(self.arrays[0])
+        i = k - self.k0
+        return tuple(a[i] for a in self.arrays)
+
+
+@dataclass(frozen=True)
 class CompiledScenario:
     """The scenario at the control period over [0, duration), computed in chunks as a run asks
     for it (window, demand): a 4-hour soak plan holds one chunk, not 14.4 M samples. The whole-run
-    arrays (t, delta_cmd, delta_rate, released, v) are there for short plans and the tests."""
+    arrays (t, delta_cmd, delta_rate, released, v) are there for short plans and the tests; they
+    are the layout's, every wait taking no time."""
 
     period: float
     duration: float
@@ -430,27 +516,38 @@ class CompiledScenario:
     pieces: tuple[Piece, ...] = field(repr=False, default=())
     speed_events: tuple[SpeedEvent, ...] = field(repr=False, default=())
     piece_starts: tuple[float, ...] = field(repr=False, default=())
+    waits: tuple[WaitPoint, ...] = ()  # in the order a run meets them (a repeat's once per cycle)
 
     def window(self, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(t, delta_cmd rad, its rate rad/s, released, v m/s) at periods k0 .. k1-1."""
-        t = np.arange(max(0, k0), min(self.n, k1)) * self.period
+        t = self._t(k0, k1)
         delta, rate, rel = steering_arrays(list(self.pieces), t)
         return t, delta, rate, rel, speed_arrays(self.speed_events, t)
 
-    def demand(self) -> Callable[[float], tuple[float, float, bool]]:
+    def _t(self, k0: int, k1: int) -> np.ndarray:
+        return np.arange(max(0, k0), min(self.n, k1)) * self.period
+
+    def demand(self, clock: SteeringClock | None = None) -> Callable[[float], tuple[float, float, bool]]:
         """t -> (delta_cmd rad, v m/s, released) on the period grid (the nearest period, the last
-        one past the end), one chunk of CHUNK periods held at a time."""
-        period, last = self.period, self.n - 1
-        held: dict[str, object] = {"k0": -1, "k1": -1}
+        one past the end), one chunk of CHUNK periods held at a time. With a clock, the steering
+        is read at the clock's period (held during a wait); the speed at the run's."""
+        period, last, pieces = self.period, self.n - 1, list(self.pieces)
+
+        def steering(k0: int, k1: int) -> tuple[np.ndarray, ...]:
+            delta, _, rel = steering_arrays(pieces, self._t(k0, k1))
+            return delta, rel
+
+        steer = _Chunks(steering)
+        speed = _Chunks(lambda k0, k1: (speed_arrays(self.speed_events, self._t(k0, k1)),))
 
         def demand(t: float) -> tuple[float, float, bool]:
             k = min(int(round(t / period)), last)
-            if not held["k0"] <= k < held["k1"]:
-                k0 = k - k % CHUNK
-                _, d, _, r, v = self.window(k0, k0 + CHUNK)
-                held.update(k0=k0, k1=k0 + len(d), d=d, r=r, v=v)
-            i = k - held["k0"]
-            return float(held["d"][i]), float(held["v"][i]), bool(held["r"][i])
+            ks = k if clock is None else clock.steering_tick(k)
+            if ks is None:
+                held = clock.pending  # type: ignore[union-attr]
+                return held.delta, float(speed.at(k)[0]), held.released
+            d, r = steer.at(ks)
+            return float(d), float(speed.at(k)[0]), bool(r)
 
         return demand
 
@@ -526,8 +623,9 @@ def compile_scenario(scn: Scenario, faults: tuple[Fault, ...], period: float, du
             evs.append((f.end, order, TimedEvent(f.end, tick_of(f.end, period), "fault_end", fault=f)))
             order += 1
     evs.sort(key=lambda x: (x[2].tick, x[0], x[1]))
+    waits = tuple(WaitPoint(tick_of(p.t0, period), p.t0, p.end, p.released, p.wait) for p in pieces if p.wait)
     return CompiledScenario(
         period=period, duration=duration, end=scenario_end(scn, faults), n=n, events=tuple(e for _, _, e in evs),
-        pieces=tuple(pieces), speed_events=scn.speed, piece_starts=tuple(p.t0 for p in pieces),
+        pieces=tuple(pieces), speed_events=scn.speed, piece_starts=tuple(p.t0 for p in pieces), waits=waits,
     )
 

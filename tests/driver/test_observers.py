@@ -29,3 +29,32 @@ def test_a_recorder_that_never_started_gives_empty_traces():
 def test_the_recorder_allocates_only_what_the_run_reached():
     rec = TraceRecorder(TRACE_FIELDS[1:], 10**12)  # a run that could never be preallocated
     assert rec.t.nbytes == 0 and all(v.nbytes == 0 for v in rec.data.values())
+
+
+class _Probe(observers.Observer):
+    """channel_reader's value of each channel after every period."""
+
+    def __init__(self, names, on_bus) -> None:
+        self.names, self.on_bus = names, on_bus
+        self.got: dict[str, list[float]] = {n: [] for n in names}
+
+    def on_start(self, node, ecu=None) -> None:
+        self.read = {n: observers.channel_reader(node, n, self.on_bus) for n in self.names}
+
+    def after_period(self, node) -> None:
+        for n, read in self.read.items():
+            self.got[n].append(read())
+
+
+def test_a_channel_read_while_the_run_goes_is_its_trace(contract):
+    """What a plan's wait judges is what its assertions would read of the same period."""
+    names = ["t", "u_dc", "omega_m", "v", "SteerAngle", "BusVoltage", "SteerAngleCmd", "CommandMode",
+             "ControllerState", "hands_off"]
+    on_bus = {s.name: s.on_bus for m in contract.messages if m.sender == "PLANT" for s in m.signals}
+    rec = TraceRecorder(names, round(SHORT.duration / 1e-3), on_bus=on_bus)
+    probe = _Probe(names, on_bus)
+    run_closed_loop(SHORT, "ladrc", contract=contract, observers=[rec, probe])
+    tr = rec.traces()
+    for n in names:
+        np.testing.assert_array_equal(np.array(probe.got[n]), tr[n], err_msg=n)
+
