@@ -306,23 +306,36 @@ class EventEdges(Observer):
 
 class FrameTimes(Observer):
     """What the bus checks of a plan read: the times of every frame per message, and of the
-    frames with an ID the contract does not have."""
+    frames with an ID the contract does not have.
 
-    def __init__(self, id_names: dict[int, str], clock: RunClock) -> None:
-        self.id_names = id_names
+    names: keep only these messages (and no unexpected IDs); None: all. lengths (ID -> DLC): also
+    keep, in `malformed`, the times of the frames of a known ID that were not valid (another DLC,
+    an error or remote frame), for the `arrives` checks."""
+
+    def __init__(self, id_names: dict[int, str], clock: RunClock, *, names: Iterable[str] | None = None,
+                 lengths: Mapping[int, int] | None = None) -> None:
+        keep = None if names is None else set(names)
+        self.id_names = {i: n for i, n in id_names.items() if keep is None or n in keep}
         self.clock = clock
+        self.lengths = dict(lengths) if lengths is not None else None
         self.frames: dict[str, list[float]] = {}
+        self.malformed: dict[str, list[float]] = {}
         self.unexpected: list[float] = []
         self.unexpected_ids: set[int] = set()
+        self._unexpected = keep is None  # filtered, another message is not unexpected
 
     def on_frame(self, direction: str, msg: can.Message) -> None:
-        t = self.clock.frame_time(msg)
         name = self.id_names.get(msg.arbitration_id)
         if name is None:
-            self.unexpected.append(t)
-            self.unexpected_ids.add(msg.arbitration_id)
-        else:
-            self.frames.setdefault(name, []).append(t)
+            if self._unexpected:
+                self.unexpected.append(self.clock.frame_time(msg))
+                self.unexpected_ids.add(msg.arbitration_id)
+            return
+        t = self.clock.frame_time(msg)
+        self.frames.setdefault(name, []).append(t)
+        if self.lengths is not None and (len(msg.data) != self.lengths.get(msg.arbitration_id)
+                                         or msg.is_error_frame or msg.is_remote_frame):
+            self.malformed.setdefault(name, []).append(t)
 
 
 def receivers(node: Any, ecu: Any) -> list[tuple[str, Any]]:

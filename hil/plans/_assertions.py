@@ -194,7 +194,26 @@ class EventCheck:
     line: int = field(default=0, compare=False)
 
 
-Check = Union[StatCheck, TimeCheck, SettlingCheck, MetricCheck, BusCheck, CompareCheck, EventCheck]
+@dataclass(frozen=True)
+class ArrivalCheck:
+    """A message arrives in a window (present: at least `count` valid frames of it, i.e. its ID
+    with its DLC, neither an error nor a remote frame) or stays away (not present: no frame with
+    its ID at all). Frames as on the bus (BusLog.frames); E2E is `bus: e2e_errors`' business."""
+
+    message: str
+    present: bool
+    count: int = 1
+    window: Window = Window()
+    name: str = ""
+    controllers: tuple[str, ...] = ()
+    line: int = field(default=0, compare=False)
+
+    @property
+    def limit(self) -> Limit:
+        return Limit("at_least", float(self.count)) if self.present else Limit("equals", 0.0)
+
+
+Check = Union[StatCheck, TimeCheck, SettlingCheck, MetricCheck, BusCheck, CompareCheck, EventCheck, ArrivalCheck]
 
 # --------------------------------------------------------------------------- what a run gives
 
@@ -206,12 +225,15 @@ class BusLog:
     frames: message name -> receive timestamps of frames with a known ID and right DLC
     e2e_errors: message name -> timestamps of frames whose E2E check failed (any receiver)
     unexpected: timestamps of frames whose ID is not in the DBC; unexpected_ids their IDs
+    malformed: message name -> timestamps of the frames in `frames` that were not valid (a wrong
+      DLC, an error or remote frame); recorded only for a plan's `arrives` checks
     """
 
     frames: dict[str, np.ndarray] = field(default_factory=dict)
     e2e_errors: dict[str, np.ndarray] = field(default_factory=dict)
     unexpected: np.ndarray = field(default_factory=lambda: np.zeros(0))
     unexpected_ids: tuple[int, ...] = ()
+    malformed: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass
@@ -348,6 +370,11 @@ def default_name(c: Check) -> str:
             return f"{c.event} within {format_quantity(c.within, 'time')} after {c.ref_label}{_ctl(c.controllers)}"
         where = f" during {c.ref_label}" if c.ref_label else ("" if c.window.whole else f" in {c.window.text()}")
         return f"count({c.event}){where} {_lim(_COUNT, c.limit)}{_ctl(c.controllers)}"
+    if isinstance(c, ArrivalCheck):
+        where = "" if c.window.whole else f" in {c.window.text()}"
+        if not c.present:
+            return f"absent({c.message}){where}{_ctl(c.controllers)}"
+        return f"arrives({c.message}){where} {_lim(_COUNT, c.limit)}{_ctl(c.controllers)}"
     raise TypeError(f"not a check: {c!r}")
 
 
@@ -548,6 +575,31 @@ def _event(c: EventCheck, run: RunRecord) -> AssertionResult:
     return _result(c, run, c.limit.holds(n), _COUNT, n, c.limit.value, c.limit.op)
 
 
+def _arrival(c: ArrivalCheck, run: RunRecord) -> AssertionResult:
+    unseen = _unobserved(c.window, run) or _no_period(c.window, run)
+    if unseen:
+        return _inconclusive(c, run, _COUNT, c.limit, unseen)
+    frames = _in(run.bus.frames.get(c.message, np.zeros(0)), c.window, run.end)
+    n = len(frames)
+    if c.present:
+        bad = len(_in(run.bus.malformed.get(c.message, np.zeros(0)), c.window, run.end))
+        n -= bad
+        detail = f"{n} valid frames" + (f", {bad} malformed" if bad else "")
+    else:
+        detail = f"{n} frames, the first at t = {frames[0]:.6g} s" if n else ""
+    return _result(c, run, c.limit.holds(float(n)), _COUNT, float(n), c.limit.value, c.limit.op, detail)
+
+
+def _no_period(w: Window, run: RunRecord) -> str:
+    """A window that holds no period instant k * dt, else "": in lockstep no frame can fall in it
+    (frames are stamped with the period they belong to), so it judges nothing."""
+    dt = run.dt
+    if dt <= 0.0 or w.end is None:
+        return ""
+    first = math.ceil(w.start / dt - 1e-6) * dt
+    return f"no control period starts in {w.text()}" if first > w.end + _EPS else ""
+
+
 def applies(c: Check, controller: str) -> bool:
     if isinstance(c, CompareCheck):
         return controller == c.subject if c.subject else controller != c.other
@@ -576,6 +628,8 @@ def evaluate(checks: Sequence[Check], run: RunRecord, others: Mapping[str, RunRe
             out.append(_compare(c, run, others))
         elif isinstance(c, EventCheck):
             out.append(_event(c, run))
+        elif isinstance(c, ArrivalCheck):
+            out.append(_arrival(c, run))
         else:
             raise TypeError(f"not a check: {c!r}")
     return out

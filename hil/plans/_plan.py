@@ -915,6 +915,7 @@ def _faults(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary) -> 
 # ---- assertions
 
 _CMP = tuple(A.OPS)
+_MAX_COUNT = int(MAGNITUDE["dimensionless"][0])  # counts: the magnitude of plain numbers
 _STATS = ("max", "min", "mean", "final")
 _COMMON = ("name", "controller")
 _ASSERT_KINDS: dict[str, tuple[str, ...]] = {
@@ -927,6 +928,8 @@ _ASSERT_KINDS: dict[str, tuple[str, ...]] = {
     "bus": ("bus", "message", "tolerance", "timeout", "window") + _CMP + _COMMON,
     "compare": ("compare", "controller", "tol", "name") + _CMP,
     "event": ("event", "after_fault", "within", "window") + _CMP + _COMMON,
+    "arrives": ("arrives", "window", "at_least") + _COMMON,
+    "absent": ("absent", "window") + _COMMON,
 }
 
 
@@ -1096,6 +1099,10 @@ def _assertion(c: _Ctx, n: yaml.Node, k: str) -> A.Check:
         return _bus_check(c, n, k, m, check, name, line)
     if kind == "compare":
         return _compare(c, n, k, m, name, line)
+    if kind in ("arrives", "absent"):
+        msg = w.choice(kn, kk, list(c.vocab.messages), "a message:")
+        count = w.integer(m["at_least"][1], _join(k, "at_least"), lo=1, hi=_MAX_COUNT) if "at_least" in m else 1
+        return A.ArrivalCheck(msg, kind == "arrives", count, _window(c, m, k), name, _filter(c, m, k), line)
     return _event(c, n, k, m, name, line)
 
 

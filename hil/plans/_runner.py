@@ -182,7 +182,6 @@ def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, par
                timed: list, log: LogObserver | None, clock: RunClock, comp: CompiledScenario) -> _Observers:
     emit = log.logger.event if log is not None else None
     signals = {c.signal for c in plan.assertions if isinstance(c, (A.StatCheck, A.TimeCheck, A.SettlingCheck))}
-    bus_checks = any(isinstance(c, A.BusCheck) for c in plan.assertions)
     on_bus = {s.name: s.on_bus for m in contract.messages if m.sender == "PLANT" for s in m.signals}
     return _Observers(
         clock=clock,
@@ -191,11 +190,23 @@ def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, par
         peaks=PeakFigures(),
         e2e=E2EErrorTimes(),
         events=EventEdges(params.bus.U_br, emit),
-        frames=FrameTimes({m.frame_id: m.name for m in contract.messages}, clock) if bus_checks else None,
+        frames=_frame_times(plan, contract, clock),
         log=log,
         progress=Progress(opts.progress, label, plan.duration) if opts.progress is not None else None,
         waits=WaitSteps(comp, str(plan.path), on_bus, emit) if comp.waits else None,
     )
+
+
+def _frame_times(plan: Plan, contract: Contract, clock: RunClock) -> FrameTimes | None:
+    """Frame times for the bus checks (every message), or only the messages of the `arrives` and
+    `absent` checks (with what makes a frame invalid); None when no assertion reads frames."""
+    bus_checks = any(isinstance(c, A.BusCheck) for c in plan.assertions)
+    arrivals = {c.message for c in plan.assertions if isinstance(c, A.ArrivalCheck)}
+    if not bus_checks and not arrivals:
+        return None
+    ids = {m.frame_id: m.name for m in contract.messages}
+    lengths = {m.frame_id: m.dlc for m in contract.messages} if arrivals else None
+    return FrameTimes(ids, clock, names=None if bus_checks else arrivals, lengths=lengths)
 
 
 def _open_log(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Contract, params: PlantParams,
@@ -340,7 +351,8 @@ def _collect(plan: Plan, spec: ControllerSpec, nodes: Nodes, obs: _Observers, wa
         bus=A.BusLog(frames={k: np.asarray(v) for k, v in (fr.frames if fr else {}).items()},
                      e2e_errors={k: np.asarray(v) for k, v in obs.e2e.times.items()},
                      unexpected=np.asarray(fr.unexpected if fr else []),
-                     unexpected_ids=tuple(sorted(fr.unexpected_ids)) if fr else ()),
+                     unexpected_ids=tuple(sorted(fr.unexpected_ids)) if fr else (),
+                     malformed={k: np.asarray(v) for k, v in (fr.malformed if fr else {}).items()}),
         counters=counters,
         events={**{k: np.asarray(v) for k, v in obs.events.onsets.items()},
                 **{f"fault_{k}": np.asarray(v) for k, v in obs.schedule.onsets.items()}},

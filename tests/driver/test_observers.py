@@ -58,3 +58,21 @@ def test_a_channel_read_while_the_run_goes_is_its_trace(contract):
     for n in names:
         np.testing.assert_array_equal(np.array(probe.got[n]), tr[n], err_msg=n)
 
+
+class _Msg:
+    def __init__(self, fid: int, n: int, t: float, error: bool = False) -> None:
+        self.arbitration_id, self.data, self.timestamp = fid, bytes(n), t
+        self.is_error_frame, self.is_remote_frame = error, False
+
+
+def test_frame_times_of_some_messages_and_their_malformed_frames():
+    clock = observers.RunClock(False, 0.0)
+    ft = observers.FrameTimes({1: "A", 2: "B"}, clock, names=["A"], lengths={1: 8, 2: 8})
+    for m in (_Msg(1, 8, 0.1), _Msg(1, 7, 0.2), _Msg(2, 8, 0.3), _Msg(9, 8, 0.4), _Msg(1, 8, 0.5, error=True)):
+        ft.on_frame("rx", m)
+    assert ft.frames == {"A": [0.1, 0.2, 0.5]} and ft.malformed == {"A": [0.2, 0.5]}
+    assert ft.unexpected == [] and not ft.unexpected_ids  # kept only A: B and 9 are not its business
+    every = observers.FrameTimes({1: "A", 2: "B"}, clock)
+    for m in (_Msg(1, 7, 0.2), _Msg(9, 8, 0.4)):
+        every.on_frame("rx", m)
+    assert every.frames == {"A": [0.2]} and every.malformed == {} and every.unexpected == [0.4]

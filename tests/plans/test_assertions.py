@@ -268,6 +268,51 @@ def test_e2e_unexpected_and_frame_counts(checks):
     assert r[0].passed and r[2].passed and not r[3].passed
 
 
+def test_arrives_and_absent(checks):
+    c = checks("""
+        - {arrives: EcuStatus, window: [1 s, 2 s]}
+        - {arrives: EcuStatus, window: [1 s, 2 s], at_least: 101}
+        - {absent: EcuCommand, window: [1.0 s, 1.01 s]}
+        - {absent: EcuCommand, window: [2.5 s, end]}
+        - {arrives: EcuStatus, window: [2.5 s, end]}
+        """)
+    status = _frames(10e-3, 0.005, 2.4)  # every 10 ms, the ECU stops at 2.4 s
+    cmd = _frames(1e-3)
+    cmd = cmd[(cmd < 1.0) | (cmd > 1.0105)]
+    r = evaluate(c, run(bus=BusLog(frames={"EcuStatus": status, "EcuCommand": cmd})))
+    assert [(x.status, x.value, x.op, x.limit) for x in r] == [
+        ("pass", 100, ">=", 1), ("fail", 100, ">=", 101), ("pass", 0, "==", 0), ("fail", 500, "==", 0),
+        ("fail", 0, ">=", 1)]
+    assert r[1].detail == "100 valid frames" and r[3].detail == "500 frames, the first at t = 2.5 s"
+
+
+def test_malformed_frames_do_not_arrive_but_are_not_absent(checks):
+    c = checks("""
+        - {arrives: EcuStatus, window: [1 s, 1.1 s]}
+        - {absent: EcuStatus, window: [1 s, 1.1 s]}
+        """)
+    bad = np.array([1.005, 1.015])  # the only two frames in the window, of another DLC
+    bus = BusLog(frames={"EcuStatus": np.array([0.995, *bad, 1.2])}, malformed={"EcuStatus": bad})
+    r = evaluate(c, run(bus=bus))
+    assert (r[0].status, r[0].value, r[0].detail) == ("fail", 0, "0 valid frames, 2 malformed")
+    assert (r[1].status, r[1].value) == ("fail", 2)
+
+
+def test_arrival_windows_the_run_did_not_judge_are_inconclusive(checks):
+    c = checks("""
+        - {arrives: EcuStatus, window: [2 s, 2.5 s]}
+        - {absent: EcuCommand, window: [1.0001 s, 1.0009 s]}
+        - {absent: EcuCommand, window: [1.0001 s, 1.001 s]}
+        """)
+    rec = run(bus=BusLog(frames={"EcuCommand": _frames(1e-3, 0.0, 1.5)}))
+    rec.t_end, rec.period = 1.5, 1e-3  # the run stopped at 1.5 s (a wait timed out, say)
+    r = evaluate(c, rec)
+    assert [x.status for x in r] == ["inconclusive", "inconclusive", "fail"]
+    assert r[0].detail == "the run ended at t = 1.5 s, before the window [2 s, 2.5 s] did"
+    assert r[1].detail == "no control period starts in [1.0001 s, 1.0009 s]"
+    assert r[2].value == 1  # the frame of period 1001
+
+
 # --------------------------------------------------------------------------- comparisons, filters
 
 

@@ -1,4 +1,4 @@
-"""Loading wait_until steps (hil.plans._plan): what they become, and
+"""Loading wait_until steps and arrives/absent assertions (hil.plans._plan): what they become, and
 every bad one a one-line PlanError at file:line:key (exit 2 in `hil validate`)."""
 
 from __future__ import annotations
@@ -92,6 +92,48 @@ def test_a_timeout_past_the_run_in_a_later_cycle_of_a_repeat(tmp_path):
                "        - {hold: 1 s}\n        - {wait_until: t, above: 0 s, timeout: 1 s}\n")
     assert (e.line, e.key) == (7, "scenario.steering[0].segments[1].timeout")
     assert "the wait starts at 3 s, the run lasts 3.5 s: at most 500 ms" in str(e)
+
+
+ARRIVAL_ERRORS = [
+    ("{arrives: EcuStatsu}", "arrives", "did you mean 'EcuStatus'?"),
+    ("{absent: EcuComand, window: [1 s, 2 s]}", "absent", "did you mean 'EcuCommand'?"),
+    ("{arrives: EcuStatus, at_least: 0}", "at_least", "an integer in 1..1000000000000, found 0"),
+    ("{arrives: EcuStatus, at_least: 2.5}", "at_least", "an integer, found 2.5"),
+    ("{arrives: EcuStatus, below: 3}", "below", "expected one of arrives, window, at_least"),
+    ("{absent: EcuStatus, at_least: 1}", "at_least", "expected one of absent, window"),
+    ("{absent: EcuStatus, window: [2 s, 1 s]}", "window[1]", "an end after the start"),
+    ("{absent: EcuStatus, window: [1 s, 5 s]}", "window[1]", "an end within the run"),
+]
+
+
+@pytest.mark.parametrize("item, key, part", ARRIVAL_ERRORS, ids=[f"{i}:{c[1]}" for i, c in enumerate(ARRIVAL_ERRORS)])
+def test_bad_arrival_checks_are_errors_at_their_line_and_key(tmp_path, item, key, part):
+    e = _error(tmp_path, f"duration: 4 s\nassertions:\n  - {item}\n")
+    assert (e.line, e.key) == (3, f"assertions[0].{key}"), str(e)
+    assert part in str(e), str(e)
+
+
+def test_arrival_checks_and_their_names(tmp_path):
+    plan = _load(tmp_path, "duration: 4 s\nassertions:\n  - {arrives: EcuStatus, window: [1 s, 2 s]}\n"
+                 "  - {arrives: EcuStatus, window: [1 s, 2 s], at_least: 10}\n"
+                 "  - {absent: EcuCommand, window: [1.0 s, 1.01 s]}\n")
+    a, b, c = plan.assertions
+    assert a == A.ArrivalCheck("EcuStatus", True, 1, A.Window(1.0, 2.0), a.name) and a.line == 3
+    assert [x.name for x in (a, b, c)] == ["arrives(EcuStatus) in [1 s, 2 s] >= 1",
+                                           "arrives(EcuStatus) in [1 s, 2 s] >= 10", "absent(EcuCommand) in [1 s, 1.01 s]"]
+    assert c.limit == A.Limit("equals", 0.0)
+
+
+def test_arrival_messages_come_from_the_vocabulary(tmp_path):
+    from dataclasses import replace
+
+    from hil.plans._plan import MessageInfo
+
+    vocab = replace(vocabulary(), messages={"command": MessageInfo("ECU", 1e-3)})
+    plan = _load(tmp_path, "duration: 4 s\nassertions:\n  - {absent: command, window: [1 s, 2 s]}\n", vocab)
+    assert plan.assertions[0].message == "command"
+    e = _error(tmp_path, "duration: 4 s\nassertions:\n  - {arrives: EcuCommand}\n", vocab)
+    assert e.key == "assertions[0].arrives" and "found 'EcuCommand'" in str(e)
 
 
 def test_hil_validate_exits_2_on_a_bad_wait(tmp_path, capsys):

@@ -1,5 +1,5 @@
 """Plans for a free-running ECU, run end to end (hil.plans._runner): wait_until steps that hold,
-time out or are still pending when the run ends."""
+time out or are still pending when the run ends, and arrives/absent checks on the frames."""
 
 from __future__ import annotations
 
@@ -134,3 +134,38 @@ def test_a_plan_without_a_wait_has_no_wait_observer(tmp_path):
     assert obs.waits is None and obs.frames is not None  # its bus check reads frames
     assert not any(type(o).__name__ == "WaitSteps" for o in obs.all())
 
+
+ARRIVALS = """\
+duration: 1.2 s
+scenario:
+  steering:
+    - {ramp_to: 5 deg, over: 0.4 s}
+    - {hold: 0.8 s}
+faults:
+  # the plant sends no PlantFast for 30 ms: the ECU, answering each, sends no EcuCommand either
+  - {at: 0.5 s, duration: 30 ms, kind: drop, message: PlantFast}
+assertions:
+  - {arrives: EcuStatus, window: [0.2 s, 0.4 s]}
+  - {arrives: EcuStatus, window: [0.2 s, 0.4 s], at_least: 25}
+  - {arrives: HarnessControl}
+  - {absent: EcuCommand, window: [0.505 s, 0.525 s]}
+  - {absent: EcuCommand, window: [0.4 s, 0.52 s]}
+  - {absent: PlantFast, window: [0.5 s, 0.529 s]}
+  - {arrives: PlantFast, window: [0.1001 s, 0.1005 s]}
+"""
+
+
+def test_arrives_and_absent_on_the_frames_of_a_run(tmp_path):
+    (out,) = run_plan(_plan(tmp_path, ARRIVALS, "arrivals"), RunOptions(log_dir=None)).runs
+    got = [(r.name, r.status, r.value) for r in out.results]
+    assert got == [
+        ("arrives(EcuStatus) in [0.2 s, 0.4 s] >= 1", "pass", 20),
+        ("arrives(EcuStatus) in [0.2 s, 0.4 s] >= 25", "fail", 20),
+        ("arrives(HarnessControl) >= 1", "fail", 0),  # the harness never sends it
+        ("absent(EcuCommand) in [0.505 s, 0.525 s]", "pass", 0),
+        ("absent(EcuCommand) in [0.4 s, 0.52 s]", "fail", 100),
+        ("absent(PlantFast) in [0.5 s, 0.529 s]", "pass", 0),
+        ("arrives(PlantFast) in [0.1001 s, 0.1005 s] >= 1", "inconclusive", pytest.approx(np.nan, nan_ok=True)),
+    ]
+    assert out.verdict == "fail"
+    assert out.results[-1].detail == "no control period starts in [0.1001 s, 0.1005 s]"
