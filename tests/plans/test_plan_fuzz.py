@@ -81,6 +81,8 @@ SEGMENT = st.deferred(lambda: st.one_of(
     st.fixed_dictionaries({"sine": st.fixed_dictionaries({"amplitude": _q("angle", 0, 0.1), "frequency": _q(
         "frequency", 0.2, 5)}, optional={"cycles": st.floats(0.25, 3), "offset": _q("angle", -0.1, 0.1)})}),
     st.fixed_dictionaries({"repeat": st.integers(1, 3), "segments": st.lists(SEGMENT, min_size=1, max_size=2)}),
+    st.builds(lambda op, v, a, t: {"wait_until": "SteerAngle", op: v, "abs": a, "timeout": t},
+              st.sampled_from(["below", "at_most", "above", "at_least"]), _q("angle", -0.1, 0.1), st.booleans(), TIME),
 ))
 SPEED = st.one_of(_q("speed", 0, 25), st.lists(st.one_of(
     st.fixed_dictionaries({"at": SHORT, "set": _q("speed", 0, 25)}),
@@ -107,6 +109,8 @@ ASSERTION = st.one_of(
     st.builds(lambda op, v: {"metric": "E_R", op: v}, OPS, _q("energy", 0, 10)),
     st.builds(lambda op, v, m: {"bus": "frames", "message": m, op: v}, OPS, st.integers(0, 1000), MESSAGES),
     st.builds(lambda v: {"bus": "cycle_time_violations", "tolerance": v, "at_most": 0}, _q("ratio", 0.01, 0.5)),
+    st.builds(lambda m, w: {"absent": m, "window": w}, MESSAGES, WINDOW),
+    st.builds(lambda m, n: {"arrives": m, "at_least": n}, MESSAGES, st.integers(1, 100)),
     st.builds(lambda v: {"event": "safe_state", "after_fault": 0, "within": v},
               st.one_of(_q("time", 0, 0.01), st.builds("{} periods".format, st.integers(0, 10)))),
 )
@@ -231,6 +235,8 @@ def _check_limit(chk: object, d: float) -> None:
         assert 0 <= lim.value <= d + 1e-9, chk
     elif isinstance(chk, (A.BusCheck, A.EventCheck)):
         assert lim.value >= 0, chk
+    elif isinstance(chk, A.ArrivalCheck):
+        assert 1 <= chk.count <= 1e12 if chk.present else lim.value == 0, chk
     else:
         nat = chk.native  # type: ignore[attr-defined]
         assert abs(lim.value * nat.scale) <= MAGNITUDE[nat.dimension][0], chk
@@ -250,6 +256,11 @@ def _check_ranges(plan: Plan) -> None:
         assert S.tick_of(e.at, T) < n, e
     for p in S.layout(plan.scenario.steering):
         assert 0 <= p.t0 <= p.t1 <= d + 1e-9, p
+        if p.wait is not None:  # a timeout that ends within the run, on a limit |x| can meet
+            assert 0 < p.wait.timeout and p.t0 + p.wait.timeout <= d + 1e-9, p
+            lim = p.wait.condition.limit
+            if p.wait.condition.abs:
+                assert lim.value > 0 if lim.op == "below" else lim.op in ("above", "at_least") or lim.value + lim.tol >= 0, p
     for lo, hi, e in S.speed_extremes(plan.scenario.speed):
         assert -1e-9 <= lo <= hi <= MAGNITUDE["speed"][0] * (1 + 1e-12), e
     for chk in plan.assertions:

@@ -144,3 +144,7 @@ def test_hil_validate_exits_2_on_a_bad_wait(tmp_path, capsys):
     assert err.startswith(f"hil validate: error: {p}:5: key 'scenario.steering[1].timeout': expected a timeout that ends within the run")
     assert "\n" not in err
 
+
+
+def test_the_shipped_wait_plan_validates():
+    assert main(["validate", str(ROOT / "test_plans" / "wait_for_return.yaml")]) == 0
