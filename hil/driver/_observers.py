@@ -228,6 +228,38 @@ def _default_signals() -> dict[str, tuple[str, float]]:
     return dict(_default_signals_cached())
 
 
+def channel_reader(node: Any, name: str, on_bus: Mapping[str, Callable[[np.ndarray], np.ndarray]] | None = None,
+                   signals: Mapping[str, tuple[str, float]] | None = None) -> Callable[[], float]:
+    """The value channel `name` has now, as TraceRecorder records it (its derived quantity; a DBC
+    signal as its quantity times the factor; for what a node publishes, what a receiver decodes
+    from the bus): for what a run judges while it goes (a plan's waits). `t` is the node's time.
+    signals: as TraceRecorder's (default: the default contract's). KeyError for an unknown name."""
+    if name == "t":
+        return lambda: float(node.t)
+    signals = dict(signals) if signals is not None else _default_signals()
+    quantity, factor = (name, 1.0) if name in CHANNELS else signals[name]
+    source, key, _ = CHANNELS[quantity]
+    if source in ("x", "aux", "u", "meas"):  # arrays the plant and the sensor model update in place
+        arr = node.sensors.out if source == "meas" else getattr(node.plant, source)
+        raw = lambda: float(arr[key])  # noqa: E731
+    else:
+        read = _reader(node, source, key)
+        raw = lambda: read(node)  # noqa: E731
+    published = name in QUANTITY_CHANNELS or name in signals
+    fix = [f for f in (_post(node.plant.p).get(quantity), (lambda a: a * factor) if factor != 1.0 else None,
+                       (on_bus or {}).get(name) if published else None) if f is not None]
+    if not fix:
+        return raw
+
+    def value() -> float:
+        a = np.array([raw()])
+        for f in fix:
+            a = f(a)
+        return float(a[0])
+
+    return value
+
+
 def _reader(node: Any, source: str, key: Any) -> Callable[[Any], float]:
     if source == "node":
         return lambda n: float(getattr(n, key))
@@ -298,23 +330,36 @@ class EventEdges(Observer):
 
 class FrameTimes(Observer):
     """What the bus checks of a plan read: the times of every frame per message, and of the
-    frames with an ID the contract does not have."""
+    frames with an ID the contract does not have.
 
-    def __init__(self, id_names: dict[int, str], clock: RunClock) -> None:
-        self.id_names = id_names
+    names: keep only these messages (and no unexpected IDs); None: all. lengths (ID -> DLC): also
+    keep, in `malformed`, the times of the frames of a known ID that were not valid (another DLC,
+    an error or remote frame), for the `arrives` checks."""
+
+    def __init__(self, id_names: dict[int, str], clock: RunClock, *, names: Iterable[str] | None = None,
+                 lengths: Mapping[int, int] | None = None) -> None:
+        keep = None if names is None else set(names)
+        self.id_names = {i: n for i, n in id_names.items() if keep is None or n in keep}
         self.clock = clock
+        self.lengths = dict(lengths) if lengths is not None else None
         self.frames: dict[str, list[float]] = {}
+        self.malformed: dict[str, list[float]] = {}
         self.unexpected: list[float] = []
         self.unexpected_ids: set[int] = set()
+        self._unexpected = keep is None  # filtered, another message is not unexpected
 
     def on_frame(self, direction: str, msg: can.Message) -> None:
-        t = self.clock.frame_time(msg)
         name = self.id_names.get(msg.arbitration_id)
         if name is None:
-            self.unexpected.append(t)
-            self.unexpected_ids.add(msg.arbitration_id)
-        else:
-            self.frames.setdefault(name, []).append(t)
+            if self._unexpected:
+                self.unexpected.append(self.clock.frame_time(msg))
+                self.unexpected_ids.add(msg.arbitration_id)
+            return
+        t = self.clock.frame_time(msg)
+        self.frames.setdefault(name, []).append(t)
+        if self.lengths is not None and (len(msg.data) != self.lengths.get(msg.arbitration_id)
+                                         or msg.is_error_frame or msg.is_remote_frame):
+            self.malformed.setdefault(name, []).append(t)
 
 
 def receivers(node: Any, ecu: Any) -> list[tuple[str, Any]]:
