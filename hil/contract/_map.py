@@ -306,6 +306,8 @@ def _protection(r: _Reader, node: yaml.Node, key: str, msg: Any) -> Protection:
         crc, counter = signal("crc"), signal("counter")
         if crc.length not in (8, 16, 32):
             raise r.error(m["crc"][1], f"{key}.crc", f"a CRC signal is 8, 16 or 32 bits, {crc.name} has {crc.length}")
+        if kw.get("data_id", 0) > 0xFFFF:
+            raise r.error(m["data_id"][1], f"{key}.data_id", "a custom layout's CRC covers a 16-bit data ID")
         kw.update(crc_start=crc.start, crc_bits=crc.length, counter_start=counter.start, counter_bits=counter.length)
     p = Protection(profile, **kw)
     size = p.header_bytes()
@@ -351,7 +353,7 @@ def _binding(r: _Reader, knode: yaml.Node, vnode: yaml.Node, key: str, sig: Any,
         raise r.error(vnode, key, f"unknown quantity {qname!r}{did_you_mean(qname, QUANTITIES)}")
     if q.sender != sender:
         raise r.error(vnode, key, f"{qname} is sent by the {q.sender}, {msg.name} by the {sender}")
-    factor = _factor(r, vnode, key, unit if unit is not None else (sig.unit or ""), q.unit, qname)
+    factor = _factor(r, vnode, key, unit if unit is not None else (sig.unit or ""), q)
     lo, hi = sorted((q.low * factor, q.high * factor))
     s_lo = sig.minimum if sig.minimum is not None else _raw_limit(sig, low=True)
     s_hi = sig.maximum if sig.maximum is not None else _raw_limit(sig, low=False)
@@ -365,14 +367,18 @@ def _binding(r: _Reader, knode: yaml.Node, vnode: yaml.Node, key: str, sig: Any,
     return Binding(sig.name, qname, factor, mux, knode.start_mark.line + 1)
 
 
-def _factor(r: _Reader, node: yaml.Node, key: str, unit: str, native: str, qname: str) -> float:
-    """signal value per native value: 1.0 for the same unit (exactly, so values pass bit for bit)."""
+def _factor(r: _Reader, node: yaml.Node, key: str, unit: str, q: Any) -> float:
+    """signal value per native value: 1.0 for the same unit (exactly, so values pass bit for bit).
+    A quantity whose native unit is "-" is a plain number of its dimension (brake_duty: a ratio,
+    so a signal in % carries 100 times it)."""
     plain = ("", "-", "1")
+    native = q.unit
     if unit == native or (unit in plain and native in plain):
         return 1.0
-    a, b = dimension_of(unit), dimension_of(native)
+    a = dimension_of(unit)
+    b = (q.dimension, 1.0) if native in plain else dimension_of(native)
     if a is None or b is None or a[0] != b[0]:
-        raise r.error(node, key, f"unit {unit!r} does not convert to {qname}'s {native!r}")
+        raise r.error(node, key, f"unit {unit!r} does not convert to {q.name}'s {native!r}")
     return b[1] / a[1]
 
 

@@ -13,9 +13,10 @@ Standard layouts, header at byte `offset` (autosar-e2e's own, checked in tests/c
     P06       CRC16 at o, o+1; length u16; counter 0..255 at o+4: 5 bytes
     P07       CRC64, length u32, counter u32, data ID u32 from o: 20 bytes
 
-A matrix that puts counter and CRC elsewhere names their signals (`crc_signal`, `counter_signal`):
-the CRC is then the profile's CRC over the data ID (2 bytes, little-endian) and every byte of
-the frame but the CRC's own, and the counter counts through its signal's bit width. That layer
+A matrix that puts counter and CRC elsewhere names their signals (`crc: SIGNAL`, `counter: SIGNAL`):
+the CRC is then chosen by the CRC signal's width, whatever the profile (8 bits: CRC-8 SAE J1850,
+16: CRC-16/CCITT-FALSE, 32: CRC-32 of Ethernet), over the data ID (16 bits, 2 bytes little-endian)
+and every byte of the frame but the CRC's own, and the counter counts through its signal's bit width. That layer
 is ours, not AUTOSAR's: say so to whoever writes the ECU (docs/ecu-integration.md).
 """
 

@@ -124,7 +124,7 @@ def open_nodes(factory: BusFactory, contract: Contract, params: PlantParams, con
         if controller is not None:
             buses.append(factory())
             ecu = EcuNode(buses[1], contract, controller, period=plant.period,
-                          max_delta_counter=plant.codec.messages["EcuCommand"].receiver.max_delta_counter)
+                          max_delta_counter=plant.codec.messages[contract.role("command").name].receiver.max_delta_counter)
     except BaseException:
         Nodes(None, None, buses).close()  # type: ignore[arg-type]
         raise

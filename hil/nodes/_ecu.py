@@ -124,6 +124,8 @@ class EcuNode:
         # the tick's counter, echoed in the answer (P02 at its standard layout: byte 1's low nibble)
         self._tick_counter = (lambda d: d[1] & 0x0F) if p.standard_p02 else (p.counter if p.modulus else (lambda d: 0))
         self._tick_crc = p.crc_ok
+        # the fresh-tick-0 rule reads the plant state from the tick: without it, no such rule
+        self._fresh_rule = tick.binding("plant_state") is not None
         control = contract.role("control")
         self._control_id = control.key if control is not None else -1
         # per received key: (dlc, E2E check, decoder); the tick decodes straight to the tuple
@@ -234,8 +236,8 @@ class EcuNode:
         if len(data) != dlc:
             st.bad_dlc += 1
             return False
-        if (fid == self._fast_id and not self._fresh and self._tick_counter(data) == 0 and self._tick_crc(data)
-                and decode(data)[0] == _INIT):
+        if (fid == self._fast_id and not self._fresh and self._fresh_rule and self._tick_counter(data) == 0
+                and self._tick_crc(data) and decode(data)[0] == _INIT):
             self.new_run()  # a plant starting afresh without the run protocol (docs/ecu-integration.md)
         if check(data, self.ticks * self.period) not in _VALID:
             return False
