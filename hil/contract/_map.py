@@ -409,6 +409,14 @@ def _check_whole(r: _Reader, iomap: IoMap, node: yaml.Node) -> None:
     tick = iomap.role("tick")
     if cmd is not None and cmd.pairing == "echo" and tick is not None and tick.protection.modulus == 0:
         raise r.error(node, f"messages.{tick.name}.protection", "pairing by echo needs a counter in the tick")
+    if cmd is not None and cmd.pairing == "echo" and tick is not None:
+        b = cmd.binding("seq_echo")
+        sig = iomap.database.get_message_by_name(cmd.name).get_signal_by_name(b.signal)
+        top = sig.maximum if sig.maximum is not None else _raw_limit(sig, low=False)
+        if top < (tick.protection.modulus - 1) * b.factor:
+            raise ContractError(f"{r.path}:{b.line}", f"key 'messages.{cmd.name}.signals.{b.signal}': {b.signal} "
+                                                       f"(up to {top:g}) cannot echo {tick.name}'s counter, which "
+                                                       f"counts 0..{tick.protection.modulus - 1}")
 
 
 __all__ = ["Binding", "IoMap", "LAYOUTS", "MappedMessage", "PAIRINGS", "ROLES", "load_map"]

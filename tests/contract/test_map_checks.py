@@ -52,3 +52,26 @@ def test_a_custom_layout_takes_a_16_bit_data_id(tmp_path):
     frame = codec.encode("PlantFast", {"BusVoltage": 12.0}, counter=3)
     _, values, status = codec.decode(0x100, frame, 0.0)
     assert status.valid and values["BusVoltage"] == pytest.approx(12.0) and values["PlantFast_Counter"] == 3
+
+
+
+def test_an_echo_signal_holds_every_value_of_the_tick_counter(tmp_path):
+    """A tick whose counter counts 0..255 (a custom layout with an 8-bit counter): a 4-bit SeqEcho
+    cannot echo it. The map loaded, and in lockstep every command from tick 16 on was stale
+    (lockstep timeouts, then "controller silent"); now it is refused at its line."""
+    dbc = DEFAULT_DBC.read_text("cp1252")
+    lines = [ln for ln in dbc.splitlines() if "PlantFast_State" not in ln]  # its bits become the counter's
+    dbc = "\n".join(lines).replace('SG_ PlantFast_Counter : 8|4@1+ (1,0) [0|15]', 'SG_ PlantFast_Counter : 8|8@1+ (1,0) [0|255]')
+    (tmp_path / "m.dbc").write_text(dbc + "\n", "cp1252")
+    text = DEFAULT_MAP.read_text().replace("dbc: sbw_hil.dbc", "dbc: m.dbc")
+    text = "\n".join(ln for ln in text.splitlines() if ln.strip() != "PlantFast_State: plant_state")
+    old = "  PlantFast:\n    role: tick\n    protection: {profile: P02}"
+    assert old in text
+    custom = "  PlantFast:\n    role: tick\n    protection: {profile: P02, crc: PlantFast_CRC, counter: PlantFast_Counter}"
+    (tmp_path / "m.yaml").write_text(text.replace(old, custom))
+    with pytest.raises(ContractError) as e:
+        load_contract(None, tmp_path / "m.yaml")
+    assert re.fullmatch(r".*m\.yaml:\d+: key 'messages\.EcuCommand\.signals\.SeqEcho': SeqEcho \(up to 15\) cannot "
+                        r"echo PlantFast's counter, which counts 0\.\.255", str(e.value))
+    (tmp_path / "m.yaml").write_text(text.replace(old, custom).replace("pairing: echo", "pairing: order"))
+    assert load_contract(None, tmp_path / "m.yaml").role("tick").protection.modulus == 256
