@@ -21,4 +21,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         print("hil: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # stdout's reader left (`hil run ... | head`): the logs are closed already
+        import os
+        import sys
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python's advice: no flush error at exit
+        return 141  # as a shell reports a process ended by SIGPIPE
     return 130 if signalled() and rc == 0 else rc

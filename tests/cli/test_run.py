@@ -147,3 +147,11 @@ def test_a_plan_names_its_contract_and_the_command_line_overrides_it(tmp_path, c
     assert main(["validate", str(plan)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "key 'contract'" in err and "missing.yaml" in err
+
+
+def test_output_into_a_closed_pipe_is_no_traceback():
+    """`hil validate test_plans | head -1`: the reader has left; hil exits 141, without a traceback."""
+    code = ("import os, sys; r, w = os.pipe(); os.close(r); os.dup2(w, 1); from hil.cli import main; "
+            f"sys.exit(main(['validate', {str(ROOT / 'test_plans')!r}]))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 141 and "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr, r.stderr
