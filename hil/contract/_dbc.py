@@ -237,6 +237,12 @@ class Contract:
     map: IoMap | None = field(default=None, repr=False, compare=False)
     node_names: Mapping[str, str] = field(default_factory=dict)  # "plant" | "ecu" | "harness" -> DBC node
     ignored_keys: frozenset[int] = frozenset()  # DBC messages the map leaves out: never sent, ignored
+    data_bitrate: int = 0  # CAN FD data phase (the DBC's BaudrateCANFD); 0: not given
+
+    @property
+    def has_fd(self) -> bool:
+        """True if a mapped message is a CAN FD frame: the bus must be opened for CAN FD."""
+        return any(m.is_fd for m in self.messages)
 
     @property
     def map_path(self) -> Path | None:
@@ -411,6 +417,7 @@ def load_contract(path: str | Path | None = None, map_path: str | Path | None = 
         raise ContractError(iomap.dbc, "; ".join(problems))
     version = _network_attr(db, "SbwHilProtocolVersion")
     bitrate = _network_attr(db, "Baudrate")
+    data_bitrate = _network_attr(db, "BaudrateCANFD")
     ignored = frozenset(m.frame_id | EXTENDED_KEY if m.is_extended_frame else m.frame_id
                         for m in db.messages if m.name not in mapped)
     return Contract(
@@ -424,6 +431,7 @@ def load_contract(path: str | Path | None = None, map_path: str | Path | None = 
         map=iomap,
         node_names=dict(iomap.nodes),
         ignored_keys=ignored - keys,
+        data_bitrate=int(data_bitrate) if isinstance(data_bitrate, int) and data_bitrate > 0 else 0,
     )
 
 
@@ -925,9 +933,31 @@ class Codec:
 # ---------------------------------------------------------------------------- schedule
 
 
-def frame_bits(dlc: int) -> int:
-    """Worst-case classic CAN 11-bit frame length incl. stuffing and IFS (can-utils canframelen)."""
-    return 55 + 10 * dlc
+def frame_bits(dlc: int, extended: bool = False) -> int:
+    """Worst-case classic CAN frame length incl. stuffing and IFS (can-utils canframelen):
+    55 + 10 n bits with an 11-bit ID, 80 + 10 n with a 29-bit one."""
+    return (80 if extended else 55) + 10 * dlc
+
+
+def fd_frame_bits(dlc: int, extended: bool = False) -> tuple[int, int]:
+    """Worst-case CAN FD frame length (ISO 11898-1:2015) as (bits at the nominal bit rate, bits
+    at the data bit rate): SOF to BRS with its stuff bits, then ACK, EOF and IFS at the nominal
+    rate; ESI, DLC and data with worst-case stuffing, the stuff count, the CRC (17 bits up to 16
+    bytes, 21 above) with its fixed stuff bits and the CRC delimiter at the data rate."""
+    head = 36 if extended else 17
+    nominal = head + (head - 1) // 4 + 12
+    data = 5 + 8 * dlc
+    crc = 4 + (17 if dlc <= 16 else 21)
+    return nominal, data + data // 4 + crc + -(-crc // 4) + 1
+
+
+def frame_time_us(spec: MessageSpec, bitrate: int, data_bitrate: int) -> float:
+    """A message's worst-case time on the wire: classic at `bitrate`, CAN FD with its data phase
+    at `data_bitrate` (bit-rate switching)."""
+    if not spec.is_fd:
+        return frame_bits(spec.dlc, spec.is_extended) * 1e6 / bitrate
+    nominal, data = fd_frame_bits(spec.dlc, spec.is_extended)
+    return nominal * 1e6 / bitrate + data * 1e6 / data_bitrate
 
 
 @dataclass(frozen=True)
@@ -939,30 +969,49 @@ class ScheduleRow:
     dlc: int
     cycle_ms: int  # 0 = event, not part of the cyclic load
     offset_ms: int
-    bits_per_frame: int
+    bits_per_frame: int  # CAN FD: nominal + data-phase bits
     load_percent: float
+    is_extended: bool = False
+    is_fd: bool = False
+    wire_us: float = 0.0  # the frame's time on the wire
 
 
-def schedule(contract: Contract, bitrate: int = DEFAULT_BITRATE) -> list[ScheduleRow]:
-    """One row per message in priority order (lowest ID first)."""
+def _rates(contract: Contract, bitrate: int, data_bitrate: int | None) -> int:
+    """The data bit rate of CAN FD frames: given, else the DBC's BaudrateCANFD, else `bitrate`."""
     if bitrate <= 0:
         raise ValueError(f"bitrate must be positive, got {bitrate}")
+    data = data_bitrate if data_bitrate is not None else contract.data_bitrate or bitrate
+    if data <= 0:
+        raise ValueError(f"data bitrate must be positive, got {data}")
+    return data
+
+
+def schedule(contract: Contract, bitrate: int = DEFAULT_BITRATE, data_bitrate: int | None = None) -> list[ScheduleRow]:
+    """One row per message in priority order (lowest ID first; an 11-bit ID before the 29-bit
+    ones it beats in arbitration)."""
+    data = _rates(contract, bitrate, data_bitrate)
     rows = []
-    for m in sorted(contract.messages, key=lambda m: m.frame_id):
-        bits = frame_bits(m.dlc)
-        load = 100.0 * bits * 1000.0 / m.cycle_ms / bitrate if m.cycle_ms > 0 else 0.0
+    for m in sorted(contract.messages, key=lambda m: (m.frame_id << 18 if not m.is_extended else m.frame_id,
+                                                      m.is_extended)):
+        wire = frame_time_us(m, bitrate, data)
+        if m.is_fd:
+            bits = sum(fd_frame_bits(m.dlc, m.is_extended))
+            load = 100.0 * wire / (m.cycle_ms * 1000.0) if m.cycle_ms > 0 else 0.0
+        else:
+            bits = frame_bits(m.dlc, m.is_extended)
+            load = 100.0 * bits * 1000.0 / m.cycle_ms / bitrate if m.cycle_ms > 0 else 0.0
         rows.append(
             ScheduleRow(
                 m.name, m.frame_id, m.sender, m.receivers, m.dlc,
-                m.cycle_ms, m.offset_ms, bits, load,
+                m.cycle_ms, m.offset_ms, bits, load, m.is_extended, m.is_fd, wire,
             )
         )
     return rows
 
 
-def bus_load(contract: Contract, bitrate: int = DEFAULT_BITRATE) -> float:
-    """Worst-case load of the cyclic schedule in percent of `bitrate`."""
-    return sum(r.load_percent for r in schedule(contract, bitrate))
+def bus_load(contract: Contract, bitrate: int = DEFAULT_BITRATE, data_bitrate: int | None = None) -> float:
+    """Worst-case load of the cyclic schedule in percent of the time on the wire."""
+    return sum(r.load_percent for r in schedule(contract, bitrate, data_bitrate))
 
 
 @dataclass(frozen=True)
@@ -973,36 +1022,44 @@ class BusiestTick:
     messages: tuple[str, ...]
 
 
-def busiest_tick(contract: Contract, bitrate: int = DEFAULT_BITRATE) -> BusiestTick:
-    """The 1 ms tick carrying the most cyclic frames. The average load hides bursts: with all
-    offsets 0, tick 0 would carry every message (1.33 ms of wire time at 500 kbit/s)."""
-    if bitrate <= 0:
-        raise ValueError(f"bitrate must be positive, got {bitrate}")
+def busiest_tick(contract: Contract, bitrate: int = DEFAULT_BITRATE, data_bitrate: int | None = None) -> BusiestTick:
+    """The 1 ms tick carrying the most cyclic frames (the longest time on the wire). The average
+    load hides bursts: with all offsets 0, tick 0 would carry every message (1.33 ms of wire time
+    at 500 kbit/s)."""
+    data = _rates(contract, bitrate, data_bitrate)
     cyclic = [m for m in contract.messages if m.cycle_ms > 0]
     if not cyclic:
         return BusiestTick(0, 0, 0.0, ())
+    fd = any(m.is_fd for m in cyclic)
     hyper = math.lcm(*(m.cycle_ms for m in cyclic))
-    best = BusiestTick(0, -1, 0.0, ())
+    best = BusiestTick(0, -1, -1.0, ())
     for k in range(hyper):
         sent = [m for m in cyclic if k % m.cycle_ms == m.offset_ms]
-        bits = sum(frame_bits(m.dlc) for m in sent)
-        if bits > best.bits:
-            best = BusiestTick(k, bits, bits * 1e6 / bitrate, tuple(m.name for m in sent))
+        bits = sum(sum(fd_frame_bits(m.dlc, m.is_extended)) if m.is_fd else frame_bits(m.dlc, m.is_extended)
+                   for m in sent)
+        wire = sum(frame_time_us(m, bitrate, data) for m in sent) if fd else bits * 1e6 / bitrate
+        if wire > best.wire_us:
+            best = BusiestTick(k, bits, wire, tuple(m.name for m in sent))
     return best
 
 
-def format_schedule(contract: Contract, bitrate: int = DEFAULT_BITRATE) -> str:
-    rows = schedule(contract, bitrate)
+def format_schedule(contract: Contract, bitrate: int = DEFAULT_BITRATE, data_bitrate: int | None = None) -> str:
+    data = _rates(contract, bitrate, data_bitrate)
+    rows = schedule(contract, bitrate, data)
+    names = max([15, *(len(r.message) for r in rows)])
+    ids = [f"0x{r.frame_id:08X}" if r.is_extended else f"0x{r.frame_id:03X}" for r in rows]
+    width = max([5, *(len(i) for i in ids)])
     header = (
-        f"{'message':<15} {'id':>5}  {'sender':<7} {'receivers':<12} {'dlc':>3} {'cycle':>7} "
+        f"{'message':<{names}} {'id':>{width}}  {'sender':<7} {'receivers':<12} {'dlc':>3} {'cycle':>7} "
         f"{'offset':>6} {'bits':>4} {'load %':>7}"
     )
     lines = [f"CAN schedule of {contract.path} at {bitrate} bit/s", header, "-" * len(header)]
-    for r in rows:
+    for r, i in zip(rows, ids):
         cycle = f"{r.cycle_ms} ms" if r.cycle_ms else "event"
+        fd = f"  CAN FD, data phase at {data} bit/s: {r.wire_us:.0f} us" if r.is_fd else ""
         lines.append(
-            f"{r.message:<15} 0x{r.frame_id:03X}  {r.sender:<7} {','.join(r.receivers):<12} "
-            f"{r.dlc:>3} {cycle:>7} {r.offset_ms:>6} {r.bits_per_frame:>4} {r.load_percent:>7.2f}"
+            f"{r.message:<{names}} {i:>{width}}  {r.sender:<7} {','.join(r.receivers):<12} "
+            f"{r.dlc:>3} {cycle:>7} {r.offset_ms:>6} {r.bits_per_frame:>4} {r.load_percent:>7.2f}{fd}"
         )
     total = sum(r.load_percent for r in rows)
     verdict = "OK" if total <= LOAD_LIMIT_PERCENT else "TOO HIGH"
@@ -1010,7 +1067,7 @@ def format_schedule(contract: Contract, bitrate: int = DEFAULT_BITRATE) -> str:
     lines.append(
         f"worst-case cyclic bus load: {total:.2f} % (limit {LOAD_LIMIT_PERCENT:.0f} %): {verdict}"
     )
-    tick = busiest_tick(contract, bitrate)
+    tick = busiest_tick(contract, bitrate, data)
     fits = "fits the 1 ms tick" if tick.wire_us <= 1000.0 else "EXCEEDS the 1 ms tick"
     lines.append(
         f"busiest 1 ms tick: k = {tick.tick}, {tick.bits} bits = {tick.wire_us:.0f} us on the wire "

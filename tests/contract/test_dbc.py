@@ -23,7 +23,9 @@ from hil.contract._dbc import (
     RunControl,
     bus_load,
     busiest_tick,
+    fd_frame_bits,
     format_schedule,
+    frame_bits,
     load_contract,
     schedule,
 )
@@ -178,6 +180,16 @@ def test_busiest_tick_fits_one_millisecond(contract, tmp_path) -> None:
     burst = busiest_tick(load_contract(path), 500_000)
     assert (burst.tick, burst.bits) == (0, 665)
     assert dbc_command(str(path), 500_000) == 1
+
+
+def test_frame_lengths_of_29_bit_and_can_fd_frames() -> None:
+    """Worst-case bits: classic 55 + 10 n (11-bit ID), 80 + 10 n (29-bit); CAN FD as (nominal,
+    data phase): SOF..BRS with stuffing + ACK/EOF/IFS, and ESI/DLC/data with stuffing + stuff count,
+    CRC17 (up to 16 bytes) or CRC21 with fixed stuff bits + CRC delimiter."""
+    assert (frame_bits(8), frame_bits(8, extended=True), frame_bits(0, extended=True)) == (135, 160, 80)
+    assert fd_frame_bits(8) == (33, 5 + 64 + 17 + 21 + 6 + 1)
+    assert fd_frame_bits(16) == (33, 194) and fd_frame_bits(16, extended=True) == (56, 194)
+    assert fd_frame_bits(64) == (33, 5 + 512 + 129 + 25 + 7 + 1)
 
 
 def _random_physical(rng: random.Random, spec) -> dict[str, float]:
