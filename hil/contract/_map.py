@@ -102,7 +102,9 @@ class _Reader:
         self.dbc: Path | None = None  # named in errors about what the DBC lacks
 
     def error(self, node: yaml.Node | None, key: str, problem: str) -> ContractError:
-        line = node.start_mark.line + 1 if node is not None else 1
+        return self.error_at(node.start_mark.line + 1 if node is not None else 1, key, problem)
+
+    def error_at(self, line: int, key: str, problem: str) -> ContractError:
         return ContractError(f"{self.path}:{line}", f"key {key!r}: {problem}")
 
     def mapping(self, node: yaml.Node, key: str, allowed: tuple[str, ...]) -> dict[str, tuple[yaml.Node, yaml.Node]]:
@@ -351,7 +353,7 @@ def _binding(r: _Reader, knode: yaml.Node, vnode: yaml.Node, key: str, sig: Any,
         raise r.error(vnode, key, f"unknown quantity {qname!r}{did_you_mean(qname, QUANTITIES)}")
     if q.sender != sender:
         raise r.error(vnode, key, f"{qname} is sent by the {q.sender}, {msg.name} by the {sender}")
-    factor = _factor(r, vnode, key, unit if unit is not None else (sig.unit or ""), q.unit, qname)
+    factor = _factor(r, vnode, key, unit if unit is not None else (sig.unit or ""), q, qname)
     lo, hi = sorted((q.low * factor, q.high * factor))
     s_lo = sig.minimum if sig.minimum is not None else _raw_limit(sig, low=True)
     s_hi = sig.maximum if sig.maximum is not None else _raw_limit(sig, low=False)
@@ -365,12 +367,15 @@ def _binding(r: _Reader, knode: yaml.Node, vnode: yaml.Node, key: str, sig: Any,
     return Binding(sig.name, qname, factor, mux, knode.start_mark.line + 1)
 
 
-def _factor(r: _Reader, node: yaml.Node, key: str, unit: str, native: str, qname: str) -> float:
-    """signal value per native value: 1.0 for the same unit (exactly, so values pass bit for bit)."""
+def _factor(r: _Reader, node: yaml.Node, key: str, unit: str, q: Any, qname: str) -> float:
+    """signal value per native value: 1.0 for the same unit (exactly, so values pass bit for bit).
+    A ratio in "-" (brake_duty) is a fraction: a signal in % carries 100 times it."""
     plain = ("", "-", "1")
+    native = q.unit
     if unit == native or (unit in plain and native in plain):
         return 1.0
-    a, b = dimension_of(unit), dimension_of(native)
+    a = dimension_of(unit)
+    b = (q.dimension, 1.0) if native in plain and q.dimension == "ratio" else dimension_of(native)
     if a is None or b is None or a[0] != b[0]:
         raise r.error(node, key, f"unit {unit!r} does not convert to {qname}'s {native!r}")
     return b[1] / a[1]
@@ -388,8 +393,8 @@ def _check_whole(r: _Reader, iomap: IoMap, node: yaml.Node) -> None:
     for m in iomap.messages:
         for b in m.bindings:
             if b.quantity in seen and b.quantity != "plant_state":  # the state goes in tick and status
-                raise r.error(node, f"messages.{m.name}.signals.{b.signal}",
-                              f"{b.quantity} is bound twice ({seen[b.quantity]} and {m.name}.{b.signal})")
+                raise r.error_at(b.line, f"messages.{m.name}.signals.{b.signal}",
+                                 f"{b.quantity} is bound twice ({seen[b.quantity]} and {m.name}.{b.signal})")
             seen.setdefault(b.quantity, f"{m.name}.{b.signal}")
     for role in ("tick", "command"):
         if sum(m.role == role for m in iomap.messages) != 1:
@@ -403,6 +408,15 @@ def _check_whole(r: _Reader, iomap: IoMap, node: yaml.Node) -> None:
     tick = iomap.role("tick")
     if cmd is not None and cmd.pairing == "echo" and tick is not None and tick.protection.modulus == 0:
         raise r.error(node, f"messages.{tick.name}.protection", "pairing by echo needs a counter in the tick")
+    if cmd is not None and cmd.pairing == "echo" and tick is not None:
+        b = cmd.binding("seq_echo")
+        sig = iomap.database.get_message_by_name(cmd.name).get_signal_by_name(b.signal)
+        top = sig.maximum if sig.maximum is not None else _raw_limit(sig, low=False)
+        last = tick.protection.modulus - 1
+        if top < last * b.factor:
+            raise r.error_at(b.line, f"messages.{cmd.name}.signals.{b.signal}",
+                             f"{b.signal} (up to {top:g}) cannot echo {tick.name}'s counter 0..{last} "
+                             f"({tick.protection.kind})")
 
 
 __all__ = ["Binding", "IoMap", "LAYOUTS", "MappedMessage", "PAIRINGS", "ROLES", "load_map"]
