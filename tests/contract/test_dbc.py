@@ -192,6 +192,24 @@ def test_frame_lengths_of_29_bit_and_can_fd_frames() -> None:
     assert fd_frame_bits(64) == (33, 5 + 512 + 129 + 25 + 7 + 1)
 
 
+def test_can_fd_frames_count_their_data_phase_at_the_data_bitrate(tmp_path) -> None:
+    """The example OEM matrix: a 16-byte CAN FD tick at 500 kbit/s with a 2 Mbit/s data phase
+    (BaudrateCANFD) is 33 bits + 194 bits = 66 + 97 us; a 29-bit frame 160 bits."""
+    oem = load_contract(map_path=DBC_PATH.parent / "examples" / "oem_sbw" / "map.yaml")
+    assert oem.data_bitrate == 2_000_000 and oem.has_fd and not load_contract().has_fd
+    rows = {r.message: r for r in schedule(oem, 500_000)}
+    tick, diag = rows["VDM_SteerActuatorState"], rows["VDM_DiagState"]
+    assert (tick.is_fd, tick.bits_per_frame, tick.wire_us, tick.load_percent) == (
+        True, 227, pytest.approx(163.0), pytest.approx(16.3))
+    assert (diag.is_extended, diag.bits_per_frame, diag.wire_us) == (True, 160, pytest.approx(320.0))
+    assert bus_load(oem, 500_000) == pytest.approx(49.02, abs=0.01)
+    assert bus_load(oem, 500_000, data_bitrate=500_000) > 60.0  # no bit-rate switch: too much
+    assert [r.message for r in schedule(oem)][-1] == "VDM_DiagState"  # a 29-bit ID loses arbitration
+    tick_ms = busiest_tick(oem, 500_000)
+    assert tick_ms.wire_us == pytest.approx(163 + 270 + 320) and "VDM_DiagState" in tick_ms.messages
+    assert "CAN FD, data phase at 2000000 bit/s: 163 us" in format_schedule(oem)
+
+
 def _random_physical(rng: random.Random, spec) -> dict[str, float]:
     values = {}
     for s in spec.signals:
