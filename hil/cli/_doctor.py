@@ -49,6 +49,8 @@ class Rtt:
     samples_ms: list[float] = field(default_factory=list)
     skipped: str | None = None  # why no probe was sent
     timeout_s: float = PROBE_TIMEOUT_S  # per probe
+    tick: str = "PlantFast"  # the contract's tick and command messages, as the lines name them
+    command: str = "EcuCommand"
 
     @property
     def max_ms(self) -> float:
@@ -58,9 +60,9 @@ class Rtt:
         if self.skipped:
             return f"not probed: {self.skipped}"
         if not self.answered:
-            return f"no answering ECU (no EcuCommand within {self.timeout_s * 1e3:.0f} ms of a PlantFast)"
+            return f"no answering ECU (no {self.command} within {self.timeout_s * 1e3:.0f} ms of a {self.tick})"
         s = sorted(self.samples_ms)
-        return (f"round trip PlantFast -> EcuCommand over {self.answered}/{self.sent} probes: "
+        return (f"round trip {self.tick} -> {self.command} over {self.answered}/{self.sent} probes: "
                 f"min {s[0]:.3f} ms, p50 {statistics.median(s):.3f} ms, max {s[-1]:.3f} ms")
 
 
@@ -161,8 +163,8 @@ def measure_rtt(bus: Any, contract: Any, n: int = N_PROBES, timeout_s: float = P
     while (left := end - time.monotonic()) > 0:  # is somebody else the plant?
         msg = bus.recv(left)
         if msg is not None and msg.arbitration_id == tick.frame_id and msg.is_extended_id == tick.is_extended:
-            return Rtt(skipped=f"a plant is already sending {tick.name} on this bus")
-    res = Rtt(timeout_s=timeout_s)
+            return Rtt(skipped=f"a plant is already sending {tick.name} on this bus", tick=tick.name, command=cmd.name)
+    res = Rtt(timeout_s=timeout_s, tick=tick.name, command=cmd.name)
     # the plant's other frames first, as a plant's tick 0, so the ECU holds sane slow values
     for spec in contract.sent_by("plant"):
         if spec.role != "tick":

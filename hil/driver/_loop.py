@@ -61,7 +61,9 @@ def run_loop(node: PlantNode, ecu: EcuNode | None, n_periods: int, observers: Se
     try:
         node.start()
         if ecu is None and alive_timeout_s is not None and not node.wait_for_ecu(alive_timeout_s):
-            raise ControllerSilent(f"no EcuCommand answered PlantFast within {alive_timeout_s:g} s")
+            c = node.contract
+            raise ControllerSilent(f"no {c.role('command').name} answered {c.role('tick').name} within "
+                                   f"{alive_timeout_s:g} s")
         poll = ecu.poll if ecu is not None else None
         pump = poll if node.lockstep else None
         step = node.step
@@ -124,7 +126,7 @@ def open_nodes(factory: BusFactory, contract: Contract, params: PlantParams, con
         if controller is not None:
             buses.append(factory())
             ecu = EcuNode(buses[1], contract, controller, period=plant.period,
-                          max_delta_counter=plant.codec.messages["EcuCommand"].receiver.max_delta_counter)
+                          max_delta_counter=plant.codec.receiver(contract.role("command").name).max_delta_counter)
     except BaseException:
         Nodes(None, None, buses).close()  # type: ignore[arg-type]
         raise

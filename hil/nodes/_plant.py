@@ -397,7 +397,7 @@ class PlantNode:
                 self._silent += 1
                 if self.silence_abort_periods is not None and self._silent >= self.silence_abort_periods:
                     self._abort(
-                        f"controller silent: no EcuCommand for {self._silent} periods "
+                        f"controller silent: no {self._cmd_codec.spec.name} for {self._silent} periods "
                         f"(lockstep timeout {self.lockstep_timeout_s:g} s each)"
                     )
                     return False
@@ -725,7 +725,7 @@ class PlantNode:
         self._next_slow = nxt
 
     def _send(self, mc: MessageCodec, values: dict, counter: int | None = None) -> None:
-        self._transmit(mc.spec.frame_id, mc.encode(values, counter))
+        self._transmit(mc.spec.key, mc.encode(values, counter))
 
     def _transmit(self, fid: int, data: bytes) -> None:
         """One encoded frame: tx faults, then the bus."""

@@ -263,7 +263,8 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
         if isinstance(e, BusError):
             raise RunError(str(e)) from None
         if isinstance(e, ControllerSilent):
-            raise RunError(f"{plan.path}: controller 'external': no EcuCommand answered PlantFast on {where} within "
+            raise RunError(f"{plan.path}: controller 'external': no {contract.role('command').name} answered "
+                           f"{contract.role('tick').name} on {where} within "
                            f"{opts.alive_timeout_s:g} s; is the ECU powered, on this bus and bitrate, and "
                            f"running?") from None
         raise

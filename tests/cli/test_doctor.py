@@ -60,3 +60,31 @@ def test_doctor_command_line(capsys):
     out = capsys.readouterr().out
     assert rc == 1 and "bus       FAILED: cannot open CAN bus interface=nosuch_interface" in out
     assert main(["doctor", "--rate", "0"]) == 2
+
+
+def test_doctor_probes_an_ecu_on_another_contract(virtual_bus):
+    """The example OEM contract: the probes are its CAN FD tick (P05 counters 0..31), the answers
+    its Motorola command echoing them; the report names the contract's messages."""
+    import threading
+    from pathlib import Path
+
+    from hil.cli._doctor import N_PROBES, measure_rtt
+    from hil.contract import load_contract
+    from hil.controllers.registry import make_controller
+    from hil.nodes import EcuNode
+    from plant_rt.params import PlantParams
+
+    oem = load_contract(map_path=Path(__file__).resolve().parents[2] / "dbc" / "examples" / "oem_sbw" / "map.yaml")
+    ecu = EcuNode(virtual_bus(), oem, make_controller("ladrc", PlantParams(), T=1e-3))
+    stop = threading.Event()
+    th = threading.Thread(target=ecu.run, args=(stop,), daemon=True)
+    th.start()
+    try:
+        rtt = measure_rtt(virtual_bus(), oem, listen_s=0.05, timeout_s=5.0)
+    finally:
+        stop.set()
+        th.join(10)
+    assert rtt.answered == rtt.sent == N_PROBES, rtt.line()
+    assert rtt.line().startswith(f"round trip VDM_SteerActuatorState -> SBW_ActuatorCmd over {N_PROBES}/{N_PROBES}")
+    st = ecu.stats()
+    assert st.answered == N_PROBES and st.e2e["VDM_SteerActuatorState"].wrong_crc == 0
