@@ -160,7 +160,13 @@ def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Na
     quantities = {name: _quantity_native(q.unit) for name, q in QUANTITIES.items() if name in QUANTITY_CHANNELS}
     sensors = {q: q for q in SENSOR_QUANTITIES}
     sensors.update({b.signal: b.quantity for m in contract.messages for b in m.bindings if b.quantity in sensors})
-    known = {**TRUTH_SIGNALS, **quantities, **dbc_signals}
+    # the default contract's names the contract in use lacks (none on the default contract itself)
+    default_signals, default_roles = _default_names()
+    aliases = default_signal_aliases(contract)
+    sensors.update({a: q for a, (q, _) in aliases.items() if q in sensors})
+    roles.update({old: roles[role] for old, role in default_roles if old not in messages and role in roles})
+    known = {**TRUTH_SIGNALS, **quantities, **{a: _dbc_native(default_signals[a][2]) for a in aliases},
+             **dbc_signals}
     if signals is None:
         sig: dict[str, Native] = known
     elif isinstance(signals, Mapping):
@@ -168,6 +174,27 @@ def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Na
     else:
         sig = {n: known.get(n, Native("dimensionless")) for n in signals}
     return Vocabulary(signals=sig, messages=messages, roles=roles, sensors=sensors)
+
+
+@functools.lru_cache(maxsize=1)
+def _default_names() -> tuple[dict[str, tuple[str, float, str]], tuple[tuple[str, str], ...]]:
+    """The default contract's bound signals, {signal: (quantity, factor, unit)}, and its messages
+    with a role, ((message, role), ...): dbc/sbw_hil.dbc with dbc/sbw_hil.map.yaml, read once."""
+    from hil.contract import load_contract
+
+    c = load_contract()
+    return ({b.signal: (b.quantity, b.factor, m.signal(b.signal).unit) for m in c.messages for b in m.bindings},
+            tuple((m.name, m.role) for m in c.messages if m.role))
+
+
+def default_signal_aliases(contract: Any) -> dict[str, tuple[str, float]]:
+    """The default contract's signal names `contract` does not bind, each as (quantity, factor):
+    on any contract such a name (SteerAngle) stands for the quantity the default map binds it to,
+    in the default signal's unit, as its message names (EcuCommand) stand for their role. So a
+    plan written for the default contract, as the shipped ones are, runs on any contract."""
+    bound = {b.signal for m in contract.messages for b in m.bindings}
+    return {s: (q, f) for s, (q, f, _) in _default_names()[0].items()
+            if s not in bound and s not in TRUTH_SIGNALS and s not in QUANTITIES}
 
 
 def _quantity_native(unit: str) -> Native:

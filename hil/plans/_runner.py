@@ -44,7 +44,7 @@ from plant_rt.params import PlantParams, apply_overrides
 from plant_rt.plant import Ledger
 
 from ._faults import FaultSchedule, PlanFaults
-from ._plan import ControllerSpec, Plan
+from ._plan import ControllerSpec, Plan, default_signal_aliases
 
 METRIC_KEYS = JSON_METRICS  # the --json "metrics" object (README), defined with the run figures
 
@@ -186,7 +186,7 @@ def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, par
         clock=clock,
         schedule=FaultSchedule(plan, timed, emit),
         traces=TraceRecorder(signals, plan.n_periods, on_bus=_on_bus(contract),  # u_dc_max is streamed apart
-                             signals=contract.signal_quantity()),
+                             signals={**default_signal_aliases(contract), **contract.signal_quantity()}),
         peaks=PeakFigures(),
         e2e=E2EErrorTimes(),
         events=EventEdges(params.bus.U_br, emit),
@@ -205,6 +205,9 @@ def _on_bus(contract: Contract) -> dict[str, Callable[[np.ndarray], np.ndarray]]
             out[b.signal] = to_bus
             out.setdefault(b.quantity, to_bus if b.factor == 1.0 else
                            (lambda x, to_bus=to_bus, f=b.factor: to_bus(x * f) / f))
+    for alias, (q, f) in default_signal_aliases(contract).items():  # SteerAngle on another contract
+        if q in out:
+            out[alias] = out[q] if f == 1.0 else (lambda x, to_bus=out[q], f=f: to_bus(x / f) * f)
     return out
 
 

@@ -67,6 +67,49 @@ def test_main_plan_passes_and_writes_a_log(tmp_path):
     assert log.frame_count == out.metrics["frames_tx"] + out.metrics["frames_rx"]
 
 
+OEM_MAP = ROOT / "dbc" / "examples" / "oem_sbw" / "map.yaml"
+
+
+@pytest.mark.parametrize("controller", ["ladrc", pytest.param("pi", marks=pytest.mark.slow),
+                                        pytest.param("pid", marks=pytest.mark.slow)])
+def test_main_plan_passes_on_the_example_oem_contract(tmp_path, controller):
+    """The main plan as shipped on dbc/examples/oem_sbw (a CAN FD tick, Motorola and multiplexed
+    messages, a 29-bit ID; P05, P01, a counter, none): its SteerAngle is the OEM's VDM_SteerAngle.
+    The log holds the FD and 29-bit frames as they went."""
+    from hil.contract import load_contract
+    from hil.logs import open_log
+    from hil.plans import vocabulary
+
+    oem = load_contract(map_path=OEM_MAP)
+    plan = load_plan(ROOT / "test_plans" / "return_to_center.yaml", vocabulary(oem))
+    (out,) = run_plan(plan, RunOptions(log_dir=tmp_path, controller=controller), contract=oem).runs
+    assert out.verdict == "pass", [r for r in out.results if not r.passed]
+    assert out.metrics["e2e_errors"] == 0 and out.metrics["u_dc_max"] < 13.6
+    peak = next(r.value for r in out.results if r.name.startswith("max(SteerAngle)"))
+    assert abs(peak * 10 - round(peak * 10)) < 1e-6  # as VDM_SteerAngle has it on the bus: 0.1 deg steps
+    frames = open_log(out.log).frames()
+    assert len(frames) == out.metrics["frames_tx"] + out.metrics["frames_rx"]
+    flags = {(r["id"], r["is_extended"], r["is_fd"], r["dlc"]) for r in frames}
+    assert (0x1A0, False, True, 16) in flags and (0x18FF1A10, True, False, 8) in flags
+    assert {r["id"] for r in frames} == {0x1A0, 0x1A4, 0x1B2, 0x1C6, 0x1F0, 0x18FF1A10}  # not 0x3E0
+
+
+def test_default_signal_names_stand_for_their_quantity_on_another_contract():
+    """SteerAngle (dbc/sbw_hil.dbc) is the steering angle on any contract: the main plan's
+    `{max: SteerAngle}` runs on the OEM matrix, whose angle signal is VDM_SteerAngle."""
+    from hil.contract import load_contract
+    from hil.plans import vocabulary
+    from hil.plans._plan import default_signal_aliases
+
+    oem = load_contract(map_path=OEM_MAP)
+    vocab = vocabulary(oem)
+    aliases = default_signal_aliases(oem)
+    assert aliases["SteerAngle"] == ("steer_angle", 1.0) and "VDM_SteerAngle" in vocab.signals
+    assert vocab.signals["SteerAngle"] == vocab.signals["steer_angle"]
+    assert vocab.sensors["SteerAngle"] == "steer_angle" and vocab.roles["EcuCommand"] == "SBW_ActuatorCmd"
+    assert default_signal_aliases(load_contract()) == {}  # the default contract has its own names
+
+
 def test_hands_off_plan_passes_for_every_controller():
     """A release raises DriverHandsOff; the ECU's active return regenerates (test_plans/hands_off_return.yaml)."""
     res = run_plan(load_plan(ROOT / "test_plans" / "hands_off_return.yaml"), RunOptions(log_dir=None))
