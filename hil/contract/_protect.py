@@ -37,6 +37,7 @@ LAYOUTS: dict[str, tuple[int, int, int, int]] = {
     "P05": (3, 2, 1, 256), "P06": (5, 4, 1, 256), "P07": (20, 12, 4, 1 << 32),
 }
 PROFILES = tuple(LAYOUTS)
+_CRC_AT = {"P01": 0, "P02": 0, "P11": 0, "P04": 8, "P05": 0, "P06": 0, "P07": 0}  # the CRC's first byte
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,19 @@ class Protection:
         if width == 0:  # CRC byte, then the counter nibble: the high nibble is payload
             return frozenset(range(o, o + 12))
         return frozenset(range(o, o + 8 * size))
+
+    def field_bit(self, what: str) -> tuple[int, int] | None:
+        """(byte, mask) of the least significant bit of its CRC ("crc") or its counter ("counter")
+        in the frame, where a fault flips one bit of it; None where the protection has none."""
+        if self.kind == "none" or (what == "crc" and self.kind == "counter"):
+            return None
+        if self.counter_start is not None:  # a plain counter or a custom layout
+            start = self.counter_start if what == "counter" else self.crc_start
+            return start // 8, 1 << (start % 8)
+        size, at, width, _ = LAYOUTS[self.kind]
+        if what == "counter":
+            return self.offset + at + max(width, 1) - 1, 0x01  # a big-endian counter's last byte
+        return self.offset + _CRC_AT[self.kind], 0x01
 
     # ---------------------------------------------------------------- per frame
     def counter(self, data: bytes) -> int:

@@ -21,7 +21,6 @@ from ._scenario import tick_of
 
 SENSOR_OF_QUANTITY = {"bus_voltage": "u_dc", "current_q": "i_q", "current_d": "i_d", "motor_speed": "omega_m",
                       "steer_angle": "delta_deg", "vehicle_speed": "v_kmh"}
-_CORRUPT_BYTE = {"crc": 0, "counter": 1, "data": -1, "": 0}
 
 Timed = tuple[int, int, Any]  # (start tick, stop tick, plan fault)
 
@@ -56,8 +55,8 @@ def fault_set(plan: Plan, contract: Contract | None = None) -> tuple[FaultSet, l
     the plan fault behind each FrameFault. `contract` (default: the default one) names the ECU's
     messages a silenced controller's frames are."""
     T = plan.control_period
-    if any(f.kind == "silence_controller" for f in plan.faults):
-        ecu_messages = [m.name for m in (contract or load_contract()).sent_by("ecu")]
+    if any(f.kind in ("silence_controller", "corrupt") for f in plan.faults):
+        contract = contract or load_contract()
     frames: list[FrameFault] = []
     owners: list[Any] = []
     sensors: list[SensorFault] = []
@@ -71,11 +70,11 @@ def fault_set(plan: Plan, contract: Contract | None = None) -> tuple[FaultSet, l
             if f.kind == "delay":
                 kw["periods"] = max(1, int(round(f.by / T)))
             if f.kind == "corrupt":
-                kw["byte"] = _CORRUPT_BYTE.get(f.what, 0)
+                kw["byte"], kw["mask"] = _corrupt_at(plan, f, contract)
             frames.append(FrameFault(f.kind, f.message, direction, start, stop, **kw))
         elif f.kind == "silence_controller":
             # the plant hears nothing from the ECU: same as every ECU frame lost, for any ECU
-            for m in ecu_messages:
+            for m in (m.name for m in contract.sent_by("ecu")):
                 frames.append(FrameFault("drop", m, "rx", start, stop))
         elif f.kind in ("sensor_offset", "sensor_stuck"):
             sensor = SENSOR_OF_QUANTITY.get(f.sensor)
@@ -91,6 +90,19 @@ def fault_set(plan: Plan, contract: Contract | None = None) -> tuple[FaultSet, l
             timed.append((start, stop, f))
         owners.extend([f] * (len(frames) - n_frames))
     return FaultSet(frames=frames, sensors=sensors), sorted(timed, key=lambda x: x[0]), owners
+
+
+def _corrupt_at(plan: Plan, f: Any, contract: Contract) -> tuple[int, int]:
+    """The byte and bit a corrupt fault flips: the lowest bit of the message's CRC or counter where
+    its protection puts them (P02: byte 0, the low nibble of byte 1), the last byte for data."""
+    if f.what == "data":
+        return -1, 0x01
+    spec = contract.message(f.message)
+    at = spec.protection.field_bit(f.what or "crc")
+    if at is None:
+        raise RunError(f"{plan.path}:{f.line}: {f.label}: {f.message} has no {f.what or 'crc'} to corrupt "
+                       f"(its protection: {spec.protection.kind}); corrupt its data instead")
+    return at
 
 
 class FaultSchedule(Observer):

@@ -213,3 +213,24 @@ def test_the_counter_protection_counts_through_its_signal(oem):
     codec = MessageCodec(spec)
     counters = [int.from_bytes(codec.encode({}), "little") >> 60 for _ in range(18)]
     assert counters == [*range(16), 0, 1]
+
+
+@pytest.mark.parametrize("kind", ["P01", "P02", "P04", "P05", "P06", "P07", "P11"])
+def test_field_bit_is_the_lowest_bit_of_each_profiles_crc_and_counter(kind):
+    """Where a corrupt fault flips (hil.plans._faults): the counter's least significant bit (its
+    value changes by one) and a bit of the CRC (the check fails), at offset 2 of a 32-byte frame."""
+    from hil.contract._protect import Protection
+
+    p = Protection(kind, data_id=0x1234, data_id_list=bytes(range(16)), offset=0 if kind == "P02" else 2)
+    frame = bytearray(32)
+    p.protect(frame, 6)
+    assert p.crc_ok(bytes(frame)) and p.counter(bytes(frame)) == 6
+    for what in ("crc", "counter"):
+        byte, mask = p.field_bit(what)
+        bad = bytearray(frame)
+        bad[byte] ^= mask
+        assert not p.crc_ok(bytes(bad)), what
+        if what == "counter":
+            assert p.counter(bytes(bad)) == 7
+    assert Protection().field_bit("crc") is None
+    assert Protection("counter", counter_start=60, counter_bits=4).field_bit("counter") == (7, 0x10)
