@@ -159,10 +159,15 @@ def bus_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def open_bus_from(args: argparse.Namespace) -> Any:
+def open_bus_from(args: argparse.Namespace, contract: Any = None) -> Any:
+    """The bus of --interface/--channel/--bitrate/--bus-kwargs; opened for CAN FD where the
+    contract has CAN FD frames (--bus-kwargs fd=... decides otherwise)."""
     from hil.contract import open_bus
 
-    return open_bus(args.interface, args.channel, bitrate=args.bitrate, **bus_kwargs(args))
+    kw = bus_kwargs(args)
+    if contract is not None and contract.has_fd:
+        kw.setdefault("fd", True)
+    return open_bus(args.interface, args.channel, bitrate=args.bitrate, **kw)
 
 
 def apply_realtime(args: argparse.Namespace) -> Any:
@@ -182,7 +187,7 @@ def node_bus(args: argparse.Namespace) -> Iterator[tuple[Any, Any]]:
     report = apply_realtime(args)
     if report is not None:
         print("\n".join(report.lines()), file=sys.stderr)
-    bus = open_bus_from(args)
+    bus = open_bus_from(args, contract)
     try:
         yield contract, bus
     finally:

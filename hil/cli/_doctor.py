@@ -204,14 +204,15 @@ def cmd_doctor(args: argparse.Namespace) -> int:
                          f"{args.seconds} and {args.probe_timeout}")
     period_ms = 1e3 / args.rate
     print(f"hil doctor: realtime pacing at {args.rate:g} Hz ({period_ms:g} ms), {args.seconds:g} s sample")
+    contract = _args.contract_from(args)
     bus = None
     try:
-        bus = _args.open_bus_from(args)
+        bus = _args.open_bus_from(args, contract)
         print(f"bus       ok: {bus.channel_info}")
     except BusError as e:  # not an error here: a finding
         print(f"bus       FAILED: {e}")
     try:
-        stats, rtt = _measure(args, bus)
+        stats, rtt = _measure(args, bus, contract)
     finally:
         if bus is not None:
             bus.shutdown()
@@ -228,7 +229,7 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     return 1
 
 
-def _measure(args: argparse.Namespace, bus: Any) -> tuple[Any, Rtt | None]:
+def _measure(args: argparse.Namespace, bus: Any, contract: Any) -> tuple[Any, Rtt | None]:
     """Checks 2 to 4, each printed as it ends: realtime, pacing, and the ECU if the bus opened."""
     report = _args.apply_realtime(args)  # measure as `hil plant --fifo P --cpu N` would run
     # without --fifo/--cpu: may it? the sample below runs as a node without them
@@ -240,9 +241,7 @@ def _measure(args: argparse.Namespace, bus: Any) -> tuple[Any, Rtt | None]:
     print(f"pacing    {stats.summary()}")
     if bus is None:
         return stats, None
-    from hil.contract import load_contract
-
-    rtt = measure_rtt(bus, _args.contract_from(args), timeout_s=args.probe_timeout)
+    rtt = measure_rtt(bus, contract, timeout_s=args.probe_timeout)
     print(f"ecu       {rtt.line()}")
     return stats, rtt
 

@@ -144,13 +144,13 @@ def _plant_params(plan: Plan) -> PlantParams:
     return p
 
 
-def _bus_factory(plan: Plan, opts: RunOptions) -> tuple[Callable[[], can.BusABC], str]:
+def _bus_factory(plan: Plan, opts: RunOptions, contract: Contract) -> tuple[Callable[[], can.BusABC], str]:
     interface = opts.interface or plan.bus.interface
     channel = opts.channel or plan.bus.channel
     bitrate = opts.bitrate or plan.bus.bitrate
     if interface == "virtual":
         return virtual_bus_factory(channel or None, **opts.bus_kwargs), f"virtual:{channel or 'private'}"
-    kw = {"fd": plan.bus.fd, **opts.bus_kwargs}
+    kw = {"fd": plan.bus.fd or contract.has_fd, **opts.bus_kwargs}  # a contract with CAN FD frames needs an FD bus
 
     def factory() -> can.BusABC:
         return open_bus(interface, channel or None, bitrate=bitrate, **kw)
@@ -249,7 +249,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             controller = make_controller(spec.name, params, T=plan.control_period, **dict(spec.overrides))
         except ControllerError as e:
             raise RunError(f"{plan.path}: controller {spec.label!r}: {e}") from None
-    factory, where = _bus_factory(plan, opts)
+    factory, where = _bus_factory(plan, opts, contract)
     clock = RunClock(plan.pacing.mode == "lockstep", time.time())  # frames carry wall-clock stamps
     log = _open_log(plan, spec, opts, contract, params, where, clock)
     faults = PlanFaults(plan, contract)

@@ -59,3 +59,36 @@ def test_cli_plant_and_ecu_close_the_loop(capsys):
     ecu_tx, own = map(int, re.search(r"ecu: answered 300 PlantFast, frames rx \d+ tx (\d+) \(tx errors 0, own-id (\d+)",
                                      out).groups())
     assert own == ecu_tx - 1 and ecu_tx > 300  # all but the echo of its last answer, after which it stopped
+
+
+def test_a_contract_with_can_fd_frames_opens_an_fd_bus(monkeypatch):
+    """hil ecu/plant/doctor (hil.cli._args.open_bus_from) and hil run (the runner's bus factory) open
+    the bus for CAN FD where the contract has an FD frame (SocketCAN sends none otherwise); an
+    explicit --bus-kwargs fd=... and a classic contract are left as they are."""
+    import argparse
+    from pathlib import Path
+
+    import hil.contract
+    import hil.plans._runner as runner
+    from hil.cli import _args
+    from hil.contract import load_contract
+    from hil.plans import RunOptions, load_plan
+
+    root = Path(__file__).resolve().parents[2]
+    oem = load_contract(map_path=root / "dbc" / "examples" / "oem_sbw" / "map.yaml")
+    seen: list[dict] = []
+    fake = lambda interface, channel, **kw: seen.append(kw)  # noqa: E731
+    monkeypatch.setattr(hil.contract, "open_bus", fake)
+    monkeypatch.setattr(runner, "open_bus", fake)
+
+    def args(*kw: str) -> argparse.Namespace:
+        return argparse.Namespace(interface="socketcan", channel="vcan0", bitrate=None, bus_kwargs=list(kw))
+
+    _args.open_bus_from(args(), oem)
+    _args.open_bus_from(args("fd=false"), oem)
+    _args.open_bus_from(args(), load_contract())
+    assert [k.get("fd") for k in seen] == [True, False, None]
+    plan = load_plan(root / "test_plans" / "return_to_center.yaml")
+    for contract in (oem, load_contract()):
+        runner._bus_factory(plan, RunOptions(interface="socketcan", channel="vcan0"), contract)[0]()
+    assert [k["fd"] for k in seen[3:]] == [True, False]

@@ -1,13 +1,14 @@
 """The SocketCAN tier: nodes as separate processes on a real (virtual) CAN interface.
 
     python -m pytest -m socketcan                         # a Linux host with vcan0 up
-    ../shared/vcan-vm/vcan-vm --vcan vcan0 -- /work/.venv/bin/python -m pytest -m socketcan -q
+    ../shared/vcan-vm/vcan-vm --fd --vcan vcan0 -- /work/.venv/bin/python -m pytest -m socketcan -q
 
 Every test is marked `socketcan`; the module skips (with the reason) where no vcan interface is
 up. What runs here: `hil plant` with `hil ecu` in lockstep; the C firmware (firmware/sbw_ecu) as the
 ECU, its frames compared one by one with a candump capture; frames injected with cansend and the
 plant's detection of them; the ECU killed mid-run and the plant's safe state and verdict; `hil
-doctor` against the firmware. Runs are short and in lockstep: in vcan-vm the CPU is emulated, so
+doctor` against the firmware; the example OEM contract (dbc/examples/oem_sbw, a CAN FD tick: vcan0
+with MTU 72, vcan-vm --fd) with `hil ecu` and `hil run` in two processes. Runs are short and in lockstep: in vcan-vm the CPU is emulated, so
 nothing here measures time, and every wait only bounds a hang.
 
 The plant runs its pure-Python kernel here (PlantNode(jit=False); NUMBA_DISABLE_JIT=1 for `hil
@@ -510,3 +511,29 @@ def test_hil_run_external_firmware_meets_the_main_plan(tmp_path, procs, firmware
     out = _run_json(tmp_path, procs, str(plan))
     assert out["verdict"] == "pass" and out["controller"] == "external", out
     assert out["metrics"]["u_dc_max"] < 13.6 and out["metrics"]["E_R"] == 0.0
+
+
+OEM_MAP = ROOT / "dbc" / "examples" / "oem_sbw" / "map.yaml"
+
+
+def test_oem_contract_hil_ecu_serves_hil_run_across_processes(tmp_path, procs):
+    """The example OEM matrix (dbc/examples/oem_sbw: a 16-byte CAN FD tick with E2E P05, a
+    Motorola command with P01 echoing the tick's counter, a multiplexed Motorola status, a 29-bit
+    ID) across processes: `hil ecu --map` in one, `hil run --controller external --map` in
+    another, on vcan0 opened for CAN FD; the main plan passes and neither side saw an E2E error."""
+    mtu = int((Path("/sys/class/net") / CHANNEL / "mtu").read_text())
+    if mtu < 72:
+        pytest.skip(f"{CHANNEL} is not CAN FD (mtu {mtu}): ip link set {CHANNEL} mtu 72, or vcan-vm --fd")
+    ecu = Proc(_hil("ecu", "--interface", "socketcan", "--channel", CHANNEL, "--map", str(OEM_MAP)),
+               tmp_path, "ecu")
+    procs.append(ecu)
+    _wait(lambda: "hil ecu: ladrc on" in ecu.stderr(), "hil ecu to open the bus", procs=(ecu,))
+    out = _run_json(tmp_path, procs, str(MAIN_PLAN), "--controller", "external", "--map", str(OEM_MAP))
+    assert out["verdict"] == "pass" and out["controller"] == "external", out
+    m = out["metrics"]
+    assert m["u_dc_max"] < 13.6 and m["E_R"] == 0.0 and m["e2e_errors"] == 0, m
+    ecu.signal(signal.SIGINT)
+    assert ecu.wait(60) == 130, ecu.read_all()
+    es = ecu_summary(ecu.stdout())
+    # ticks 0..4000: the plant awaits the answers to 0..3999; the last one's may still be in flight
+    assert 4000 <= es["answered"] <= 4001 and (es["wrong_crc"], es["repeated"], es["wrong_sequence"]) == (0, 0, 0), es
