@@ -44,7 +44,7 @@ from plant_rt.params import PlantParams, apply_overrides
 from plant_rt.plant import Ledger
 
 from ._faults import FaultSchedule, PlanFaults
-from ._plan import ControllerSpec, Plan
+from ._plan import ControllerSpec, Plan, default_signal_aliases
 from ._scenario import CompiledScenario
 from ._waits import WaitSteps
 
@@ -148,13 +148,13 @@ def _plant_params(plan: Plan) -> PlantParams:
     return p
 
 
-def _bus_factory(plan: Plan, opts: RunOptions) -> tuple[Callable[[], can.BusABC], str]:
+def _bus_factory(plan: Plan, opts: RunOptions, contract: Contract) -> tuple[Callable[[], can.BusABC], str]:
     interface = opts.interface or plan.bus.interface
     channel = opts.channel or plan.bus.channel
     bitrate = opts.bitrate or plan.bus.bitrate
     if interface == "virtual":
         return virtual_bus_factory(channel or None, **opts.bus_kwargs), f"virtual:{channel or 'private'}"
-    kw = {"fd": plan.bus.fd, **opts.bus_kwargs}
+    kw = {"fd": plan.bus.fd or contract.has_fd, **opts.bus_kwargs}  # a contract with CAN FD frames needs an FD bus
 
     def factory() -> can.BusABC:
         return open_bus(interface, channel or None, bitrate=bitrate, **kw)
@@ -186,7 +186,7 @@ def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, par
                timed: list, log: LogObserver | None, clock: RunClock, comp: CompiledScenario) -> _Observers:
     emit = log.logger.event if log is not None else None
     signals = {c.signal for c in plan.assertions if isinstance(c, (A.StatCheck, A.TimeCheck, A.SettlingCheck))}
-    on_bus, bindings = _on_bus(contract), contract.signal_quantity()
+    on_bus, bindings = _on_bus(contract), {**default_signal_aliases(contract), **contract.signal_quantity()}
     return _Observers(
         clock=clock,
         schedule=FaultSchedule(plan, timed, emit),
@@ -210,6 +210,9 @@ def _on_bus(contract: Contract) -> dict[str, Callable[[np.ndarray], np.ndarray]]
             out[b.signal] = to_bus
             out.setdefault(b.quantity, to_bus if b.factor == 1.0 else
                            (lambda x, to_bus=to_bus, f=b.factor: to_bus(x * f) / f))
+    for alias, (q, f) in default_signal_aliases(contract).items():  # SteerAngle on another contract
+        if q in out:
+            out[alias] = out[q] if f == 1.0 else (lambda x, to_bus=out[q], f=f: to_bus(x / f) * f)
     return out
 
 
@@ -263,7 +266,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             controller = make_controller(spec.name, params, T=plan.control_period, **dict(spec.overrides))
         except ControllerError as e:
             raise RunError(f"{plan.path}: controller {spec.label!r}: {e}") from None
-    factory, where = _bus_factory(plan, opts)
+    factory, where = _bus_factory(plan, opts, contract)
     clock = RunClock(plan.pacing.mode == "lockstep", time.time())  # frames carry wall-clock stamps
     log = _open_log(plan, spec, opts, contract, params, where, clock)
     faults = PlanFaults(plan, contract)
@@ -290,7 +293,8 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
         if isinstance(e, BusError):
             raise RunError(str(e)) from None
         if isinstance(e, ControllerSilent):
-            raise RunError(f"{plan.path}: controller 'external': no EcuCommand answered PlantFast on {where} within "
+            raise RunError(f"{plan.path}: controller 'external': no {contract.role('command').name} answered "
+                           f"{contract.role('tick').name} on {where} within "
                            f"{opts.alive_timeout_s:g} s; is the ECU powered, on this bus and bitrate, and "
                            f"running?") from None
         raise

@@ -23,7 +23,9 @@ from hil.contract._dbc import (
     RunControl,
     bus_load,
     busiest_tick,
+    fd_frame_bits,
     format_schedule,
+    frame_bits,
     load_contract,
     schedule,
 )
@@ -178,6 +180,34 @@ def test_busiest_tick_fits_one_millisecond(contract, tmp_path) -> None:
     burst = busiest_tick(load_contract(path), 500_000)
     assert (burst.tick, burst.bits) == (0, 665)
     assert dbc_command(str(path), 500_000) == 1
+
+
+def test_frame_lengths_of_29_bit_and_can_fd_frames() -> None:
+    """Worst-case bits: classic 55 + 10 n (11-bit ID), 80 + 10 n (29-bit); CAN FD as (nominal,
+    data phase): SOF..BRS with stuffing + ACK/EOF/IFS, and ESI/DLC/data with stuffing + stuff count,
+    CRC17 (up to 16 bytes) or CRC21 with fixed stuff bits + CRC delimiter."""
+    assert (frame_bits(8), frame_bits(8, extended=True), frame_bits(0, extended=True)) == (135, 160, 80)
+    assert fd_frame_bits(8) == (33, 5 + 64 + 17 + 21 + 6 + 1)
+    assert fd_frame_bits(16) == (33, 194) and fd_frame_bits(16, extended=True) == (56, 194)
+    assert fd_frame_bits(64) == (33, 5 + 512 + 129 + 25 + 7 + 1)
+
+
+def test_can_fd_frames_count_their_data_phase_at_the_data_bitrate(tmp_path) -> None:
+    """The example OEM matrix: a 16-byte CAN FD tick at 500 kbit/s with a 2 Mbit/s data phase
+    (BaudrateCANFD) is 33 bits + 194 bits = 66 + 97 us; a 29-bit frame 160 bits."""
+    oem = load_contract(map_path=DBC_PATH.parent / "examples" / "oem_sbw" / "map.yaml")
+    assert oem.data_bitrate == 2_000_000 and oem.has_fd and not load_contract().has_fd
+    rows = {r.message: r for r in schedule(oem, 500_000)}
+    tick, diag = rows["VDM_SteerActuatorState"], rows["VDM_DiagState"]
+    assert (tick.is_fd, tick.bits_per_frame, tick.wire_us, tick.load_percent) == (
+        True, 227, pytest.approx(163.0), pytest.approx(16.3))
+    assert (diag.is_extended, diag.bits_per_frame, diag.wire_us) == (True, 160, pytest.approx(320.0))
+    assert bus_load(oem, 500_000) == pytest.approx(49.02, abs=0.01)
+    assert bus_load(oem, 500_000, data_bitrate=500_000) > 60.0  # no bit-rate switch: too much
+    assert [r.message for r in schedule(oem)][-1] == "VDM_DiagState"  # a 29-bit ID loses arbitration
+    tick_ms = busiest_tick(oem, 500_000)
+    assert tick_ms.wire_us == pytest.approx(163 + 270 + 320) and "VDM_DiagState" in tick_ms.messages
+    assert "CAN FD, data phase at 2000000 bit/s: 163 us" in format_schedule(oem)
 
 
 def _random_physical(rng: random.Random, spec) -> dict[str, float]:

@@ -72,6 +72,6 @@ def test_an_echo_signal_holds_every_value_of_the_tick_counter(tmp_path):
     with pytest.raises(ContractError) as e:
         load_contract(None, tmp_path / "m.yaml")
     assert re.fullmatch(r".*m\.yaml:\d+: key 'messages\.EcuCommand\.signals\.SeqEcho': SeqEcho \(up to 15\) cannot "
-                        r"echo PlantFast's counter, which counts 0\.\.255", str(e.value))
+                        r"echo PlantFast's counter 0\.\.255 .*", str(e.value))
     (tmp_path / "m.yaml").write_text(text.replace(old, custom).replace("pairing: echo", "pairing: order"))
     assert load_contract(None, tmp_path / "m.yaml").role("tick").protection.modulus == 256
