@@ -74,7 +74,7 @@ from hil.contract import Codec, FaultFlag, PlantState  # noqa: E402
 from hil.driver import run_loop  # noqa: E402
 from tests.nodes.test_firmware_host import build_firmware, parse_counters  # noqa: E402
 
-PLANT_IDS = {0x100, 0x200, 0x300}
+PLANT_IDS = {0x010, 0x100, 0x200, 0x300}  # 0x010: HarnessControl, the run protocol's start/stop the plant node sends
 ECU_IDS = {0x101, 0x201}
 PROBE = "7FF#5A"  # candump readiness probe, on an ID nobody uses
 
@@ -388,7 +388,10 @@ def test_injected_frames_are_detected(tmp_path, procs, contract, firmware):
     frames = dump.stop()
     st = node.stats()
     assert (st.unexpected_ids, st.bad_dlc, st.e2e["EcuCommand"].wrong_crc) == (1, 1, 1)
-    assert (st.lockstep_timeouts, st.cmd_missed, st.stale_commands) == (0, 0, 0)  # the loop went on
+    # the loop went on. A command with a bad CRC ends the lockstep wait of the period it arrives in
+    # at once (an unusable answer, hil.nodes._plant): if the injection beat the real answer, that
+    # period ran without its command and the real one came stale; no timeout either way
+    assert st.lockstep_timeouts == 0 and st.cmd_missed == st.stale_commands <= 1
     i = next(i for i, (f, d) in enumerate(frames) if (f, d) == (0x101, bytes(bad)))
     ps = next(v for f, v, ok in _decode(contract, frames[i:]) if f == 0x300 and ok)
     # the bad CRC is the one E2E error (hil.contract.e2e_error_count); the unknown ID and the wrong
@@ -428,7 +431,8 @@ def test_killed_ecu_puts_the_plant_in_safe_state(tmp_path, procs, contract, firm
             flags |= v["FaultFlags"]
     need = FaultFlag.CMD_TIMEOUT | FaultFlag.SAFE_STATE | FaultFlag.LOCKSTEP_TIMEOUT
     assert flags & need == need
-    assert after[-1][0] == 0x300  # the abort's last word
+    # the abort's last word, PlantSlow and PlantStatus, then the run protocol's reset
+    assert [f for f, _, _ in after[-3:]] == [0x200, 0x300, 0x010] and after[-1][1]["RunControl"] == 3
 
 
 def _doctor(*args: str) -> tuple[int, str]:
