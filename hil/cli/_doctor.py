@@ -156,9 +156,6 @@ def measure_rtt(bus: Any, contract: Any, n: int = N_PROBES, timeout_s: float = P
         return can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended, is_fd=spec.is_fd,
                            bitrate_switch=spec.is_fd, data=data)
 
-    def values(spec: Any, q: dict) -> dict:
-        return {b.signal: q[b.quantity] * b.factor for b in spec.bindings if b.quantity in q}
-
     end = time.monotonic() + listen_s
     while (left := end - time.monotonic()) > 0:  # is somebody else the plant?
         msg = bus.recv(left)
@@ -168,10 +165,10 @@ def measure_rtt(bus: Any, contract: Any, n: int = N_PROBES, timeout_s: float = P
     # the plant's other frames first, as a plant's tick 0, so the ECU holds sane slow values
     for spec in contract.sent_by("plant"):
         if spec.role != "tick":
-            bus.send(frame(spec, codec.messages[spec.name].encode(values(spec, {"plant_state": 0,
-                                                                                "vehicle_speed": 0.0}))))
+            tick0 = spec.signal_values({"plant_state": 0, "vehicle_speed": 0.0})
+            bus.send(frame(spec, codec.messages[spec.name].encode(tick0)))
     for k in range(n):
-        data = tick_codec.encode(values(tick, {"plant_state": 0, "bus_voltage": 12.0}), counter=k % mod)
+        data = tick_codec.encode(tick.signal_values({"plant_state": 0, "bus_voltage": 12.0}), counter=k % mod)
         t0 = time.perf_counter()
         bus.send(frame(tick, data))
         res.sent += 1

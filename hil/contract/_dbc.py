@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import copy
 import enum
+import functools
 import inspect
 import math
 import sys
@@ -215,6 +216,18 @@ class MessageSpec:
     def binding(self, quantity: str) -> Binding | None:
         return next((b for b in self.bindings if b.quantity == quantity), None)
 
+    def signal_values(self, quantities: Mapping[str, float | int]) -> dict[str, float | int]:
+        """{signal: value in its unit} of the bound signals whose quantity is given (native units
+        in; a factor of 1 passes the value as it is, bit for bit)."""
+        return {b.signal: (v if b.factor == 1.0 else v * b.factor) for b in self.bindings
+                if (v := quantities.get(b.quantity)) is not None}
+
+    def quantity_values(self, values: Mapping[str, float | int | None]) -> dict[str, float | int]:
+        """{quantity: native value} of the bound signals a decoded frame carries (a multiplexed
+        frame carries those of its page only)."""
+        return {b.quantity: (v if b.factor == 1.0 else v / b.factor) for b in self.bindings
+                if (v := values.get(b.signal)) is not None}
+
     def signal(self, name: str) -> SignalSpec:
         for sig in self.signals:
             if sig.name == name:
@@ -391,6 +404,13 @@ def _message_spec(msg: cantools.database.can.Message, mapped: Any, problems: lis
         is_fd=bool(msg.is_fd),
         owned=owned,
     )
+
+
+@functools.cache
+def default_contract() -> Contract:
+    """The packaged contract (dbc/sbw_hil.dbc with dbc/sbw_hil.map.yaml), loaded once per process:
+    what the default names of plans and traces mean. A Contract is not changed once loaded."""
+    return load_contract()
 
 
 def load_contract(path: str | Path | None = None, map_path: str | Path | None = None) -> Contract:

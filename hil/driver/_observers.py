@@ -14,7 +14,6 @@ node.delta_cmd, node.hands_off, node.state, node.command and node.ecu_status.
 
 from __future__ import annotations
 
-import functools
 import math
 import time
 from typing import Any, Callable, Iterable, Mapping
@@ -166,7 +165,7 @@ class TraceRecorder(Observer):
         plant = node.plant
         self._params = plant.p
         for name in self.names:
-            source, key, _ = CHANNELS[name] if name in CHANNELS else QUANTITY_CHANNELS[self.signals[name][0]]
+            source, key = _source(name, self.signals)[2:]
             if source in ("x", "aux", "u"):
                 self._sources.append((name, getattr(plant, source), key))
             elif source == "meas":  # the sensor model's output array, updated in place
@@ -202,30 +201,39 @@ class TraceRecorder(Observer):
 
     def traces(self) -> dict[str, np.ndarray]:
         parts = [*self._chunks, (self.t[: self.i], {k: v[: self.i] for k, v in self.data.items()})]
-        post = _post(self._params) if self._params is not None else {}
         out = {}
         for k in self.names:
             v = np.concatenate([d[k] for _, d in parts]) if len(parts) > 1 else parts[0][1][k]
-            q, factor = self.signals.get(k, (k, 1.0)) if k not in CHANNELS else (k, 1.0)
-            v = post[q](v) if q in post else v
-            out[k] = v if factor == 1.0 else v * factor
-        for k, to_bus in self.on_bus.items():
-            if k in out and (k in self.signals or k in QUANTITY_CHANNELS):
-                out[k] = to_bus(out[k])
+            for fix in _fixes(k, self._params, self.on_bus, self.signals):
+                v = fix(v)
+            out[k] = v
         out["t"] = np.concatenate([t for t, _ in parts]) if len(parts) > 1 else parts[0][0]
         return out
 
 
-@functools.lru_cache(maxsize=1)
-def _default_signals_cached() -> tuple[tuple[str, tuple[str, float]], ...]:
-    from hil.contract import load_contract
+def _source(name: str, signals: Mapping[str, tuple[str, float]]) -> tuple[str, float, str, Any]:
+    """(quantity, factor, source, key) of a channel: its own, or for a DBC signal its quantity's."""
+    quantity, factor = (name, 1.0) if name in CHANNELS else signals[name]
+    source, key, _ = CHANNELS[quantity]
+    return quantity, factor, source, key
 
-    return tuple(load_contract().signal_quantity().items())
+
+def _fixes(name: str, params: Any, on_bus: Mapping[str, Callable[[np.ndarray], np.ndarray]],
+           signals: Mapping[str, tuple[str, float]]) -> list[Callable[[np.ndarray], np.ndarray]]:
+    """What turns a channel's raw samples into its trace, in order: the quantity's derivation
+    (_post), a signal's factor, and for what a node publishes what a receiver decodes of it."""
+    quantity, factor = _source(name, signals)[:2]
+    post = _post(params).get(quantity) if params is not None else None
+    published = name in QUANTITY_CHANNELS or name in signals
+    return [f for f in (post, (lambda a: a * factor) if factor != 1.0 else None,
+                        on_bus.get(name) if published else None) if f is not None]
 
 
 def _default_signals() -> dict[str, tuple[str, float]]:
-    """The default contract's bindings (dbc/sbw_hil.dbc with its map), read once."""
-    return dict(_default_signals_cached())
+    """The default contract's bindings (dbc/sbw_hil.dbc with its map)."""
+    from hil.contract import default_contract
+
+    return default_contract().signal_quantity()
 
 
 def channel_reader(node: Any, name: str, on_bus: Mapping[str, Callable[[np.ndarray], np.ndarray]] | None = None,
@@ -237,17 +245,14 @@ def channel_reader(node: Any, name: str, on_bus: Mapping[str, Callable[[np.ndarr
     if name == "t":
         return lambda: float(node.t)
     signals = dict(signals) if signals is not None else _default_signals()
-    quantity, factor = (name, 1.0) if name in CHANNELS else signals[name]
-    source, key, _ = CHANNELS[quantity]
+    source, key = _source(name, signals)[2:]
     if source in ("x", "aux", "u", "meas"):  # arrays the plant and the sensor model update in place
         arr = node.sensors.out if source == "meas" else getattr(node.plant, source)
         raw = lambda: float(arr[key])  # noqa: E731
     else:
         read = _reader(node, source, key)
         raw = lambda: read(node)  # noqa: E731
-    published = name in QUANTITY_CHANNELS or name in signals
-    fix = [f for f in (_post(node.plant.p).get(quantity), (lambda a: a * factor) if factor != 1.0 else None,
-                       (on_bus or {}).get(name) if published else None) if f is not None]
+    fix = _fixes(name, node.plant.p, on_bus or {}, signals)
     if not fix:
         return raw
 

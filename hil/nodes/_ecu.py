@@ -36,7 +36,7 @@ from hil.contract import (
 from hil.controllers.base import Controller, Measurement
 from hil.errors import NodeError, RunFault
 
-from ._io import quantity_decoder
+from ._io import quantity_decoder, quantity_unpacker
 from ._stats import EcuStats
 
 _DEG = math.pi / 180.0
@@ -44,25 +44,6 @@ _SAFE, _INIT = int(PlantState.SAFE_STATE), int(PlantState.INIT)
 _TICK_QUANTITIES = ("plant_state", "bus_voltage", "current_q", "current_d", "motor_speed")
 _TICK_DEFAULTS = (0, math.nan, 0.0, 0.0, 0.0)
 _CMD_ARGS = ("seq_echo", "voltage_d_ref", "voltage_q_ref", "current_q_ref", "command_mode")  # _answer's order
-
-
-def _tick_decoder(mc) -> Callable[[bytes], tuple]:
-    """decode(data) -> (state, u_dc, i_q, i_d, omega_m) from the tick frame: the generated unpacker
-    where the tick carries exactly those in the quantities' units (dbc/sbw_hil.dbc)."""
-    names: list[str] = []
-    post: list[str] = []
-    for q, default in zip(_TICK_QUANTITIES, _TICK_DEFAULTS):
-        b = mc.spec.binding(q)
-        if b is None:
-            post.append(repr(default) if default == default else "_nan")
-        else:
-            post.append(f"v[{len(names)}]" + ("" if b.factor == 1.0 else f" / {b.factor!r}"))
-            names.append(b.signal)
-    unpack = mc.unpacker(names)
-    if post == [f"v[{i}]" for i in range(len(_TICK_QUANTITIES))]:
-        return unpack
-    return eval(f"lambda data: (lambda v: ({', '.join(post)},))(unpack(data))",  # noqa: S307 - our own text
-                {"unpack": unpack, "_nan": math.nan})
 
 
 def _command_packer(mc) -> Callable[..., bytes]:
@@ -131,21 +112,21 @@ class EcuNode:
         # per received key: (dlc, E2E check, decoder); the tick decodes straight to the tuple
         # _answer takes (the values decode_values has, without the dict), the others to quantities
         self._rx_entry = {fid: (mc.spec.dlc, mc.receiver.check,
-                                _tick_decoder(mc) if fid == self._fast_id else quantity_decoder(mc))
+                                quantity_unpacker(mc, tuple(zip(_TICK_QUANTITIES, _TICK_DEFAULTS))) if fid == self._fast_id
+                                else quantity_decoder(mc))
                           for fid, mc in self._rx.items()}
         self._cmd = self.codec.messages[cmd.name]
         self._cmd_msg = spec_frame(cmd)
         self._cmd_pack = _command_packer(self._cmd)
         ms = round(period * 1e3, 9)
         self._type = int(status_type if status_type is not None else controller_type(controller.name))
-        # the ECU's other messages (EcuStatus): (cycle in ticks, phase, codec, frame, bindings)
+        # the ECU's other messages (EcuStatus): (cycle in ticks, phase, codec, frame)
         self._cyclic = []
         for m in contract.sent_by("ecu"):
             if m.role == "command" or not m.cycle_ms:
                 continue
             cyc = max(1, round(m.cycle_ms / ms))
-            self._cyclic.append((cyc, round(m.offset_ms / ms) % cyc, self.codec.messages[m.name], spec_frame(m),
-                                 tuple((b.signal, b.quantity, b.factor) for b in m.bindings)))
+            self._cyclic.append((cyc, round(m.offset_ms / ms) % cyc, self.codec.messages[m.name], spec_frame(m)))
         self.counters = EcuStats()
         self.ticks = 0
         # slow-frame values, held between PlantSlow frames (SI)
@@ -311,18 +292,18 @@ class EcuNode:
             self._fresh = False
             self.runs += 1
         st.answered += 1
-        for cyc, off, mc, frame, binds in self._cyclic:
+        for cyc, off, mc, frame in self._cyclic:
             if tick % cyc == off:
-                self._send(frame, mc.encode(self._status_values(m.t, binds)))
+                self._send(frame, mc.encode(self._status_values(m.t, mc.spec)))
 
-    def _status_values(self, t: float, binds: tuple) -> dict:
+    def _status_values(self, t: float, spec) -> dict:
         s = self.controller.status()
         if not math.isfinite(s.leso_disturbance + s.leso_u_dc):
             raise RunFault(f"non-finite controller state (LESO disturbance {s.leso_disturbance}, "
                            f"u_dc estimate {s.leso_u_dc}) at t = {t:.4f} s")
         q = {"leso_disturbance": s.leso_disturbance, "leso_bus_voltage": s.leso_u_dc,
              "derating": int(bool(s.derating)), "controller_state": int(s.state), "controller_type": self._type}
-        return {sig: q[name] if f == 1.0 else q[name] * f for sig, name, f in binds if name in q}
+        return spec.signal_values(q)
 
     def _send(self, msg: can.Message, data: bytes) -> None:
         hook = self.frame_hook

@@ -2,17 +2,32 @@
 
 from __future__ import annotations
 
-from typing import Callable
+import math
+from typing import Callable, Sequence
 
 
 def quantity_decoder(mc) -> Callable[[bytes], dict]:
     """decode(data) -> {quantity: value in its native unit} of the bound signals the frame
     carries (a multiplexed frame carries those of its multiplexer value only)."""
-    binds = tuple((b.signal, b.quantity, b.factor) for b in mc.spec.bindings)
-    dec = mc.decode_values
+    dec, to_quantities = mc.decode_values, mc.spec.quantity_values
+    return lambda data: to_quantities(dec(data))
 
-    def decode(data: bytes) -> dict:
-        d = dec(data)
-        return {q: (d[s] if f == 1.0 else d[s] / f) for s, q, f in binds if d.get(s) is not None}
 
-    return decode
+def quantity_unpacker(mc, wanted: Sequence[tuple[str, object]]) -> Callable[[bytes], tuple]:
+    """unpack(data) -> the values of the `wanted` (quantity, default) in that order and in the
+    quantities' units; a quantity the map leaves out has its default. Where the message binds
+    exactly those quantities in their units (dbc/sbw_hil.dbc) it is the generated unpacker itself."""
+    names: list[str] = []
+    post: list[str] = []
+    for q, default in wanted:
+        b = mc.spec.binding(q)
+        if b is None:
+            post.append(f"_default[{len(post)}]")
+        else:
+            post.append(f"v[{len(names)}]" + ("" if b.factor == 1.0 else f" / {b.factor!r}"))
+            names.append(b.signal)
+    unpack = mc.unpacker(names)
+    if post == [f"v[{i}]" for i in range(len(wanted))]:
+        return unpack
+    env = {"unpack": unpack, "_default": tuple(d for _, d in wanted), "nan": math.nan}
+    return eval(f"lambda data: (lambda v: ({', '.join(post)},))(unpack(data))", env)  # noqa: S307 - our own text

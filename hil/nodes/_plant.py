@@ -46,7 +46,7 @@ from plant_rt.sensors import (
 )
 
 from ._faults import SENSOR_INDEX, ArmedFault, FaultSet, corrupt
-from ._io import quantity_decoder
+from ._io import quantity_decoder, quantity_unpacker
 from ._pacing import LockstepPacer, Pacer, make_pacer
 from ._stats import PlantStats
 
@@ -83,24 +83,6 @@ def _tick_values(spec) -> Callable:
         expr = _TICK_EXPR.get(b.quantity, f"n._quantities(True)[{b.quantity!r}]")
         parts.append(expr if b.factor == 1.0 else f"{expr} * {b.factor!r}")
     return eval(f"lambda n, m: ({', '.join(parts)},)", {"_deg": math.degrees})  # noqa: S307 - our own text
-
-
-def _command_decoder(mc) -> Callable:
-    """decode(data) -> (seq, mode, u_d, u_q, i_q) of a command frame in the quantities' units;
-    a quantity the map leaves out has its default (seq -1: no echo)."""
-    names: list[str] = []
-    post: list[str] = []
-    for q, default in _CMD_QUANTITIES:
-        b = mc.spec.binding(q)
-        if b is None:
-            post.append(repr(default))
-        else:
-            post.append(f"v[{len(names)}]" + ("" if b.factor == 1.0 else f" / {b.factor!r}"))
-            names.append(b.signal)
-    unpack = mc.unpacker(names)
-    if post == [f"v[{i}]" for i in range(len(_CMD_QUANTITIES))]:
-        return unpack  # the signals are the quantities: the generated unpacker alone
-    return eval(f"lambda data: (lambda v: ({', '.join(post)},))(unpack(data))", {"unpack": unpack})  # noqa: S307
 
 
 # ------------------------------------------------------------------------------------ node
@@ -212,7 +194,7 @@ class PlantNode:
         # per received key: (dlc, E2E check, decoder, is the command); the command decodes
         # straight to the tuple (seq, mode, u_d, u_q, i_q) (decode_values without the dict)
         self._rx_entry = {fid: (mc.spec.dlc, mc.receiver.check,
-                                _command_decoder(mc) if fid == self._cmd_id else quantity_decoder(mc),
+                                quantity_unpacker(mc, _CMD_QUANTITIES) if fid == self._cmd_id else quantity_decoder(mc),
                                 fid == self._cmd_id)
                           for fid, mc in self._rx.items()}
         # reused frames: VirtualBus.send copies, SocketCAN packs at once; with a frame_hook every
@@ -247,14 +229,8 @@ class PlantNode:
             self._slow.append((cyc, off % cyc, mc, self._values_builder(mc.spec, status)))
 
     def _values_builder(self, spec, status: bool) -> Callable[[], dict]:
-        """{signal: value} of a plant message from the quantities it carries (times its factor)."""
-        binds = tuple((b.signal, b.quantity, b.factor) for b in spec.bindings)
-
-        def build() -> dict:
-            q = self._quantities(status)
-            return {sig: q[name] if f == 1.0 else q[name] * f for sig, name, f in binds}
-
-        return build
+        """{signal: value} of a plant message from the quantities it carries."""
+        return lambda: spec.signal_values(self._quantities(status))
 
     def _reset_run_state(self) -> None:
         self.counters = PlantStats()
@@ -350,9 +326,7 @@ class PlantNode:
             return
         now = {"run_control": int(control), "pacing_mode": 0 if self.lockstep else 1, "seed": self.seed & _U16,
                "protocol_version": self.contract.protocol_version}
-        values = {b.signal: now[b.quantity] * b.factor if b.factor != 1.0 else now[b.quantity]
-                  for b in mc.spec.bindings}
-        self._send_raw(mc.spec.key, mc.encode(values))
+        self._send_raw(mc.spec.key, mc.encode(mc.spec.signal_values(now)))
 
     def finish(self) -> None:
         """After the last period: announce stop (reset if the node stopped on a fault)."""

@@ -12,7 +12,7 @@ from typing import Any, Callable
 
 from hil.driver import Observer
 from hil.errors import RunError
-from hil.contract import Contract, load_contract
+from hil.contract import Contract, default_contract
 from hil.nodes import SENSOR_INDEX, FaultSet, FrameFault, SensorFault
 from plant_rt import model as M
 
@@ -56,7 +56,7 @@ def fault_set(plan: Plan, contract: Contract | None = None) -> tuple[FaultSet, l
     messages a silenced controller's frames are."""
     T = plan.control_period
     if any(f.kind in ("silence_controller", "corrupt") for f in plan.faults):
-        contract = contract or load_contract()
+        contract = contract or default_contract()
     frames: list[FrameFault] = []
     owners: list[Any] = []
     sensors: list[SensorFault] = []

@@ -149,9 +149,9 @@ def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Na
     """Default vocabulary: truth channels + the DBC's signals and messages (hil.contract._dbc contract).
     `signals` replaces the signal list; plain names get their known unit or none."""
     if contract is None:
-        from hil.contract import load_contract
+        from hil.contract import default_contract
 
-        contract = load_contract()
+        contract = default_contract()
     messages = {m.name: MessageInfo(m.side, m.cycle_ms / 1000.0, m.offset_ms / 1000.0, m.name, m.role)
                 for m in contract.messages}
     roles = {m.role: m.name for m in contract.messages if m.role}
@@ -176,13 +176,12 @@ def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Na
     return Vocabulary(signals=sig, messages=messages, roles=roles, sensors=sensors)
 
 
-@functools.lru_cache(maxsize=1)
 def _default_names() -> tuple[dict[str, tuple[str, float, str]], tuple[tuple[str, str], ...]]:
     """The default contract's bound signals, {signal: (quantity, factor, unit)}, and its messages
-    with a role, ((message, role), ...): dbc/sbw_hil.dbc with dbc/sbw_hil.map.yaml, read once."""
-    from hil.contract import load_contract
+    with a role, ((message, role), ...)."""
+    from hil.contract import default_contract
 
-    c = load_contract()
+    c = default_contract()
     return ({b.signal: (b.quantity, b.factor, m.signal(b.signal).unit) for m in c.messages for b in m.bindings},
             tuple((m.name, m.role) for m in c.messages if m.role))
 
