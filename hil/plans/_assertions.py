@@ -539,7 +539,7 @@ def _compare(c: CompareCheck, run: RunRecord, others: Mapping[str, RunRecord]) -
     theirs = other_run.value(c.metric) if other_run is not None else None
     lim = Limit(c.op, math.nan if theirs is None else theirs, c.tol)
     if other_run is None:
-        return _inconclusive(c, run, c.native, lim, f"controller {c.other!r} did not run")
+        return _inconclusive(c, run, c.native, lim, f"controller {c.other!r} did not run to its end")
     for who, v in ((run.controller, mine), (c.other, theirs)):
         if v is None or not math.isfinite(v):
             what = "not recorded" if v is None else f"{v} (no finite data)"

@@ -1065,7 +1065,8 @@ def _signal_of(w: _Walker, signals: Mapping[str, Native], node: yaml.Node, k: st
     if not isinstance(v, str) or v not in signals:
         shown = repr(v) if v is not None else "nothing"
         hint = _hint(v, signals) if isinstance(v, str) else ""
-        raise w.error(node, k, "a recorded signal (truth channel or DBC signal name)", f"{shown}{hint}")
+        raise w.error(node, k, "a recorded signal (a truth channel, a quantity of the I/O map, or a DBC signal it binds)",
+                      f"{shown}{hint}")
     return v, signals[v]
 
 

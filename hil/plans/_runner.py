@@ -505,7 +505,8 @@ def run_plan(plan: Plan, opts: RunOptions | None = None, contract: Contract | No
 
 
 def _judge(plan: Plan, runs: list[ControllerRun]) -> None:
-    records = {r.outcome.controller: r.record for r in runs}
+    # a run that stopped early (error, aborted) has no whole-run figures to compare with: fail closed
+    records = {r.outcome.controller: r.record for r in runs if r.outcome.verdict not in ("error", "aborted")}
     for run in runs:
         out = run.outcome
         others = {k: v for k, v in records.items() if k != out.controller}

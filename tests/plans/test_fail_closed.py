@@ -111,3 +111,18 @@ def test_a_run_logs_the_bytes_it_ran_even_when_the_files_change(tmp_path):
     log = open_log(out.log)
     assert log.attachments["plan.yaml"] == ran_plan and log.attachments["sbw_hil.dbc"] == ran_dbc
     assert log.metadata["plan"]["text"] == ran_plan.decode()
+
+
+def test_a_comparison_with_a_run_that_stopped_early_is_inconclusive_not_judged(tmp_path, monkeypatch):
+    """pi's run ends in error at 0.2 s: its partial figures are not compared with ladrc's whole run."""
+    import hil.plans._runner as runner
+
+    real = runner.make_controller
+    monkeypatch.setattr(runner, "make_controller",
+                        lambda name, *a, **k: _NanController(after=200) if name == "pi" else real(name, *a, **k))
+    plan = load_plan(write_plan(tmp_path, "cmp_err", controllers="[ladrc, pi]",
+                                assertions="  - {compare: E_SAT_ava, controller: ladrc, at_least: pi}"))
+    ladrc, pi = run_plan(plan, RunOptions(log_dir=None)).runs
+    assert pi.verdict == "error"
+    (r,) = ladrc.results
+    assert r.status == "inconclusive" and "did not run to its end" in r.detail and ladrc.verdict == "inconclusive"
