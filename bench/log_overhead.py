@@ -1,26 +1,30 @@
-"""Run-log overhead: file size and write time per simulated second of a 1 kHz run.
+"""Run-log overhead: what logging adds to a run, and the writer options it was chosen from.
 
-    python bench/log_overhead.py [--seconds 60] [--decoded] [--defer] [--chunk-kib N]
-                                 [--compression lz4|zstd|none|all]
+    python bench/log_overhead.py [--plan test_plans/paper/fig8_cyclic_60s.yaml] [--controller ladrc]
+                                 [--rounds 2] [--seconds 20]
 
-Load per simulated ms, as the runner logs it: PlantFast (tx) and EcuCommand (rx) frames every
-ms, PlantSlow (tx) and EcuStatus (rx) every 10 ms, one plant truth record (the 38 keys of
-Plant.truth()) every ms, the ledger every 10 ms. --decoded adds a /can/decoded record per frame.
-Frames are real contract frames (hil.contract._dbc Codec); truth and ledger values are smooth synthetic
-signals with noise in every digit, so they compress like plant output, not like constants.
-Only the RunLogger calls are timed, in batches of one simulated second prepared beforehand:
-thread CPU time per batch gives write_us_per_sim_ms (a VM deschedule is not the logger's
-cost), perf_counter_ns around each simulated ms gives the wall p50/p99/max. The median run of
---repeat is reported.
+1. Writer options on one synthetic load, the runner's at the default level per simulated ms:
+   2.2 frames (PlantFast tx and EcuCommand rx every ms, PlantSlow and EcuStatus every 10 ms),
+   a decoded record per frame, the plant truth (38 keys) every 10 ms, the ledger every 50 ms.
+   Each option writes the same ros2msg/CDR messages; only the writer differs:
+   - mcap-writer: mcap's pure-Python Writer, one add_message per record (struct-packed CDR);
+   - foxglove-sdk: foxglove-sdk's Rust MCAP writer, one Channel.log per record (if installed);
+   - batched: hil.logs.RunLogger, records appended to a batch and a chunk built with numpy.
+   Thread CPU time per simulated ms (VM deschedules do not count) and bytes per simulated s.
+2. The real thing: `hil run PLAN --controller C --json` with and without its log, `--rounds`
+   times interleaved in this sitting; the run's own wall_time_s (start-up excluded).
 
-Last line: log_bytes_per_sim_s=<n> write_us_per_sim_ms=<x> (CPU) for the default compression.
+Last line: log_overhead=<logged/unlogged wall - 1> log_bytes_per_sim_s=<n> (the real run).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
-import random
+import statistics
+import struct
+import subprocess
 import sys
 import tempfile
 import time
@@ -29,134 +33,169 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hil.contract import Codec, load_contract  # noqa: E402
-from hil.logs import DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION, RunLogger  # noqa: E402
-from plant_rt.plant import Ledger, Plant  # noqa: E402
+from hil.logs import RunLogger  # noqa: E402
+from plant_rt.plant import Plant  # noqa: E402
 
-TRUTH_KEYS = tuple(Plant(jit=False).truth())
-LEDGER_KEYS = tuple(f.name for f in Ledger.__dataclass_fields__.values())
-INT_KEYS = {"stage", "quadrant", "regen", "overspeed", "diode", "v_sat"}
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def one_second(sec: int, tx: Codec, rng: random.Random) -> list[tuple]:
-    """The logger calls of simulated second `sec`, one entry per ms."""
-    ms_calls = []
-    for k in range(sec * 1000, (sec + 1) * 1000):
+def load(seconds: int) -> list[tuple]:
+    """Per simulated ms: (t, frames [(id, data, direction)], truth or None, ledger or None)."""
+    contract = load_contract()
+    tx = Codec(contract)
+    plant = Plant(jit=False)
+    truth0 = plant.truth()
+    ledger0 = plant.ledger().as_dict()
+    out = []
+    for k in range(seconds * 1000):
         t = k * 1e-3
         w = 2 * math.pi * t
-        fast = tx.encode("PlantFast", {"BusVoltage": 12.5 + 0.8 * math.sin(w * 0.7),
-                                       "CurrentQ": 20 * math.sin(w * 1.3), "CurrentD": -1.0,
-                                       "MotorSpeed": 150 * math.sin(w * 0.5), "PlantFast_State": 1})
-        cmd = tx.encode("EcuCommand", {"SeqEcho": k & 0xFF, "VoltageDRef": math.cos(w),
-                                       "VoltageQRef": 6 * math.sin(w), "CurrentQRef": 18 * math.sin(w * 1.3),
-                                       "CommandMode": 2})
-        frames = [(t, 0x100, fast, "tx"), (t, 0x101, cmd, "rx")]
+        frames = [(0x100, tx.encode("PlantFast", {"BusVoltage": 12.5 + 0.8 * math.sin(w * 0.7),
+                                                  "CurrentQ": 20 * math.sin(w * 1.3), "MotorSpeed": 150 * math.sin(w)}), "tx"),
+                  (0x101, tx.encode("EcuCommand", {"SeqEcho": k & 0xFF, "VoltageQRef": 6 * math.sin(w),
+                                                   "CurrentQRef": 18 * math.sin(w * 1.3), "CommandMode": 2}), "rx")]
         if k % 10 == 0:
-            slow = tx.encode("PlantSlow", {"SteerAngle": 0.1 * math.sin(w * 0.2), "VehicleSpeed": 8.3,
-                                           "SteerAngleCmd": 0.1 * math.sin(w * 0.2), "BrakeDuty": 0.0,
-                                           "PlantState": 1})
-            status = tx.encode("EcuStatus", {"LesoDisturbance": math.sin(w), "LesoBusVoltage": 12.4,
-                                             "Derating": 0.0, "ControllerState": 1, "ControllerType": 0})
-            frames += [(t, 0x200, slow, "tx"), (t, 0x201, status, "rx")]
-        truth = {key: (int((k // (300 + 37 * i)) % 5) if key in INT_KEYS else
-                       (i + 1) * math.sin(w * (0.05 + 0.01 * i)) + rng.gauss(0.0, 1e-4))
-                 for i, key in enumerate(TRUTH_KEYS)}
-        truth["t"] = t
-        ledger = ({key: t * (i + 1) + rng.gauss(0.0, 1e-6) for i, key in enumerate(LEDGER_KEYS)}
-                  if k % 10 == 0 else None)
-        ms_calls.append((t, frames, truth, ledger))
-    return ms_calls
+            frames.append((0x200, tx.encode("PlantSlow", {"SteerAngle": 0.1 * math.sin(w * 0.2)}), "tx"))
+            frames.append((0x201, tx.encode("EcuStatus", {"LesoDisturbance": math.sin(w)}), "rx"))
+        truth = {key: (v if isinstance(v, int) else v + math.sin(w * (1 + i % 7)) * 1e-3)
+                 for i, (key, v) in enumerate(truth0.items())} if k % 10 == 0 else None
+        if truth is not None:
+            truth["t"] = t
+        ledger = {key: v + t for key, v in ledger0.items()} if k % 50 == 0 else None
+        out.append((t, frames, truth, ledger))
+    return out
 
 
-def run(seconds: int, compression: str, decoded: bool, defer: bool,
-        chunk_size: int = DEFAULT_CHUNK_SIZE) -> dict[str, float]:
+def batched(calls: list[tuple], path: Path) -> None:
+    with RunLogger(path, metadata={}, contract=load_contract(), decode_frames=True) as log:
+        for t, frames, truth, ledger in calls:
+            for fid, data, direction in frames:
+                log.frame(t, fid, data, direction, "vcan0")
+            if truth is not None:
+                log.truth(t, truth)
+            if ledger is not None:
+                log.ledger(t, ledger)
+
+
+def _per_record(calls: list[tuple], emit) -> None:
+    """The same messages one at a time: frames, a decoded record per frame (cantools-free
+    generated decode, as the batched writer does), truth and ledger, each struct-packed CDR."""
     contract = load_contract()
-    tx, rx = Codec(contract), Codec(contract)
-    rng = random.Random(1)
-    costs: list[int] = []
-    chunk_costs: list[int] = []  # the ms in which a chunk was compressed and written
-    idle_costs: list[int] = []
-    cpu_ns = 0  # thread CPU time of the timed loops: VM deschedules do not count
+    codec = Codec(contract)
+    frame_fmt = struct.Struct("<4xiIdIBBBBBBB64s")
+    decoders = {m.frame_id: (codec.messages[m.name], struct.Struct(f"<4xiId{len(m.signals)}d")) for m in contract.messages}
+    truth_fmt = ledger_fmt = None
+    for t, frames, truth, ledger in calls:
+        ns = round(t * 1e9)
+        sec, nsec = divmod(ns, 1_000_000_000)
+        for fid, data, direction in frames:
+            emit("/can/frames", ns, frame_fmt.pack(sec, nsec, t, fid, 0, direction == "rx", 0, 0, 0, 0, len(data), data))
+            c, fmt = decoders[fid]
+            status = c.receiver.check(data, t)
+            emit(f"/can/decoded/{c.spec.name}", ns, fmt.pack(sec, nsec, t, *map(float, c.decode_values(data).values()))
+                 + bytes((int(status), status.valid)))
+        if truth is not None:
+            truth_fmt = truth_fmt or struct.Struct(f"<4xiI{len(truth)}d")
+            emit("/plant/truth", ns, truth_fmt.pack(sec, nsec, *map(float, truth.values())))
+        if ledger is not None:
+            ledger_fmt = ledger_fmt or struct.Struct(f"<4xiI{len(ledger) + 1}d")
+            emit("/plant/ledger", ns, ledger_fmt.pack(sec, nsec, t, *map(float, ledger.values())))
+
+
+def mcap_writer(calls: list[tuple], path: Path) -> None:
+    from mcap.writer import CompressionType, Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
+        w.start()
+        sid = w.register_schema("bench", "ros2msg", b"")
+        ids: dict[str, int] = {}
+
+        def emit(topic: str, ns: int, data: bytes) -> None:
+            cid = ids.get(topic) or ids.setdefault(topic, w.register_channel(topic, "cdr", sid))
+            w.add_message(cid, ns, data, ns)
+
+        _per_record(calls, emit)
+        w.finish()
+
+
+def foxglove_sdk(calls: list[tuple], path: Path) -> None:
+    import foxglove
+
+    ctx = foxglove.Context()
+    writer = foxglove.open_mcap(str(path), context=ctx)
+    chans: dict[str, object] = {}
+
+    def emit(topic: str, ns: int, data: bytes) -> None:
+        ch = chans.get(topic)
+        if ch is None:
+            ch = chans[topic] = foxglove.Channel(topic, message_encoding="cdr", context=ctx,
+                                                 schema=foxglove.Schema(name="bench", encoding="ros2msg", data=b""))
+        ch.log(data, log_time=ns)
+
+    _per_record(calls, emit)
+    writer.close()
+
+
+def options(seconds: int) -> None:
+    calls = load(seconds)
+    writers = {"mcap-writer": mcap_writer, "batched": batched}
+    try:
+        import foxglove  # noqa: F401
+
+        writers = {"mcap-writer": mcap_writer, "foxglove-sdk": foxglove_sdk, "batched": batched}
+    except ImportError:
+        print("foxglove-sdk not installed: its option is skipped")
+    print(f"writer options, {seconds} simulated s of the default level's load (CPU per simulated ms):")
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "bench.mcap"
-        logger = RunLogger(path, metadata={"bench": {"seconds": seconds}}, contract=contract,
-                           compression=compression, defer_chunks=defer, chunk_size=chunk_size)
-        with logger as log:
-            for sec in range(seconds):
-                batch = one_second(sec, tx, rng)
-                dec = ([[rx.decode(i, d, t) for t, i, d, _ in frames] for _, frames, _, _ in batch]
-                       if decoded else None)
-                clock = time.perf_counter_ns
-                cpu0 = time.thread_time_ns()
-                for j, (t, frames, truth, ledger) in enumerate(batch):
-                    chunks = log.flush_count
-                    t0 = clock()
-                    for ft, fid, data, direction in frames:
-                        log.frame(ft, fid, data, direction, "vcan0")
-                    if dec is not None:
-                        for (ft, _, _, direction), (name, values, status) in zip(frames, dec[j]):
-                            log.decoded(ft, name, values, status, direction)
-                    log.truth(t, truth)
-                    if ledger is not None:
-                        log.ledger(t, ledger)
-                    cost = clock() - t0
-                    if defer:  # chunk writes happen here, in the tick's slack
-                        t1 = clock()
-                        log.idle()
-                        idle_costs.append(clock() - t1)
-                    costs.append(cost)
-                    if log.flush_count != chunks:
-                        chunk_costs.append(cost if not defer else idle_costs[-1])
-                cpu_ns += time.thread_time_ns() - cpu0
-            t0 = time.perf_counter_ns()
-        close_ns = time.perf_counter_ns() - t0
-        size = path.stat().st_size
-    costs.sort()
-    n = len(costs)
-    return {
-        "bytes_per_s": size / seconds,
-        # CPU per ms, idle() included (and the few ns of this loop's own clock reads)
-        "mean_us": cpu_ns / n / 1e3,
-        "wall_mean_us": (sum(costs) + sum(idle_costs)) / n / 1e3,
-        "p50_us": costs[n // 2] / 1e3,
-        "p99_us": costs[int(n * 0.99)] / 1e3,
-        "max_us": costs[-1] / 1e3,
-        "close_ms": close_ns / 1e6,
-        "frames": logger.frames_logged,
-        "chunks": logger.flush_count,
-        "chunk_ms_p50_us": sorted(chunk_costs)[len(chunk_costs) // 2] / 1e3 if chunk_costs else 0.0,
-    }
+        for name, fn in writers.items():
+            path = Path(tmp) / f"{name}.mcap"
+            cpu0 = time.thread_time_ns()
+            fn(calls, path)
+            cpu = (time.thread_time_ns() - cpu0) / (seconds * 1000) / 1e3
+            print(f"  {name:>12}: {cpu:6.1f} us per simulated ms, {path.stat().st_size / seconds / 1e3:6.1f} kB per simulated s")
+
+
+def real_run(plan: str, controller: str, rounds: int) -> tuple[float, float]:
+    def once(log: bool) -> tuple[float, int, float]:
+        with tempfile.TemporaryDirectory() as tmp:
+            cmd = [sys.executable, "-m", "hil.cli", "run", plan, "--controller", controller, "--json", "--quiet"]
+            cmd += ["--log-dir", tmp] if log else ["--no-log"]
+            out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+            if out.returncode not in (0, 1):
+                raise SystemExit(f"hil run failed: {out.stderr.strip()}")
+            rec = json.loads(out.stdout.strip().splitlines()[-1])
+            size = sum(p.stat().st_size for p in Path(tmp).glob("*.mcap"))
+            return rec["wall_time_s"], size, rec.get("duration_s") or _duration(plan)
+
+    ratios, sizes = [], []
+    for r in range(rounds):
+        bare, _, _ = once(False)
+        logged, size, duration = once(True)
+        ratios.append(logged / bare)
+        sizes.append(size / duration)
+        print(f"  round {r + 1}: unlogged {bare:.2f} s, logged {logged:.2f} s (x{logged / bare:.3f}), "
+              f"{size / duration / 1e3:.1f} kB per simulated s")
+    return statistics.mean(ratios) - 1.0, statistics.mean(sizes)
+
+
+def _duration(plan: str) -> float:
+    from hil.plans import load_plan
+
+    return load_plan(plan).duration
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=int, default=60)
-    ap.add_argument("--decoded", action="store_true", help="also log a decoded record per frame")
-    ap.add_argument("--compression", default="all", choices=["all", "none", "lz4", "zstd"])
-    ap.add_argument("--defer", action="store_true",
-                    help="defer_chunks=True with idle() after each ms (p50/p99/max then exclude idle)")
-    ap.add_argument("--chunk-kib", type=int, default=DEFAULT_CHUNK_SIZE // 1024)
-    ap.add_argument("--repeat", type=int, default=3,
-                    help="runs per compression; the run with the median mean is reported "
-                    "(this shared VM stalls for tens of ms at random)")
+    ap.add_argument("--plan", default="test_plans/paper/fig8_cyclic_60s.yaml")
+    ap.add_argument("--controller", default="ladrc")
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--seconds", type=int, default=20, help="simulated s of the writer-options load")
     args = ap.parse_args()
-    names = ["none", "lz4", "zstd"] if args.compression == "all" else [args.compression]
-    # the default goes last so the last line is its figure
-    names.sort(key=lambda c: c == DEFAULT_COMPRESSION)
-    print(f"{args.seconds} simulated s at 1 kHz, chunk_size {args.chunk_kib} KiB"
-          f"{', decoded records on' if args.decoded else ''}"
-          f"{', chunks written in idle()' if args.defer else ''}; per simulated ms:")
-    result = {}
-    for name in names:
-        runs = sorted((run(args.seconds, name, args.decoded, args.defer, args.chunk_kib * 1024) for _ in range(max(1, args.repeat))),
-                      key=lambda r: r["mean_us"])
-        result = runs[len(runs) // 2]
-        print(f"{name:>5}: {result['bytes_per_s'] / 1e3:8.1f} kB per simulated s, write "
-              f"CPU mean {result['mean_us']:.1f} us; wall mean {result['wall_mean_us']:.1f} "
-              f"p50 {result['p50_us']:.1f} p99 {result['p99_us']:.1f} "
-              f"max {result['max_us']:.0f} us per ms; {result['chunks']} chunks, a ms that writes one "
-              f"{result['chunk_ms_p50_us']:.0f} us (p50); close "
-              f"{result['close_ms']:.1f} ms, {result['frames']} frames")
-    print(f"log_bytes_per_sim_s={result['bytes_per_s']:.0f} write_us_per_sim_ms={result['mean_us']:.1f}")
+    options(args.seconds)
+    print(f"{args.plan} --controller {args.controller}, logged against unlogged:")
+    overhead, size = real_run(args.plan, args.controller, args.rounds)
+    print(f"log_overhead={overhead:.3f} log_bytes_per_sim_s={size:.0f}")
     return 0
 
 

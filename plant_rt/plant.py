@@ -274,6 +274,11 @@ class Plant:
             "v": float(max(self.u[M.U_V], self.p[M.P_VMIN])),
         }
 
+    def labels(self) -> tuple[int, int, int]:
+        """(stage, quadrant, regen) of truth(), without building it."""
+        a = self.aux
+        return int(a[M.A_STAGE]), int(a[M.A_QUAD]), int(a[M.A_REGEN])
+
     def ledger(self, since: np.ndarray | None = None) -> Ledger:
         return Ledger.from_arrays(self.lg, since)
 

@@ -21,6 +21,7 @@ from . import _args
 from ._interrupt import stop_on_signals
 
 EXPORT_FORMATS = ("candump", "asc", "blf", "csv")  # hil.logs._export.FORMATS (imported lazily there: python-can io)
+LOG_LEVELS = ("frames", "default", "full")  # hil.logs LOG_LEVELS (lazily imported likewise)
 
 
 def add_subparser(subparsers: Any) -> None:
@@ -32,6 +33,9 @@ def add_subparser(subparsers: Any) -> None:
     r.add_argument("--controller", help="run only this controller (or another one on the plan's scenario)")
     r.add_argument("--log-dir", default="logs", help="where MCAP logs go (default logs/)")
     r.add_argument("--no-log", action="store_true", help="write no MCAP log")
+    r.add_argument("--log-level", choices=LOG_LEVELS, default="default",
+                   help="frames: frames, ledger, events; default: also decoded signals, the plant truth every 10 ms, "
+                   "the ECU's internals; full: the truth every period (docs/logs.md)")
     r.add_argument("--also", action="append", default=[], choices=EXPORT_FORMATS,
                    help="also write the frames in this format next to the MCAP log")
     r.add_argument("--json", action="store_true", help="one JSON object per plan-and-controller run on stdout")
@@ -77,7 +81,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     progress = _Progress(not args.quiet and not args.json)
     opts = RunOptions(interface=args.interface, channel=args.channel, bitrate=args.bitrate,
                       bus_kwargs=bus_kwargs, controller=args.controller, log_dir=None if args.no_log else Path(args.log_dir),
-                      also=tuple(args.also), progress=progress, timeout_s=args.timeout)
+                      also=tuple(args.also), progress=progress, timeout_s=args.timeout, log_level=args.log_level)
     if args.timeout is not None and not args.timeout > 0:
         raise UsageError(f"--timeout must be > 0 s, got {args.timeout}")
     if opts.interface is not None and opts.interface != "virtual" and opts.channel is None:

@@ -10,19 +10,24 @@ from ._mcap import (
     TOPIC_ECU_STATUS,
     TOPIC_EVENTS,
     TOPIC_FRAMES,
+    TOPIC_LABELS,
+    TOPIC_LOG,
     TOPIC_LEDGER,
     TOPIC_PACING,
     TOPIC_TRUTH,
     RunLogger,
     json_safe,
+    logical_bus_name,
 )
-from ._observer import LogObserver, new_log_path
+from ._cdr import Field, Layout, parse_layout
+from ._observer import LOG_LEVELS, LogObserver, new_log_path
 from ._read import LogReadError, LogValidationError, RunLog, columns, open_log, validate
 
 __all__ = [
     "FORMATS", "SUFFIXES", "TeeWriter", "export_frames", "export_log", "iter_messages",
     "DEFAULT_CHUNK_SIZE", "DEFAULT_COMPRESSION", "REALTIME_OPTIONS", "RunLogger", "json_safe",
     "TOPIC_DECODED_PREFIX", "TOPIC_ECU_STATUS", "TOPIC_EVENTS", "TOPIC_FRAMES", "TOPIC_LEDGER", "TOPIC_PACING",
-    "TOPIC_TRUTH", "LogObserver", "new_log_path",
+    "TOPIC_TRUTH", "TOPIC_LABELS", "TOPIC_LOG", "LogObserver", "LOG_LEVELS", "new_log_path", "logical_bus_name",
+    "Field", "Layout", "parse_layout",
     "LogReadError", "LogValidationError", "RunLog", "columns", "open_log", "validate",
 ]

@@ -1,27 +1,24 @@
-"""MCAP run logs, written as the run goes.
+"""MCAP run logs, written as the run goes, at the speed of the loop.
 
-One MCAP file per run, every channel a JSON-schema channel (schema encoding "jsonschema",
-message encoding "json") so Foxglove and Lichtblick open and plot it without a plugin. Topics,
-record layouts, the metadata records and the loss bound on a kill are in docs/logs.md.
+One MCAP file per run. The high-rate channels (frames, decoded signals, plant truth, ledger) are
+ROS 2 messages (schema encoding "ros2msg", message encoding "cdr") of one fixed layout each
+(hil.logs._cdr); the low-rate ones (events, labels, foxglove.Log) are JSON with a JSON schema.
+Foxglove and Lichtblick read both without a plugin. Topics, layouts, metadata and the loss bound on
+a kill are in docs/logs.md.
 
-Hot path: at 1 kHz the runner logs 2-4 frames, up to a few decoded messages and one truth record
-per ms. Records are formatted with a %-template built once per channel (float values with
-`float_digits` significant digits, default 12: relative error <= 5e-13) rather than json.dumps,
-which is 3x slower on 38 floats because of the shortest-repr float formatting. Anything the
-template cannot format exactly (NaN/inf, strings, a changed key set) goes through json.dumps,
-non-finite floats becoming null.
+Hot path: a record call appends one tuple to its channel's batch (~0.3 us); nothing is encoded
+per record. When the batch reaches `chunk_size` bytes, or `flush_interval_s` of wall time has
+passed, the whole chunk is built at once: each channel's messages are one numpy structured array
+(the CDR payloads inside the MCAP message records), the message indexes another, then zstd. The
+decoded channels are derived there too, from the frames, with the contract's codec and an E2E
+receiver per message (the AUTOSAR receiver status a receiving node would have seen). With
+defer_chunks=True chunks are built only in idle(), which a realtime loop calls in its slack.
 
-Durability: the mcap Writer keeps the chunk in progress in memory. It is written when it
-exceeds `chunk_size` bytes (uncompressed) or, at the first record call after `flush_interval_s`
-of wall time since the last write, by Writer.flush(), which finishes the chunk early (with
-defer_chunks=True both happen in idle(), which a realtime loop calls in its slack). Writes go
-straight to the file descriptor (no user-space buffer), so a SIGKILL loses only the chunk in
-progress. `close()` (also on an exception or KeyboardInterrupt through the context manager)
-writes the summary and indices.
-
-A write that fails (a full disk) raises one LogError naming the log; from then on nothing more
-is written, and close() only cuts the file back to its last whole record, so that open_log reads
-it up to its last complete chunk.
+Durability: records not yet in a chunk are in memory; every write goes straight to the file
+descriptor, so a SIGKILL loses only the chunk in progress. close() (also on an exception through
+the context manager) writes the last chunk, the summary and the indexes. A write that fails (a
+full disk) raises one LogError naming the log; from then on nothing more is written, and close()
+cuts the file back to its last whole record so that open_log reads it up to its last chunk.
 """
 
 from __future__ import annotations
@@ -33,21 +30,45 @@ import math
 import os
 import platform
 import socket
+import struct
 import sys
 import time
+import zlib
+from collections import defaultdict
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from operator import itemgetter
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
+import numpy as np
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 
+from hil.contract import EXTENDED_KEY, FrameStatus
 from hil.errors import LogError
 
-LOG_FORMAT_VERSION = "1"
-PROFILE = ""  # no MCAP profile: plain JSON channels
+from ._cdr import Field, Layout
+
+LOG_FORMAT_VERSION = "2"
+PROFILE = ""  # no MCAP profile: ros2msg/cdr and jsonschema/json channels side by side
+MCAP0_MAGIC = b"\x89MCAP0\r\n"
 
 TOPIC_FRAMES = "/can/frames"
 TOPIC_DECODED_PREFIX = "/can/decoded/"
@@ -57,90 +78,100 @@ TOPIC_LABELS = "/plant/labels"
 TOPIC_ECU_STATUS = "/ecu/status"
 TOPIC_PACING = "/pacing"
 TOPIC_EVENTS = "/events"
+TOPIC_LOG = "/log"  # the events again as foxglove.Log: Foxglove's Log panel
 
 LABEL_KEYS = ("stage", "quadrant", "regen")  # Plant.truth() keys mirrored on /plant/labels
+BUS_NAME_MAX = 15  # candump/canplayer take interface names of at most IFNAMSIZ - 1 characters
 
 VERSION_PACKAGES = (
     "sbw-hil", "python-can", "cantools", "numpy", "mcap", "numba",
-    "autosar-e2e", "zstandard", "lz4", "pyyaml",
+    "autosar-e2e", "zstandard", "pyyaml", "foxglove-sdk",
 )
 
-COMPRESSIONS = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}
-
-# Measured with bench/log_overhead.py (docs/logs.md): zstd gives the smallest files (~0.38 MB
-# per simulated s vs 0.60 lz4, 1.38 none) for ~4 us more CPU per simulated ms than lz4. Writing a
-# 256 KiB chunk takes ~1.3 ms (zstd; half of it is the mcap Writer's message index loop): fine
-# in lockstep, too long for a realtime tick, hence REALTIME_OPTIONS.
+COMPRESSIONS = ("zstd", "none")
+# bench/log_overhead.py (docs/logs.md): a 256 KiB chunk holds ~0.4 s of a 1 kHz run.
 DEFAULT_CHUNK_SIZE = 256 * 1024
 DEFAULT_COMPRESSION = "zstd"
-# Realtime runs: chunks written in idle(), in the tick's slack, and 4x smaller so one takes
-# ~0.35 ms. Costs ~20 chunk index entries per s (~17 KB/s of summary index held until close).
-REALTIME_OPTIONS: dict[str, Any] = {"chunk_size": 64 * 1024, "compression": "zstd",
-                                    "defer_chunks": True}
+# Realtime runs: chunks built in idle(), in the tick's slack, and 4x smaller so one costs little.
+REALTIME_OPTIONS: dict[str, Any] = {"chunk_size": 64 * 1024, "compression": "zstd", "defer_chunks": True}
+LIVE_INTERVAL_S = 0.05  # a live view gets what was logged at least this often (wall time)
 
-FRAME_SCHEMA: dict[str, Any] = {
-    "title": "sbw_hil.CanFrame",
-    "description": "One raw CAN frame as sent (tx) or received (rx) by the harness. Field names "
-    "follow ROS can_msgs/Frame; channel, direction, is_fd and timestamp are added.",
-    "type": "object",
-    "properties": {
-        "timestamp": {"type": "number", "description": "s: simulated time in lockstep, "
-                      "CLOCK_MONOTONIC in realtime (same as the record's log_time)"},
-        "channel": {"type": "string", "description": "CAN bus (python-can channel)"},
-        "direction": {"type": "string", "enum": ["tx", "rx"]},
-        "id": {"type": "integer", "minimum": 0, "description": "arbitration ID"},
-        "is_extended": {"type": "boolean"},
-        "is_fd": {"type": "boolean"},
-        "is_error": {"type": "boolean"},
-        "is_rtr": {"type": "boolean"},
-        "dlc": {"type": "integer", "minimum": 0, "description": "data length in bytes"},
-        "data": {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": 255}},
-    },
-    "required": ["timestamp", "channel", "direction", "id", "is_extended", "is_fd", "is_error",
-                 "is_rtr", "dlc", "data"],
-}
+# Frame-check failures on a decoded record: 128 + hil.contract FrameStatus (the E2E codes are < 128)
+FRAME_CHECK_BASE = 128
+
+FRAME_FIELDS = (
+    Field("t", "float64", comment="s: the run's clock (simulated time in lockstep)"),
+    Field("id", "uint32", comment="arbitration ID"),
+    Field("bus", "uint8", comment="bus index: its name is the channel's metadata 'bus<index>'"),
+    Field("is_rx", "bool", comment="received by the harness (false: sent by it)"),
+    Field("is_extended", "bool"),
+    Field("is_fd", "bool"),
+    Field("is_error", "bool"),
+    Field("is_rtr", "bool"),
+    Field("dlc", "uint8", comment="data length in bytes"),
+)
+
+FOXGLOVE_TIME = {"type": "object", "title": "time", "properties": {
+    "sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
+    "required": ["sec", "nsec"]}
 
 LABELS_SCHEMA: dict[str, Any] = {
     "title": "sbw_hil.PlantLabels",
     "description": "Table 1 steering stage, PMSM quadrant and regeneration flag of the plant "
-    "truth; one record at the first truth record and at every change.",
+    "truth; one record at the first period and at every change.",
     "type": "object",
     "properties": {
-        "t": {"type": "number", "description": "s"},
+        "timestamp": FOXGLOVE_TIME,
+        "t": {"type": "number", "description": "s: the run's clock"},
         "stage": {"type": "integer", "description": "0 centred, 1..4 = I..IV"},
         "stage_name": {"type": "string"},
         "quadrant": {"type": "integer", "description": "0 none, 1..4 = QI..QIV"},
         "quadrant_name": {"type": "string"},
         "regen": {"type": "integer", "description": "1 while T_e * omega_m < 0"},
     },
+    "required": ["timestamp", "t", "stage", "stage_name", "quadrant", "quadrant_name", "regen"],
 }
 
 EVENTS_SCHEMA: dict[str, Any] = {
     "title": "sbw_hil.Event",
-    "description": "Faults injected, detections, assertion results, the verdict.",
+    "description": "Faults injected, detections, assertion results, the verdict (also on /log "
+    "as foxglove.Log).",
     "type": "object",
     "properties": {
-        "t": {"type": "number", "description": "s"},
+        "timestamp": FOXGLOVE_TIME,
+        "t": {"type": "number", "description": "s: the run's clock"},
         "kind": {"type": "string"},
         "detail": {"type": "string"},
     },
-    "required": ["t", "kind", "detail"],
+    "required": ["timestamp", "t", "kind", "detail"],
     "additionalProperties": True,
 }
 
+# foxglove.Log as published in Foxglove's JSON schemas (foxglove/schemas, jsonschema/Log.json)
+FOXGLOVE_LOG_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.Log",
+    "description": "A log message",
+    "$comment": "Generated by https://github.com/foxglove/schemas",
+    "type": "object",
+    "properties": {
+        "timestamp": {"type": "object", "title": "time", "properties": {
+            "sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
+            "description": "Timestamp of log message"},
+        "level": {"title": "foxglove.LogLevel", "description": "Log level",
+                  "oneOf": [{"title": n, "const": v} for n, v in
+                            (("UNKNOWN", 0), ("DEBUG", 1), ("INFO", 2), ("WARNING", 3), ("ERROR", 4), ("FATAL", 5))]},
+        "message": {"type": "string", "description": "Log message"},
+        "name": {"type": "string", "description": "Process or node name"},
+        "file": {"type": "string", "description": "Filename"},
+        "line": {"type": "integer", "minimum": 0, "description": "Line number in the file"},
+    },
+}
+LOG_INFO, LOG_WARNING, LOG_ERROR = 2, 3, 4
+_BAD_KINDS = ("log_aborted", "error")
+_WARN_KINDS = ("fault_injected", "detection", "e2e_error")
+
 
 # ---------------------------------------------------------------------------- JSON helpers
-
-_FRAME_FMT = '{"timestamp":%r,%s,"id":%d,%s,"dlc":%d,"data":%s}'
-
-
-def _frame_flags(is_extended: bool, is_fd: bool, is_error: bool, is_rtr: bool) -> str:
-    b = ("false", "true")
-    return (f'"is_extended":{b[bool(is_extended)]},"is_fd":{b[bool(is_fd)]},'
-            f'"is_error":{b[bool(is_error)]},"is_rtr":{b[bool(is_rtr)]}')
-
-
-_NO_FLAGS = _frame_flags(False, False, False, False)
 
 
 def _json_default(value: object) -> object:
@@ -169,7 +200,7 @@ def json_safe(value: object) -> object:
 
 
 def to_json(record: Mapping[str, object]) -> str:
-    """The slow, general path: any JSON-able mapping, non-finite floats as null."""
+    """Any JSON-able mapping, non-finite floats as null."""
     return json.dumps(json_safe(dict(record)), separators=(",", ":"), allow_nan=False,
                       default=_json_default)
 
@@ -178,59 +209,28 @@ def _dumps_value(value: object) -> str:
     return json.dumps(json_safe(value), separators=(",", ":"), allow_nan=False, default=_json_default)
 
 
-def _json_type(value: object) -> dict[str, str]:
-    if isinstance(value, bool):
-        return {"type": "boolean"}
-    if isinstance(value, (int, float)) or hasattr(value, "dtype"):
-        return {"type": "number"}
-    if isinstance(value, str):
-        return {"type": "string"}
-    return {}
+def foxglove_time(ns: int) -> dict[str, int]:
+    sec, nsec = divmod(int(ns), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
 
 
-def schema_for(title: str, sample: Mapping[str, object], description: str = "") -> dict[str, Any]:
-    """A JSON schema with one property per key of `sample`, typed from its values."""
-    schema: dict[str, Any] = {
-        "title": title,
-        "type": "object",
-        "properties": {str(k): _json_type(v) for k, v in sample.items()},
-    }
-    if description:
-        schema["description"] = description
-    return schema
+def logical_bus_name(channel: object, index: int = 0) -> str:
+    """The name a bus has in logs and exports: the python-can channel if it is a short interface
+    name (at most 15 characters of [A-Za-z0-9_.-]: vcan0, can1), else can<index>."""
+    name = str(channel) if isinstance(channel, (str, int)) and not isinstance(channel, bool) else ""
+    if 0 < len(name) <= BUS_NAME_MAX and all(c.isascii() and (c.isalnum() or c in "_.-") for c in name):
+        return name
+    return f"can{index}"
 
 
-class _Template:
-    """A %-format for records with a fixed key set whose values are all numbers.
-
-    format() returns None when the record does not fit (another key set, a non-number, NaN or
-    inf); the caller then takes the json.dumps path. sum() is the cheap test: it raises
-    TypeError on a string and is non-finite iff some value is (or on float overflow, which only
-    sends a finite record down the slow path).
-    """
-
-    def __init__(self, keys: tuple[str, ...], digits: int, prefix: str = "") -> None:
-        self.keys = keys
-        self.n = len(keys)
-        if self.n == 1:
-            only = keys[0]
-            self.get: Callable[[Mapping[str, Any]], tuple] = lambda d: (d[only],)
-        else:
-            self.get = itemgetter(*keys)
-        body = ",".join(f"{json.dumps(k)}:%.{digits}g" for k in keys)
-        self.fmt = "{" + prefix + ("," if prefix and body else "") + body + "}"
-
-    def format(self, record: Mapping[str, Any], head: tuple = ()) -> str | None:
-        try:
-            values = self.get(record)
-            total = sum(values)
-        except (KeyError, TypeError):
-            return None
-        if len(record) != self.n or total - total != 0.0:
-            return None
-        return self.fmt % (head + values)
-
-
+def _number_field(name: str, value: object) -> Field:
+    if isinstance(value, (bool, np.bool_)):
+        return Field(name, "bool")
+    if isinstance(value, (int, np.integer)):
+        return Field(name, "int64")
+    if isinstance(value, (float, np.floating)):
+        return Field(name, "float64")
+    raise TypeError(value)
 # ---------------------------------------------------------------------------- environment
 
 
@@ -282,9 +282,9 @@ def log_error(path: object, e: OSError) -> LogError:
 
 
 class _DirectFile:
-    """The mcap Writer's output: every write goes to the kernel at once (os.write), so what
-    the Writer has written survives a SIGKILL of this process. The Writer writes only whole
-    records (a chunk, its message indexes, a metadata record), a few syscalls per chunk."""
+    """The log's output: every write goes to the kernel at once (os.write), so what was written
+    survives a SIGKILL of this process. Only whole records are written (a chunk with its message
+    indexes, a metadata record), a few syscalls per chunk."""
 
     def __init__(self, path: Path, fsync: bool) -> None:
         self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
@@ -316,36 +316,90 @@ class _DirectFile:
             os.close(fd)
 
 
-@dataclass
+
+
+# ---------------------------------------------------------------------------- channels
+
+_REC_HEAD = struct.Struct("<BQ")
+
+
+def _message_dtype(payload: int) -> np.dtype:
+    """One MCAP Message record (opcode, length, channel id, sequence, log and publish time) with
+    a payload of `payload` bytes: N records of one fixed-layout channel are one array."""
+    return np.dtype({"names": ["op", "len", "cid", "seq", "log", "pub", "data"],
+                     "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8", f"V{payload}" if payload else "V1"],
+                     "offsets": [0, 1, 9, 11, 15, 23, 31], "itemsize": 31 + payload})
+
+
+_INDEX_ENTRY = np.dtype([("log", "<u8"), ("offset", "<u8")])
+
+
 class _Channel:
-    id: int
-    template: _Template | None = None
+    """One topic's schema, its MCAP ids and the records logged since the last chunk."""
+
+    def __init__(self, topic: str, schema_name: str, schema_encoding: str, schema: bytes,
+                 encoding: str, layout: Layout | None = None, keys: tuple[str, ...] = (),
+                 metadata: Mapping[str, str] | None = None) -> None:
+        self.topic, self.schema_name, self.schema_encoding = topic, schema_name, schema_encoding
+        self.schema, self.encoding, self.layout = schema, encoding, layout
+        self.keys = keys  # CDR: the record keys, in the order rows hold them
+        self.metadata = dict(metadata or {})
+        self.id = 0  # MCAP channel id, once written
+        self.times: list[float] = []  # run-clock s of each pending record
+        self.rows: list[Any] = []  # CDR: value tuples; JSON: payload bytes
+        self.count = 0  # messages written
+        self.size = 31 + (layout.size if layout is not None else 0)  # bytes per record (CDR)
+        self.live: Any = None
+        self.live_from = 0  # pending rows already published live
+        self.width = 0  # write(): the number of keys of the first record
+        self.own_t = False
+        self.get: Callable[[Mapping[str, Any]], tuple] = tuple
+
+    def messages(self, epoch_ns: int, start: int = 0) -> tuple[np.ndarray, list[bytes] | np.ndarray]:
+        """(log_time_ns, payloads) of pending rows[start:]: a structured array (CDR) or bytes."""
+        t = np.asarray(self.times[start:], dtype=np.float64)
+        ns = epoch_ns + np.rint(t * 1e9).astype(np.int64)
+        rows = self.rows[start:]
+        if self.layout is None:
+            return ns, rows
+        cols = dict(zip(self.keys, zip(*rows))) if rows else {}
+        return ns, self.layout.encode(ns, cols)
+
+
+def _frames_layout(width: int) -> Layout:
+    return Layout("sbw_hil/msg/CanFrame", [*FRAME_FIELDS, Field("data", "uint8", width, "the first dlc bytes")],
+                  "One raw CAN frame as sent (is_rx false) or received by the harness.")
 
 
 class RunLogger:
     """Writes one run's MCAP log as the run goes. Use as a context manager.
 
     Every record method takes `t` first (write() after the topic): seconds on the run's clock
-    (simulated time in lockstep, CLOCK_MONOTONIC in realtime), >= 0; it becomes the record's
-    log_time in ns.
+    (simulated time in lockstep, CLOCK_MONOTONIC in realtime), >= 0. A message's log_time is
+    `epoch_ns` + t in ns: pass the UTC instant of t = 0 (the runner: the run's start in
+    lockstep, time.time_ns() - time.monotonic_ns() in realtime); the default is the time the
+    log was opened.
 
     metadata: name -> {key: value} or text, written at once as MCAP metadata records (plan,
     dbc, parameters, seed ...); "versions", "host" and "sbw_hil_log" are added unless given.
     attachments: file name -> content (e.g. {"plan.yaml": text, "sbw_hil.dbc": text}).
-    contract: the hil.contract._dbc Contract, for the /can/decoded/<Message> schemas (units, ranges).
-    chunk_size: uncompressed bytes per chunk before it is written; flush_interval_s: longest
-    wall time between two writes while records keep coming (see the module docstring).
-    defer_chunks: write chunks only in idle() (realtime loops: the time a chunk write takes,
-    ~5 us per KiB of chunk with zstd, then falls in the tick's slack, not inside a record
-    call); if idle() is not called, chunks are written inline at 4 x chunk_size or
-    2 x flush_interval_s.
-    compression: "zstd" (default), "lz4" or "none", per chunk. Realtime loops: pass
-    **REALTIME_OPTIONS and call idle() after each tick's work.
+    contract: the hil.contract Contract. With it the decoded channels are derived from the
+    frames (decode_frames=True) and their schemas carry units and ranges; without it, frames up
+    to 64 bytes are accepted (CAN FD).
+    chunk_size: uncompressed bytes per chunk before it is built and written; flush_interval_s:
+    longest wall time between two writes while records keep coming (see the module docstring).
+    defer_chunks: build chunks only in idle() (realtime loops); if idle() is not called, chunks
+    are still built at 4 x chunk_size or 2 x flush_interval_s.
+    compression: "zstd" (default) or "none". message_indexes: write MCAP message indexes
+    after each chunk (optional in MCAP; 16 uncompressed bytes per message, as much as the
+    compressed messages themselves: off by default, readers use the chunk indexes). live: a hil.logs LiveView: every channel is also
+    published there (at least every LIVE_INTERVAL_S of wall time, from idle()). path None: no
+    file, only the live view.
     """
 
     def __init__(
         self,
-        path: str | Path,
+        path: str | Path | None,
         *,
         metadata: Mapping[str, Mapping[str, object] | str],
         attachments: Mapping[str, str | bytes] | None = None,
@@ -353,113 +407,171 @@ class RunLogger:
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         flush_interval_s: float = 1.0,
         compression: str = DEFAULT_COMPRESSION,
-        float_digits: int = 12,
         defer_chunks: bool = False,
         fsync: bool = False,
         clock: Callable[[], float] = time.monotonic,
+        epoch_ns: int | None = None,
+        decode_frames: bool = False,
+        live: Any = None,
+        message_indexes: bool = False,
     ) -> None:
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression {compression!r}: use one of {', '.join(COMPRESSIONS)}")
         if chunk_size <= 0 or flush_interval_s <= 0:
             raise ValueError("chunk_size and flush_interval_s must be positive")
-        if not 1 <= float_digits <= 17:
-            raise ValueError(f"float_digits {float_digits} outside 1..17")
-        self.path = Path(path)
+        self.path = Path(path) if path is not None else None
         self.flush_interval_s = float(flush_interval_s)
-        self.float_digits = float_digits
+        self.chunk_size = chunk_size
+        self.compression = compression
+        self.defer_chunks = defer_chunks
+        self.message_indexes = message_indexes
+        self.epoch_ns = time.time_ns() if epoch_ns is None else int(epoch_ns)
         self._clock = clock
         self._contract = contract
-        self.chunk_size = chunk_size
-        self.defer_chunks = defer_chunks
-        try:
-            self._stream = _DirectFile(self.path, fsync)
-        except OSError as e:
-            raise log_error(self.path, e) from None
-        self._writer = Writer(
-            # deferred: the Writer's own size check is only the hard cap, idle() writes chunks
-            self._stream, chunk_size=chunk_size * (4 if defer_chunks else 1),
-            compression=COMPRESSIONS[compression], enable_data_crcs=True,
-        )
-        self._pending = 0  # message bytes in the chunk in progress
+        self._live = live
+        self._zstd = zstandard.ZstdCompressor(level=3) if compression == "zstd" else None
+        self._stream = None
+        if self.path is not None:
+            try:
+                self._stream = _DirectFile(self.path, fsync)
+            except OSError as e:
+                raise log_error(self.path, e) from None
         self._channels: dict[str, _Channel] = {}
-        self._dir_json = {"tx": '"tx"', "rx": '"rx"'}
-        self._frame_heads: dict[tuple[object, str], str] = {}
-        self._status_json: dict[tuple[type, object], tuple[str, bool | None]] = {}
+        self._written_channels: list[_Channel] = []
+        self._schema_ids: dict[tuple[str, str, bytes], int] = {}
+        self._schemas: list[Schema] = []
+        self._pending = 0  # bytes of records not yet in a chunk
+        self._limit = chunk_size * (4 if defer_chunks else 1)  # a record call builds a chunk here
+        self._bus_of: dict[object, int] = {}
+        self.buses: list[str] = []
+        # uint8[64]: a CAN FD frame may arrive on an FD bus even where the contract has none;
+        # the 56 zero bytes of a classic frame cost ~1 byte after zstd
+        width = 64
+        self._width = width
+        self._frames = self._channel(TOPIC_FRAMES, _frames_layout(width),
+                                     keys=tuple(f.name for f in FRAME_FIELDS) + ("data",))
+        self._codec = None
+        self._decoders: dict[int, tuple[Any, Any, _Channel | None]] = {}
+        self._decoded_from = 0  # frames rows already decoded
+        if decode_frames and contract is not None:
+            from hil.contract import Codec  # the log's own receivers: the nodes' stay untouched
+            self._codec = Codec(contract)
         self._labels: tuple | None = None
-        # imported here, not at module level: plant_rt pulls in numba, and not in the hot path
-        # (first truth record) either, where the import would stall a realtime tick ~0.1 s
+        # imported here, not at module level: plant_rt pulls in numba
         from plant_rt.plant import QUADRANT_NAMES, STAGE_NAMES
         self._label_names = (STAGE_NAMES, QUADRANT_NAMES)
         self._closed = False
         self.failure: LogError | None = None  # the write that failed: nothing more is written
-        self.frames_logged = 0
-        self.frames_tx = 0
-        self.frames_rx = 0
+        self.frames_logged = self.frames_tx = self.frames_rx = 0
         self.records_logged = 0
-        self.flush_count = 0  # times logged records reached the file (chunk written)
+        self.flush_count = 0  # chunks written
         self.frames_flushed = 0  # frames_logged as of the last chunk written
         self.records_flushed = 0
         self._last_t = 0.0
-
-        self._start(metadata, attachments or {}, chunk_size, compression)
-        self._last_pos = self._stream.pos
+        self._stats = Statistics(message_count=0, schema_count=0, channel_count=0, attachment_count=0,
+                                 metadata_count=0, chunk_count=0, message_start_time=0, message_end_time=0,
+                                 channel_message_counts=defaultdict(int))
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._crc = 0  # data section CRC
+        self._start(metadata, attachments or {})
         self._flush_due = self._clock() + self.flush_interval_s
+        self._live_due = self._clock() + LIVE_INTERVAL_S
 
     # ------------------------------------------------------------------ setup
 
-    def _start(self, metadata: Mapping[str, Mapping[str, object] | str], attachments: Mapping[str, str | bytes],
-               chunk_size: int, compression: str) -> None:
+    def _start(self, metadata: Mapping[str, Mapping[str, object] | str], attachments: Mapping[str, str | bytes]) -> None:
         """Header, metadata and attachments, on disk before the first record."""
         try:
-            self._writer.start(profile=PROFILE, library=f"sbw-hil mcaplog {LOG_FORMAT_VERSION}")
-            self._frames = self._register(TOPIC_FRAMES, FRAME_SCHEMA)
-            self._write_metadata(metadata, chunk_size, compression)
+            b = RecordBuilder()
+            Header(profile=PROFILE, library=f"sbw-hil runlog {LOG_FORMAT_VERSION}").write(b)
+            self._emit(MCAP0_MAGIC + b.end())
+            auto: dict[str, Mapping[str, object] | str] = {
+                "sbw_hil_log": {
+                    "format_version": LOG_FORMAT_VERSION,
+                    "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                    "epoch_ns": str(self.epoch_ns),
+                    "argv": " ".join(sys.argv),
+                    "chunk_size": str(self.chunk_size),
+                    "compression": self.compression,
+                    "flush_interval_s": repr(self.flush_interval_s),
+                },
+                "versions": package_versions(),
+                "host": host_info(),
+            }
+            for name, value in {**auto, **metadata}.items():
+                self._metadata(str(name), _metadata_record(value))
             for name, content in attachments.items():
                 data = content.encode() if isinstance(content, str) else bytes(content)
                 now_ns = time.time_ns()
-                self._writer.add_attachment(now_ns, now_ns, name, _media_type(name), data)
-            self._writer.flush()
+                self._attachment(Attachment(create_time=now_ns, log_time=now_ns, name=name,
+                                            media_type=_media_type(name), data=data))
         except OSError as e:
             self._closed = True
             self._release(self._fail(e))
             raise self._fail(e) from None
         except BaseException:
-            self._stream.close()  # e.g. metadata that is not JSON-able: no fd left behind
+            if self._stream is not None:
+                self._stream.close()  # e.g. metadata that is not JSON-able: no fd left behind
             raise
 
-    def _write_metadata(self, metadata: Mapping[str, Mapping[str, object] | str],
-                        chunk_size: int, compression: str) -> None:
-        auto: dict[str, Mapping[str, object] | str] = {
-            "sbw_hil_log": {
-                "format_version": LOG_FORMAT_VERSION,
-                "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-                "argv": " ".join(sys.argv),
-                "chunk_size": str(chunk_size),
-                "compression": compression,
-                "flush_interval_s": repr(self.flush_interval_s),
-                "float_digits": str(self.float_digits),
-            },
-            "versions": package_versions(),
-            "host": host_info(),
-        }
-        for name, value in {**auto, **metadata}.items():
-            self._writer.add_metadata(str(name), _metadata_record(value))
+    def _emit(self, data: bytes) -> None:
+        if self._stream is not None:
+            self._stream.write(data)
+            self._crc = zlib.crc32(data, self._crc)
 
-    def _register(self, topic: str, schema: Mapping[str, Any],
-                  template: _Template | None = None) -> _Channel:
-        sid = self._writer.register_schema(
-            name=str(schema.get("title", topic)), encoding="jsonschema",
-            data=json.dumps(schema, separators=(",", ":")).encode(),
-        )
-        channel = _Channel(self._writer.register_channel(topic, "json", sid), template)
-        self._channels[topic] = channel
-        return channel
+    def _pos(self) -> int:
+        return self._stream.pos if self._stream is not None else 0
 
-    def _numeric_channel(self, topic: str, title: str, sample: Mapping[str, object],
-                         description: str = "") -> _Channel:
-        keys = tuple(str(k) for k in sample)
-        return self._register(topic, schema_for(title, sample, description),
-                              _Template(keys, self.float_digits))
+    def _metadata(self, name: str, record: dict[str, str]) -> None:
+        b = RecordBuilder()
+        Metadata(name=name, metadata=record).write(b)
+        data, offset = b.end(), self._pos()
+        self._emit(data)
+        self._stats.metadata_count += 1
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(data), name=name))
+
+    def _attachment(self, a: Attachment) -> None:
+        b = RecordBuilder()
+        a.write(b)
+        data, offset = b.end(), self._pos()
+        self._emit(data)
+        self._stats.attachment_count += 1
+        self._attachment_indexes.append(AttachmentIndex(
+            offset=offset, length=len(data), create_time=a.create_time, log_time=a.log_time,
+            data_size=len(a.data), name=a.name, media_type=a.media_type))
+
+    def _channel(self, topic: str, layout: Layout, keys: tuple[str, ...] | None = None,
+                 metadata: Mapping[str, str] | None = None) -> _Channel:
+        ch = _Channel(topic, layout.name, "ros2msg", layout.text.encode(), "cdr", layout,
+                      keys if keys is not None else layout.keys, metadata)
+        self._channels[topic] = ch
+        return ch
+
+    def _json_channel(self, topic: str, schema: Mapping[str, Any]) -> _Channel:
+        ch = _Channel(topic, str(schema["title"]), "jsonschema",
+                      json.dumps(schema, separators=(",", ":")).encode(), "json")
+        self._channels[topic] = ch
+        return ch
+
+    def _declare(self, ch: _Channel) -> bytes:
+        """The Schema and Channel records of a channel's first chunk (outside the chunk, so a
+        reader finds them walking the file's top level) and its live-view twin."""
+        b = RecordBuilder()
+        key = (ch.schema_name, ch.schema_encoding, ch.schema)
+        sid = self._schema_ids.get(key)
+        if sid is None:
+            sid = self._schema_ids[key] = len(self._schemas) + 1
+            schema = Schema(id=sid, name=ch.schema_name, encoding=ch.schema_encoding, data=ch.schema)
+            self._schemas.append(schema)
+            self._stats.schema_count += 1
+            schema.write(b)
+        ch.id = len(self._written_channels) + 1
+        self._written_channels.append(ch)
+        self._stats.channel_count += 1
+        Channel(id=ch.id, topic=ch.topic, message_encoding=ch.encoding, schema_id=sid, metadata=ch.metadata).write(b)
+        return b.end()
 
     # ------------------------------------------------------------------ writing
 
@@ -470,65 +582,30 @@ class RunLogger:
         raise self.failure
 
     def _fail(self, e: OSError) -> LogError:
-        """The LogError of the first write that failed; the mcap Writer is left half way through
-        a record, so nothing is written after it."""
         if self.failure is None:
             self.failure = log_error(self.path, e)
         return self.failure
 
-    def _add(self, channel_id: int, t: float, payload: str, sequence: int = 0) -> None:
-        if self._closed or self.failure is not None:
-            self._refuse()
-        ns = round(t * 1e9)
-        if ns < 0:
-            raise ValueError(f"log time {t!r} s is negative")
-        data = payload.encode()
-        self.records_logged += 1
-        self._last_t = t
-        try:
-            self._writer.add_message(channel_id, ns, data, ns, sequence)
-        except OSError as e:  # the chunk it finished did not fit on the disk
-            raise self._fail(e) from None
-        self._pending += len(data) + 31  # + the Message record header
-        if self._stream.pos != self._last_pos:  # the Writer wrote a full chunk
-            self._written()
-        elif not self.defer_chunks:
-            if self._clock() >= self._flush_due:
-                self.flush()
-        elif self._clock() >= self._flush_due + self.flush_interval_s:
-            self.flush()  # backstop: the runner has stopped calling idle()
-
-    def _written(self) -> None:
-        self._pending = 0
-        self._last_pos = self._stream.pos
-        self.flush_count += 1
-        self.frames_flushed = self.frames_logged
-        self.records_flushed = self.records_logged
-        self._flush_due = self._clock() + self.flush_interval_s
+    def _added(self, size: int) -> None:
+        """After each record: build a chunk when it is full, or when a flush is due."""
+        self._pending += size
+        if self._pending >= self._limit:
+            self.flush()
+            return
+        if self._clock() >= self._flush_due + (self.flush_interval_s if self.defer_chunks else 0.0):
+            self.flush()
 
     def idle(self) -> None:
         """Call where the loop has slack (after the tick's work, before it waits). With
-        defer_chunks=True this is where chunks are compressed and written: once the chunk in
-        progress holds chunk_size bytes or is flush_interval_s old. A no-op otherwise unless a
-        flush is due anyway."""
-        if not self._closed and (self._pending >= self.chunk_size
-                                 or self._clock() >= self._flush_due):
-            self.flush()
-
-    def flush(self) -> None:
-        """Write the chunk in progress now (Writer.flush finishes it early)."""
+        defer_chunks=True this is where chunks are built and written: once the records in
+        progress hold chunk_size bytes or are flush_interval_s old. It also feeds a live view."""
         if self._closed:
             return
-        if self.failure is not None:
-            raise self.failure
-        try:
-            self._writer.flush()
-        except OSError as e:
-            raise self._fail(e) from None
-        if self._stream.pos != self._last_pos:
-            self._written()
-        else:
-            self._flush_due = self._clock() + self.flush_interval_s
+        now = self._clock()
+        if self._pending >= self.chunk_size or now >= self._flush_due:
+            self.flush()
+        elif self._live is not None and now >= self._live_due:
+            self._publish_live()
 
     def frame(
         self,
@@ -536,7 +613,7 @@ class RunLogger:
         arbitration_id: int,
         data: bytes | bytearray | list[int],
         direction: str = "rx",
-        channel: object = "can0",
+        channel: object = None,
         *,
         is_extended: bool = False,
         is_fd: bool = False,
@@ -544,151 +621,250 @@ class RunLogger:
         is_rtr: bool = False,
         dlc: int | None = None,
     ) -> None:
-        """One raw frame on /can/frames. direction "tx" or "rx"; dlc defaults to len(data)."""
-        t = float(t)
-        head = self._frame_heads.get((channel, direction))
-        if head is None:
-            head = self._frame_head(channel, direction)
-        if is_extended or is_fd or is_error or is_rtr:
-            flags = _frame_flags(is_extended, is_fd, is_error, is_rtr)
-        else:
-            flags = _NO_FLAGS
-        payload = _FRAME_FMT % (t, head, arbitration_id, flags,
-                                len(data) if dlc is None else dlc, list(data))
-        self.frames_logged += 1
-        if direction == "tx":
+        """One raw frame on /can/frames. direction "tx" or "rx"; dlc defaults to len(data);
+        channel: the python-can channel (each distinct one is a bus: see logical_bus_name)."""
+        if self._closed or self.failure is not None:
+            self._refuse()
+        bus = self._bus_of.get(channel)
+        if bus is None:
+            bus = 0 if channel is None and self.buses else self._new_bus(channel)
+        if direction == "rx":
+            self.frames_rx += 1
+        elif direction == "tx":
             self.frames_tx += 1
         else:
-            self.frames_rx += 1
-        self._add(self._frames.id, t, payload, self.frames_logged)
-
-    def _frame_head(self, channel: object, direction: str) -> str:
-        if direction not in ("tx", "rx"):
             raise ValueError(f"direction {direction!r}: use 'tx' or 'rx'")
-        head = f'"channel":{json.dumps(str(channel))},"direction":"{direction}"'
-        self._frame_heads[(channel, direction)] = head
-        return head
+        if not t >= 0.0:
+            raise ValueError(f"log time {t!r} s is negative")
+        data = bytes(data)
+        if len(data) > self._width:
+            raise ValueError(f"frame 0x{arbitration_id:X}: {len(data)} data bytes, this log takes {self._width}")
+        self._frames.times.append(t)
+        self._frames.rows.append((t, arbitration_id, bus, direction == "rx", is_extended, is_fd, is_error,
+                                  is_rtr, len(data) if dlc is None else dlc, data))
+        self.frames_logged += 1
+        self.records_logged += 1
+        self._last_t = t
+        self._added(self._frames.size)
+
+    def _new_bus(self, channel: object) -> int:
+        index = len(self.buses)
+        name = logical_bus_name(channel, index)
+        while name in self.buses:  # two python-can channels that shorten alike
+            name = f"can{index}" if name != f"can{index}" else f"bus{index}"
+        self.buses.append(name)
+        self._bus_of[channel] = index
+        self._frames.metadata[f"bus{index}"] = name
+        self._frames.metadata[f"bus{index}_channel"] = str(channel)
+        if not self._closed and self.failure is None and self._stream is not None:
+            try:
+                self._metadata(f"bus{index}", {"name": name, "python_can_channel": str(channel)})
+            except OSError as e:
+                raise self._fail(e) from None
+        return index
 
     def frame_message(self, msg: Any, direction: str | None = None, t: float | None = None) -> None:
         """A python-can Message: direction from msg.is_rx unless given, t from msg.timestamp."""
         self.frame(
             msg.timestamp if t is None else t, msg.arbitration_id, msg.data,
-            direction or ("rx" if msg.is_rx else "tx"),
-            msg.channel if msg.channel is not None else "can0",
+            direction or ("rx" if msg.is_rx else "tx"), msg.channel,
             is_extended=msg.is_extended_id, is_fd=msg.is_fd, is_error=msg.is_error_frame,
             is_rtr=msg.is_remote_frame, dlc=msg.dlc,
         )
 
-    def _decoded_channel(self, message: str, values: Mapping[str, object]) -> _Channel:
-        topic = TOPIC_DECODED_PREFIX + message
+    # ------------------------------------------------------------------ decoded channels
+
+    def _decoded_layout(self, message: str, values: Mapping[str, object] | None) -> tuple[Layout, tuple[str, ...]]:
         spec = None
         if self._contract is not None:
             try:
                 spec = self._contract.message(message)
             except KeyError:
                 spec = None
-        props: dict[str, Any] = {
-            "timestamp": {"type": "number", "description": "s"},
-            "direction": {"type": "string", "enum": ["tx", "rx"]},
-            "e2e": {"type": "string", "description": "E2E (or frame check) status name"},
-            "e2e_status": {"type": "integer"},
-            "e2e_valid": {"type": "boolean"},
-        }
+        head = [Field("t", "float64", comment="s: the run's clock"),
+                Field("bus", "uint8"), Field("is_rx", "bool"),
+                Field("e2e_status", "uint8", comment="E2E receiver status: 0 OK, 1 NONEWDATA, 2 WRONGCRC, "
+                      "4 INITIAL, 8 REPEATED, 32 OKSOMELOST, 64 WRONGSEQUENCE; 128 + frame check: "
+                      "129 UNKNOWN_ID, 130 BAD_DLC; 255 none"),
+                Field("e2e_valid", "bool", comment="the data may be used (OK, OKSOMELOST, INITIAL)")]
         if spec is not None:
-            keys = tuple(s.name for s in spec.signals)
+            sigs = []
             for s in spec.signals:
-                desc = f"{s.unit}, [{s.minimum:g}|{s.maximum:g}]"
+                note = f"{s.unit}, [{s.minimum:g}|{s.maximum:g}]" if s.unit else f"[{s.minimum:g}|{s.maximum:g}]"
                 if s.choices:
-                    desc += "; " + ", ".join(f"{raw}={label}" for label, raw in s.choices.items())
-                props[s.name] = {"type": "number", "description": desc}
-            title = f"sbw_hil.{message}"
-            description = f"Decoded {message} (0x{spec.frame_id:X}), physical values."
+                    note += "; " + ", ".join(f"{raw}={label}" for label, raw in s.choices.items())
+                sigs.append(Field(s.name, _signal_type(s), comment=note))
+            description = f"Decoded {message} (0x{spec.frame_id:X}): physical values, NaN where not carried."
         else:
-            keys = tuple(str(k) for k in values)
-            props.update(schema_for("", values)["properties"])
-            title, description = f"sbw_hil.{message}", f"Decoded {message} (not in the contract)."
-        schema = {"title": title, "description": description, "type": "object",
-                  "properties": props}
-        prefix = '"timestamp":%r,"direction":%s,%s'
-        return self._register(topic, schema, _Template(keys, self.float_digits, prefix))
+            sigs = [Field(str(k), "float64") for k in (values or {})]
+            description = f"Decoded {message} (not in the contract): physical values."
+        layout = Layout(f"sbw_hil/msg/decoded/{message}", [*head, *sigs], description)
+        return layout, tuple(f.name for f in head) + tuple(f.name for f in sigs)
 
-    def _status_fields(self, status: object) -> tuple[str, bool | None]:
-        key = (type(status), status)
-        cached = self._status_json.get(key)
-        if cached is None:
-            name = getattr(status, "name", None) or ("" if status is None else str(status))
-            code = int(status) if isinstance(status, int) else -1
-            valid = getattr(status, "valid", None)
-            vtext = "null" if valid is None else ("true" if valid else "false")
-            cached = (f'"e2e":{json.dumps(name)},"e2e_status":{code},"e2e_valid":{vtext}', valid)
-            self._status_json[key] = cached
-        return cached
+    def _decoded_channel(self, message: str, values: Mapping[str, object] | None = None) -> _Channel:
+        ch = self._channels.get(TOPIC_DECODED_PREFIX + message)
+        if ch is None:
+            layout, keys = self._decoded_layout(message, values)
+            ch = self._channel(TOPIC_DECODED_PREFIX + message, layout, keys)
+        return ch
 
     def decoded(self, t: float, message: str, values: Mapping[str, object], status: object = None,
                 direction: str = "rx") -> None:
-        """Decoded signals of one frame (what Codec.decode returned) on /can/decoded/<message>.
-        status: the E2EStatus / FrameStatus of that decode."""
-        t = float(t)
-        channel = self._channels.get(TOPIC_DECODED_PREFIX + message)
-        if channel is None:
-            channel = self._decoded_channel(message, values)
-        fields, _ = self._status_fields(status)
-        dq = self._dir_json.get(direction)
-        if dq is None:
+        """Decoded signals of one frame on /can/decoded/<message>; status: the E2EStatus or
+        FrameStatus of that decode (None: not checked). Signals not in `values` are NaN."""
+        if self._closed or self.failure is not None:
+            self._refuse()
+        if direction not in ("tx", "rx"):
             raise ValueError(f"direction {direction!r}: use 'tx' or 'rx'")
-        assert channel.template is not None
-        payload = channel.template.format(values, (t, dq, fields))
-        if payload is None:
-            payload = "{" + f'"timestamp":{t!r},"direction":{dq},{fields}'
-            body = to_json(values)[1:-1]
-            payload += ("," + body if body else "") + "}"
-        self._add(channel.id, t, payload)
+        ch = self._decoded_channel(message, values)
+        code, valid = _status_code(status)
+        sigs = ch.keys[5:]
+        unknown = set(values) - set(sigs)
+        if unknown:
+            raise ValueError(f"{ch.topic}: signals {sorted(unknown)} not in the message")
+        ch.times.append(float(t))
+        ch.rows.append((float(t), 0, direction == "rx", code, valid,
+                        *(_float(values.get(k)) for k in sigs)))
+        self.records_logged += 1
+        self._added(ch.size)
+
+    def _derive_decoded(self) -> None:
+        """The decoded records of the pending frames: each frame of a contract message with its
+        DLC is decoded and checked by this log's own E2E receiver for that message."""
+        if self._codec is None:
+            return
+        decoders = self._decoders
+        rows = self._frames.rows
+        start, self._decoded_from = self._decoded_from, len(rows)
+        for row in rows[start:] if start else rows:
+            key = row[1] | EXTENDED_KEY if row[4] else row[1]
+            d = decoders.get(key)
+            if d is None:
+                d = decoders[key] = self._decoder(key)
+            codec, unpack, ch = d
+            if ch is None or len(row[9]) != codec.spec.dlc or row[6] or row[7]:
+                continue
+            t = row[0]
+            status = codec.receiver.check(row[9], t)
+            ch.times.append(t)
+            values = unpack(row[9])
+            if None in values:  # a multiplexed frame carries the signals of its page only
+                values = tuple(math.nan if v is None else v for v in values)
+            ch.rows.append((t, row[2], row[3], int(status), status.valid, *values))
+            self.records_logged += 1
+
+    def _decoder(self, key: int) -> tuple[Any, Any, _Channel | None]:
+        codec = self._codec._by_id.get(key)  # noqa: SLF001 - hil.contract's lookup by key
+        if codec is None:
+            return None, None, None
+        names = tuple(s.name for s in codec.spec.signals)
+        unpack = codec.unpacker(names)
+        ch = self._decoded_channel(codec.spec.name)
+        return codec, unpack, ch
+
+    # ------------------------------------------------------------------ numeric channels
 
     def write(self, topic: str, t: float, record: Mapping[str, object], *, title: str = "",
               description: str = "") -> None:
-        """Any record on any topic; the channel's schema comes from its first record."""
+        """Any record on any topic. Its channel is fixed by its first record: all numbers or
+        bools -> a CDR layout with those keys (a later record may omit keys: NaN/0), else JSON."""
+        if self._closed or self.failure is not None:
+            self._refuse()
         t = float(t)
-        channel = self._channels.get(topic)
-        if channel is None:
-            channel = self._numeric_channel(topic, title or f"sbw_hil{topic.replace('/', '.')}",
-                                            record, description)
-        payload = channel.template.format(record) if channel.template is not None else None
-        self._add(channel.id, t, payload if payload is not None else to_json(record))
+        if not t >= 0.0:
+            raise ValueError(f"log time {t!r} s is negative")
+        ch = self._channels.get(topic)
+        if ch is None:
+            ch = self._numeric_channel(topic, title or f"sbw_hil{topic.replace('/', '.')}", record, description)
+        if ch.layout is None:
+            ch.rows.append(to_json({"timestamp": foxglove_time(self.epoch_ns + round(t * 1e9)), "t": t,
+                                    **record}).encode())
+            size = 31 + len(ch.rows[-1])
+        else:
+            try:
+                if len(record) != ch.width:
+                    raise KeyError
+                ch.rows.append(ch.get(record) if ch.own_t else (t, *ch.get(record)))
+            except KeyError:  # another key set: missing keys NaN (0 for ints), unknown keys refused
+                extra = set(record) - set(ch.keys)
+                if extra:
+                    raise ValueError(f"{topic}: keys {sorted(extra)} not in the channel's first record") from None
+                ch.rows.append((_float(record.get("t", t)), *(_float(record.get(k)) for k in ch.keys[1:])))
+            size = ch.size
+        ch.times.append(t)
+        self.records_logged += 1
+        self._last_t = t
+        self._added(size)
+
+    def _numeric_channel(self, topic: str, title: str, sample: Mapping[str, object], description: str) -> _Channel:
+        try:
+            fields = [_number_field(str(k), v) for k, v in sample.items() if k != "t"]
+        except TypeError:
+            props = {str(k): _json_type(v) for k, v in sample.items()}
+            schema = {"title": title, "type": "object", "description": description,
+                      "properties": {"timestamp": FOXGLOVE_TIME, "t": {"type": "number"}, **props}}
+            return self._json_channel(topic, schema)
+        layout = Layout(title.replace(".", "/msg/", 1) if "/" not in title else title,
+                        [Field("t", "float64", comment="s: the run's clock"), *fields], description)
+        ch = self._channel(topic, layout, ("t", *(f.name for f in fields)))
+        ch.width = len(sample)
+        ch.own_t = "t" in sample  # the record's own t (Plant.truth(), a Ledger) is kept as it is
+        names = ch.keys if ch.own_t else ch.keys[1:]
+        ch.get = (lambda r: (r[names[0]],)) if len(names) == 1 else itemgetter(*names)
+        return ch
 
     def truth(self, t: float, values: Mapping[str, object]) -> None:
-        """Plant truth (Plant.truth(): values before sensor noise), one record per control
-        period on /plant/truth; stage/quadrant/regen changes also go to /plant/labels."""
+        """Plant truth (Plant.truth(): values before sensor noise) on /plant/truth; stage,
+        quadrant and regen changes also go to /plant/labels."""
         self.write(TOPIC_TRUTH, t, values, title="sbw_hil.PlantTruth",
                    description="Plant states and powers before sensor noise (Plant.truth()).")
-        labels = (values.get("stage"), values.get("quadrant"), values.get("regen"))
-        if labels != self._labels and labels[0] is not None:
-            self._labels = labels
-            self._write_labels(float(t), labels)
+        self.labels(t, values.get("stage"), values.get("quadrant"), values.get("regen"))
 
-    def _write_labels(self, t: float, labels: tuple) -> None:
-        channel = self._channels.get(TOPIC_LABELS) or self._register(TOPIC_LABELS, LABELS_SCHEMA)
-        stage, quadrant, regen = labels
+    def labels(self, t: float, stage: object, quadrant: object, regen: object) -> None:
+        """/plant/labels gets a record when (stage, quadrant, regen) changes (cheap: call it
+        every period)."""
+        labels = (stage, quadrant, regen)
+        if labels == self._labels or stage is None:
+            return
+        self._labels = labels
+        ch = self._channels.get(TOPIC_LABELS) or self._json_channel(TOPIC_LABELS, LABELS_SCHEMA)
         stages, quadrants = self._label_names
+        t = float(t)
         record = {
-            "t": t,
-            "stage": stage, "stage_name": stages.get(int(stage), str(stage)),
-            "quadrant": quadrant,
+            "timestamp": foxglove_time(self.epoch_ns + round(t * 1e9)), "t": t,
+            "stage": int(stage), "stage_name": stages.get(int(stage), str(stage)),
+            "quadrant": int(quadrant) if quadrant is not None else 0,
             "quadrant_name": quadrants.get(int(quadrant), str(quadrant)) if quadrant is not None else "",
-            "regen": regen,
+            "regen": int(regen) if regen is not None else 0,
         }
-        self._add(channel.id, t, to_json(record))
+        self._json(ch, t, record)
+
+    def _json(self, ch: _Channel, t: float, record: Mapping[str, object]) -> None:
+        if self._closed or self.failure is not None:
+            self._refuse()
+        payload = to_json(record).encode()
+        ch.times.append(t)
+        ch.rows.append(payload)
+        self.records_logged += 1
+        self._added(31 + len(payload))
 
     def ledger(self, t: float, ledger: Any, final: bool = False) -> None:
         """The energy ledger (a plant_rt Ledger or its as_dict()) on /plant/ledger; the runner
         calls it every ~10 ms and once with final=True at the end."""
         values = ledger if isinstance(ledger, Mapping) else ledger.as_dict()
-        self.write(TOPIC_LEDGER, t, {**values, "final": 1 if final else 0},
+        self.write(TOPIC_LEDGER, t, {**values, "final": bool(final)},
                    title="sbw_hil.Ledger", description="Energy ledger, J (eta, capture in %).")
 
     def ecu_status(self, t: float, values: Mapping[str, object]) -> None:
-        """Controller internals the ECU reports (LESO disturbance, derating, state ...)."""
-        self.write(TOPIC_ECU_STATUS, t, values, title="sbw_hil.EcuStatus",
-                   description="Controller internals reported by the ECU.")
+        """Controller internals the ECU reports (LESO disturbance, derating, state ...). With a
+        contract the layout holds every quantity its ecu_status message binds (a multiplexed
+        status brings them page by page; the others are NaN until then)."""
+        if TOPIC_ECU_STATUS not in self._channels and self._contract is not None:
+            spec = self._contract.role("ecu_status")
+            if spec is not None and set(values) <= {b.quantity for b in spec.bindings}:
+                values = {b.quantity: float(values.get(b.quantity, math.nan)) for b in spec.bindings}
+        self.write(TOPIC_ECU_STATUS, t, values, title="sbw_hil.EcuInternals",
+                   description="Controller internals reported by the ECU (its status message's quantities).")
 
     def pacing(self, t: float, stats: Any, final: bool = False) -> None:
         """PacingStats (or its as_dict()) on /pacing: periodic, and final=True at the end."""
@@ -697,20 +873,147 @@ class RunLogger:
                    description="Pacing statistics (hil.nodes PacingStats).")
 
     def event(self, t: float, kind: str, detail: str = "", **fields: object) -> None:
-        """Fault injected, detection, assertion result, verdict ... on /events."""
-        channel = self._channels.get(TOPIC_EVENTS) or self._register(TOPIC_EVENTS, EVENTS_SCHEMA)
+        """Fault injected, detection, assertion result, verdict ... on /events, and as a
+        foxglove.Log on /log."""
         t = float(t)
-        self._add(channel.id, t, to_json({"t": t, "kind": kind, "detail": detail, **fields}))
+        stamp = foxglove_time(self.epoch_ns + round(max(t, 0.0) * 1e9))
+        ch = self._channels.get(TOPIC_EVENTS) or self._json_channel(TOPIC_EVENTS, EVENTS_SCHEMA)
+        self._json(ch, t, {"timestamp": stamp, "t": t, "kind": kind, "detail": detail, **fields})
+        log = self._channels.get(TOPIC_LOG) or self._json_channel(TOPIC_LOG, FOXGLOVE_LOG_SCHEMA)
+        level = LOG_INFO
+        if kind in _BAD_KINDS or (kind == "verdict" and detail in ("error", "aborted")):
+            level = LOG_ERROR
+        elif kind in _WARN_KINDS or (kind == "assertion" and fields.get("status") != "pass") or kind == "verdict" \
+                and detail != "pass":
+            level = LOG_WARNING
+        text = f"{kind}: {detail}" if detail else kind
+        if kind == "assertion":
+            text += f" [{fields.get('status')}] value={fields.get('value')} limit={fields.get('limit')}"
+        self._json(log, t, {"timestamp": stamp, "level": level, "message": text, "name": "sbw-hil",
+                            "file": "", "line": 0})
 
     def add_metadata(self, name: str, data: Mapping[str, object] | str) -> None:
         """One more metadata record (e.g. the verdict summary at the end of the run)."""
         if self._closed or self.failure is not None:
             self._refuse()
         try:
-            self._writer.add_metadata(name, _metadata_record(data))
+            self._metadata(name, _metadata_record(data))
         except OSError as e:
             raise self._fail(e) from None
-        self._last_pos = self._stream.pos  # metadata goes outside chunks: no records written
+
+    # ------------------------------------------------------------------ chunks
+
+    def flush(self) -> None:
+        """Build and write the chunk of everything logged since the last one."""
+        if self._closed:
+            return
+        if self.failure is not None:
+            raise self.failure
+        self._derive_decoded()
+        if self._live is not None:
+            self._publish_live()
+        try:
+            self._write_chunk()
+        except OSError as e:
+            raise self._fail(e) from None
+        self._flush_due = self._clock() + self.flush_interval_s
+
+    def _publish_live(self) -> None:
+        """What was logged since the last publication, to the live view, message by message."""
+        self._live_due = self._clock() + LIVE_INTERVAL_S
+        self._derive_decoded()
+        for ch in list(self._channels.values()):
+            if len(ch.rows) <= ch.live_from:
+                continue
+            if ch.live is None:
+                ch.live = self._live.channel(ch.topic, schema_name=ch.schema_name, schema_encoding=ch.schema_encoding,
+                                             schema=ch.schema, message_encoding=ch.encoding)
+            ns, payloads = ch.messages(self.epoch_ns, ch.live_from)
+            data = payloads if ch.layout is None else [p.tobytes() for p in payloads]
+            for when, payload in zip(ns.tolist(), data):
+                ch.live.log(payload, when)
+            ch.live_from = len(ch.rows)
+
+    def _write_chunk(self) -> None:
+        pending = [ch for ch in self._channels.values() if ch.rows]
+        if not pending:
+            return
+        declare = b"".join(self._declare(ch) for ch in pending if not ch.id)
+        blocks: list[bytes] = []
+        indexes: list[tuple[_Channel, np.ndarray, np.ndarray]] = []
+        pos = 0
+        start = end = None
+        for ch in pending:
+            ns, payloads = ch.messages(self.epoch_ns)
+            n = len(ns)
+            seq = np.arange(ch.count + 1, ch.count + n + 1, dtype=np.uint32) if ch is self._frames else 0
+            if ch.layout is not None:
+                rec = np.zeros(n, dtype=_message_dtype(ch.layout.size))
+                rec["op"], rec["len"], rec["cid"] = Opcode.MESSAGE, 22 + ch.layout.size, ch.id
+                rec["seq"], rec["log"], rec["pub"] = seq, ns, ns
+                rec["data"] = payloads.view(f"V{ch.layout.size}")
+                block = rec.tobytes()
+                offsets = pos + np.arange(n, dtype=np.uint64) * rec.itemsize
+            else:
+                parts, offs, off = [], [], pos
+                for when, payload in zip(ns.tolist(), payloads):
+                    head = struct.pack("<BQHIQQ", Opcode.MESSAGE, 22 + len(payload), ch.id, 0, when, when)
+                    parts += (head, payload)
+                    offs.append(off)
+                    off += 31 + len(payload)
+                block = b"".join(parts)
+                offsets = np.array(offs, dtype=np.uint64)
+            blocks.append(block)
+            indexes.append((ch, ns, offsets))
+            pos += len(block)
+            lo, hi = int(ns.min()), int(ns.max())
+            start = lo if start is None else min(start, lo)
+            end = hi if end is None else max(end, hi)
+            self._stats.channel_message_counts[ch.id] += n
+            self._stats.message_count += n
+            ch.count += n
+        data = b"".join(blocks)
+        compressed = self._zstd.compress(data) if self._zstd is not None else data
+        chunk = Chunk(compression=self.compression if self._zstd is not None else "", data=compressed,
+                      message_start_time=start, message_end_time=end,
+                      uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data))
+        b = RecordBuilder()
+        chunk.write(b)
+        chunk_bytes = b.end()
+        chunk_start = self._pos() + len(declare)
+        index_start = chunk_start + len(chunk_bytes)
+        index_parts, index_offsets = [], {}
+        off = index_start
+        for ch, ns, offsets in indexes if self.message_indexes else ():
+            entries = np.empty(len(ns), dtype=_INDEX_ENTRY)
+            entries["log"], entries["offset"] = ns, offsets
+            order = np.argsort(entries["log"], kind="stable")  # an index is sorted by log time
+            body = entries[order].tobytes()
+            record = _REC_HEAD.pack(Opcode.MESSAGE_INDEX, 6 + len(body)) + struct.pack("<HI", ch.id, len(body)) + body
+            index_offsets[ch.id] = off
+            index_parts.append(record)
+            off += len(record)
+        index_bytes = b"".join(index_parts)
+        self._emit(declare + chunk_bytes + index_bytes)  # one write: a kill leaves whole records or a cut one
+        if self._stream is not None:
+            self._stream.flush()
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_start,
+            chunk_length=len(chunk_bytes), message_index_offsets=index_offsets,
+            message_index_length=len(index_bytes), compression=chunk.compression,
+            compressed_size=len(compressed), uncompressed_size=len(data)))
+        st = self._stats
+        st.message_start_time = start if st.chunk_count == 0 else min(st.message_start_time, start)
+        st.message_end_time = max(st.message_end_time, end)
+        st.chunk_count += 1
+        for ch in pending:
+            ch.times.clear()
+            ch.rows.clear()
+            ch.live_from = 0
+        self._pending = self._decoded_from = 0
+        self.flush_count += 1
+        self.frames_flushed = self.frames_logged
+        self.records_flushed = self.records_logged
 
     # ------------------------------------------------------------------ closing
 
@@ -727,7 +1030,7 @@ class RunLogger:
         except OSError as e:
             self._fail(e)
         except LogError:
-            pass  # self.failure, from the log_aborted event
+            pass  # self.failure, from the last chunk
         finally:
             self._closed = True
             self._release(self.failure)
@@ -737,19 +1040,60 @@ class RunLogger:
     def _finish(self, error: BaseException | None) -> None:
         if error is not None:
             self.event(self._last_t, "log_aborted", f"{type(error).__name__}: {error}")
-        self._writer.add_metadata("run_end", {
+        self.flush()
+        self._metadata("run_end", {
             "frames_logged": str(self.frames_logged),
             "frames_tx": str(self.frames_tx),
             "frames_rx": str(self.frames_rx),
             "records_logged": str(self.records_logged),
+            "buses": json.dumps(self.buses),
             "clean": "false" if error is not None else "true",
             "error": "" if error is None else f"{type(error).__name__}: {error}",
         })
-        self._writer.finish()
+        if self._stream is None:
+            return
+        b = RecordBuilder()
+        DataEnd(data_section_crc=self._crc).write(b)
+        self._emit(b.end())
+        self._stream.write(self._summary(self._stream.pos))
         self._stream.flush()
+
+    def _summary(self, summary_start: int) -> bytes:
+        """Schemas, channels, statistics and the indexes, their offsets, the footer, the magic
+        (what mcap's Writer.finish writes)."""
+        b = RecordBuilder()
+        offsets: list[SummaryOffset] = []
+
+        def group(opcode: int, records: list[Any]) -> None:
+            begin = b.count
+            for r in records:
+                r.write(b)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + begin,
+                                         group_length=b.count - begin))
+
+        group(Opcode.SCHEMA, self._schemas)
+        sids = {(s.name, s.encoding, s.data): s.id for s in self._schemas}
+        group(Opcode.CHANNEL, [Channel(id=ch.id, topic=ch.topic, message_encoding=ch.encoding,
+                                       schema_id=sids[(ch.schema_name, ch.schema_encoding, ch.schema)],
+                                       metadata=ch.metadata) for ch in self._written_channels])
+        group(Opcode.STATISTICS, [self._stats])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, self._attachment_indexes)
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        offset_start = summary_start + b.count
+        for o in offsets:
+            o.write(b)
+        summary = b.end()
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offset_start), crc)
+        f = RecordBuilder()
+        Footer(summary_start=summary_start, summary_offset_start=offset_start, summary_crc=crc).write(f)
+        return summary + f.end() + MCAP0_MAGIC
 
     def _release(self, failure: LogError | None) -> None:
         """Close the file; after a failed write, cut it back to its last whole record first."""
+        if self._stream is None:
+            return
         if failure is not None:
             try:
                 self._stream.cut()
@@ -770,3 +1114,40 @@ class RunLogger:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close(exc)
+
+
+def _signal_type(s: Any) -> str:
+    """float64 for a scaled or float signal; an integer signal (scale 1, offset 0: CRC, counter,
+    state) in the smallest integer type that holds its raw range, which compresses better."""
+    if not s.is_integer or s.is_float or s.multiplexer_ids:
+        return "float64"
+    for typ, lo, hi in (("uint8", 0, 255), ("int8", -128, 127), ("uint16", 0, 65535), ("int16", -32768, 32767),
+                        ("uint32", 0, 2**32 - 1), ("int32", -2**31, 2**31 - 1)):
+        if lo <= s.raw_min and s.raw_max <= hi:
+            return typ
+    return "float64"
+
+
+def _float(value: object) -> float:
+    return math.nan if value is None else float(value)  # type: ignore[arg-type]
+
+
+def _json_type(value: object) -> dict[str, Any]:
+    if isinstance(value, bool):
+        return {"type": "boolean"}
+    if isinstance(value, (int, float)) or hasattr(value, "dtype"):
+        return {"type": ["number", "null"]}  # NaN is written as null
+    if isinstance(value, str):
+        return {"type": "string"}
+    return {}
+
+
+def _status_code(status: object) -> tuple[int, bool]:
+    """A decode's status as (e2e_status, e2e_valid): E2EStatus codes as they are, FrameStatus as
+    128 + code, None as 255 (not checked, data usable)."""
+    if status is None:
+        return 255, True
+    valid = bool(getattr(status, "valid", True))
+    if isinstance(status, FrameStatus):
+        return FRAME_CHECK_BASE + int(status), valid  # type: ignore[call-overload]
+    return int(status), valid  # type: ignore[call-overload]

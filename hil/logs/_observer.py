@@ -11,14 +11,15 @@ from typing import Any, Mapping
 
 import can
 
-from hil.contract import EXTENDED_KEY, Contract
+from hil.contract import Contract
 from hil.driver import Observer, RunClock
 from hil.errors import LogError
 
 from ._export import SUFFIXES, TeeWriter
 from ._mcap import REALTIME_OPTIONS, RunLogger
 
-LEDGER_EVERY_S = 0.01  # s of run time between /ledger (and /ecu/status) records
+TRUTH_EVERY_S = 0.01  # s of run time between /plant/truth (and /ecu/status) records, level default
+LEDGER_EVERY_S = 0.05  # s between /plant/ledger records (cumulative energies: smooth; the final one exact)
 
 
 NAME_MAX = 255  # bytes in a file name (ext4, xfs, btrfs, tmpfs)
@@ -61,51 +62,68 @@ def _fit(stem: str, room: int, log_dir: Path) -> str:
     return f"{raw[:room - _HASH - 1].decode(errors='ignore')}-{digest}"
 
 
+LOG_LEVELS = ("frames", "default", "full")  # what a run logs besides frames and events: docs/logs.md
+
+
 class LogObserver(Observer):
     """Writes what the run loop shows it into a RunLogger (and, with `also`, the same frames
     through python-can's writers next to it). The caller closes it with close() once the run's
-    verdict is logged; `logger.event` takes the events other observers emit."""
+    verdict is logged; `logger.event` takes the events other observers emit.
 
-    def __init__(self, path: Path, *, metadata: Mapping[str, Any], attachments: Mapping[str, bytes],
-                 contract: Contract, clock: RunClock, also: tuple[str, ...] = (), decoded: bool = True) -> None:
-        # realtime: smaller chunks, written in idle() in the tick's slack
+    level: "frames" (frames, ledger, events), "default" (and the decoded signals of every frame,
+    the plant truth every TRUTH_EVERY_S, the ECU's internals, the labels at every change) or
+    "full" (the truth every period). bus: the python-can channel the frames travel on (the log
+    names it by logical_bus_name). path None: no file (a live view only)."""
+
+    def __init__(self, path: Path | None, *, metadata: Mapping[str, Any], attachments: Mapping[str, bytes],
+                 contract: Contract, clock: RunClock, also: tuple[str, ...] = (), decoded: bool = True,
+                 level: str = "default", bus: object = None, live: Any = None) -> None:
+        if level not in LOG_LEVELS:
+            raise ValueError(f"log level {level!r}: use one of {', '.join(LOG_LEVELS)}")
+        # the UTC instant of t = 0: the run's start (lockstep), the realtime clock's origin
+        epoch = round(clock.clock0 * 1e9) if not clock.lockstep else time.time_ns()
+        # realtime: smaller chunks, built in idle() in the tick's slack
         self.logger = RunLogger(path, metadata=metadata, attachments=attachments, contract=contract,
+                                epoch_ns=epoch, decode_frames=decoded and level != "frames", live=live,
                                 **({} if clock.lockstep else REALTIME_OPTIONS))
         self.path = path
         try:
-            self.tee = TeeWriter(self.logger, {f: path.with_suffix(SUFFIXES[f]) for f in also}) if also else None
+            self.tee = TeeWriter(self.logger, {f: path.with_suffix(SUFFIXES[f]) for f in also}) \
+                if also and path is not None else None
         except BaseException:
             self.logger.close()
             raise
         self.clock = clock
-        self.decoded = decoded
+        self.level = level
+        self.bus = bus
         self._frames = self.tee or self.logger
-        self._decoders = {m.key: (m.name, m.dlc, m.protection.crc_ok) for m in contract.messages}
-        self._codecs: dict[str, Any] = {}
         self._node: Any = None
         self._every = 1
+        self._truth_every = 1
 
     def on_start(self, node: Any, ecu: Any = None) -> None:
         self._node = node
-        self._codecs = node.codec.messages
-        self._every = max(1, int(round(LEDGER_EVERY_S / node.period)))
+        self._every = max(1, int(round(TRUTH_EVERY_S / node.period)))
+        self._ledger_every = max(1, int(round(LEDGER_EVERY_S / node.period)))
+        self._truth_every = 1 if self.level == "full" else self._every
 
     def on_frame(self, direction: str, msg: can.Message) -> None:
-        t = self.clock.frame_time(msg)
-        self._frames.frame_message(msg, direction=direction, t=t)
-        if self.decoded:
-            d = self._decoders.get(msg.arbitration_id | EXTENDED_KEY if msg.is_extended_id else msg.arbitration_id)
-            if d is not None and len(msg.data) == d[1]:
-                self.logger.decoded(t, d[0], self._codecs[d[0]].decode_values(msg.data),
-                                    "OK" if d[2](msg.data) else "WRONGCRC", direction)
+        m = msg
+        self._frames.frame(self.clock.frame_time(m), m.arbitration_id, m.data, direction, self.bus,
+                           is_extended=m.is_extended_id, is_fd=m.is_fd, is_error=m.is_error_frame,
+                           is_rtr=m.is_remote_frame, dlc=m.dlc)
 
     def after_period(self, node: Any) -> None:
-        t, logger = node.t, self.logger
-        logger.truth(t, node.plant.truth())
-        if node.k % self._every == 0:
+        t, logger, k = node.t, self.logger, node.k
+        if self.level != "frames":
+            if k % self._truth_every == 0:
+                logger.truth(t, node.plant.truth())
+            else:
+                logger.labels(t, *node.plant.labels())
+        if k % self._ledger_every == 0:
             logger.ledger(t, node.plant.ledger())
-            if node.ecu_status:
-                logger.ecu_status(t, dict(node.ecu_status))
+        if k % self._every == 0 and node.ecu_status and self.level != "frames":
+            logger.ecu_status(t, dict(node.ecu_status))
         if not self.clock.lockstep:
             logger.idle()
 

@@ -46,7 +46,11 @@ from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_strea
 
 from hil.errors import LogReadError, LogValidationError
 
+from hil.contract import E2EStatus, FrameStatus
+
+from ._cdr import Layout, parse_layout
 from ._mcap import (
+    FRAME_CHECK_BASE,
     TOPIC_DECODED_PREFIX,
     TOPIC_ECU_STATUS,
     TOPIC_EVENTS,
@@ -91,6 +95,7 @@ class RunLog:
     truncated_bytes: int  # bytes after the last complete record (0 for a closed file)
     damaged: str = ""  # why the walk stopped early (a damaged chunk), "" if it did not
     _counts: dict[str, int] | None = field(default=None, repr=False)
+    _layouts: dict[int, Layout | None] = field(default_factory=dict, repr=False)
 
     # ------------------------------------------------------------------ overview
 
@@ -107,7 +112,9 @@ class RunLog:
                 for cid, n in self.statistics.channel_message_counts.items():
                     counts[self.channels[cid].topic] += n
             else:
-                counts = Counter(self.channels[cid].topic for cid, _, _ in self._messages(None))
+                counts = Counter()
+                for cid, rows in self._runs(None):
+                    counts[self.channels[cid].topic] += len(rows)
             self._counts = dict(counts)
         return self._counts
 
@@ -121,9 +128,26 @@ class RunLog:
 
     # ------------------------------------------------------------------ records
 
-    def _messages(self, channel_ids: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
-        """(channel_id, log_time_ns, payload) in file order. Stops quietly at a chunk that does
-        not decompress or fails its CRC (a damaged tail), recording why in .damaged."""
+    def _layout(self, cid: int) -> Layout | None:
+        """The fixed CDR layout of a channel written by RunLogger, else None (JSON)."""
+        if cid not in self._layouts:
+            ch = self.channels[cid]
+            schema = self.schemas.get(ch.schema_id)
+            layout = None
+            if ch.message_encoding == "cdr" and schema is not None and schema.encoding == "ros2msg":
+                layout = parse_layout(schema.name, schema.data.decode())
+                if layout is None:
+                    raise LogReadError(f"{self.path}: channel {ch.topic}: a ros2msg schema this reader "
+                                       "does not know (not written by sbw-hil)")
+            elif ch.message_encoding != "json":
+                raise LogReadError(f"{self.path}: channel {ch.topic}: message encoding {ch.message_encoding!r}")
+            self._layouts[cid] = layout
+        return self._layouts[cid]
+
+    def _runs(self, channel_ids: set[int] | None) -> Iterator[tuple[int, np.ndarray]]:
+        """(channel_id, rows) in file order: rows is (n, record size) uint8, n message records
+        of one channel side by side (bytes 15:23 the log time, 31: the payload). Stops quietly
+        at a chunk that does not decompress or fails its CRC, recording why in .damaged."""
         with open(self.path, "rb") as f:
             for ref in self.chunks:
                 try:
@@ -131,33 +155,70 @@ class RunLog:
                 except _DAMAGE as exc:
                     self.damaged = f"chunk at offset {ref.offset}: {type(exc).__name__}: {exc}"
                     return
-                yield from _chunk_messages(data, channel_ids)
+                yield from _chunk_runs(data, channel_ids)
+
+    def _messages(self, channel_ids: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
+        """(channel_id, log_time_ns, payload) in file order."""
+        for cid, rows in self._runs(channel_ids):
+            times = rows[:, 15:23].copy().view("<u8").reshape(-1)
+            for ns, row in zip(times.tolist(), rows):
+                yield cid, ns, row[31:].tobytes()
 
     def _ids(self, topics: Iterable[str]) -> set[int]:
         wanted = set(topics)
         return {cid for cid, c in self.channels.items() if c.topic in wanted}
 
     def iter_records(self, topics: str | Iterable[str]) -> Iterator[tuple[str, int, dict[str, Any]]]:
-        """(topic, log_time_ns, record) for every message on the topics, in file order."""
+        """(topic, log_time_ns, record) for every message on the topics, in file order (a CDR
+        record as a dict of Python values; slow: for the low-rate channels)."""
         topics = [topics] if isinstance(topics, str) else list(topics)
-        ids = self._ids(topics)
-        for cid, ns, payload in self._messages(ids):
-            yield self.channels[cid].topic, ns, json.loads(payload)
+        for cid, rows in self._runs(self._ids(topics)):
+            topic, layout = self.channels[cid].topic, self._layout(cid)
+            times = rows[:, 15:23].copy().view("<u8").reshape(-1).tolist()
+            if layout is None:
+                for ns, row in zip(times, rows):
+                    yield topic, ns, json.loads(row[31:].tobytes())
+                continue
+            cols = _legacy(topic, layout.decode(rows[:, 31:]), self)
+            del cols["timestamp_ns"]  # = the log time, which comes with each record
+            lists = {k: v.tolist() for k, v in cols.items()}  # numpy -> Python values, a row at a time
+            for i, ns in enumerate(times):
+                yield topic, ns, {k: v[i] for k, v in lists.items()}
 
     def read(self, topics: Iterable[str]) -> dict[str, dict[str, np.ndarray]]:
         """Several topics in one pass over the file: topic -> columns (see channel())."""
         topics = list(topics)
-        rows: dict[str, list[dict[str, Any]]] = {t: [] for t in topics}
-        times: dict[str, list[int]] = {t: [] for t in topics}
-        for topic, ns, rec in self.iter_records(topics):
-            rows[topic].append(rec)
-            times[topic].append(ns)
-        return {t: columns(rows[t], times[t]) for t in topics}
+        ids = self._ids(topics)
+        parts: dict[int, list[np.ndarray]] = {cid: [] for cid in ids}
+        for cid, rows in self._runs(ids):
+            parts[cid].append(rows)
+        out: dict[str, dict[str, np.ndarray]] = {t: {} for t in topics}
+        for cid, chunks in parts.items():
+            topic = self.channels[cid].topic
+            if not chunks:
+                continue
+            layout = self._layout(cid)
+            if layout is not None:
+                rows = np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
+                cols = layout.decode(rows[:, 31:])
+                cols[LOG_TIME_COLUMN] = rows[:, 15:23].copy().view("<i8").reshape(-1)
+                del cols["timestamp_ns"]
+                out[topic] = _legacy(topic, cols, self)
+            else:
+                recs, times = [], []
+                for rows in chunks:
+                    times += rows[:, 15:23].copy().view("<i8").reshape(-1).tolist()
+                    recs += [json.loads(r[31:].tobytes()) for r in rows]
+                out[topic] = columns(recs, times)
+        return out
 
     def channel(self, topic: str) -> dict[str, np.ndarray]:
-        """All records of a topic as columns: key -> array (float64 with NaN for null or a
-        missing key, int64 / bool when every value is one, str or object otherwise), plus
-        "log_time_ns" (int64). An unknown topic gives {} (no error: a run may not log it)."""
+        """All records of a topic as columns: key -> array, plus "log_time_ns" (int64, UTC).
+        CDR channels: each field in its type (float64 with NaN where a value was missing);
+        JSON channels: float64 with NaN for null or a missing key, int64 / bool when every value
+        is one, str or object otherwise. An unknown topic gives {} (a run may not log it).
+        Frames and decoded records also get the names they had in JSON logs (timestamp = the
+        run's clock in s, direction "tx"/"rx", e2e = the status name)."""
         return self.read([topic])[topic]
 
     def records(self, topic: str) -> list[dict[str, Any]]:
@@ -183,12 +244,12 @@ class RunLog:
     def ledger_final(self) -> dict[str, Any] | None:
         """The ledger record logged with final=True (the last one if several), else the last
         ledger record (a killed run), else None."""
-        last = final = None
-        for _, _, rec in self.iter_records(TOPIC_LEDGER):
-            last = rec
-            if rec.get("final"):
-                final = rec
-        return final if final is not None else last
+        cols = self.ledger()
+        if not cols:
+            return None
+        final = np.flatnonzero(cols["final"]) if "final" in cols else np.array([], dtype=int)
+        i = int(final[-1]) if len(final) else len(cols[LOG_TIME_COLUMN]) - 1
+        return {k: v[i].tolist() for k, v in cols.items() if k != LOG_TIME_COLUMN}
 
     def pacing(self) -> list[dict[str, Any]]:
         return self.records(TOPIC_PACING)
@@ -196,44 +257,51 @@ class RunLog:
     def events(self) -> list[dict[str, Any]]:
         return self.records(TOPIC_EVENTS)
 
+    @property
+    def buses(self) -> list[str]:
+        """The logical bus names, by bus index (the frames channel's metadata)."""
+        meta = next((c.metadata for c in self.channels.values() if c.topic == TOPIC_FRAMES), {})
+        names = []
+        while f"bus{len(names)}" in meta:
+            names.append(meta[f"bus{len(names)}"])
+        return names
+
     # ------------------------------------------------------------------ frames
 
     def iter_frames(self) -> Iterator[dict[str, Any]]:
-        """Frame records (dicts with the /can/frames fields) in logged order, streamed."""
-        for _, _, rec in self.iter_records(TOPIC_FRAMES):
-            yield rec
+        """Frame records (dicts: timestamp = the run's clock in s, log_time_ns, channel = the
+        bus name, direction, id, is_extended, is_fd, is_error, is_rtr, dlc, data as a list of
+        ints) in logged order, streamed chunk by chunk."""
+        ids = self._ids([TOPIC_FRAMES])
+        for cid, rows in self._runs(ids):
+            cols = _legacy(TOPIC_FRAMES, self._layout(cid).decode(rows[:, 31:]), self)
+            n = len(cols["t"])
+            lists = {k: cols[k].tolist() for k in ("timestamp", "channel", "direction", "id", "is_extended",
+                                                     "is_fd", "is_error", "is_rtr", "dlc")}
+            lists["log_time_ns"] = cols["timestamp_ns"].tolist()
+            data, dlc = cols["data"], lists["dlc"]
+            for i in range(n):
+                rec = {k: v[i] for k, v in lists.items()}
+                rec["data"] = data[i, : dlc[i]].tolist()
+                yield rec
 
     def frames(self) -> np.ndarray:
-        """Every logged frame as a structured array: timestamp f8, log_time_ns i8, channel U,
-        direction U2, id u4, is_extended/is_fd/is_error/is_rtr ?, dlc u2, data u1[width]
-        (width 8, or 64 if any FD frame is longer; unused bytes 0)."""
-        recs, times = [], []
-        for _, ns, rec in self.iter_records(TOPIC_FRAMES):
-            recs.append(rec)
-            times.append(ns)
-        width = 8 if all(len(r["data"]) <= 8 for r in recs) else 64
-        chan = max([1] + [len(str(r["channel"])) for r in recs])
+        """Every logged frame as a structured array: timestamp f8 (the run's clock),
+        log_time_ns i8, channel U (bus name), direction U2, id u4, is_extended/is_fd/is_error/
+        is_rtr ?, dlc u2, data u1[width] (8, or 64 for an FD log; unused bytes 0)."""
+        cols = self.channel(TOPIC_FRAMES)
+        n = len(cols["t"]) if cols else 0
+        width = cols["data"].shape[1] if cols else 8
+        chan = max([1] + [len(b) for b in self.buses])
         dtype = np.dtype([
             ("timestamp", "f8"), (LOG_TIME_COLUMN, "i8"), ("channel", f"U{chan}"),
             ("direction", "U2"), ("id", "u4"), ("is_extended", "?"), ("is_fd", "?"),
             ("is_error", "?"), ("is_rtr", "?"), ("dlc", "u2"), ("data", "u1", (width,)),
         ])
-        out = np.zeros(len(recs), dtype=dtype)
-        if not recs:
-            return out
-        out["timestamp"] = [r["timestamp"] for r in recs]
-        out[LOG_TIME_COLUMN] = times
-        out["channel"] = [str(r["channel"]) for r in recs]
-        out["direction"] = [r["direction"] for r in recs]
-        out["id"] = [r["id"] for r in recs]
-        for key in ("is_extended", "is_fd", "is_error", "is_rtr"):
-            out[key] = [r[key] for r in recs]
-        out["dlc"] = [r["dlc"] for r in recs]
-        data = out["data"]
-        for i, r in enumerate(recs):
-            d = r["data"]
-            if d:
-                data[i, : len(d)] = d
+        out = np.zeros(n, dtype=dtype)
+        for key in dtype.names:
+            if n:
+                out[key] = cols[key]
         return out
 
 
@@ -251,18 +319,27 @@ def _chunk_data(f: io.BufferedReader, ref: ChunkRef) -> bytes:
     return stream.read(length)
 
 
-def _chunk_messages(data: bytes, channel_ids: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
-    """Walk the records of a decompressed chunk (MCAP record framing: opcode u8, length u64)
-    and yield the wanted messages without building a record object for the others: this is
-    what makes reading one topic of a long run a few times faster than mcap's breakup_chunk."""
+def _chunk_runs(data: bytes, channel_ids: set[int] | None) -> Iterator[tuple[int, np.ndarray]]:
+    """Walk the records of a decompressed chunk (opcode u8, length u64) and yield the wanted
+    messages as runs: consecutive message records with the same 11-byte head (opcode, length,
+    channel) are one (n, size) view, found with numpy, so a fixed-layout channel written as a
+    block costs a few numpy calls per chunk, not a Python step per message."""
+    buf = np.frombuffer(data, dtype=np.uint8)
     off, end = 0, len(data)
     while off < end:
         opcode, length = _REC_HEAD.unpack_from(data, off)
-        if opcode == Opcode.MESSAGE:
-            _, _, cid, _, log_time = _MSG_HEAD.unpack_from(data, off)
-            if channel_ids is None or cid in channel_ids:
-                yield cid, log_time, data[off + 31 : off + 9 + length]
-        off += 9 + length
+        size = 9 + length
+        if opcode != Opcode.MESSAGE:
+            off += size
+            continue
+        k = (end - off) // size
+        rows = buf[off: off + k * size].reshape(k, size)
+        same = (rows[:, :11] == rows[0, :11]).all(axis=1)
+        n = k if same.all() else int(np.argmin(same))
+        cid = int(rows[0, 9]) | int(rows[0, 10]) << 8
+        if channel_ids is None or cid in channel_ids:
+            yield cid, rows[:n]
+        off += n * size
 
 
 def _chunk_schemas_channels(data: bytes) -> Iterator[Schema | Channel]:
@@ -320,6 +397,31 @@ def columns(records: list[dict[str, Any]], log_times: list[int] | None = None) -
     if log_times is not None and LOG_TIME_COLUMN not in out:
         out[LOG_TIME_COLUMN] = np.array(log_times, dtype=np.int64)
     return out
+
+
+def _legacy(topic: str, cols: dict[str, np.ndarray], log: RunLog) -> dict[str, np.ndarray]:
+    """The names frames and decoded records had in JSON logs, next to the CDR fields."""
+    if topic == TOPIC_FRAMES or topic.startswith(TOPIC_DECODED_PREFIX):
+        cols = {"timestamp": cols["t"], **cols}
+        cols["direction"] = np.where(cols["is_rx"], "rx", "tx")
+        if "bus" in cols:
+            names = np.array(log.buses or ["can0"])
+            cols["channel"] = names[np.minimum(cols["bus"], len(names) - 1)]
+    if topic.startswith(TOPIC_DECODED_PREFIX):
+        codes = cols["e2e_status"]
+        cols["e2e"] = np.array([_STATUS_NAMES.get(int(c), str(int(c))) for c in codes], dtype=str) \
+            if len(codes) < 64 else _status_names(codes)
+    return cols
+
+
+def _status_names(codes: np.ndarray) -> np.ndarray:
+    uniq, inv = np.unique(codes, return_inverse=True)
+    names = np.array([_STATUS_NAMES.get(int(c), str(int(c))) for c in uniq], dtype=str)
+    return names[inv]
+
+
+_STATUS_NAMES = {int(s): s.name for s in E2EStatus} | {FRAME_CHECK_BASE + int(s): s.name for s in FrameStatus} \
+    | {255: ""}
 
 
 # ---------------------------------------------------------------------------- opening
@@ -509,12 +611,16 @@ def _check_message_indexes(f: io.BufferedReader) -> tuple[list[str], int]:
     number of messages the linear pass read (in chunks or not)."""
     problems: list[str] = []
     pending: dict[int, list[int]] | None = None
-    n_chunk = 0
+    n_chunk = n_before = 0
     n_messages = 0
 
+    indexed: list[bool] = []  # per chunk: did any message index follow it
+
     def settle() -> None:
-        if pending:
-            problems.append(f"chunk {n_chunk}: channels {sorted(pending)} have no message index")
+        if pending is not None:
+            indexed.append(len(pending) < n_before)
+            if pending and len(pending) < n_before:  # some channels indexed, not all
+                problems.append(f"chunk {n_chunk}: channels {sorted(pending)} have no message index")
 
     for rec in StreamReader(f, emit_chunks=True, validate_crcs=True).records:
         if isinstance(rec, Chunk):
@@ -525,6 +631,7 @@ def _check_message_indexes(f: io.BufferedReader) -> tuple[list[str], int]:
                 if isinstance(m, Message):
                     pending.setdefault(m.channel_id, []).append(m.log_time)
                     n_messages += 1
+            n_before = len(pending)
         elif isinstance(rec, Message):
             n_messages += 1
         elif isinstance(rec, MessageIndex) and pending is not None:
@@ -534,4 +641,6 @@ def _check_message_indexes(f: io.BufferedReader) -> tuple[list[str], int]:
                 problems.append(f"chunk {n_chunk}: message index of channel {rec.channel_id} "
                                 f"lists {len(got)} messages, the chunk has {len(expected)}")
     settle()
+    if any(indexed) and not all(indexed):
+        problems.append("message indexes after some chunks only")
     return problems, n_messages

@@ -63,7 +63,8 @@ class RunOptions:
     progress: Callable[[str, float, float], None] | None = None  # (label, sim t, duration)
     alive_timeout_s: float = 2.0  # external ECU: how long to wait for a first answer
     lockstep_timeout_s: float = 1.0  # external ECU: per-period wait before a command counts as missing
-    log_decoded: bool = True  # /can/decoded/<Message> records (about half the logging cost)
+    log_decoded: bool = True  # /can/decoded/<Message> records
+    log_level: str = "default"  # frames | default | full (hil.logs LOG_LEVELS, docs/logs.md)
     timeout_s: float | None = None  # wall-clock limit per run: beyond it the run ends with verdict "error"
 
 
@@ -235,7 +236,8 @@ def _open_log(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Cont
     path = new_log_path(opts.log_dir, f"{plan.name}-{spec.label}")
     return LogObserver(path, metadata=_metadata(plan, spec, params, contract, where),
                        attachments={"plan.yaml": plan.source, "sbw_hil.dbc": contract.source},
-                       contract=contract, clock=clock, also=opts.also, decoded=opts.log_decoded)
+                       contract=contract, clock=clock, also=opts.also, decoded=opts.log_decoded,
+                       level=opts.log_level, bus=opts.channel or plan.bus.channel)
 
 
 class _Stop:

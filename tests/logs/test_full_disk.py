@@ -148,7 +148,7 @@ def one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
 @pytest.mark.parametrize("when", ["run", "close"])
 def test_hil_run_on_a_full_disk_exits_2_with_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                        capsys: pytest.CaptureFixture[str], when: str) -> None:
-    disk = Disk(monkeypatch, capacity=250_000 if when == "run" else None)
+    disk = Disk(monkeypatch, capacity=100_000 if when == "run" else None)
     if when == "close":
         disk.fill_at_close(monkeypatch)
     logs = tmp_path / "logs"
@@ -160,7 +160,7 @@ def test_hil_run_on_a_full_disk_exits_2_with_one_line(tmp_path: Path, monkeypatc
     assert not log.complete and log.metadata["run"]["plan"] == "full_disk"
     assert not any(e["kind"] == "verdict" for e in log.events())
     t = log.truth()["t"]
-    assert len(t) > 100 and np.all(np.diff(t) > 0)
+    assert len(t) > 10 and np.all(np.diff(t) > 0)  # the truth every 10 ms (level default)
     if when == "run":
         assert t[-1] < 0.9  # cut while running, not at the end
 
@@ -181,9 +181,10 @@ def tiny_disk(tmp_path: Path):
 
 @pytest.mark.slow
 def test_hil_run_on_a_real_full_disk(tmp_path: Path, tiny_disk: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    rc = main(["run", str(write_plan(tmp_path, "full_disk", duration="4 s")), "--log-dir", str(tiny_disk)])
+    # ~85 kB per simulated s: 20 s do not fit in 1 MiB
+    rc = main(["run", str(write_plan(tmp_path, "full_disk", duration="20 s")), "--log-dir", str(tiny_disk)])
     (path,) = tiny_disk.iterdir()
     assert (rc, one_line_error(capsys)) == (2, f"hil run: error: log {path}: {ENOSPC}")
     log = open_log(path)
     assert not log.complete and not log.damaged and log.metadata["run"]["plan"] == "full_disk"
-    assert 0.5 < log.truth()["t"][-1] < 4.0
+    assert 0.5 < log.truth()["t"][-1] < 20.0

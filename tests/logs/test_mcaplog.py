@@ -20,7 +20,7 @@ from mcap.reader import make_reader
 
 from hil.contract import DEFAULT_DBC, Codec, FrameStatus
 from hil.contract import E2EStatus
-from hil.logs import LogValidationError, columns, open_log, validate
+from hil.logs import LogValidationError, columns, open_log, parse_layout, validate
 from hil.logs._mcap import (
     TOPIC_DECODED_PREFIX,
     TOPIC_ECU_STATUS,
@@ -28,6 +28,7 @@ from hil.logs._mcap import (
     TOPIC_FRAMES,
     TOPIC_LABELS,
     TOPIC_LEDGER,
+    TOPIC_LOG,
     TOPIC_PACING,
     TOPIC_TRUTH,
     RunLogger,
@@ -127,7 +128,7 @@ def synthetic_run(tmp_path_factory: pytest.TempPathFactory, contract) -> dict:
         log.pacing(3.004, {"ticks": 3000, "deadline_misses": 0, "mode": "lockstep"}, final=True)
         log.event(3.004, "verdict", "PASS", passed=True)
         counts = dict(frames=log.frames_logged, tx=log.frames_tx, rx=log.frames_rx)
-    return dict(path=path, frames=frames, specials=specials, decoded=decoded, truths=truths,
+    return dict(path=path, epoch_ns=log.epoch_ns, frames=frames, specials=specials, decoded=decoded, truths=truths,
                 ledgers=ledgers, final=final, events=events, ecu=ecu, meta=meta, counts=counts,
                 plan=plan_text, dbc=dbc_text)
 
@@ -146,8 +147,8 @@ def test_frame_counts_equal_calls(synthetic_run: dict) -> None:
 def test_frames_round_trip(synthetic_run: dict) -> None:
     fr = open_log(synthetic_run["path"]).frames()
     for row, (t, fid, data, direction, channel) in zip(fr, synthetic_run["frames"]):
-        assert row["timestamp"] == t  # exact: the frame timestamp is written with repr()
-        assert row["log_time_ns"] == round(t * 1e9)
+        assert row["timestamp"] == t  # exact: the run's clock is a float64 field
+        assert row["log_time_ns"] == synthetic_run["epoch_ns"] + round(t * 1e9)  # UTC
         assert (row["id"], row["direction"], row["channel"]) == (fid, direction, channel)
         assert row["dlc"] == len(data)
         assert bytes(row["data"][: len(data)]) == data and not row["data"][len(data):].any()
@@ -155,7 +156,7 @@ def test_frames_round_trip(synthetic_run: dict) -> None:
     ext, fd, rtr, err = fr[-4:]
     assert ext["is_extended"] and ext["id"] == 0x1ABCDE0
     assert fd["is_fd"] and fd["dlc"] == 16 and bytes(fd["data"][:16]) == bytes(range(16))
-    assert fr.dtype["data"].shape == (64,)  # widened for the FD frame
+    assert fr.dtype["data"].shape == (64,)  # the frame layout has room for CAN FD
     assert rtr["is_rtr"] and rtr["dlc"] == 4
     assert err["is_error"]
 
@@ -234,25 +235,62 @@ def test_channels_are_json_schema_and_valid(synthetic_run: dict) -> None:
     log = open_log(synthetic_run["path"])
     assert report.topic_counts == log.topic_counts
     assert set(log.topics) == {TOPIC_FRAMES, TOPIC_TRUTH, TOPIC_LEDGER, TOPIC_LABELS, TOPIC_ECU_STATUS,
-                               TOPIC_PACING, TOPIC_EVENTS, TOPIC_DECODED_PREFIX + "PlantFast"}
-    with open(synthetic_run["path"], "rb") as f:
-        reader = make_reader(f)
+                               TOPIC_PACING, TOPIC_EVENTS, TOPIC_LOG, TOPIC_DECODED_PREFIX + "PlantFast"}
+    assert_every_channel_valid(synthetic_run["path"])
+
+
+def assert_every_channel_valid(path: Path, sample: int = 50) -> None:
+    """Up to `sample` messages of every channel against its schema, read by other code than ours:
+    a JSON channel's records validate against its JSON schema (jsonschema); a ros2msg/CDR
+    channel's messages decode with mcap-ros2-support (the ROS 2 CDR reader of the mcap project)
+    and agree with hil.logs' reader, field by field."""
+    import re
+
+    import jsonschema
+    from mcap.records import Schema
+    from mcap_ros2.decoder import DecoderFactory
+
+    log = open_log(path)
+    ours = {t: log.channel(t) for t in log.topics}
+    seen: dict[int, int] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
         assert summary is not None
-        for ch in summary.channels.values():
-            schema = summary.schemas[ch.schema_id]
-            assert (ch.message_encoding, schema.encoding) == ("json", "jsonschema")
-            body = json.loads(schema.data)
-            assert body["type"] == "object" and body["properties"]
-        seen: set[int] = set()
-        for _, ch, msg in reader.iter_messages():
-            if ch.id in seen:
+        names = [s.name for s in summary.schemas.values()]
+        assert len(names) == len(set(names)), "schema names are unique"
+        for schema, ch, msg in reader.iter_messages(log_time_order=False):
+            i = seen.get(ch.id, 0)
+            if i >= sample:
                 continue
-            seen.add(ch.id)
-            props = json.loads(summary.schemas[ch.schema_id].data)["properties"]
-            record = json.loads(msg.data)  # strict JSON: no NaN tokens
-            if ch.topic not in (TOPIC_EVENTS, TOPIC_PACING):
-                assert set(record) <= set(props), ch.topic
+            seen[ch.id] = i + 1
+            if ch.message_encoding == "json":
+                assert schema.encoding == "jsonschema"
+                jsonschema.validate(json.loads(msg.data), json.loads(schema.data))  # strict JSON: no NaN
+                continue
+            assert (ch.message_encoding, schema.encoding) == ("cdr", "ros2msg"), ch.topic
+            # mcap_ros2 holds field names to ROS 2's lower-case rule, which the paper's symbols
+            # (P_R, T_e) and DBC signal names break: it reads the bytes under neutral names
+            keys = parse_layout(schema.name, schema.data.decode()).keys
+            text = schema.data.decode().split("=" * 80)[0]
+            for i, key in enumerate(keys):
+                text = re.sub(rf"^(\S+) {re.escape(key)}(\s|$)", rf"\1 f{i}\2", text, flags=re.M)
+            neutral = Schema(id=schema.id, name=schema.name, encoding=schema.encoding,
+                             data=(text + schema.data.decode()[len(schema.data.decode().split("=" * 80)[0]):]).encode())
+            decoded = DecoderFactory().decoder_for(ch.message_encoding, neutral)(msg.data)
+            stamp = decoded.timestamp.sec * 10**9 + decoded.timestamp.nanosec
+            assert stamp == msg.log_time, ch.topic  # the Time field is the log time
+            cols = ours[ch.topic]
+            row = int(np.flatnonzero(cols["log_time_ns"] == msg.log_time)[0])
+            for i, field in enumerate(keys):
+                theirs, mine = getattr(decoded, f"f{i}"), cols[field][row]
+                if isinstance(mine, np.ndarray):
+                    assert list(theirs) == mine.tolist(), (ch.topic, field)
+                elif isinstance(theirs, float) and math.isnan(theirs):
+                    assert math.isnan(mine), (ch.topic, field)
+                else:
+                    assert theirs == mine, (ch.topic, field)
+    assert set(seen) == {c.id for c in summary.channels.values()}
 
 
 def test_decoded_schema_has_units(synthetic_run: dict) -> None:
@@ -260,8 +298,9 @@ def test_decoded_schema_has_units(synthetic_run: dict) -> None:
         summary = make_reader(f).get_summary()
     assert summary is not None
     ch = next(c for c in summary.channels.values() if c.topic == TOPIC_DECODED_PREFIX + "PlantFast")
-    props = json.loads(summary.schemas[ch.schema_id].data)["properties"]
-    assert props["BusVoltage"]["description"].startswith("V")
+    text = summary.schemas[ch.schema_id].data.decode()
+    line = next(x for x in text.splitlines() if " BusVoltage" in x)
+    assert line.startswith("float64 BusVoltage  # V, [")
 
 
 # ---------------------------------------------------------------------------- values
@@ -274,11 +313,12 @@ def test_non_finite_and_numpy_values(tmp_path: Path) -> None:
         log.write("/x", 0.001, {"a": float("nan"), "b": 3})
         log.write("/x", 0.002, {"a": float("inf"), "b": 4})
         log.write("/x", 0.003, {"a": np.float64(2.5), "b": np.int64(5)})
-        log.write("/x", 0.004, {"a": 0.1, "b": 6, "extra": "x"})  # another key set: slow path
+        log.write("/x", 0.004, {"a": 0.1})  # another key set: a missing int is 0
+        with pytest.raises(ValueError, match="extra"):
+            log.write("/x", 0.005, {"a": 0.1, "b": 6, "extra": 1.0})  # the layout is the first record's
     x = open_log(path).channel("/x")
-    assert x["a"][0] == 1.5 and math.isnan(x["a"][1]) and math.isnan(x["a"][2]) and x["a"][3] == 2.5
-    assert list(x["b"]) == [2, 3, 4, 5, 6]
-    assert list(x["extra"]) == ["", "", "", "", "x"]
+    assert x["a"][0] == 1.5 and math.isnan(x["a"][1]) and math.isinf(x["a"][2]) and x["a"][3] == 2.5
+    assert list(x["b"]) == [2, 3, 4, 5, 0]
     validate(path)
 
 
@@ -295,7 +335,7 @@ def test_frame_message_takes_direction_from_is_rx(tmp_path: Path) -> None:
         assert (log.frames_tx, log.frames_rx) == (2, 1)
     fr = open_log(path).frames()
     assert list(fr["direction"]) == ["tx", "rx", "tx"]
-    assert list(fr["channel"]) == ["vcan0", "can0", "can0"]
+    assert list(fr["channel"]) == ["vcan0"] * 3  # no channel: the log's (first) bus
     assert list(fr["is_extended"]) == [False, True, False]
     assert list(fr["timestamp"]) == [1.5, 1.6, 1.7]
 
@@ -339,7 +379,7 @@ def test_flush_by_size(tmp_path: Path) -> None:
     log = RunLogger(path, metadata={}, chunk_size=8 * 1024, clock=FakeClock())
     for k in range(2000):
         log.frame(k * 1e-3, 0x100, bytes(8), "rx")
-    assert log.flush_count >= 2000 * 180 // (8 * 1024) - 1
+    assert log.flush_count >= 2000 * log._frames.size // (8 * 1024) - 1
     assert open_log(path).frame_count == log.frames_flushed > 1900
     log.close()
     validate(path)
