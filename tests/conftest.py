@@ -8,6 +8,12 @@
   ``hil.driver.run_closed_loop``.
 * ``check_unclosed_virtual_channel`` (autouse): a test that leaves a virtual channel open
   (``can.interfaces.virtual.channels``) errors at its teardown, naming the channel.
+* ``no_python_can_config`` (autouse): no test sees the user's python-can configuration. The
+  CAN_* environment variables are removed, ``can.util.CONFIG_FILES`` (where python-can 4.6 looks
+  for can.conf) is empty and ``can.rc`` too; a child process (``hil`` in a subprocess) gets HOME
+  in an empty folder, so ~/can.conf, ~/.can, ~/.canrc are not found (/etc/can.conf cannot be
+  hidden from it). A test that wants a configuration sets one: ``monkeypatch.setenv``, or a file
+  put into ``can.util.CONFIG_FILES``.
 
 Hypothesis profiles: "default" (100 examples, no deadline: the VM stalls up to 190 ms), "ci"
 (the same, derandomized: loaded when the environment variable CI is set) and "fuzz" (many more
@@ -22,6 +28,7 @@ import os
 import re
 
 import can
+import can.util
 import pytest
 from can.interfaces import virtual
 from hypothesis import settings
@@ -67,6 +74,20 @@ def virtual_bus(request: pytest.FixtureRequest):
     factory = VirtualBusFactory(f"test-{os.getpid()}-{next(_channel_ids)}-{test}")
     yield factory
     factory.shutdown()
+
+
+@pytest.fixture(scope="session")
+def _empty_home(tmp_path_factory: pytest.TempPathFactory):
+    return tmp_path_factory.mktemp("home")
+
+
+@pytest.fixture(autouse=True)
+def no_python_can_config(monkeypatch: pytest.MonkeyPatch, _empty_home):
+    for name in [n for n in os.environ if n.startswith("CAN_")]:
+        monkeypatch.delenv(name)
+    monkeypatch.setattr(can.util, "CONFIG_FILES", [])
+    monkeypatch.setattr(can, "rc", {})
+    monkeypatch.setenv("HOME", str(_empty_home))  # for child processes: they read python-can's own list
 
 
 @pytest.fixture(autouse=True)
