@@ -5,6 +5,8 @@
      +-- ControllerError           an unknown controller or a bad controller parameter (hil.controllers)
      +-- ContractError             a DBC that does not load or lacks what the contract needs (hil.contract)
      +-- BusError                  a python-can bus that does not open (hil.contract)
+     |    +-- BusConfigError       a bus setting that cannot be used, named with its source (flag,
+     |                             plan, environment, config file): a misspelt interface ...
      +-- NodeError                 a node configured wrongly: period, pacing, faults (hil.nodes)
      +-- ControllerSilent          an external ECU stopped answering (hil.nodes)
      +-- RunFault                  exit status 1: the run itself went wrong (a non-finite controller
@@ -31,7 +33,8 @@ from pathlib import Path
 from plant_rt.errors import HilError, ParamError, did_you_mean
 
 __all__ = [
-    "HilError", "ParamError", "ControllerError", "ContractError", "BusError", "NodeError", "ControllerSilent", "RunFault",
+    "HilError", "ParamError", "ControllerError", "ContractError", "BusError", "BusConfigError", "NodeError",
+    "ControllerSilent", "RunFault",
     "LogError", "LogReadError", "LogValidationError", "UnitError", "PlanError", "ScenarioError", "RunError",
     "SweepError", "ReportError", "UsageError", "did_you_mean",
 ]
@@ -58,6 +61,17 @@ class BusError(HilError):
         self.channel = channel
         self.cause = cause
         super().__init__(f"cannot open CAN bus interface={interface!s} channel={channel!s}: {cause}")
+
+
+class BusConfigError(BusError, ValueError):
+    """A bus setting that cannot be used; str() names it as its source spells it, and the source
+    ("CAN_INTERFACE=virtul (environment): unknown interface ...")."""
+
+    def __init__(self, setting: object, problem: str) -> None:
+        self.interface = self.channel = None  # BusError's fields: nothing was opened
+        self.setting = setting
+        self.cause = problem
+        HilError.__init__(self, f"{setting}: {problem}")
 
 
 class NodeError(HilError, ValueError):

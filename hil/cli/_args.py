@@ -2,6 +2,7 @@
 
     bus          --interface --channel --bitrate      plant, ecu, doctor; run (the plan's bus overridden)
                  --bus-kwargs                         (more can.Bus keyword arguments, as python-can's tools take them)
+                                                      the rest from python-can's configuration (docs/bench.md)
     dbc          --dbc --map                          plant, ecu, doctor, dbc, run, validate
     pacing       --pacing                             plant, ecu
     realtime     --fifo --cpu                         plant, ecu, doctor
@@ -159,12 +160,31 @@ def bus_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def flag_settings(args: argparse.Namespace, kw: dict[str, Any]) -> dict[str, Any]:
+    """--interface/--channel/--bitrate and --bus-kwargs (`kw`) as hil.contract.BusSetting's, source "flag"."""
+    from hil.contract import BusSetting
+
+    out = {k: BusSetting(k, v, "flag", f"{flag} {v}") for k, flag in _BUS_FLAGS.items()
+           if (v := getattr(args, k)) is not None}
+    return {**out, **{k: BusSetting(k, v, "flag", f"--bus-kwargs {k}={v}") for k, v in kw.items()}}
+
+
+def configured(kw: dict[str, Any], *layers: dict[str, Any]) -> dict[str, Any]:
+    """The bus settings of `layers` over python-can's configuration, read as can.Bus will read it
+    with these --bus-kwargs (config_context=X selects a context, ignore_config=true none)."""
+    from hil.contract import bus_settings
+
+    return bus_settings(*layers, context=kw.get("config_context"), ignore_config=bool(kw.get("ignore_config")))
+
+
 def open_bus_from(args: argparse.Namespace, contract: Any = None) -> Any:
-    """The bus of --interface/--channel/--bitrate/--bus-kwargs; opened for CAN FD where the
-    contract has CAN FD frames (--bus-kwargs fd=... decides otherwise)."""
+    """The bus of --interface/--channel/--bitrate/--bus-kwargs, the rest as python-can's
+    configuration gives it (a misspelt interface is named with its source before anything is
+    opened); opened for CAN FD where the contract has CAN FD frames (--bus-kwargs fd=... decides otherwise)."""
     from hil.contract import open_bus
 
     kw = bus_kwargs(args)
+    configured(kw, flag_settings(args, kw))
     if contract is not None and contract.has_fd:
         kw.setdefault("fd", True)
     return open_bus(args.interface, args.channel, bitrate=args.bitrate, **kw)

@@ -3,7 +3,7 @@ codec (generated where it applies, cantools' elsewhere) and schedule, AUTOSAR E2
 P04, P05, P06, P07, P11 through autosar-e2e, a plain counter or nothing) with our receiver
 state machine, and opening a python-can bus. Knows nothing of the plant or the controllers."""
 
-from ._bus import BusError, open_bus
+from ._bus import BusConfigError, BusError, BusSetting, bus_settings, open_bus
 from ._dbc import (
     DEFAULT_DBC,
     DEFAULT_MAP,
@@ -48,7 +48,7 @@ from ._protect import PROFILES, Protection
 from ._quantities import QUANTITIES, Quantity
 
 __all__ = [
-    "BusError", "open_bus",
+    "BusConfigError", "BusError", "BusSetting", "bus_settings", "open_bus",
     "DEFAULT_DBC", "DEFAULT_MAP", "EXTENDED_KEY", "LOAD_LIMIT_PERCENT", "SIDES", "CantoolsMessageCodec", "Codec",
     "Contract", "ContractError", "ControllerType", "FaultFlag", "FrameStatus", "MessageCodec", "MessageSpec",
     "PlantState", "RunControl", "SignalSpec", "TxFrame", "bus_load", "busiest_tick", "default_contract", "format_schedule",

@@ -58,7 +58,7 @@ def test_doctor_command_line(capsys):
     assert ("verdict   TRUSTED" in out) == (rc == 0) and ("verdict   NOT TRUSTED" in out) == (rc == 1)
     rc = main(["doctor", "--interface", "nosuch_interface", "--channel", "x", "--seconds", "0.05"])
     out = capsys.readouterr().out
-    assert rc == 1 and "bus       FAILED: cannot open CAN bus interface=nosuch_interface" in out
+    assert rc == 1 and "bus       FAILED: --interface nosuch_interface (flag): unknown interface" in out
     assert main(["doctor", "--rate", "0"]) == 2
 
 
