@@ -17,6 +17,7 @@ import re
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -188,6 +189,59 @@ def open_bus_from(args: argparse.Namespace, contract: Any = None) -> Any:
     if contract is not None and contract.has_fd:
         kw.setdefault("fd", True)
     return open_bus(args.interface, args.channel, bitrate=args.bitrate, **kw)
+
+
+@dataclass(frozen=True)
+class PlanBus:
+    """The bus `hil run` opens for one plan, each setting a hil.contract.BusSetting naming its source."""
+
+    interface: Any
+    channel: Any
+    bitrate: Any
+    more: tuple[Any, ...] = ()  # further can.Bus arguments: --bus-kwargs, python-can's configuration
+
+    def options(self) -> dict[str, Any]:
+        """RunOptions' interface, channel and bitrate (the channel as written: can.Bus casts it)."""
+        return {"interface": self.interface.typed, "channel": str(self.channel.value), "bitrate": self.bitrate.typed}
+
+    def describe(self) -> str:
+        virtual = self.interface.typed == "virtual"  # a virtual bus has no bit rate
+        shown = [self.interface, self.channel, *(() if virtual else (self.bitrate,)), *self.more]
+        head = f"bus {self.interface.typed} {self.channel.value}" + ("" if virtual else f", {self.bitrate.typed} bit/s")
+        if all(s.source == "default" for s in shown):
+            return f"{head}: the embedded default (no flag, plan, environment or config file names a bus)"
+        return f"{head} from " + ", ".join(map(str, shown))
+
+
+def plan_bus(args: argparse.Namespace, kw: dict[str, Any], plan: Any) -> PlanBus:
+    """The bus of `plan` under hil run's flags (`kw`: --bus-kwargs). Interface and bit rate: the
+    flag, else the plan's, else python-can's configuration, else virtual and 500 kbit/s. The
+    channel: --channel, else the one that goes with the interface: the plan's where the interface
+    is the plan's (also as --interface names it) or the default (for virtual, one of its own);
+    else python-can's, as can.Bus(interface=...) reads it. UsageError for a bus without a channel."""
+    from hil.contract import BusSetting
+
+    b = plan.bus
+    written = {k: BusSetting(k, getattr(b, k), "plan", f"bus.{k} {getattr(b, k)} in {plan.path}")
+               for k in ("interface", "bitrate") if k in b.given}
+    s = configured(kw, flag_settings(args, kw), written)
+    interface = s.get("interface") or BusSetting("interface", "virtual", "default", "interface virtual")
+    channel = s.get("channel")
+    with_plan = interface.source in ("plan", "default") or (  # the plan's channel goes with its interface
+        interface.source == "flag" and interface.typed == b.interface)
+    if with_plan and (channel is None or channel.source != "flag"):
+        channel = (BusSetting("channel", b.channel, "plan", f"bus.channel {b.channel} in {plan.path}")
+                   if "channel" in b.given else None)
+    if channel is None and interface.typed != "virtual":
+        raise UsageError(f"{interface} needs a channel: --channel, CAN_CHANNEL or channel in a python-can "
+                         "config file (e.g. can0, vcan0)")
+    if channel is None:  # a virtual bus of the plan's own, so that runs never hear each other
+        own = "plan" if "interface" in b.given else "default"
+        channel = BusSetting("channel", b.channel, own, f"channel {b.channel}, the plan's own")
+    bitrate = s.get("bitrate") or BusSetting("bitrate", b.bitrate, "default", f"bitrate {b.bitrate}")
+    # fd is the run's to decide (the plan's bus.fd, the contract's FD frames)
+    more = tuple(v for k, v in s.items() if k not in ("interface", "channel", "bitrate", "fd"))
+    return PlanBus(interface, channel, bitrate, more)
 
 
 def apply_realtime(args: argparse.Namespace) -> Any:

@@ -12,6 +12,8 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +69,20 @@ class _Progress:
         self.t0 = time.monotonic()
 
 
+def _saying_once(line: str, progress: _Progress) -> Callable[[str, float, float], None]:
+    """`progress`, which first puts `line` on stderr (stdout is the runs'), once: after the first
+    period of the plan's first run, so that a run that cannot start leaves its error the only line."""
+    said: list[str] = []
+
+    def call(label: str, t: float, duration: float) -> None:
+        if not said:
+            said.append(line)
+            print(line, file=sys.stderr, flush=True)
+        progress(label, t, duration)
+
+    return call
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from hil.plans import RunOptions, format_table, run_plan
 
@@ -80,18 +96,20 @@ def cmd_run(args: argparse.Namespace) -> int:
                       also=tuple(args.also), progress=progress, timeout_s=args.timeout)
     if args.timeout is not None and not args.timeout > 0:
         raise UsageError(f"--timeout must be > 0 s, got {args.timeout}")
-    if opts.interface is not None and opts.interface != "virtual" and opts.channel is None:
-        raise UsageError(f"--interface {opts.interface} needs --channel (e.g. can0, vcan0)")
+    # every plan's bus (flag > plan > python-can's configuration > a virtual bus) before any run:
+    # a misspelt interface is one line naming its source, and no log is begun
+    buses = [_args.plan_bus(args, bus_kwargs, plan) for plan in plans]
     # Ctrl-C and SIGTERM set a flag the loop polls every period: the run ends "aborted" with
     # its log closed, even when the signal lands inside a C callback (see hil.cli._interrupt)
     results = []
     interrupted = False
     with stop_on_signals() as stop:
-        for plan in plans:
+        for plan, bus in zip(plans, buses):
             if stop.is_set():
                 interrupted = True
                 break
-            res = run_plan(plan, opts, contract=contract, stop=stop.is_set)
+            said = _saying_once(f"hil run: {plan.name}: {bus.describe()}", progress)
+            res = run_plan(plan, replace(opts, progress=said, **bus.options()), contract=contract, stop=stop.is_set)
             progress.done()
             results.append(res)
             for out in res.runs:

@@ -217,6 +217,7 @@ class BusConfig:
     channel: str = ""  # for virtual: unique per loaded plan, so parallel runs do not hear each other
     bitrate: int = 500_000
     fd: bool = False
+    given: frozenset[str] = frozenset()  # the keys the plan writes (hil run: the rest from python-can)
 
 
 @dataclass(frozen=True)
@@ -566,7 +567,7 @@ def _bus(w: _Walker, node: yaml.Node | None, key: str) -> BusConfig:
                           repr(m["bitrate"][1].value))
         bitrate = int(b)
     fd = w.boolean(m["fd"][1], _join(key, "fd")) if "fd" in m else False
-    return BusConfig(interface, channel, bitrate, fd)
+    return BusConfig(interface, channel, bitrate, fd, frozenset(m))
 
 
 def _unique_channel() -> str:
