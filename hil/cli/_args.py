@@ -2,6 +2,7 @@
 
     bus          --interface --channel --bitrate      plant, ecu, doctor; run (the plan's bus overridden)
                  --bus-kwargs                         (more can.Bus keyword arguments, as python-can's tools take them)
+                                                      the rest from python-can's configuration (docs/bench.md)
     dbc          --dbc --map                          plant, ecu, doctor, dbc, run, validate
     pacing       --pacing                             plant, ecu
     realtime     --fifo --cpu                         plant, ecu, doctor
@@ -16,6 +17,7 @@ import re
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -159,15 +161,87 @@ def bus_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def flag_settings(args: argparse.Namespace, kw: dict[str, Any]) -> dict[str, Any]:
+    """--interface/--channel/--bitrate and --bus-kwargs (`kw`) as hil.contract.BusSetting's, source "flag"."""
+    from hil.contract import BusSetting
+
+    out = {k: BusSetting(k, v, "flag", f"{flag} {v}") for k, flag in _BUS_FLAGS.items()
+           if (v := getattr(args, k)) is not None}
+    return {**out, **{k: BusSetting(k, v, "flag", f"--bus-kwargs {k}={v}") for k, v in kw.items()}}
+
+
+def configured(kw: dict[str, Any], *layers: dict[str, Any]) -> dict[str, Any]:
+    """The bus settings of `layers` over python-can's configuration, read as can.Bus will read it
+    with these --bus-kwargs (config_context=X selects a context, ignore_config=true none)."""
+    from hil.contract import bus_settings
+
+    return bus_settings(*layers, context=kw.get("config_context"), ignore_config=bool(kw.get("ignore_config")))
+
+
 def open_bus_from(args: argparse.Namespace, contract: Any = None) -> Any:
-    """The bus of --interface/--channel/--bitrate/--bus-kwargs; opened for CAN FD where the
-    contract has CAN FD frames (--bus-kwargs fd=... decides otherwise)."""
+    """The bus of --interface/--channel/--bitrate/--bus-kwargs, the rest as python-can's
+    configuration gives it (a misspelt interface is named with its source before anything is
+    opened); opened for CAN FD where the contract has CAN FD frames (--bus-kwargs fd=... decides otherwise)."""
     from hil.contract import open_bus
 
     kw = bus_kwargs(args)
+    configured(kw, flag_settings(args, kw))
     if contract is not None and contract.has_fd:
         kw.setdefault("fd", True)
     return open_bus(args.interface, args.channel, bitrate=args.bitrate, **kw)
+
+
+@dataclass(frozen=True)
+class PlanBus:
+    """The bus `hil run` opens for one plan, each setting a hil.contract.BusSetting naming its source."""
+
+    interface: Any
+    channel: Any
+    bitrate: Any
+    more: tuple[Any, ...] = ()  # further can.Bus arguments: --bus-kwargs, python-can's configuration
+
+    def options(self) -> dict[str, Any]:
+        """RunOptions' interface, channel and bitrate (the channel as written: can.Bus casts it)."""
+        return {"interface": self.interface.typed, "channel": str(self.channel.value), "bitrate": self.bitrate.typed}
+
+    def describe(self) -> str:
+        virtual = self.interface.typed == "virtual"  # a virtual bus has no bit rate
+        shown = [self.interface, self.channel, *(() if virtual else (self.bitrate,)), *self.more]
+        head = f"bus {self.interface.typed} {self.channel.value}" + ("" if virtual else f", {self.bitrate.typed} bit/s")
+        if all(s.source == "default" for s in shown):
+            return f"{head}: the embedded default (no flag, plan, environment or config file names a bus)"
+        return f"{head} from " + ", ".join(map(str, shown))
+
+
+def plan_bus(args: argparse.Namespace, kw: dict[str, Any], plan: Any) -> PlanBus:
+    """The bus of `plan` under hil run's flags (`kw`: --bus-kwargs). Interface and bit rate: the
+    flag, else the plan's, else python-can's configuration, else virtual and 500 kbit/s. The
+    channel: --channel, else the one that goes with the interface: the plan's where the interface
+    is the plan's (also as --interface names it) or the default (for virtual, one of its own);
+    else python-can's, as can.Bus(interface=...) reads it. UsageError for a bus without a channel."""
+    from hil.contract import BusSetting
+
+    b = plan.bus
+    written = {k: BusSetting(k, getattr(b, k), "plan", f"bus.{k} {getattr(b, k)} in {plan.path}")
+               for k in ("interface", "bitrate") if k in b.given}
+    s = configured(kw, flag_settings(args, kw), written)
+    interface = s.get("interface") or BusSetting("interface", "virtual", "default", "interface virtual")
+    channel = s.get("channel")
+    with_plan = interface.source in ("plan", "default") or (  # the plan's channel goes with its interface
+        interface.source == "flag" and interface.typed == b.interface)
+    if with_plan and (channel is None or channel.source != "flag"):
+        channel = (BusSetting("channel", b.channel, "plan", f"bus.channel {b.channel} in {plan.path}")
+                   if "channel" in b.given else None)
+    if channel is None and interface.typed != "virtual":
+        raise UsageError(f"{interface} needs a channel: --channel, CAN_CHANNEL or channel in a python-can "
+                         "config file (e.g. can0, vcan0)")
+    if channel is None:  # a virtual bus of the plan's own, so that runs never hear each other
+        own = "plan" if "interface" in b.given else "default"
+        channel = BusSetting("channel", b.channel, own, f"channel {b.channel}, the plan's own")
+    bitrate = s.get("bitrate") or BusSetting("bitrate", b.bitrate, "default", f"bitrate {b.bitrate}")
+    # fd is the run's to decide (the plan's bus.fd, the contract's FD frames)
+    more = tuple(v for k, v in s.items() if k not in ("interface", "channel", "bitrate", "fd"))
+    return PlanBus(interface, channel, bitrate, more)
 
 
 def apply_realtime(args: argparse.Namespace) -> Any:
