@@ -12,6 +12,7 @@
      +-- LogError                  a run log that cannot be written or read (hil.logs)
      |    +-- LogReadError         not an MCAP log, or cut short
      |    +-- LogValidationError   a log whose records break its own schema or index
+ +-- LiveError                 the live view cannot serve: its port in use, its host (hil.logs)
      +-- UnitError                 a quantity with a wrong or missing unit (hil.plans)
      +-- PlanError                 a test plan, with its file, line and key (hil.plans)
      +-- ScenarioError             a scenario timing conflict (turned into a PlanError by the loader)
@@ -32,7 +33,7 @@ from plant_rt.errors import HilError, ParamError, did_you_mean
 
 __all__ = [
     "HilError", "ParamError", "ControllerError", "ContractError", "BusError", "NodeError", "ControllerSilent", "RunFault",
-    "LogError", "LogReadError", "LogValidationError", "UnitError", "PlanError", "ScenarioError", "RunError",
+    "LogError", "LogReadError", "LogValidationError", "LiveError", "UnitError", "PlanError", "ScenarioError", "RunError",
     "SweepError", "ReportError", "UsageError", "did_you_mean",
 ]
 
@@ -90,6 +91,10 @@ class LogValidationError(LogError):
         self.path = path
         self.problems = problems
         super().__init__(f"{path}: " + "; ".join(problems))
+
+
+class LiveError(HilError):
+    """The live view's server cannot start: str() names host, port and cause (a port in use)."""
 
 
 class UnitError(HilError, ValueError):

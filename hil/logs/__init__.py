@@ -1,7 +1,8 @@
-"""Run logs: the MCAP writer and reader, the logging observer of the run loop, and exports
-through python-can's writers."""
+"""Run logs: the MCAP writer and reader, the logging observer of the run loop, exports through
+python-can's writers, and the live view (the run's channels over the Foxglove WebSocket protocol)."""
 
 from ._export import FORMATS, SUFFIXES, TeeWriter, export_frames, export_log, iter_messages
+from ._live import LIVE_ENCODINGS, LIVE_HOST, LIVE_PORT, LIVE_SUBPROTOCOL, LiveChannel, LiveView, WallClockHold
 from ._mcap import (
     DEFAULT_CHUNK_SIZE,
     DEFAULT_COMPRESSION,
@@ -25,4 +26,5 @@ __all__ = [
     "TOPIC_DECODED_PREFIX", "TOPIC_ECU_STATUS", "TOPIC_EVENTS", "TOPIC_FRAMES", "TOPIC_LEDGER", "TOPIC_PACING",
     "TOPIC_TRUTH", "LogObserver", "new_log_path",
     "LogReadError", "LogValidationError", "RunLog", "columns", "open_log", "validate",
+    "LIVE_ENCODINGS", "LIVE_HOST", "LIVE_PORT", "LIVE_SUBPROTOCOL", "LiveChannel", "LiveView", "WallClockHold",
 ]
