@@ -7,11 +7,14 @@
     realtime     --fifo --cpu                         plant, ecu, doctor
     parameters   --params --set                       simulate, plant (plant parameters); ecu (controller)
     manoeuvre    --speed --angle --steer-time --hold  simulate, plant (and --return-time --after)
+    live         --live [PORT] --live-host            run, plant (the live view, docs/live.md)
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
+import ipaddress
 import re
 import sys
 from collections.abc import Iterator, Sequence
@@ -23,6 +26,7 @@ from hil.errors import UsageError
 
 PACINGS = ("lockstep", "realtime")
 DEFAULT_PLAN_DIR = Path("test_plans")
+LIVE_PORT, LIVE_HOST = 8765, "127.0.0.1"  # hil.logs.LIVE_PORT, LIVE_HOST (hil.logs imported lazily, in live_view)
 
 # help of --interface, --channel, --bitrate: a node opens the bus python-can's configuration
 # names unless told otherwise; a plan names its own bus, which these override
@@ -91,6 +95,27 @@ def add_return(p: argparse.ArgumentParser) -> None:
     """After the hold: the return ramp and what follows it (after --return, where a command has it)."""
     p.add_argument("--return-time", type=float, default=0.6, help="return ramp time, s")
     p.add_argument("--after", type=float, default=1.5, help="time simulated after the return, s")
+
+
+def add_live(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--live", nargs="?", const=LIVE_PORT, default=None, type=_port, metavar="PORT",
+                   help=f"serve the run's channels over the Foxglove WebSocket protocol while it runs, on PORT "
+                        f"(default {LIVE_PORT}; 0: any free port), for Foxglove or Lichtblick; a lockstep run is "
+                        "held to real time to be watched (docs/live.md)")
+    p.add_argument("--live-host", default=None, metavar="HOST",
+                   help=f"address the live view listens on (default {LIVE_HOST}: this machine only); another "
+                        "(e.g. 0.0.0.0) shows the run to anyone who can reach this machine, with no authentication")
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port 0..65535, found {text!r} (a plan after --live is taken "
+                                         "for its port: put the plans first, or give the port)")
+    return port
 
 
 # ------------------------------------------------------------------------------------ reading them
@@ -192,6 +217,41 @@ def node_bus(args: argparse.Namespace) -> Iterator[tuple[Any, Any]]:
         yield contract, bus
     finally:
         bus.shutdown()
+
+
+@contextmanager
+def live_view(args: argparse.Namespace, command: str) -> Iterator[Any]:
+    """The hil.logs.LiveView that --live asks for (None without it), its address on stderr; it is
+    closed on the way out, also after an error or Ctrl-C."""
+    if args.live is None:
+        if args.live_host is not None:
+            raise UsageError("--live-host needs --live")
+        yield None
+        return
+    from hil.logs import LiveView, LogObserver
+
+    # until the log writer's rewrite gives LogObserver its live= (issue 13): refuse rather than
+    # serve a view nothing publishes to
+    if "live" not in inspect.signature(LogObserver).parameters:
+        raise UsageError("--live: this build's log writer does not publish to a live view yet")
+    host = args.live_host or LIVE_HOST
+    view = LiveView(args.live, host)
+    try:
+        print(f"hil {command}: live view on {view.url} (Foxglove or Lichtblick: open connection, "
+              "Foxglove WebSocket; docs/live.md)", file=sys.stderr)
+        if not _loopback(host):
+            print(f"hil {command}: warning: the live view listens on {host}: anyone who can reach this "
+                  "machine can watch the run (no authentication)", file=sys.stderr)
+        yield view
+    finally:
+        view.close()
+
+
+def _loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a name
+        return host == "localhost"
 
 
 def load_plans_from(paths: list[str], contract: Any = None) -> list[Any]:

@@ -39,6 +39,7 @@ def add_subparser(subparsers: Any) -> None:
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="wall-clock limit per run: a run still going after S seconds ends with verdict error")
+    _args.add_live(r)
     r.set_defaults(func=cmd_run, polls_stop=True)
 
 
@@ -82,11 +83,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError(f"--timeout must be > 0 s, got {args.timeout}")
     if opts.interface is not None and opts.interface != "virtual" and opts.channel is None:
         raise UsageError(f"--interface {opts.interface} needs --channel (e.g. can0, vcan0)")
+    if args.live is not None and args.no_log:
+        raise UsageError("--live serves the channels the log writes: drop --no-log")
     # Ctrl-C and SIGTERM set a flag the loop polls every period: the run ends "aborted" with
     # its log closed, even when the signal lands inside a C callback (see hil.cli._interrupt)
     results = []
     interrupted = False
-    with stop_on_signals() as stop:
+    with _args.live_view(args, "run") as live, stop_on_signals() as stop:
+        opts.live = live  # one view for every run of the command: each run's log advertises its channels again
         for plan in plans:
             if stop.is_set():
                 interrupted = True

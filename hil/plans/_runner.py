@@ -37,7 +37,7 @@ from hil.driver import (
     virtual_bus_factory,
 )
 from hil.errors import BusError, ControllerError, ControllerSilent, RunError, RunFault, did_you_mean
-from hil.logs import LogObserver, new_log_path
+from hil.logs import LiveView, LogObserver, WallClockHold, new_log_path
 from hil.nodes import make_pacer
 from hil.plans import _assertions as A
 from plant_rt.params import PlantParams, apply_overrides
@@ -65,6 +65,9 @@ class RunOptions:
     lockstep_timeout_s: float = 1.0  # external ECU: per-period wait before a command counts as missing
     log_decoded: bool = True  # /can/decoded/<Message> records (about half the logging cost)
     timeout_s: float | None = None  # wall-clock limit per run: beyond it the run ends with verdict "error"
+    # the live view the log also publishes every channel to (needs log_dir); a lockstep run is
+    # then held to real time (WallClockHold) so that it can be watched
+    live: LiveView | None = None
 
 
 @dataclass
@@ -166,6 +169,7 @@ def _bus_factory(plan: Plan, opts: RunOptions, contract: Contract) -> tuple[Call
 class _Observers:
     """What one plan run records, as the run loop's observers (in the order they are called)."""
 
+    hold: WallClockHold | None  # --live on a lockstep plan: first, as a pacer would be
     clock: RunClock
     schedule: FaultSchedule
     traces: TraceRecorder
@@ -178,8 +182,8 @@ class _Observers:
     waits: WaitSteps | None = None  # only for a plan with wait_until steps
 
     def all(self) -> list[Observer]:
-        return [o for o in (self.clock, self.schedule, self.traces, self.peaks, self.e2e, self.events, self.frames,
-                            self.waits, self.log, self.progress) if o is not None]
+        return [o for o in (self.hold, self.clock, self.schedule, self.traces, self.peaks, self.e2e, self.events,
+                            self.frames, self.waits, self.log, self.progress) if o is not None]
 
 
 def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, params: PlantParams,
@@ -188,6 +192,7 @@ def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, par
     signals = {c.signal for c in plan.assertions if isinstance(c, (A.StatCheck, A.TimeCheck, A.SettlingCheck))}
     on_bus, bindings = _on_bus(contract), {**default_signal_aliases(contract), **contract.signal_quantity()}
     return _Observers(
+        hold=WallClockHold(plan.control_period) if opts.live is not None and clock.lockstep else None,
         clock=clock,
         schedule=FaultSchedule(plan, timed, emit),
         traces=TraceRecorder(signals, plan.n_periods, on_bus=on_bus, signals=bindings),  # u_dc_max: streamed apart
@@ -233,9 +238,10 @@ def _open_log(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Cont
     if opts.log_dir is None:
         return None
     path = new_log_path(opts.log_dir, f"{plan.name}-{spec.label}")
+    live = {} if opts.live is None else {"live": opts.live}  # LogObserver(live=): the log writer's rewrite
     return LogObserver(path, metadata=_metadata(plan, spec, params, contract, where),
                        attachments={"plan.yaml": plan.source, "sbw_hil.dbc": contract.source},
-                       contract=contract, clock=clock, also=opts.also, decoded=opts.log_decoded)
+                       contract=contract, clock=clock, also=opts.also, decoded=opts.log_decoded, **live)
 
 
 class _Stop:
