@@ -9,6 +9,7 @@ import asyncio
 import inspect
 import io
 import json
+import re
 import threading
 from contextlib import redirect_stderr, redirect_stdout
 
@@ -188,7 +189,11 @@ def test_a_client_watches_a_hil_run(tmp_path):
                     return  # the run is over: the server closed, or went quiet
                 if isinstance(msg, str):
                     m = json.loads(msg)
-                    if m["op"] == "advertise":
+                    refused = re.fullmatch(r"Unknown channel ID: (\d+)", m.get("message", ""))
+                    if m["op"] == "status" and refused and int(refused[1]) in subs:  # the SDK's race (docs/live.md)
+                        c = int(refused[1])
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": c, "channelId": c}]}))
+                    elif m["op"] == "advertise":
                         want = [c for c in m["channels"]
                                 if c["topic"] in ("/plant/truth", "/can/frames", "/can/decoded/PlantFast")]
                         for c in want:

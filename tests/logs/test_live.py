@@ -54,20 +54,31 @@ async def _advertised(ws, topics: set[str]) -> dict[str, dict]:
 
 
 async def _subscribe(ws, ids: dict[int, int], *watched) -> None:
-    """Subscribe (subscription id -> channel id) and wait until the server has it on every channel."""
-    await ws.send(json.dumps({"op": "subscribe",
-                              "subscriptions": [{"id": s, "channelId": c} for s, c in ids.items()]}))
+    """Subscribe (subscription id -> channel id) and wait until the server has it on every channel.
+    Sent again while it has not: foxglove-sdk 0.30 sends a channel's advertise before it records
+    the channel for the client, so a subscription right after an advertise made while the client
+    was connected is refused now and then ("Unknown channel ID", about 2 % here; docs/live.md)."""
+    request = json.dumps({"op": "subscribe", "subscriptions": [{"id": s, "channelId": c} for s, c in ids.items()]})
     deadline = time.monotonic() + 10.0
     while not all(ch.watched for ch in watched):
         assert time.monotonic() < deadline, "the server never registered the subscription"
-        await asyncio.sleep(0.002)
+        await ws.send(request)  # again: "already subscribed" is only a warning
+        for _ in range(50):
+            if all(ch.watched for ch in watched):
+                return
+            await asyncio.sleep(0.002)
 
 
-def _message_data(frame: bytes) -> tuple[int, int, bytes]:
-    """A binary Message Data frame: opcode 1, u32 subscription id, u64 log time (ns), payload."""
-    assert isinstance(frame, bytes) and frame[0] == 0x01
-    sub, ts = struct.unpack_from("<IQ", frame, 1)
-    return sub, ts, frame[13:]
+async def _next_data(ws) -> tuple[int, int, bytes]:
+    """The next binary Message Data frame (opcode 1, u32 subscription id, u64 log time in ns,
+    payload), past any status text message."""
+    while True:
+        frame = await asyncio.wait_for(ws.recv(), 10.0)
+        if isinstance(frame, bytes):
+            assert frame[0] == 0x01
+            sub, ts = struct.unpack_from("<IQ", frame, 1)
+            return sub, ts, frame[13:]
+        assert json.loads(frame)["op"] == "status", frame
 
 
 def test_a_client_receives_both_kinds_of_channel_as_logged():
@@ -88,7 +99,7 @@ def test_a_client_receives_both_kinds_of_channel_as_logged():
                     log.log(*log_sent[i // 10][::-1])
             got: dict[int, list] = {7: [], 8: []}
             while len(got[7]) < len(truth_sent) or len(got[8]) < len(log_sent):
-                sub, ts, payload = _message_data(await asyncio.wait_for(ws.recv(), 10.0))
+                sub, ts, payload = await _next_data(ws)
                 got[sub].append((ts, payload))
             return info, adv, got
 
@@ -138,7 +149,7 @@ def test_the_same_topic_again_reuses_or_replaces_its_channel():
             await _subscribe(ws, {1: adv[0]["id"]}, new)
             log.log(b'{"message": "stale"}', T0_NS)  # the replaced channel: nothing goes out
             new.log(b'{"message": "fresh"}', T0_NS + 1)
-            assert _message_data(await asyncio.wait_for(ws.recv(), 10.0)) == (1, T0_NS + 1, b'{"message": "fresh"}')
+            assert await _next_data(ws) == (1, T0_NS + 1, b'{"message": "fresh"}')
             assert not log.watched
 
     with LiveView(port=0) as view:
