@@ -185,9 +185,9 @@ def _wait_released(host: str, port: int, timeout_s: float = 2.0) -> None:
 
 class WallClockHold(Observer):
     """Holds the run loop to the wall clock: period k starts no earlier than k periods after the
-    first, so a lockstep run streams at the speed it simulates instead of many times faster. A
-    lockstep run's frames, log and verdict do not depend on when its periods run, so the held run
-    is the same run, only no faster than real time. Behind (a slow period), it runs the periods
+    first, so a lockstep run streams at the speed it simulates instead of many times faster. What
+    a lockstep run computes does not depend on when its periods run, so the held run is the same
+    run (its wall-clock stamps aside), only no faster than real time. Behind (a slow period), it runs the periods
     it owes back to back until it is on time again; it never skips one. `clock`/`sleep`: for tests."""
 
     def __init__(self, period_s: float, **clock: Any) -> None:
