@@ -45,6 +45,7 @@ def add_subparser(subparsers: Any) -> None:
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="wall-clock limit per run: a run still going after S seconds ends with verdict error")
+    _args.add_live(r)
     r.set_defaults(func=cmd_run, polls_stop=True)
 
 
@@ -100,6 +101,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                       also=tuple(args.also), progress=progress, timeout_s=args.timeout, log_level=args.log_level)
     if args.timeout is not None and not args.timeout > 0:
         raise UsageError(f"--timeout must be > 0 s, got {args.timeout}")
+    if args.live is not None and args.no_log:
+        raise UsageError("--live serves the channels the log writes: drop --no-log")
     # every plan's bus (flag > plan > python-can's configuration > a virtual bus) before any run:
     # a misspelt interface is one line naming its source, and no log is begun
     buses = [_args.plan_bus(args, bus_kwargs, plan) for plan in plans]
@@ -107,7 +110,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     # its log closed, even when the signal lands inside a C callback (see hil.cli._interrupt)
     results = []
     interrupted = False
-    with stop_on_signals() as stop:
+    with _args.live_view(args, "run") as live, stop_on_signals() as stop:
+        opts.live = live  # one view for every run of the command: each run's log advertises its channels again
         for plan, bus in zip(plans, buses):
             if stop.is_set():
                 interrupted = True

@@ -1,7 +1,8 @@
-"""Run logs: the MCAP writer and reader, the logging observer of the run loop, and exports
-through python-can's writers."""
+"""Run logs: the MCAP writer and reader, the logging observer of the run loop, exports through
+python-can's writers, and the live view (the run's channels over the Foxglove WebSocket protocol)."""
 
 from ._export import FORMATS, SUFFIXES, TeeWriter, export_frames, export_log, iter_messages
+from ._live import LIVE_ENCODINGS, LIVE_HOST, LIVE_PORT, LIVE_SUBPROTOCOL, LiveChannel, LiveView, WallClockHold
 from ._mcap import (
     DEFAULT_CHUNK_SIZE,
     DEFAULT_COMPRESSION,
@@ -30,4 +31,5 @@ __all__ = [
     "TOPIC_TRUTH", "TOPIC_LABELS", "TOPIC_LOG", "LogObserver", "LOG_LEVELS", "new_log_path", "logical_bus_name",
     "Field", "Layout", "parse_layout",
     "LogReadError", "LogValidationError", "RunLog", "columns", "open_log", "validate",
+    "LIVE_ENCODINGS", "LIVE_HOST", "LIVE_PORT", "LIVE_SUBPROTOCOL", "LiveChannel", "LiveView", "WallClockHold",
 ]
