@@ -1,6 +1,7 @@
 """Run logs: the MCAP writer and reader, the logging observer of the run loop, and exports
-through python-can's writers."""
+through python-can's writers (one logical channel per bus)."""
 
+from ._channels import Buses, logical_channel
 from ._export import FORMATS, SUFFIXES, TeeWriter, export_frames, export_log, iter_messages
 from ._mcap import (
     DEFAULT_CHUNK_SIZE,
@@ -20,6 +21,7 @@ from ._observer import LogObserver, new_log_path
 from ._read import LogReadError, LogValidationError, RunLog, columns, open_log, validate
 
 __all__ = [
+    "Buses", "logical_channel",
     "FORMATS", "SUFFIXES", "TeeWriter", "export_frames", "export_log", "iter_messages",
     "DEFAULT_CHUNK_SIZE", "DEFAULT_COMPRESSION", "REALTIME_OPTIONS", "RunLogger", "json_safe",
     "TOPIC_DECODED_PREFIX", "TOPIC_ECU_STATUS", "TOPIC_EVENTS", "TOPIC_FRAMES", "TOPIC_LEDGER", "TOPIC_PACING",
