@@ -1,6 +1,6 @@
 """`hil export`: the CAN frames of a run log through python-can's writers (hil.logs).
 
-    hil export logs/ret/ladrc.mcap --format asc [--out FILE]       # candump | asc | blf | csv
+    hil export logs/ret/ladrc.mcap --format asc [--out FILE]    # candump | asc | blf | csv | savvycan
 
 A truncated or damaged log is exported up to the damage; then one line on stderr says so, and
 the exit status is 2, so a script notices.
@@ -18,22 +18,22 @@ from . import _args
 
 
 def add_subparser(subparsers: Any) -> None:
-    e = subparsers.add_parser("export", help="export the CAN frames of a run log: candump, asc, blf or csv")
+    e = subparsers.add_parser("export", help="export the CAN frames of a run log: candump, asc, blf, csv or savvycan")
     e.add_argument("log", type=Path, metavar="LOG", help="MCAP run log")
     e.add_argument("--format", dest="fmt", default=None, metavar="FORMAT",
-                   help="candump | asc | blf | csv (default: from --out's suffix)")
+                   help="candump | asc | blf | csv | savvycan (default: from --out's suffix; "
+                        ".savvycan.csv for savvycan)")
     e.add_argument("--out", type=Path, default=None, metavar="FILE",
                    help="output file (default: the log's name with the format's suffix)")
     e.set_defaults(func=cmd_export)
 
 
 def _format(args: argparse.Namespace) -> str:
-    from hil.logs import FORMATS, SUFFIXES
+    from hil.logs import FORMATS, format_of
 
     fmt = args.fmt
     if fmt is None:  # from the output's suffix, else ask for it
-        by_suffix = {suffix: name for name, suffix in SUFFIXES.items()}
-        fmt = by_suffix.get(args.out.suffix.lower()) if args.out is not None else None
+        fmt = format_of(args.out) if args.out is not None else None
         if fmt is None:
             raise UsageError(f"--format is required: one of {', '.join(FORMATS)}")
     if fmt not in FORMATS:
@@ -56,10 +56,13 @@ def cmd_export(args: argparse.Namespace) -> int:
         raise UsageError(f"{out}: is the log itself; choose another --out")
     try:
         log = open_log(path)
-        result = export_frames(log.iter_frames(), fmt, out)
+        result = export_frames(log.iter_frames(), fmt, out, log.metadata)
     except OSError as exc:  # the output file
         raise _args.file_error(exc, out) from None
-    note = f" ({result.backwards} timestamps went backwards)" if result.backwards else ""
+    notes = [f"{result.backwards} timestamps went backwards"] if result.backwards else []
+    if result.left_out:
+        notes.append(f"{result.left_out} remote, error or CAN FD frames left out: {fmt} has no room for them")
+    note = f" ({'; '.join(notes)})" if notes else ""
     print(f"{result.frames} frames -> {result.out}{note}")
     if log.damaged:  # exit 2 after the export, so that a script notices
         raise LogReadError(f"{path}: damaged ({log.damaged}); exported the frames before it")

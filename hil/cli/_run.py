@@ -20,7 +20,7 @@ from hil.errors import UsageError
 from . import _args
 from ._interrupt import stop_on_signals
 
-EXPORT_FORMATS = ("candump", "asc", "blf", "csv")  # hil.logs._export.FORMATS (imported lazily there: python-can io)
+EXPORT_FORMATS = ("candump", "asc", "blf", "csv", "savvycan")  # hil.logs._export.FORMATS (imported lazily there: python-can io)
 
 
 def add_subparser(subparsers: Any) -> None:
