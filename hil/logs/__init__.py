@@ -1,6 +1,7 @@
-"""Run logs: the MCAP writer and reader, the logging observer of the run loop, and exports
-through python-can's writers (one logical channel per bus)."""
+"""Run logs: the MCAP writer and reader, the logging observer of the run loop, exports through
+python-can's writers, and python-can's reader and writer for .mcap (its log plugins)."""
 
+from ._canio import McapReader, McapWriter
 from ._channels import Buses, logical_channel
 from ._export import (
     FORMATS,
@@ -29,11 +30,10 @@ from ._mcap import (
     RunLogger,
     json_safe,
 )
-from ._observer import LogObserver, new_log_path
 from ._read import LogReadError, LogValidationError, RunLog, columns, open_log, validate
 
 __all__ = [
-    "Buses", "logical_channel",
+    "McapReader", "McapWriter", "Buses", "logical_channel",
     "FORMATS", "SUFFIXES", "AscWriter", "ExportFormat", "SavvyCanWriter", "TeeWriter", "export_frames",
     "export_log", "format_of", "iter_messages", "log_messages",
     "DEFAULT_CHUNK_SIZE", "DEFAULT_COMPRESSION", "REALTIME_OPTIONS", "RunLogger", "json_safe",
@@ -41,3 +41,16 @@ __all__ = [
     "TOPIC_TRUTH", "LogObserver", "new_log_path",
     "LogReadError", "LogValidationError", "RunLog", "columns", "open_log", "validate",
 ]
+
+_OBSERVER = ("LogObserver", "new_log_path")
+
+
+def __getattr__(name: str) -> object:
+    # The observer pulls in hil.driver and the compiled plant (~2 s of numba import). python-can
+    # imports this package to load its .mcap plugin whenever any program opens any log with
+    # can.Logger or can.LogReader, so the observer is imported on first use only.
+    if name in _OBSERVER:
+        from . import _observer
+
+        return getattr(_observer, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
