@@ -1,7 +1,22 @@
 """Run logs: the MCAP writer and reader, the logging observer of the run loop, exports through
-python-can's writers, and the live view (the run's channels over the Foxglove WebSocket protocol)."""
+python-can's writers, python-can's reader and writer for .mcap (its log plugins), and the live
+view (the run's channels over the Foxglove WebSocket protocol)."""
 
-from ._export import FORMATS, SUFFIXES, TeeWriter, export_frames, export_log, iter_messages
+from ._canio import McapReader, McapWriter
+from ._channels import Buses, logical_channel
+from ._export import (
+    FORMATS,
+    SUFFIXES,
+    AscWriter,
+    ExportFormat,
+    SavvyCanWriter,
+    TeeWriter,
+    export_frames,
+    export_log,
+    format_of,
+    iter_messages,
+    log_messages,
+)
 from ._live import LIVE_ENCODINGS, LIVE_HOST, LIVE_PORT, LIVE_SUBPROTOCOL, LiveChannel, LiveView, WallClockHold
 from ._mcap import (
     DEFAULT_CHUNK_SIZE,
@@ -18,18 +33,31 @@ from ._mcap import (
     TOPIC_TRUTH,
     RunLogger,
     json_safe,
-    logical_bus_name,
 )
 from ._cdr import Field, Layout, parse_layout
-from ._observer import LOG_LEVELS, LogObserver, new_log_path
 from ._read import LogReadError, LogValidationError, RunLog, columns, open_log, validate
 
 __all__ = [
-    "FORMATS", "SUFFIXES", "TeeWriter", "export_frames", "export_log", "iter_messages",
+    "McapReader", "McapWriter", "Buses", "logical_channel",
+    "FORMATS", "SUFFIXES", "AscWriter", "ExportFormat", "SavvyCanWriter", "TeeWriter", "export_frames",
+    "export_log", "format_of", "iter_messages", "log_messages",
     "DEFAULT_CHUNK_SIZE", "DEFAULT_COMPRESSION", "REALTIME_OPTIONS", "RunLogger", "json_safe",
     "TOPIC_DECODED_PREFIX", "TOPIC_ECU_STATUS", "TOPIC_EVENTS", "TOPIC_FRAMES", "TOPIC_LEDGER", "TOPIC_PACING",
-    "TOPIC_TRUTH", "TOPIC_LABELS", "TOPIC_LOG", "LogObserver", "LOG_LEVELS", "new_log_path", "logical_bus_name",
+    "TOPIC_TRUTH", "TOPIC_LABELS", "TOPIC_LOG", "LogObserver", "LOG_LEVELS", "new_log_path",
     "Field", "Layout", "parse_layout",
     "LogReadError", "LogValidationError", "RunLog", "columns", "open_log", "validate",
     "LIVE_ENCODINGS", "LIVE_HOST", "LIVE_PORT", "LIVE_SUBPROTOCOL", "LiveChannel", "LiveView", "WallClockHold",
 ]
+
+_OBSERVER = ("LogObserver", "LOG_LEVELS", "new_log_path")
+
+
+def __getattr__(name: str) -> object:
+    # The observer pulls in hil.driver and the compiled plant (~2 s of numba import). python-can
+    # imports this package to load its .mcap plugin whenever any program opens any log with
+    # can.Logger or can.LogReader, so the observer is imported on first use only.
+    if name in _OBSERVER:
+        from . import _observer
+
+        return getattr(_observer, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -65,6 +65,7 @@ from hil.contract import EXTENDED_KEY, FrameStatus
 from hil.errors import LogError
 
 from ._cdr import Field, Layout
+from ._channels import logical_channel
 
 LOG_FORMAT_VERSION = "2"
 PROFILE = ""  # no MCAP profile: ros2msg/cdr and jsonschema/json channels side by side
@@ -212,15 +213,6 @@ def _dumps_value(value: object) -> str:
 def foxglove_time(ns: int) -> dict[str, int]:
     sec, nsec = divmod(int(ns), 1_000_000_000)
     return {"sec": sec, "nsec": nsec}
-
-
-def logical_bus_name(channel: object, index: int = 0) -> str:
-    """The name a bus has in logs and exports: the python-can channel if it is a short interface
-    name (at most 15 characters of [A-Za-z0-9_.-]: vcan0, can1), else can<index>."""
-    name = str(channel) if isinstance(channel, (str, int)) and not isinstance(channel, bool) else ""
-    if 0 < len(name) <= BUS_NAME_MAX and all(c.isascii() and (c.isalnum() or c in "_.-") for c in name):
-        return name
-    return f"can{index}"
 
 
 def _number_field(name: str, value: object) -> Field:
@@ -622,7 +614,7 @@ class RunLogger:
         dlc: int | None = None,
     ) -> None:
         """One raw frame on /can/frames. direction "tx" or "rx"; dlc defaults to len(data);
-        channel: the python-can channel (each distinct one is a bus: see logical_bus_name)."""
+        channel: the python-can channel (each distinct one is a bus: see logical_channel)."""
         if self._closed or self.failure is not None:
             self._refuse()
         bus = self._bus_of.get(channel)
@@ -649,7 +641,7 @@ class RunLogger:
 
     def _new_bus(self, channel: object) -> int:
         index = len(self.buses)
-        name = logical_bus_name(channel, index)
+        name = logical_channel(channel, index)
         while name in self.buses:  # two python-can channels that shorten alike
             name = f"can{index}" if name != f"can{index}" else f"bus{index}"
         self.buses.append(name)

@@ -73,7 +73,7 @@ class LogObserver(Observer):
     level: "frames" (frames, ledger, events), "default" (and the decoded signals of every frame,
     the plant truth every TRUTH_EVERY_S, the ECU's internals, the labels at every change) or
     "full" (the truth every period). bus: the python-can channel the frames travel on (the log
-    names it by logical_bus_name). path None: no file (a live view only)."""
+    names it by logical_channel). path None: no file (a live view only)."""
 
     def __init__(self, path: Path | None, *, metadata: Mapping[str, Any], attachments: Mapping[str, bytes],
                  contract: Contract, clock: RunClock, also: tuple[str, ...] = (), decoded: bool = True,

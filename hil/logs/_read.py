@@ -274,15 +274,20 @@ class RunLog:
         ints) in logged order, streamed chunk by chunk."""
         ids = self._ids([TOPIC_FRAMES])
         for cid, rows in self._runs(ids):
-            cols = _legacy(TOPIC_FRAMES, self._layout(cid).decode(rows[:, 31:]), self)
+            layout = self._layout(cid)
+            if layout is None:  # a log of format 1 (JSON frames, the same keys)
+                for row in rows:
+                    yield json.loads(row[31:].tobytes())
+                continue
+            cols = _legacy(TOPIC_FRAMES, layout.decode(rows[:, 31:]), self)
             n = len(cols["t"])
             lists = {k: cols[k].tolist() for k in ("timestamp", "channel", "direction", "id", "is_extended",
                                                      "is_fd", "is_error", "is_rtr", "dlc")}
             lists["log_time_ns"] = cols["timestamp_ns"].tolist()
-            data, dlc = cols["data"], lists["dlc"]
+            data, dlc, rtr = cols["data"], lists["dlc"], lists["is_rtr"]
             for i in range(n):
                 rec = {k: v[i] for k, v in lists.items()}
-                rec["data"] = data[i, : dlc[i]].tolist()
+                rec["data"] = [] if rtr[i] else data[i, : dlc[i]].tolist()  # a remote frame has a DLC, no data
                 yield rec
 
     def frames(self) -> np.ndarray:
@@ -290,9 +295,16 @@ class RunLog:
         log_time_ns i8, channel U (bus name), direction U2, id u4, is_extended/is_fd/is_error/
         is_rtr ?, dlc u2, data u1[width] (8, or 64 for an FD log; unused bytes 0)."""
         cols = self.channel(TOPIC_FRAMES)
-        n = len(cols["t"]) if cols else 0
+        if cols and "t" not in cols:  # format 1: JSON frames
+            recs = list(self.iter_frames())
+            width = 8 if all(len(r["data"]) <= 8 for r in recs) else 64
+            data = np.zeros((len(recs), width), dtype=np.uint8)
+            for i, r in enumerate(recs):
+                data[i, : len(r["data"])] = r["data"]
+            cols = {**cols, "data": data}
+        n = len(cols["timestamp"]) if cols else 0
         width = cols["data"].shape[1] if cols else 8
-        chan = max([1] + [len(b) for b in self.buses])
+        chan = max([1] + [len(b) for b in self.buses] + ([len(str(c)) for c in cols["channel"]] if n else []))
         dtype = np.dtype([
             ("timestamp", "f8"), (LOG_TIME_COLUMN, "i8"), ("channel", f"U{chan}"),
             ("direction", "U2"), ("id", "u4"), ("is_extended", "?"), ("is_fd", "?"),
