@@ -3,7 +3,8 @@ that builds a run from a plan, and the sweep that runs a plan at several values 
 
 from ._assertions import AssertionResult, BusLog, RunRecord, evaluate, format_table
 from ._plan import ControllerSpec, Plan, PlanError, load_plan, load_plans, plan_files, vocabulary
-from ._runner import METRIC_KEYS, PlanResult, RunError, RunOptions, RunOutcome, run_plan
+from ._provenance import LOG_ATTACHMENTS, PROVENANCE_KEYS, canonical_params, code_version, provenance
+from ._runner import METRIC_KEYS, PlanResult, RunError, RunOptions, RunOutcome, effective_params, run_plan
 from ._sweep import Param, SweepPoint, parse_param, sweep
 from ._sweep import format_table as format_sweep
 from hil.units import UnitError, format_quantity, parse_quantity, to_si
@@ -11,7 +12,8 @@ from hil.units import UnitError, format_quantity, parse_quantity, to_si
 __all__ = [
     "AssertionResult", "BusLog", "RunRecord", "evaluate", "format_table",
     "ControllerSpec", "Plan", "PlanError", "load_plan", "load_plans", "plan_files", "vocabulary",
-    "METRIC_KEYS", "PlanResult", "RunError", "RunOptions", "RunOutcome", "run_plan",
+    "LOG_ATTACHMENTS", "PROVENANCE_KEYS", "canonical_params", "code_version", "provenance",
+    "METRIC_KEYS", "PlanResult", "RunError", "RunOptions", "RunOutcome", "effective_params", "run_plan",
     "Param", "SweepPoint", "format_sweep", "parse_param", "sweep",
     "UnitError", "format_quantity", "parse_quantity", "to_si",
 ]

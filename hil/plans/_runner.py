@@ -8,6 +8,7 @@ plant alone against an ECU on a real bus.
 
 from __future__ import annotations
 
+import json
 import math
 import platform
 import time
@@ -45,6 +46,7 @@ from plant_rt.plant import Ledger
 
 from ._faults import FaultSchedule, PlanFaults
 from ._plan import ControllerSpec, Plan, default_signal_aliases
+from ._provenance import LOG_ATTACHMENTS, canonical_params, flatten, provenance
 from ._scenario import CompiledScenario
 from ._waits import WaitSteps
 
@@ -81,6 +83,7 @@ class RunOutcome:
     log: str | None = None
     error: str | None = None
     reference: bool = False  # run only for the comparisons of the controller --controller chose
+    provenance: dict[str, Any] = field(default_factory=dict)  # hil.plans._provenance: version, revision, hashes
 
     def as_json(self) -> dict[str, Any]:
         return {
@@ -94,6 +97,7 @@ class RunOutcome:
             "wall_time_s": round(self.wall_time_s, 3),
             "log": self.log,
             "error": self.error,
+            "provenance": dict(self.provenance),
             **({"reference": True} if self.reference else {}),
         }
 
@@ -141,7 +145,8 @@ class ControllerRun:
             self.log.close()
 
 
-def _plant_params(plan: Plan) -> PlantParams:
+def effective_params(plan: Plan) -> PlantParams:
+    """The plant parameters a run of the plan uses: its set and overrides, sensors off without noise."""
     p = plan.plant.params
     if not plan.noise:
         p = apply_overrides(p, {"sensors.enabled": False})
@@ -229,13 +234,16 @@ def _frame_times(plan: Plan, contract: Contract, clock: RunClock) -> FrameTimes 
 
 
 def _open_log(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Contract, params: PlantParams,
-              where: str, clock: RunClock) -> LogObserver | None:
+              where: str, clock: RunClock, prov: dict[str, Any]) -> LogObserver | None:
     if opts.log_dir is None:
         return None
     path = new_log_path(opts.log_dir, f"{plan.name}-{spec.label}")
-    return LogObserver(path, metadata=_metadata(plan, spec, params, contract, where),
-                       attachments={"plan.yaml": plan.source, "sbw_hil.dbc": contract.source},
-                       contract=contract, clock=clock, also=opts.also, decoded=opts.log_decoded)
+    # what `hil rerun` runs again, each under its provenance hash
+    attachments = {LOG_ATTACHMENTS["plan"]: plan.source, LOG_ATTACHMENTS["dbc"]: contract.source,
+                   LOG_ATTACHMENTS["map"]: contract.map_source, LOG_ATTACHMENTS["params"]: canonical_params(params)}
+    return LogObserver(path, metadata={**_metadata(plan, spec, params, contract, where, opts), "provenance": prov},
+                       attachments=attachments, contract=contract, clock=clock, also=opts.also,
+                       decoded=opts.log_decoded)
 
 
 class _Stop:
@@ -258,7 +266,7 @@ class _Stop:
 def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Contract,
                    stop: Callable[[], bool] | None = None) -> ControllerRun:
     """One controller's run of a plan. Raises RunError if it cannot start."""
-    params = _plant_params(plan)
+    params = effective_params(plan)
     external = spec.name == "external"
     controller = None
     if not external:
@@ -268,7 +276,8 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             raise RunError(f"{plan.path}: controller {spec.label!r}: {e}") from None
     factory, where = _bus_factory(plan, opts, contract)
     clock = RunClock(plan.pacing.mode == "lockstep", time.time())  # frames carry wall-clock stamps
-    log = _open_log(plan, spec, opts, contract, params, where, clock)
+    prov = provenance(plan.source, contract.source, contract.map_source, params, plan.seed)
+    log = _open_log(plan, spec, opts, contract, params, where, clock, prov)
     faults = PlanFaults(plan, contract)
     comp = plan.compile()
     try:
@@ -304,7 +313,8 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
             log.close()
         rec = A.RunRecord(controller=spec.label)
         return ControllerRun(rec, RunOutcome(plan=plan.name, controller=spec.label, verdict="aborted", record=rec,
-                                             log=str(log.path) if log else None, wall_time_s=wall))
+                                             log=str(log.path) if log else None, wall_time_s=wall,
+                                             provenance=prov))
     node = nodes.plant
     if halt.timed_out:
         aborted, fault = False, f"the run exceeded --timeout {opts.timeout_s:g} s (wall clock) at t = {node.t:.3f} s"
@@ -313,6 +323,7 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     elif waits is not None and not aborted and fault is None and node.fault is None:  # it ran to its end
         fault = waits.unfinished(node.t)
     run = _collect(plan, spec, nodes, obs, wall, aborted, log, fault)
+    run.outcome.provenance = prov
     run.idle_faults = faults.idle(node.frames_faulted(), node.k)
     return run
 
@@ -420,29 +431,32 @@ def _realtime_setup(plan: Plan, logger: Any) -> Callable[[], None]:
     return restore
 
 
-def _metadata(plan: Plan, spec: ControllerSpec, params: PlantParams, contract: Contract, where: str) -> dict[str, Any]:
+def _metadata(plan: Plan, spec: ControllerSpec, params: PlantParams, contract: Contract, where: str,
+              opts: RunOptions) -> dict[str, Any]:
     from dataclasses import asdict
 
     return {
         "run": {"plan": plan.name, "plan_path": str(plan.path), "controller": spec.label,
                 "controller_name": spec.name, "seed": str(plan.seed), "pacing": plan.pacing.mode,
-                "control_period_s": repr(plan.control_period), "duration_s": repr(plan.duration), "bus": where},
+                "control_period_s": repr(plan.control_period), "duration_s": repr(plan.duration), "bus": where,
+                "dbc_path": str(contract.path), "map_path": str(contract.map_path)},
         "plan": plan.source.decode("utf-8"),  # the loader checked it is UTF-8
         "dbc": contract.source.decode("cp1252"),
-        "params": {k: repr(v) for k, v in _flatten(asdict(params)).items()},
+        "params": {k: repr(v) for k, v in flatten(asdict(params)).items()},
         "controller_overrides": {k: repr(v) for k, v in dict(spec.overrides).items()},
         "host": {"node": platform.node(), "python": platform.python_version()},
+        "run_options": run_options_record(opts),
     }
 
 
-def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
+def run_options_record(opts: RunOptions) -> dict[str, str]:
+    """The options the run was given beside its plan (None: the plan's), each value JSON, so that
+    `hil rerun` can give them again (a string stays apart from null)."""
+    kept = {"interface": opts.interface, "channel": opts.channel, "bitrate": opts.bitrate,
+            "bus_kwargs": dict(opts.bus_kwargs), "controller": opts.controller,
+            "alive_timeout_s": opts.alive_timeout_s, "lockstep_timeout_s": opts.lockstep_timeout_s,
+            "log_decoded": opts.log_decoded, "timeout_s": opts.timeout_s, "also": list(opts.also)}
+    return {k: json.dumps(v, default=str) for k, v in kept.items()}  # a bus argument of another type: its text
 
 
 # ------------------------------------------------------------------------------------ a plan

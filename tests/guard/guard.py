@@ -1,4 +1,4 @@
-"""The refactoring guard: `hil run --json` (less wall time and log path) and the frame stream of
+"""The refactoring guard: `hil run --json` (less wall time, log path and provenance) and the frame stream of
 every shipped plan of 60 s or less, for every reference controller, recorded once and compared
 bit for bit afterwards (tests/guard/test_guard.py).
 
@@ -85,6 +85,7 @@ def run_case(plan: str, controller: str | None) -> list[dict[str, object]]:
             j = json.loads(line)
             log = j.pop("log")
             j.pop("wall_time_s")
+            j.pop("provenance")  # the code's git revision and version: not the result
             j["frames"] = frame_digest(log)
             runs.append(j)
         return runs
