@@ -7,6 +7,8 @@
     realtime     --fifo --cpu                         plant, ecu, doctor
     parameters   --params --set                       simulate, plant (plant parameters); ecu (controller)
     manoeuvre    --speed --angle --steer-time --hold  simulate, plant (and --return-time --after)
+    plan runs    --log-dir --no-log --json --quiet    run, rerun
+                 --timeout
 """
 
 from __future__ import annotations
@@ -60,6 +62,16 @@ def contract_from(args: argparse.Namespace) -> Any:
     from hil.contract import load_contract
 
     return load_contract(getattr(args, "dbc", None), getattr(args, "map", None))
+
+
+def add_plan_runs(p: argparse.ArgumentParser) -> None:
+    """Where a plan run's log goes, how its result is printed, its wall-clock limit."""
+    p.add_argument("--log-dir", default="logs", help="where MCAP logs go (default logs/)")
+    p.add_argument("--no-log", action="store_true", help="write no MCAP log")
+    p.add_argument("--json", action="store_true", help="one JSON object per plan-and-controller run on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="wall-clock limit per run: a run still going after S seconds ends with verdict error")
 
 
 def add_pacing(p: argparse.ArgumentParser) -> None:

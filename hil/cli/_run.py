@@ -30,15 +30,10 @@ def add_subparser(subparsers: Any) -> None:
     _args.add_bus(r, _args.PLAN_BUS)
     _args.add_dbc(r)
     r.add_argument("--controller", help="run only this controller (or another one on the plan's scenario)")
-    r.add_argument("--log-dir", default="logs", help="where MCAP logs go (default logs/)")
-    r.add_argument("--no-log", action="store_true", help="write no MCAP log")
+    _args.add_plan_runs(r)
     r.add_argument("--also", action="append", default=[], choices=EXPORT_FORMATS,
                    help="also write the frames in this format next to the MCAP log")
-    r.add_argument("--json", action="store_true", help="one JSON object per plan-and-controller run on stdout")
     r.add_argument("--junit", metavar="FILE", help="write a JUnit XML report")
-    r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--timeout", type=float, default=None, metavar="S",
-                   help="wall-clock limit per run: a run still going after S seconds ends with verdict error")
     r.set_defaults(func=cmd_run, polls_stop=True)
 
 

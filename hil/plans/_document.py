@@ -29,6 +29,11 @@ def read_source(file: str) -> bytes:
             source = f.read(MAX_BYTES + 1)
     except OSError as e:
         raise PlanError(file, 0, "(file)", "a readable UTF-8 YAML file", f"{type(e).__name__}: {e}") from None
+    return check_size(source, file)
+
+
+def check_size(source: bytes, file: str) -> bytes:
+    """The plan's bytes if they are at most MAX_BYTES, else the PlanError."""
     if len(source) > MAX_BYTES:
         raise PlanError(file, 0, "(file)", "a plan of at most 1 MiB", f"more than {MAX_BYTES} bytes")
     return source

@@ -43,7 +43,7 @@ from plant_rt.params import (
 
 from . import _assertions as A
 from . import _scenario as S
-from ._document import compose, read_source
+from ._document import check_size, compose, read_source
 from hil.units import (
     DEG,
     KMH,
@@ -1328,17 +1328,19 @@ def _frame_in_window(w: _Walker, f: S.Fault, start: int, stop: int, period: floa
                       f"{cycle} periods, in periods k with k % {cycle} == {offset})", f"periods {start} .. {stop - 1}")
 
 
-def load_plan(path: str | Path, vocab: Vocabulary | None = None) -> Plan:
-    """Read and validate one plan; raise PlanError (one line) on the first problem."""
-    return _load(path, vocab)[0]
+def load_plan(path: str | Path, vocab: Vocabulary | None = None, source: bytes | None = None) -> Plan:
+    """Read and validate one plan; raise PlanError (one line) on the first problem. `source`: the
+    plan's bytes as kept elsewhere (a run log's), validated as if read from `path`, which names
+    it in errors, gives its default name and is where its contract files are relative to."""
+    return _load(path, vocab, source=source)[0]
 
 
 def _load(path: str | Path, vocab: Vocabulary | None,
-          default: Callable[[], Vocabulary] = lambda: vocabulary()) -> tuple[Plan, int]:
+          default: Callable[[], Vocabulary] = lambda: vocabulary(), source: bytes | None = None) -> tuple[Plan, int]:
     """The plan and the line of its 'name' key (1 without one). The file is read once: a pipe
     (`hil run <(cat plan.yaml)`) gives its bytes once, and they are the bytes the plan keeps."""
     file = str(path)
-    source = read_source(file)
+    source = read_source(file) if source is None else check_size(source, file)
     root = compose(source, file)
     w = _Walker(file)
     m = w.mapping(root, "", _TOP)

@@ -14,7 +14,6 @@ reference controller the plan does not list. The frame stream is hashed from the
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import io
 import json
 import sys
@@ -59,15 +58,11 @@ def cases() -> list[tuple[str, str | None]]:
 
 
 def frame_digest(log: str) -> dict[str, object]:
+    from hil.cli._rerun import frame_digest as digest  # the one `hil rerun` compares a rerun by
     from hil.logs import open_log
 
-    h = hashlib.sha256()
-    n = 0
-    for r in open_log(log).iter_frames():
-        flags = (r.get("is_extended"), r.get("is_fd"), r.get("is_error"), r.get("is_rtr"))
-        h.update(repr((r["timestamp"], r["direction"], r["id"], flags, r["dlc"], list(r["data"]))).encode())
-        n += 1
-    return {"count": n, "sha256": h.hexdigest()}
+    n, sha = digest(open_log(log))
+    return {"count": n, "sha256": sha}
 
 
 def run_case(plan: str, controller: str | None) -> list[dict[str, object]]:

@@ -54,3 +54,14 @@ def test_default_source_is_empty():
     from hil.plans import Plan
 
     assert Plan(name="x", path=Path("x.yaml"), duration=1.0).source == b""
+
+
+def test_plan_from_bytes_kept_elsewhere_is_named_by_its_path(tmp_path, vocab):
+    """A log's plan (hil rerun): validated as if read from the path it had, which need not exist."""
+    gone = tmp_path / "gone" / "return_demo.yaml"
+    plan = load_plan(gone, vocab, source=b"duration: 1 s\n")
+    assert plan.path == gone and plan.name == "return_demo" and plan.source == b"duration: 1 s\n"
+    with pytest.raises(PlanError, match=rf"{gone}:2: key 'duration'"):
+        load_plan(gone, vocab, source=b"name: x\nduration: -1 s\n")
+    with pytest.raises(PlanError, match="a plan of at most 1 MiB"):
+        load_plan(gone, vocab, source=b"#" * (1 << 20) + b"\nduration: 1 s\n")
