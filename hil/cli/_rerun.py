@@ -177,39 +177,50 @@ def rerun_options(run: LoggedRun, args: argparse.Namespace) -> Any:
 
 # ------------------------------------------------------------------------------ comparing
 
-def frame_digest(log: Any) -> tuple[int, str]:
-    """(frame count, SHA-256) of a log's frame stream: simulated time, direction, id, flags, dlc,
-    data in logged order (the refactoring guard's digest)."""
-    h = hashlib.sha256()
-    n = 0
-    for r in log.iter_frames():
+@dataclass(frozen=True)
+class LogStream:
+    """What a rerun is compared by: the frame stream's count and SHA-256 (simulated time,
+    direction, id, flags, dlc, data in logged order: the refactoring guard's digest) and every
+    event (the log time aside: it may carry the wall-clock start)."""
+
+    frames: int
+    sha256: str
+    events: list[dict[str, Any]]
+
+    @property
+    def verdict(self) -> str | None:
+        return next((e["detail"] for e in reversed(self.events) if e.get("kind") == "verdict"), None)
+
+
+def log_stream(log: Any) -> LogStream:
+    """The log's LogStream, in one pass over its frames and events."""
+    from hil.logs import TOPIC_EVENTS, TOPIC_FRAMES
+
+    h, n, events = hashlib.sha256(), 0, []
+    for topic, _, r in log.iter_records([TOPIC_FRAMES, TOPIC_EVENTS]):
+        if topic == TOPIC_EVENTS:
+            events.append(r)
+            continue
         flags = (r.get("is_extended"), r.get("is_fd"), r.get("is_error"), r.get("is_rtr"))
         h.update(repr((r["timestamp"], r["direction"], r["id"], flags, r["dlc"], list(r["data"]))).encode())
         n += 1
-    return n, h.hexdigest()
+    return LogStream(n, h.hexdigest(), events)
 
 
-def compare_logs(old: Any, new: Any) -> tuple[list[str], tuple[int, str]]:
-    """What differs between two logs of the same run ([] when they are identical): the frame
-    stream, then each event (the log time aside: it may carry the wall-clock start); and the
-    old log's frame digest."""
+def differences(old: LogStream, new: LogStream) -> list[str]:
+    """What differs between two logs of the same run, frames first; [] when they are identical."""
     out = []
-    (n0, h0), (n1, h1) = frame_digest(old), frame_digest(new)
-    if (n0, h0) != (n1, h1):
-        out.append(f"frames: {n0} (sha256 {h0[:12]}) logged, {n1} (sha256 {h1[:12]}) now")
-    e0, e1 = ([{k: v for k, v in e.items() if k != "log_time_ns"} for e in log.events()] for log in (old, new))
-    if len(e0) != len(e1):
-        out.append(f"events: {len(e0)} logged, {len(e1)} now")
-    for i, (a, b) in enumerate(zip(e0, e1)):
+    if (old.frames, old.sha256) != (new.frames, new.sha256):
+        out.append(f"frames: {old.frames} (sha256 {old.sha256[:12]}) logged, {new.frames} (sha256 "
+                   f"{new.sha256[:12]}) now")
+    if len(old.events) != len(new.events):
+        out.append(f"events: {len(old.events)} logged, {len(new.events)} now")
+    for i, (a, b) in enumerate(zip(old.events, new.events)):
         if a != b:
             keys = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
             out.append(f"event {i} ({a.get('kind')} {a.get('detail')!r}): " +
                        ", ".join(f"{k} {a.get(k)!r} -> {b.get(k)!r}" for k in keys[:_SHOWN]))
-    return out, (n0, h0)
-
-
-def _verdict(log: Any) -> str | None:
-    return next((e["detail"] for e in reversed(log.events()) if e.get("kind") == "verdict"), None)
+    return out
 
 
 # ------------------------------------------------------------------------------ the command
@@ -252,19 +263,22 @@ def cmd_rerun(args: argparse.Namespace) -> int:
         return 130
     status = exit_status([o.verdict for o in res.runs if not o.reference])
     mine = next(o for o in res.runs if o.controller == logged.controller)  # run_plan ran the label asked for
-    if why_not:
-        _note(f"{path}: verdict {_verdict(old) or 'none (it did not finish)'} then, {mine.verdict} now")
-    elif mine.log is None:
+    if mine.log is None:
         _note(f"not compared with {path} (--no-log)")
-    elif _verdict(old) is None:
+        return status
+    then = log_stream(old)
+    if why_not:
+        _note(f"{path}: verdict {then.verdict or 'none (it did not finish)'} then, {mine.verdict} now")
+    elif then.verdict is None:
         _note(f"not compared with {path}: it did not finish (no verdict in it)")
     else:
-        differences, (n, digest) = compare_logs(old, open_log(mine.log))
-        if differences:
-            _note(f"differs from {path}: " + "; ".join(differences[:_SHOWN]) +
-                  (f"; {len(differences) - _SHOWN} more" if len(differences) > _SHOWN else ""))
+        found = differences(then, log_stream(open_log(mine.log)))
+        if found:
+            _note(f"differs from {path}: " + "; ".join(found[:_SHOWN]) +
+                  (f"; {len(found) - _SHOWN} more" if len(found) > _SHOWN else ""))
             return 1
-        _note(f"identical to {path}: {n} frames (sha256 {digest[:16]}), every event, verdict {mine.verdict}")
+        _note(f"identical to {path}: {then.frames} frames (sha256 {then.sha256[:16]}), every event, "
+              f"verdict {mine.verdict}")
     return status
 
 

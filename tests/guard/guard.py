@@ -58,11 +58,11 @@ def cases() -> list[tuple[str, str | None]]:
 
 
 def frame_digest(log: str) -> dict[str, object]:
-    from hil.cli._rerun import frame_digest as digest  # the one `hil rerun` compares a rerun by
+    from hil.cli._rerun import log_stream  # the digest `hil rerun` compares a rerun by
     from hil.logs import open_log
 
-    n, sha = digest(open_log(log))
-    return {"count": n, "sha256": sha}
+    s = log_stream(open_log(log))
+    return {"count": s.frames, "sha256": s.sha256}
 
 
 def run_case(plan: str, controller: str | None) -> list[dict[str, object]]:
