@@ -1,4 +1,4 @@
-"""The refactoring guard: `hil run --json` (less wall time and log path) and the frame stream of
+"""The refactoring guard: `hil run --json` (less wall time, log path and provenance) and the frame stream of
 every shipped plan of 60 s or less, for every reference controller, recorded once and compared
 bit for bit afterwards (tests/guard/test_guard.py).
 
@@ -14,7 +14,6 @@ reference controller the plan does not list. The frame stream is hashed from the
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import io
 import json
 import sys
@@ -59,15 +58,11 @@ def cases() -> list[tuple[str, str | None]]:
 
 
 def frame_digest(log: str) -> dict[str, object]:
+    from hil.cli._rerun import log_stream  # the digest `hil rerun` compares a rerun by
     from hil.logs import open_log
 
-    h = hashlib.sha256()
-    n = 0
-    for r in open_log(log).iter_frames():
-        flags = (r.get("is_extended"), r.get("is_fd"), r.get("is_error"), r.get("is_rtr"))
-        h.update(repr((r["timestamp"], r["direction"], r["id"], flags, r["dlc"], list(r["data"]))).encode())
-        n += 1
-    return {"count": n, "sha256": h.hexdigest()}
+    s = log_stream(open_log(log))
+    return {"count": s.frames, "sha256": s.sha256}
 
 
 def run_case(plan: str, controller: str | None) -> list[dict[str, object]]:
@@ -85,6 +80,7 @@ def run_case(plan: str, controller: str | None) -> list[dict[str, object]]:
             j = json.loads(line)
             log = j.pop("log")
             j.pop("wall_time_s")
+            j.pop("provenance")  # the code's git revision and version: not the result
             j["frames"] = frame_digest(log)
             runs.append(j)
         return runs
