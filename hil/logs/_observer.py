@@ -100,6 +100,7 @@ class LogObserver(Observer):
         self._node: Any = None
         self._every = 1
         self._truth_every = 1
+        self._idle = not clock.lockstep or live is not None
 
     def on_start(self, node: Any, ecu: Any = None) -> None:
         self._node = node
@@ -124,7 +125,7 @@ class LogObserver(Observer):
             logger.ledger(t, node.plant.ledger())
         if k % self._every == 0 and node.ecu_status and self.level != "frames":
             logger.ecu_status(t, dict(node.ecu_status))
-        if not self.clock.lockstep:
+        if self._idle:  # realtime: chunks in the slack; a live view: its messages every ~50 ms
             logger.idle()
 
     def close(self, error: BaseException | None = None) -> None:

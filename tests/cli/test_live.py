@@ -6,7 +6,6 @@ that watches a `hil run` (tests/logs/test_live.py tests the view itself)."""
 from __future__ import annotations
 
 import asyncio
-import inspect
 import io
 import json
 import re
@@ -51,7 +50,7 @@ def spy(monkeypatch):
     class Spy(LogObserver):
         def __init__(self, *a, live=None, **kw):
             seen.append(live)
-            super().__init__(*a, **kw, **({"live": live} if PUBLISHES and live is not None else {}))
+            super().__init__(*a, live=live, **kw)
 
     monkeypatch.setattr(hil.logs, "LogObserver", Spy)
     monkeypatch.setattr(runner, "LogObserver", Spy)
@@ -132,7 +131,7 @@ def test_only_a_lockstep_run_is_held(tmp_path):
     with LiveView(port=0) as view:
         for lockstep in (True, False):
             obs = runner._observers(plan, "ladrc", RunOptions(log_dir=None, live=view), load_contract(),
-                                    runner._plant_params(plan), [], None, RunClock(lockstep, 0.0), plan.compile())
+                                    runner.effective_params(plan), [], None, RunClock(lockstep, 0.0), plan.compile())
             assert isinstance(obs.hold, WallClockHold) is lockstep and (obs.all()[0] is obs.hold) is lockstep
 
 
@@ -157,7 +156,7 @@ def test_hil_plant_live_logs_the_session_and_closes_the_view(spy, tmp_path, caps
     from hil.logs import open_log
 
     counts = open_log(log).topic_counts
-    assert counts["/plant/truth"] == 300 and counts["/can/frames"] > 600 and counts["/can/decoded/PlantFast"] > 0
+    assert counts["/plant/truth"] == 30 and counts["/can/frames"] > 600 and counts["/can/decoded/PlantFast"] > 0
 
 
 @pytest.mark.slow

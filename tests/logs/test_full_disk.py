@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 import subprocess
 from pathlib import Path
 
@@ -140,7 +141,8 @@ def test_tee_writer_full_disk_is_one_log_error(tmp_path: Path, when: str) -> Non
 
 
 def one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
+    err = [line for line in capsys.readouterr().err.strip().splitlines()
+           if not re.match(r"hil run: [^:]+: bus ", line)]  # where the bus came from: not an error
     assert len(err) == 1, err  # no traceback, no second error
     return err[0]
 
@@ -148,11 +150,11 @@ def one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
 @pytest.mark.parametrize("when", ["run", "close"])
 def test_hil_run_on_a_full_disk_exits_2_with_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                        capsys: pytest.CaptureFixture[str], when: str) -> None:
-    disk = Disk(monkeypatch, capacity=100_000 if when == "run" else None)
+    disk = Disk(monkeypatch, capacity=150_000 if when == "run" else None)
     if when == "close":
         disk.fill_at_close(monkeypatch)
     logs = tmp_path / "logs"
-    rc = main(["run", str(write_plan(tmp_path, "full_disk", duration="1 s")), "--log-dir", str(logs)])
+    rc = main(["run", str(write_plan(tmp_path, "full_disk", duration="3 s")), "--log-dir", str(logs)])
     (path,) = logs.iterdir()
     assert (rc, one_line_error(capsys)) == (2, f"hil run: error: log {path}: {ENOSPC}")
     assert disk.failures == 1
@@ -162,7 +164,7 @@ def test_hil_run_on_a_full_disk_exits_2_with_one_line(tmp_path: Path, monkeypatc
     t = log.truth()["t"]
     assert len(t) > 10 and np.all(np.diff(t) > 0)  # the truth every 10 ms (level default)
     if when == "run":
-        assert t[-1] < 0.9  # cut while running, not at the end
+        assert t[-1] < 2.9  # cut while running, not at the end
 
 
 @pytest.fixture

@@ -424,10 +424,10 @@ def test_truncated_file_reads_up_to_last_complete_chunk(tmp_path: Path) -> None:
     full = open_log(snapshot)
     assert not full.complete and full.frame_count == flushed
     chunk_offsets = [c.offset for c in full.chunks]
-    # cut in the last message index (after the chunk), inside the last chunk, inside its
-    # record header, at its start: never an error, and only that chunk is lost
+    # cut at the end of the last chunk (the file's last record: no message indexes follow),
+    # inside it, inside its record header, at its start: never an error, only that chunk is lost
     last = chunk_offsets[-1]
-    for cut, n_chunks in ((size - 1, len(chunk_offsets)), (last + 20, len(chunk_offsets) - 1),
+    for cut, n_chunks in ((size - 1, len(chunk_offsets) - 1), (last + 20, len(chunk_offsets) - 1),
                           (last + 3, len(chunk_offsets) - 1), (last, len(chunk_offsets) - 1)):
         cut_path = tmp_path / f"cut{cut}.mcap"
         cut_path.write_bytes(snapshot.read_bytes()[:cut])
