@@ -11,8 +11,9 @@ Each run happens once per session. Controllers that a comparison joins are one p
 carry one xdist_group, so pytest-xdist keeps them on one worker; a controller no comparison
 names is a part of its own and may run on any worker. A plan on a bus other than the in-process
 virtual one (SocketCAN, udp_multicast, a vendor interface) is grouped by that bus instead, so no
-two runs share it at once. Each item passes or fails on its own controller's verdict.
-Options: --hil-log-dir DIR (default logs/), --hil-no-log.
+two runs share it at once. Each item passes or fails on its own controller's verdict, lasts its
+own controller's run (the JUnit time) and carries hil.plans.run_properties as its user
+properties (JUnit <properties>). Options: --hil-log-dir DIR (default logs/), --hil-no-log.
 """
 
 from __future__ import annotations
@@ -51,6 +52,14 @@ def pytest_configure(config: Any) -> None:
     # and so would not send the controller its items' groups; tell it, as xdist's setup_config does
     if getattr(config, "workerinput", {}).get(_DIST) == "loadgroup":
         config.option.loadgroup = True
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: Any, call: Any) -> Any:
+    result = yield
+    if call.when == "call" and isinstance(item, PlanItem) and item.outcome is not None:
+        # the part ran whole in its first item: each item lasts its own controller's run
+        result.get_result().duration = item.outcome.wall_time_s
 
 
 def pytest_collect_file(file_path: Path, parent: Any) -> Any:
@@ -136,12 +145,10 @@ class PlanItem(pytest.Item):
         self.outcome: Any = None
 
     def runtest(self) -> None:
-        from hil.plans import format_table
+        from hil.plans import format_table, run_properties
 
         out = self.outcome = self.parent.outcome(self)
-        self.user_properties.append(("verdict", out.verdict))
-        if out.log:
-            self.user_properties.append(("log", out.log))
+        self.user_properties.extend(run_properties(out))
         if out.verdict != "pass":
             head = f"{out.plan} / {out.controller}: {out.verdict.upper()}"
             if out.error:

@@ -1,9 +1,10 @@
-"""The pytest plugin (hil/pytest_plugin.py) under pytest-xdist. (Collecting a plans folder:
-tests/plans/test_runner.py.)"""
+"""The pytest plugin (hil/pytest_plugin.py) under pytest-xdist, and JUnit: `pytest --junitxml` and
+`hil run --junit` agree on the same plans. (Collecting a plans folder: tests/plans/test_runner.py.)"""
 
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import textwrap
@@ -14,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from hil.logs import open_log
-from hil.plans import load_plan, plan_parts
+from hil.plans import AssertionResult, RunOutcome, load_plan, plan_parts, run_properties
 
 # 0.4 s of the return manoeuvre: short runs, so a test of many runs stays cheap
 TINY = """\
@@ -69,6 +70,28 @@ def test_comparisons_decide_which_controllers_run_together(tmp_path):
     assert parts("[ladrc, pi, pid]", "  - {compare: E_R, at_most: pi}\n") == [["ladrc", "pi", "pid"]]
     assert parts("[ladrc, pi, pid, dissipation]", COMPARED + "  - {compare: E_R, controller: dissipation, "
                  "at_most: pid}\n") == [["ladrc", "pi"], ["pid", "dissipation"]]
+
+
+def test_run_properties_are_the_json_line_flat_with_every_provenance_key(monkeypatch):
+    ok = AssertionResult(name="max(u_dc_max) < 13.6 V", passed=True, value=12.0, limit=13.6, status="pass")
+    unjudged = AssertionResult(name="E_R == 0", passed=False, value=None, limit=0.0, status="inconclusive")
+    out = RunOutcome(plan="p", controller="pi", verdict="inconclusive", results=[ok, unjudged],
+                     metrics={"u_dc_max": 12.25, "E_R": math.nan, "frames_tx": 40}, log="logs/p-pi.mcap")
+    as_json = RunOutcome.as_json
+    monkeypatch.setattr(RunOutcome, "as_json", lambda self: {
+        **as_json(self), "provenance": {"version": "0.1.0", "git": "abc123-dirty", "sha256": {"plan": "5e", "dbc": "d1"}}})
+    props = run_properties(out)
+    d = dict(props)
+    assert len(d) == len(props)  # no name twice
+    assert props[0] == ("verdict", "inconclusive") and props[-1] == ("log", "logs/p-pi.mcap")
+    assert d["assertion.max(u_dc_max) < 13.6 V"] == "pass" and d["assertion.E_R == 0"] == "inconclusive"
+    # every metric of the JSON line, as the JSON writes it: a value that is not finite is null
+    assert d["metrics.u_dc_max"] == "12.25" and d["metrics.E_R"] == "null" and d["metrics.frames_tx"] == "40"
+    assert {k.removeprefix("metrics.") for k in d if k.startswith("metrics.")} == set(out.as_json()["metrics"])
+    assert [(k, v) for k, v in props if k.startswith("provenance.")] == [
+        ("provenance.version", "0.1.0"), ("provenance.git", "abc123-dirty"), ("provenance.sha256.plan", "5e"),
+        ("provenance.sha256.dbc", "d1")]
+    assert all(isinstance(v, str) for _, v in props)
 
 
 # ------------------------------------------------------------------------------ pytest-xdist
@@ -128,8 +151,8 @@ def test_items_carry_one_xdist_group_per_part_that_must_stay_together_and_per_sh
 
 @pytest.mark.slow
 def test_under_xdist_each_item_runs_exactly_once_and_compared_controllers_together(tmp_path):
-    """`pytest -n 2` (no --dist: the plugin picks loadgroup): one log per item, and cmp's ladrc
-    passes, so its comparison was judged (pi ran in its worker; without pi it is inconclusive)."""
+    """`pytest -n 2` (no --dist: the plugin picks loadgroup): one log per item, the comparison
+    judged (its two runs in one worker), each item's JUnit time its own run."""
     plans = tmp_path / "test_plans"
     tiny(plans, "cmp", "[ladrc, pid, pi]", COMPARED)
     tiny(plans, "solo", "[ladrc, pid]")
@@ -142,8 +165,11 @@ def test_under_xdist_each_item_runs_exactly_once_and_compared_controllers_togeth
     by = cases(tmp_path / "j.xml")
     assert set(by) == {(f"test_plans.{p}.yaml", c) for p, c in items}
     for case in by.values():
+        assert float(case.get("time")) > 0, case.attrib
         props = dict(properties(case))
         assert props["verdict"] == "pass" and (tmp_path / props["log"]).is_file()
+    assert dict(properties(by["test_plans.cmp.yaml", "ladrc"]))["assertion.E_SAT_ava(ladrc) == E_SAT_ava(pi) ± 1 J"] \
+        == "pass"
 
 
 @pytest.mark.slow
@@ -155,6 +181,43 @@ def test_a_dist_that_would_split_compared_controllers_is_refused_in_one_line(tmp
     assert (f"{cmp}: its comparisons join ladrc, pi, and --dist load would split them over workers, each running "
             f"them all: use --dist loadgroup (what -n gives without --dist), loadfile or loadscope") in r.stdout, r.stdout
     assert "Traceback" not in r.stdout + r.stderr and "passed" not in r.stdout
+
+
+# ------------------------------------------------------------------------------ JUnit
+
+@pytest.mark.slow
+def test_hil_run_junit_agrees_with_pytest_junitxml_on_the_same_plans(tmp_path):
+    """Same suite, testcase names and classnames, a nonzero time for every run (the second
+    controller of a plan too), the same properties; lockstep runs are deterministic, so the
+    metrics agree to the digit."""
+    plans = tmp_path / "test_plans"
+    tiny(plans, "cmp", "[ladrc, pi]", COMPARED)
+    tiny(plans, "failing", "pid", "  - {max: u_dc_max, below: 11 V}\n")
+    r, seen = record(tmp_path, "test_plans", "--hil-no-log", "--junitxml", "pytest.xml")
+    assert "1 failed, 2 passed" in r.stdout, r.stdout + r.stderr
+    # pi's run happened in ladrc's item (one part); pi's item still lasts pi's run, not ~0
+    for nodeid, item in seen.items():
+        assert item["wall_time_s"] > 0 and item["duration"] == item["wall_time_s"], nodeid
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "run", "test_plans", "--no-log", "--quiet", "--junit",
+                        "hil.xml"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 1, r.stdout + r.stderr
+    ours, theirs = ET.parse(tmp_path / "hil.xml").getroot(), ET.parse(tmp_path / "pytest.xml").getroot()
+    assert ours.tag == theirs.tag == "testsuites" and ours.get("name") == theirs.get("name")
+    assert [s.get("name") for s in ours] == [s.get("name") for s in theirs] == ["pytest"]
+    assert {k: ours[0].get(k) for k in ("tests", "failures")} == {k: theirs[0].get(k) for k in ("tests", "failures")}
+    h, p = cases(tmp_path / "hil.xml"), cases(tmp_path / "pytest.xml")
+    assert set(h) == set(p) == {("test_plans.cmp.yaml", "ladrc"), ("test_plans.cmp.yaml", "pi"),
+                                ("test_plans.failing.yaml", "pid")}
+    for nodeid, item in seen.items():  # pytest's JUnit time: setup + that call + teardown
+        path, label = nodeid.split("::")
+        assert float(p[path.replace("/", "."), label].get("time")) >= round(item["wall_time_s"], 3) - 0.001, nodeid
+    for key in h:
+        assert float(h[key].get("time")) > 0, key
+        assert properties(h[key]) == properties(p[key]), key
+        assert (h[key].find("failure") is None) == (p[key].find("failure") is None), key
+    props = dict(properties(h["test_plans.failing.yaml", "pid"]))
+    assert props["verdict"] == "fail" and props["assertion.max(u_dc_max) < 11 V"] == "fail"
+    assert float(props["metrics.u_dc_max"]) > 11
 
 
 def test_a_run_that_cannot_start_fails_its_items_in_one_line(tmp_path):

@@ -105,6 +105,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     # its log closed, even when the signal lands inside a C callback (see hil.cli._interrupt)
     results = []
     interrupted = False
+    started = time.time()  # the JUnit suite's timestamp and time
     with _args.live_view(args, "run") as live, stop_on_signals() as stop:
         opts.live = live  # one view for every run of the command: each run's log advertises its channels again
         for plan, bus in zip(plans, buses):
@@ -125,7 +126,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 break
         interrupted = interrupted or stop.is_set()
     if args.junit:
-        _write_junit(Path(args.junit), results)
+        _write_junit(Path(args.junit), results, started)
     runs = [o for r in results for o in r.runs]
     if not args.json:
         print(_summary(runs))
@@ -176,33 +177,44 @@ def _summary(runs: list[Any]) -> str:
     return f"{n_pass} of {len(runs)} runs passed{tail}"
 
 
-def _write_junit(path: Path, results: list[Any]) -> None:
+def _write_junit(path: Path, results: list[Any], started: float) -> None:
+    """pytest's --junitxml for the same plans, as the plugin's items give it: one suite named
+    "pytest" (its junit_suite_name default), a testcase per run of a controller the selection chose
+    (--controller's references are not selected, as pytest -k leaves them out), classname the plan's
+    path from the working directory with "." for "/" (pytest's from its rootdir), name the
+    controller's label, time its run, hil.plans.run_properties as <properties>."""
+    import os
+    import platform
     import xml.etree.ElementTree as ET
+    from datetime import datetime, timezone
 
-    from hil.plans import format_table
+    from hil.plans import format_table, run_properties
 
-    root = ET.Element("testsuites")
-    for res in results:
-        suite = ET.SubElement(root, "testsuite", name=res.plan.name, tests=str(len(res.runs)),
-                              failures=str(sum(o.verdict == "fail" for o in res.runs)),
-                              errors=str(sum(o.verdict in ("error", "aborted", "inconclusive") for o in res.runs)),
-                              time=f"{sum(o.wall_time_s for o in res.runs):.3f}")
-        for o in res.runs:
-            case = ET.SubElement(suite, "testcase", classname=res.plan.name, name=o.controller,
-                                 time=f"{o.wall_time_s:.3f}")
-            if o.verdict == "fail":
-                failed = [r.name for r in o.results if not r.passed]
-                el = ET.SubElement(case, "failure", message="; ".join(failed)[:500])
-                el.text = format_table(o.results)
-            elif o.verdict == "inconclusive":
-                unjudged = [f"{r.name}: {r.detail}" for r in o.results if r.status == "inconclusive"]
-                el = ET.SubElement(case, "error", message=("inconclusive: " + "; ".join(unjudged or
-                                                                                      ["no assertion applies"]))[:500])
-                el.text = format_table(o.results) if o.results else "no assertion was evaluated"
-            elif o.verdict in ("error", "aborted"):
-                el = ET.SubElement(case, "error", message=o.error or o.verdict)
-                el.text = format_table(o.results) if o.results else (o.error or "")
-            if o.log:
-                ET.SubElement(case, "system-out").text = f"log: {o.log}"
+    runs = [(res.plan, o) for res in results for o in res.runs if not o.reference]
+    failures = sum(o.verdict == "fail" for _, o in runs)
+    errors = sum(o.verdict not in ("pass", "fail") for _, o in runs)
+    root = ET.Element("testsuites", name="pytest tests")
+    suite = ET.SubElement(root, "testsuite", name="pytest", errors=str(errors), failures=str(failures), skipped="0",
+                          tests=str(len(runs)), time=f"{time.time() - started:.3f}",
+                          timestamp=datetime.fromtimestamp(started, timezone.utc).astimezone().isoformat(),
+                          hostname=platform.node())
+    for plan, o in runs:
+        case = ET.SubElement(suite, "testcase", classname=os.path.relpath(plan.path).replace(os.sep, "."),
+                             name=o.controller, time=f"{o.wall_time_s:.3f}")
+        props = ET.SubElement(case, "properties")
+        for name, value in run_properties(o):
+            ET.SubElement(props, "property", name=name, value=value)
+        if o.verdict == "fail":
+            failed = [r.name for r in o.results if not r.passed]
+            el = ET.SubElement(case, "failure", message="; ".join(failed)[:500])
+            el.text = format_table(o.results)
+        elif o.verdict == "inconclusive":
+            unjudged = [f"{r.name}: {r.detail}" for r in o.results if r.status == "inconclusive"]
+            el = ET.SubElement(case, "error", message=("inconclusive: " + "; ".join(unjudged or
+                                                                                  ["no assertion applies"]))[:500])
+            el.text = format_table(o.results) if o.results else "no assertion was evaluated"
+        elif o.verdict in ("error", "aborted"):
+            el = ET.SubElement(case, "error", message=o.error or o.verdict)
+            el.text = format_table(o.results) if o.results else (o.error or "")
     path.parent.mkdir(parents=True, exist_ok=True)
     ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)

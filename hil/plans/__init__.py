@@ -1,9 +1,9 @@
 """Test plans: the model, loading and validation, units, the scenario, assertions, the runner
 that builds a run from a plan, the sweep that runs a plan at several values of its keys, and a plan
-as test items (the parts its comparisons join)."""
+as test items (the parts its comparisons join, a run's JUnit properties)."""
 
 from ._assertions import AssertionResult, BusLog, RunRecord, evaluate, format_table
-from ._parts import plan_parts
+from ._parts import plan_parts, run_properties
 from ._plan import ControllerSpec, Plan, PlanError, load_plan, load_plans, plan_files, vocabulary
 from ._provenance import LOG_ATTACHMENTS, PROVENANCE_KEYS, canonical_params, code_version, provenance
 from ._runner import METRIC_KEYS, PlanResult, RunError, RunOptions, RunOutcome, effective_params, run_plan
@@ -13,7 +13,7 @@ from hil.units import UnitError, format_quantity, parse_quantity, to_si
 
 __all__ = [
     "AssertionResult", "BusLog", "RunRecord", "evaluate", "format_table",
-    "plan_parts",
+    "plan_parts", "run_properties",
     "ControllerSpec", "Plan", "PlanError", "load_plan", "load_plans", "plan_files", "vocabulary",
     "LOG_ATTACHMENTS", "PROVENANCE_KEYS", "canonical_params", "code_version", "provenance",
     "METRIC_KEYS", "PlanResult", "RunError", "RunOptions", "RunOutcome", "effective_params", "run_plan",

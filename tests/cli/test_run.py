@@ -32,9 +32,12 @@ def test_cli_exit_codes_json_and_junit(tmp_path):
     r = hil("run", str(good), str(bad), "--no-log", "--junit", str(junit))
     assert r.returncode == 1
     assert "FAIL" in r.stdout and "max(u_dc_max) < 11 V" in r.stdout
-    suites = ET.parse(junit).getroot()
-    assert [s.get("name") for s in suites] == ["good", "bad"]
-    assert suites[1].find("testcase/failure") is not None and suites[0].find("testcase/failure") is None
+    (suite,) = ET.parse(junit).getroot()  # one suite, as pytest writes (tests/test_pytest_plugin.py)
+    good_case, bad_case = suite.iter("testcase")
+    # the classname: the plan's path from the working directory, "/" as "." (pytest's from its rootdir)
+    assert [c.get("classname") for c in (good_case, bad_case)] == [os.path.relpath(p, ROOT).replace(os.sep, ".")
+                                                                    for p in (good, bad)]
+    assert bad_case.find("failure") is not None and good_case.find("failure") is None
 
 
 @pytest.mark.slow
@@ -116,9 +119,12 @@ def test_controller_runs_the_references_its_comparisons_need_without_their_verdi
     plan = write_plan(tmp_path, "compared", controllers="[ladrc, pi]",
                       assertions="  - {max: u_dc_max, below: 13.6 V, controller: ladrc}\n"
                                  "  - {compare: E_SAT_ava, equals: pi, tol: 1 J, controller: ladrc}")
-    assert main(["run", str(plan), "--no-log", "--json", "--controller", "ladrc"]) == 0
+    junit = tmp_path / "out.xml"
+    assert main(["run", str(plan), "--no-log", "--json", "--controller", "ladrc", "--junit", str(junit)]) == 0
     runs = [json.loads(x) for x in capsys.readouterr().out.strip().splitlines()]
     assert [(r["controller"], r.get("reference", False)) for r in runs] == [("ladrc", False), ("pi", True)]
+    # the JUnit holds what was chosen, as `pytest -k ladrc` would
+    assert [c.get("name") for c in ET.parse(junit).getroot().iter("testcase")] == ["ladrc"]
     ladrc = runs[0]
     assert ladrc["verdict"] == "pass" and all(a["status"] == "pass" for a in ladrc["assertions"])
     assert runs[1]["verdict"] == "inconclusive"  # its own verdict, shown as it is
