@@ -673,15 +673,22 @@ def _runs_table(runs: list[RunData], names: list[str]) -> Table:
                           *ASSERTION_RESULTS], rows)
 
 
+# The assertion table: what an assertion event carries (docs/logs.md, "Verdict and assertion
+# events"), then the fields only some writers add (shown when an event has them).
+ASSERTION_COLUMNS = ("run", "assertion", "controller", "status", "value", "op", "limit", "unit", "reason")
+ASSERTION_OPTIONAL = ("controller", "op", "unit")
+
+
 def _assertion_table(runs: list[RunData], names: list[str]) -> Table:
     rows = []
     for n, r in zip(names, runs):
         for a in r.assertions:
-            rows.append([n, a.get("name", a.get("detail", "")), a.get("controller") or "", a.get("value"),
-                         a.get("op") or "", a.get("limit"), a.get("unit") or "",
-                         a["result"], a.get("reason") or a.get("detail", "")])
-    return Table("Assertions", ["run", "assertion", "controller", "value", "op", "limit", "unit", "result",
-                                "detail"], rows)
+            cells = {"run": n, "assertion": a.get("name", a.get("detail", "")), "controller": a.get("controller") or "",
+                     "status": a["result"], "value": a.get("value"), "op": a.get("op") or "", "limit": a.get("limit"),
+                     "unit": a.get("unit") or "", "reason": a.get("reason") or a.get("detail", "")}
+            rows.append(cells)
+    columns = [c for c in ASSERTION_COLUMNS if c not in ASSERTION_OPTIONAL or any(row[c] for row in rows)]
+    return Table("Assertions", columns, [[row[c] for c in columns] for row in rows])
 
 
 # Verdict metrics that are ledger terms under another name.

@@ -239,13 +239,16 @@ def test_assertions_and_verdict_from_events(two_runs, report2) -> None:
     runs = {r[0]: r for r in report2.tables["runs"].rows}
     assert runs["ladrc"][6] == "PASS" and runs["pi"][6] == "FAIL"
     assert runs["ladrc"][7:] == [2, 0, 0] and runs["pi"][7:] == [1, 1, 0]  # pass, fail, inconclusive
-    rows = report2.tables["assertions"].rows
-    assert [(r[0], r[1], r[7]) for r in rows] == [
+    table = report2.tables["assertions"]
+    # ladrc's events carry unit, op and controller, so those columns are there
+    assert table.columns == ["run", "assertion", "controller", "status", "value", "op", "limit", "unit", "reason"]
+    rows = [dict(zip(table.columns, r)) for r in table.rows]
+    assert [(r["run"], r["assertion"], r["status"]) for r in rows] == [
         ("ladrc", "max(u_dc) < 13.6 V", "PASS"), ("ladrc", "E_R = 0 J", "PASS"),
         ("pi", "max(u_dc) < 13.6 V", "PASS"), ("pi", "E_R = 0 J", "FAIL")]
-    assert rows[0][3:7] == [pytest.approx(12.8), "<", 13.6, "V"]
-    assert rows[2][3:7] == [pytest.approx(12.96), "", 13.6, ""]  # runner style: no op, no unit
-    assert rows[2][8] == ""  # and its detail (the name) is not repeated
+    assert [rows[0][k] for k in ("value", "op", "limit", "unit")] == [pytest.approx(12.8), "<", 13.6, "V"]
+    assert [rows[2][k] for k in ("value", "op", "limit", "unit")] == [pytest.approx(12.96), "", 13.6, ""]  # runner
+    assert rows[2]["reason"] == ""  # and its detail (the name) is not repeated
     md = report2.markdown_path.read_text()
     assert "fault_injected" in md and "PlantFast dropped for 1 ms" in md
 
@@ -442,10 +445,17 @@ def cut_in_last_chunk(path: Path, out: Path, at: float) -> Path:
     return out
 
 
+def assertion_rows(md: str) -> list[dict[str, str]]:
+    """The page's assertion table, each row by column name."""
+    section = md.split("## Verdict and assertions")[1]
+    header = next(ln for ln in section.splitlines() if ln.startswith("| run |"))
+    columns = [c.strip() for c in header.strip().strip("|").split(" | ")]
+    return [dict(zip(columns, r)) for r in md_table(section, "run")]
+
+
 def results(md: str) -> list[str]:
-    """The page's verdict cells (Runs table), then its assertion result cells."""
-    assertions = md_table(md.split("## Verdict and assertions")[1], "run")
-    return [r[6] for r in md_table(md, "run")] + [r[7] for r in assertions]
+    """The page's verdict cells (Runs table), then its assertion status cells."""
+    return [r[6] for r in md_table(md, "run")] + [r["status"] for r in assertion_rows(md)]
 
 
 @pytest.mark.parametrize("at", [0.0, 0.5])
@@ -494,8 +504,9 @@ def test_inconclusive_assertions_and_verdict_are_not_pass(tmp_path: Path) -> Non
     counts = {c: row[runs.columns.index(c)] for c in ("pass", "fail", "inconclusive")}
     assert counts == {"pass": 1, "fail": 0, "inconclusive": 2}
     md = res.markdown_path.read_text()
-    table = md_table(md.split("## Verdict and assertions")[1], "run")
-    assert [(r[1], r[7], r[8]) for r in table] == [
+    table = assertion_rows(md)
+    assert list(table[0]) == ["run", "assertion", "status", "value", "limit", "reason"]  # the events' fields
+    assert [(r["assertion"], r["status"], r["reason"]) for r in table] == [
         ("max(u_dc) < 13.6 V", "PASS", ""), ("settling(delta_f) < 0.3 s", "INCONCLUSIVE", "no sample in its window"),
         ("fault drop acted", "INCONCLUSIVE", "it injected nothing in the run")]
     assert md_table(md, "run")[0][6] == "INCONCLUSIVE"
