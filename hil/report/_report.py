@@ -9,30 +9,27 @@ decimated while they stream in: up to `raw_limit` samples a trace is kept as is,
 becomes a min/max envelope over `bins` time columns (a pixel column each), so a 1800 s run at
 1 kHz costs a few hundred kB of memory and plots as fast as a 2 s one, and no pulse or peak is
 lost to the decimation. Table values are the logged records themselves (the final ledger record,
-the final pacing record, the assertion and verdict events), never recomputed. What the report
-contains and how its figures map to the paper: docs/reports.md.
+the final pacing record, the assertion and verdict events), never recomputed. The figures are
+built in _figures.py. What the report contains and how its figures map to the paper:
+docs/reports.md.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import re
 import tempfile
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")  # headless; before anything imports pyplot
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402  (no pyplot: no global figure registry)
-
-from hil.contract import VALID_STATUSES  # noqa: E402
+from hil.contract import VALID_STATUSES
 from hil.errors import ReportError
-from hil.logs import (  # noqa: E402  # noqa: E402
+from hil.logs import (
     TOPIC_DECODED_PREFIX,
     TOPIC_ECU_STATUS,
     TOPIC_EVENTS,
@@ -46,6 +43,8 @@ from hil.logs import (  # noqa: E402  # noqa: E402
     open_log,
 )
 
+from . import _figures
+
 U_BR_DEFAULT = 13.6  # V, braking threshold of Table 3 (plant_rt.params BusParams.U_br)
 U_DC_REF_DEFAULT = 12.0  # V, rated bus voltage
 OMEGA_MIN = 1.0  # rad/s: below it the excess SAT torque P_SAT_ava / |omega_m| is not defined
@@ -54,7 +53,7 @@ OMEGA_MIN = 1.0  # rad/s: below it the excess SAT torque P_SAT_ava / |omega_m| i
 TRUTH_KEYS = ("u_dc", "i_q", "i_d", "P_SAT_ava", "P_SAT", "P_rec", "P_R", "duty", "omega_m",
               "T_e", "u_q", "v", "delta_f", "delta_cmd", "regen")
 LEDGER_KEYS = ("E_rec_gross", "E_rec_net", "E_R", "E_SAT_ava", "E_steer")
-ECU_KEYS = ("leso_disturbance", "control_action")
+ECU_KEYS = ("leso_disturbance", "control_action", "leso_bus_voltage")
 
 # Eq (16) and the definitions after it, in the order of the balance (docs/model.md):
 #   E_SAT_ava - E_SAT_abs = dE_C + E_bat + E_L + E_cu + E_Fe + E_inv + E_mech + E_R
@@ -96,6 +95,8 @@ ASSERTION_RESULTS = ("pass", "fail", "inconclusive")
 INCOMPLETE = "INCOMPLETE"
 E2E_OK = frozenset(s.name for s in VALID_STATUSES)  # AUTOSAR: data usable, by name
 BATCH = 8192  # rows converted to numpy at a time
+WINDOW_MARGIN_S = 0.5  # raw rows kept either side of the zoomed regenerative window (RegenWindow)
+WINDOW_GAP_S = 0.1  # regenerative samples closer than this belong to one window
 
 
 @dataclass(frozen=True)
@@ -198,6 +199,84 @@ def _number(v: Any) -> float:
         return math.nan
 
 
+@dataclass
+class _Capture:
+    """One regenerative window as it streams in, with the raw rows around it."""
+
+    start: float
+    end: float  # its last regenerative sample that the rows cover
+    last_on: float  # its last regenerative sample
+    traces: dict[str, Trace]
+    energy: float = 0.0  # J: P_rec integrated over its samples
+    cut: bool = False  # longer than the rows kept: `end` is where they stop
+
+
+class RegenWindow:
+    """The regenerative windows of a run, found as the truth streams in: runs of samples with the
+    regen flag set and P_rec > 0 (the machine regenerates and the bus gains), gaps shorter than
+    `gap_s` bridged. Of the one that recovered the most energy, every stream's raw rows are kept
+    from `margin_s` before its start to `margin_s` after its end (at most `limit` each), so the
+    zoom plots samples even where the whole-run traces became envelopes; of the others only the
+    count. Times are log times (s)."""
+
+    def __init__(self, streams: dict[str, tuple[str, ...]], margin_s: float, gap_s: float, limit: int) -> None:
+        self.count = 0  # windows in the run
+        self.best: _Capture | None = None
+        self._streams = streams
+        self._margin, self._gap, self._limit = margin_s, gap_s, limit
+        self._recent: dict[str, deque] = {name: deque() for name in streams}  # the last margin_s of rows
+        self._open: list[_Capture] = []  # windows still collecting rows
+        self._t_prev: float | None = None
+
+    def sample(self, t: float, p_rec: float, on: bool) -> None:
+        """One truth sample at log time t, before its rows are added: regenerative or not."""
+        dt = t - self._t_prev if self._t_prev is not None else 0.0
+        self._t_prev = t
+        for cap in [c for c in self._open if t > c.last_on + self._gap + self._margin]:
+            self._retire(cap)
+        if not on:
+            return
+        cap = next((c for c in self._open if t - c.last_on <= self._gap), None)
+        if cap is None:
+            self.count += 1
+            cap = _Capture(t, t, t, self._traces())
+            for name, rows in self._recent.items():
+                for _, row in rows:
+                    cap.traces[name].add(row)
+            self._open.append(cap)
+        cap.last_on = t
+        cap.cut = cap.cut or any(tr.count >= self._limit for tr in cap.traces.values())
+        if not cap.cut:
+            cap.end = t
+        cap.energy += p_rec * dt
+
+    def add(self, stream: str, t: float, row: Any) -> None:
+        rows = self._recent[stream]
+        rows.append((t, row))
+        while t - rows[0][0] > self._margin:
+            rows.popleft()
+        for cap in self._open:
+            trace = cap.traces[stream]
+            if trace.count < self._limit:
+                trace.add(row)
+            else:  # the window goes on past what is kept: the zoom ends where the rows do (sample)
+                cap.cut = True
+
+    def finish(self) -> dict[str, Trace]:
+        """At the end of the log: the rows kept around the most energetic window (none: empty)."""
+        for cap in list(self._open):
+            self._retire(cap)
+        return self.best.traces if self.best is not None else self._traces()
+
+    def _traces(self) -> dict[str, Trace]:
+        return {name: Trace(keys, 0.0, 0.0, 1, self._limit) for name, keys in self._streams.items()}
+
+    def _retire(self, cap: _Capture) -> None:
+        self._open.remove(cap)
+        if self.best is None or cap.energy > self.best.energy:
+            self.best = cap
+
+
 # ---------------------------------------------------------------------------- bus statistics
 
 
@@ -275,6 +354,12 @@ class RunData:
     U_br: float
     u_dc_ref: float
     dbc: str  # where the cycle times came from
+    zoom_truth: Trace  # raw rows around its most energetic regenerative window (RegenWindow)
+    zoom_ecu: Trace
+    regen: tuple[float, float] | None  # plant times of its most energetic regenerative window, None if none
+    regen_energy: float  # J recovered in that window (P_rec over its samples)
+    regen_count: int  # regenerative windows in the run
+    created: str  # when the log was opened, "YYYY-MM-DD HH:MM UTC" ("" if it does not say)
     assertions: list[dict[str, Any]] = field(default_factory=list)
     verdict: str = ""
     metrics: dict[str, Any] = field(default_factory=dict)  # of the verdict event (= hil run --json)
@@ -337,6 +422,20 @@ def _controller(log: RunLog) -> tuple[str, str]:
             name = v
             break
     return label or name, name or label
+
+
+def _created(log: RunLog) -> str:
+    """The log's creation time (the logger's `sbw_hil_log.created_utc`) to the minute, UTC."""
+    raw = _meta(log, "sbw_hil_log", "created_utc")
+    if not isinstance(raw, str) or not raw:
+        return ""
+    try:
+        when = datetime.fromisoformat(raw)
+    except ValueError:
+        return raw
+    if when.tzinfo is not None:
+        when = when.astimezone(timezone.utc)
+    return when.strftime("%Y-%m-%d %H:%M UTC")
 
 
 def _param(log: RunLog, name: str, default: float) -> float:
@@ -403,6 +502,9 @@ def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
             pass
     offset = scan.t_offset if scan.t_offset is not None else scan.t_lo
     end = (scan.t_plant_last if math.isfinite(scan.t_plant_last) else scan.t_hi) - offset
+    zoom = scan.window.finish()
+    best = scan.window.best
+    use_status = scan.ecu.count or not scan.ecu_fallback.count
     run = RunData(
         path=path, label=label or name or path.stem, controller=name or label or "?",
         plan=_plan_name(log), complete=log.complete, truncated_bytes=log.truncated_bytes,
@@ -410,9 +512,12 @@ def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
         ledger_is_final=scan.ledger_final is not None, pacing_final=scan.pacing_final or scan.pacing_last,
         events=scan.events, bus=sorted(scan.bus.values(), key=lambda s: (s.frame_id, s.direction)), e2e=scan.e2e,
         frames_tx=scan.frames["tx"], frames_rx=scan.frames["rx"], error_frames=scan.error_frames,
-        run_end=dict(log.metadata.get("run_end", {})), truth=scan.truth, ledger=scan.ledger, ecu=scan.ecu_trace(),
-        t_offset=offset, t_end=end, U_br=_param(log, "bus.U_br", U_BR_DEFAULT),
-        u_dc_ref=_param(log, "bus.u_dc_ref", U_DC_REF_DEFAULT), dbc=dbc_source,
+        run_end=dict(log.metadata.get("run_end", {})), truth=scan.truth, ledger=scan.ledger,
+        ecu=scan.ecu if use_status else scan.ecu_fallback, t_offset=offset, t_end=end,
+        U_br=_param(log, "bus.U_br", U_BR_DEFAULT), u_dc_ref=_param(log, "bus.u_dc_ref", U_DC_REF_DEFAULT),
+        dbc=dbc_source, zoom_truth=zoom["truth"], zoom_ecu=zoom["ecu" if use_status else "ecu_fallback"],
+        regen=(best.start - offset, best.end - offset) if best is not None else None,
+        regen_energy=best.energy if best is not None else 0.0, regen_count=scan.window.count, created=_created(log),
     )
     run.assertions = [_assertion(e) for e in scan.events if e.get("kind") in ASSERTION_KINDS]
     run.verdict = _verdict(run)
@@ -452,7 +557,9 @@ class _Scan:
         self.truth = self._trace(TRUTH_KEYS + ("T_exc",))
         self.ledger = self._trace(LEDGER_KEYS)
         self.ecu = self._trace(ECU_KEYS)
-        self.ecu_fallback = self._trace(("leso_disturbance",))  # from /can/decoded/EcuStatus if no /ecu/status
+        self.ecu_fallback = self._trace(ECU_KEYS)  # from /can/decoded/EcuStatus if no /ecu/status
+        self.window = RegenWindow({"truth": TRUTH_KEYS + ("T_exc",), "ecu": ECU_KEYS, "ecu_fallback": ECU_KEYS},
+                                  WINDOW_MARGIN_S, WINDOW_GAP_S, opt.raw_limit)
         self.bus: dict[tuple[int, str], CycleStats] = {}
         self.e2e: dict[str, Counter] = {}
         self.events: list[dict[str, Any]] = []
@@ -489,6 +596,9 @@ class _Scan:
         ok = isinstance(om, (int, float)) and isinstance(pa, (int, float)) and abs(om) >= OMEGA_MIN
         row.append(pa / abs(om) if ok else 0.0)
         self.truth.add(row)
+        p_rec = _number(rec.get("P_rec"))
+        self.window.sample(t, p_rec, bool(rec.get("regen")) and p_rec > 0)
+        self.window.add("truth", t, row)
         self.t_plant_last = t
 
     def decoded(self, name: str, ns: int, rec: dict[str, Any]) -> None:
@@ -497,7 +607,9 @@ class _Scan:
             counts = self.e2e[name] = Counter()
         counts[str(rec.get("e2e", ""))] += 1
         if name == "EcuStatus":
-            self.ecu_fallback.add((ns * 1e-9, rec.get("LesoDisturbance")))
+            row = (ns * 1e-9, rec.get("LesoDisturbance"), None, rec.get("LesoBusVoltage"))
+            self.ecu_fallback.add(row)
+            self.window.add("ecu_fallback", row[0], row)
             ct = rec.get("ControllerType")
             if isinstance(ct, (int, float)) and math.isfinite(ct):
                 self.ecu_type = int(ct)
@@ -510,7 +622,10 @@ class _Scan:
 
     def ecu_record(self, ns: int, rec: dict[str, Any]) -> None:
         """/ecu/status: the ECU's quantities (leso_disturbance, controller_type, ...; older logs: DBC names)."""
-        self.ecu.add((ns * 1e-9, rec.get("leso_disturbance", rec.get("LesoDisturbance")), rec.get("control_action")))
+        row = (ns * 1e-9, rec.get("leso_disturbance", rec.get("LesoDisturbance")), rec.get("control_action"),
+               rec.get("leso_bus_voltage", rec.get("LesoBusVoltage")))
+        self.ecu.add(row)
+        self.window.add("ecu", row[0], row)
         ct = rec.get("controller_type")
         if isinstance(ct, (int, float)) and math.isfinite(ct):
             self.ecu_type = int(ct)
@@ -522,16 +637,6 @@ class _Scan:
 
     def event(self, ns: int, rec: dict[str, Any]) -> None:
         self.events.append(rec)
-
-    def ecu_trace(self) -> Trace:
-        """/ecu/status, or the LESO disturbance from the decoded EcuStatus frames without it."""
-        if self.ecu.count or not self.ecu_fallback.count:
-            return self.ecu
-        ecu = self._trace(ECU_KEYS)
-        t_fb, y_fb = self.ecu_fallback.series()
-        for t, y in zip(t_fb, y_fb["leso_disturbance"]):
-            ecu.add((t, y, None))
-        return ecu
 
 
 def _assertion(e: dict[str, Any]) -> dict[str, Any]:
@@ -759,170 +864,10 @@ def _bus_table(runs: list[RunData], names: list[str]) -> Table:
                   "min ms", "max ms", "gaps > 1.5 cycles", "E2E errors", "E2E statuses"], rows)
 
 
-# ---------------------------------------------------------------------------- plots
-
-
 def _names(runs: list[RunData]) -> list[str]:
     """Legend names: the controller label, with the log's name where labels repeat."""
     seen = Counter(r.label for r in runs)
     return [r.label if seen[r.label] == 1 else f"{r.label} ({r.path.stem})" for r in runs]
-
-
-def _truth(r: RunData) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    t, ys = r.truth.series()
-    return t - r.t_offset, ys
-
-
-def _finish(fig: Figure, path: Path, dpi: int) -> Path:
-    fig.savefig(path, dpi=dpi)
-    return path
-
-
-def _axes(n: int, title: str, height: float = 2.4) -> tuple[Figure, list[Any]]:
-    fig = Figure(figsize=(9.0, 0.8 + height * n), layout="constrained")
-    axs = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
-    fig.suptitle(title)
-    for ax in axs:
-        ax.grid(True, alpha=0.3)
-    axs[-1].set_xlabel("t / s")
-    return fig, list(axs)
-
-
-def _fig5a(runs, names, out, dpi):
-    fig, (ax,) = _axes(1, "Fig. 5a: DC-bus voltage", 3.6)
-    for i, (r, n) in enumerate(zip(runs, names)):
-        t, y = _truth(r)
-        ax.plot(t, y["u_dc"], color=f"C{i}", lw=1.0, label=n)
-    ax.axhline(runs[0].U_br, color="red", ls="--", lw=1.0, label=f"braking threshold {runs[0].U_br:g} V")
-    ax.axhline(runs[0].u_dc_ref, color="0.4", ls=":", lw=1.0, label=f"rated {runs[0].u_dc_ref:g} V")
-    ax.set_ylabel("u_dc / V")
-    ax.legend(loc="best", fontsize=8)
-    return _finish(fig, out / "fig5a_u_dc.png", dpi)
-
-
-def _fig5b(runs, names, out, dpi):
-    fig, (ax,) = _axes(1, "Fig. 5b: PMSM q-axis current", 3.6)
-    for i, (r, n) in enumerate(zip(runs, names)):
-        t, y = _truth(r)
-        ax.plot(t, y["i_q"], color=f"C{i}", lw=1.0, label=n)
-    ax.set_ylabel("i_q / A")
-    ax.legend(loc="best", fontsize=8)
-    return _finish(fig, out / "fig5b_i_q.png", dpi)
-
-
-def _fig5c(runs, names, out, dpi):
-    fig, (ax,) = _axes(1, "Fig. 5c: available SAT power and recovered power", 3.6)
-    for i, (r, n) in enumerate(zip(runs, names)):
-        t, y = _truth(r)
-        ax.plot(t, y["P_SAT_ava"], color=f"C{i}", ls="--", lw=0.9, label=f"available, eq (14): {n}")
-        ax.plot(t, np.maximum(y["P_SAT"], 0.0), color=f"C{i}", ls=":", lw=0.8, label=f"SAT power P_SAT > 0: {n}")
-        ax.plot(t, y["P_rec"], color=f"C{i}", lw=1.2, label=f"recovered P_rec: {n}")
-    ax.set_ylabel("P / W")
-    ax.legend(loc="best", fontsize=7)
-    return _finish(fig, out / "fig5c_power.png", dpi)
-
-
-def _fig5d(runs, names, out, dpi):
-    have = [r.ecu.count > 0 for r in runs]
-    if not any(have):
-        return None
-    fig, (ax1, ax2) = _axes(2, "Fig. 5d: control action and LESO disturbance estimate")
-    for i, (r, n) in enumerate(zip(runs, names)):
-        te, ye = r.ecu.series()
-        te = te - r.t_offset
-        if r.ecu.count and np.isfinite(ye["control_action"]).any():
-            ax1.plot(te, ye["control_action"], color=f"C{i}", lw=1.0, label=f"{n} (ECU control action)")
-        else:
-            t, y = _truth(r)
-            ax1.plot(t, y["u_q"], color=f"C{i}", lw=1.0, label=f"{n} (u_q applied)")
-        if r.ecu.count:
-            ax2.plot(te, ye["leso_disturbance"], color=f"C{i}", lw=1.0, label=n)
-    ax1.set_ylabel("control action / V")
-    ax2.set_ylabel("LESO z3 / V²/s²")
-    ax1.legend(loc="best", fontsize=8)
-    ax2.legend(loc="best", fontsize=8)
-    return _finish(fig, out / "fig5d_leso.png", dpi)
-
-
-def _fig6(runs, names, out, dpi):
-    fig, (ax1, ax2, ax3) = _axes(3, "Fig. 6: regenerative operating profile and braking-resistor loss")
-    for i, (r, n) in enumerate(zip(runs, names)):
-        t, y = _truth(r)
-        ax1.plot(t, y["omega_m"], color=f"C{i}", lw=1.0, label=n)
-        ax2.plot(t, y["T_exc"], color=f"C{i}", lw=1.0, label=f"excess SAT torque: {n}")
-        ax3.plot(t, y["P_R"], color=f"C{i}", lw=1.0, label=n)
-    ax1.set_ylabel("ω_m / rad/s")
-    ax2.set_ylabel("T / N·m")
-    ax3.set_ylabel("P_R / W")
-    ax3.set_ylim(bottom=min(-0.05, ax3.get_ylim()[0]), top=max(1.0, ax3.get_ylim()[1]))
-    for ax in (ax1, ax2, ax3):
-        ax.legend(loc="best", fontsize=8)
-    return _finish(fig, out / "fig6_profile.png", dpi)
-
-
-def _fig7(r: RunData, name: str, out: Path, dpi: int) -> Path:
-    fig, (ax1, ax2, ax3, ax4) = _axes(4, f"Fig. 7: long-duration cyclic steering, {name}", 2.0)
-    t, y = _truth(r)
-    ax1.plot(t, 3.6 * y["v"], color="C0", lw=1.0)
-    ax1.set_ylabel("v / km/h")
-    if np.isfinite(y["delta_cmd"]).any():
-        ax2.plot(t, np.degrees(y["delta_cmd"]), color="C1", lw=1.0, label="command")
-    ax2.plot(t, np.degrees(y["delta_f"]), color="C0", lw=1.0, label="front wheel δ_f")
-    ax2.set_ylabel("angle / deg")
-    ax2.legend(loc="best", fontsize=8)
-    ax3.plot(t, y["regen"], color="C2", lw=0.8, drawstyle="steps-post")
-    ax3.set_ylabel("regen flag")
-    ax3.set_ylim(-0.1, 1.1)
-    ax4.plot(t, y["P_rec"], color="C3", lw=0.8)
-    ax4.set_ylabel("P_rec / W")
-    return _finish(fig, out / f"fig7_{_slug(name)}.png", dpi)
-
-
-def _fig8_power(runs, names, out, dpi):
-    fig, axs = _axes(len(runs), "Fig. 8: instantaneous gross recovered power", 1.8)
-    for i, (ax, r, n) in enumerate(zip(axs, runs, names)):
-        t, y = _truth(r)
-        ax.plot(t, y["P_rec"], color=f"C{i}", lw=0.8)
-        ax.set_ylabel("P_rec / W")
-        ax.set_title(n, fontsize=9, loc="left")
-    return _finish(fig, out / "fig8_recovered_power.png", dpi)
-
-
-def _fig8_energy(runs, names, out, dpi):
-    fig, (ax,) = _axes(1, "Cumulative recovered energy (ledger)", 3.6)
-    for i, (r, n) in enumerate(zip(runs, names)):
-        t, y = r.ledger.series()
-        t = t - r.t_offset
-        ax.plot(t, y["E_rec_gross"], color=f"C{i}", lw=1.2, label=f"gross: {n}")
-        ax.plot(t, y["E_rec_net"], color=f"C{i}", lw=1.0, ls="--", label=f"net: {n}")
-    ax.set_ylabel("E / J")
-    ax.legend(loc="best", fontsize=8)
-    return _finish(fig, out / "fig8_cumulative_energy.png", dpi)
-
-
-def _fig9b(runs, names, out, dpi):
-    keys = (("E_SAT_ava", "available SAT E_SAT_ava"), ("E_steer", "consumed E_steer"),
-            ("E_rec_gross", "captured E_rec_gross"), ("E_rec_net", "net E_rec_net"), ("E_R", "resistor E_R"))
-    fig, (ax,) = _axes(1, "Fig. 9b-style: energy consumed and captured (final ledger)", 3.6)
-    ax.set_xlabel("")
-    x = np.arange(len(runs))
-    w = 0.8 / len(keys)
-    for j, (k, label) in enumerate(keys):
-        vals = [_number((r.ledger_final or {}).get(k)) for r in runs]
-        ax.bar(x + (j - (len(keys) - 1) / 2) * w, vals, w, label=label, color=f"C{j}")
-    for i, r in enumerate(runs):
-        cap = (r.ledger_final or {}).get("capture_gross")
-        if isinstance(cap, (int, float)):
-            ax.annotate(f"captured {cap:.1f} %", (i, 0), xytext=(0, -28), textcoords="offset points",
-                        ha="center", fontsize=8)
-    ax.set_xticks(x, names)
-    ax.set_ylabel("E / J")
-    ax.legend(loc="best", fontsize=8)
-    return _finish(fig, out / "fig9b_energy.png", dpi)
-
-
-def _slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "run"
 
 
 # ---------------------------------------------------------------------------- the report
@@ -935,18 +880,6 @@ class ReportResult:
     tables: dict[str, Table]  # runs, assertions, energy, metrics, pacing, bus; values exactly as logged
     runs: list[RunData] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)  # one per truncated or damaged log
-
-
-FIGURES = (  # (file stem, caption): order of the Markdown page
-    ("fig5a_u_dc", "DC-bus voltage u_dc with the braking threshold (paper Fig. 5a)"),
-    ("fig5b_i_q", "q-axis current i_q (Fig. 5b)"),
-    ("fig5c_power", "available SAT power (eq (14) P_SAT_ava, and P_SAT) against recovered power P_rec (Fig. 5c)"),
-    ("fig5d_leso", "control action and LESO disturbance estimate z3 from /ecu/status (Fig. 5d)"),
-    ("fig6_profile", "motor speed, excess SAT torque P_SAT_ava/|ω_m| and braking-resistor power P_R (Fig. 6)"),
-    ("fig8_recovered_power", "instantaneous gross recovered power per controller (Fig. 8)"),
-    ("fig8_cumulative_energy", "cumulative gross and net recovered energy per controller, from the ledger (Fig. 7/8)"),
-    ("fig9b_energy", "energy consumed and captured per run, final ledger (Fig. 9b)"),
-)
 
 
 def make_report(logs: list[Path], out_dir: Path, options: ReportOptions | None = None) -> ReportResult:
@@ -968,32 +901,15 @@ def make_report(logs: list[Path], out_dir: Path, options: ReportOptions | None =
         "pacing": _pacing_table(runs, names),
         "bus": _bus_table(runs, names),
     }
-    with_truth = [(r, n) for r, n in zip(runs, names) if r.truth.count]
-    tr, tn = [r for r, _ in with_truth], [n for _, n in with_truth]
-    long = [(r, n) for r, n in with_truth if r.t_end > opt.long_run_s]
-    figs: dict[str, Path | None] = {}
-    if tr:
-        figs["fig5a_u_dc"] = _fig5a(tr, tn, out_dir, opt.dpi)
-        figs["fig5b_i_q"] = _fig5b(tr, tn, out_dir, opt.dpi)
-        figs["fig5c_power"] = _fig5c(tr, tn, out_dir, opt.dpi)
-        figs["fig5d_leso"] = _fig5d(tr, tn, out_dir, opt.dpi)
-        figs["fig6_profile"] = _fig6(tr, tn, out_dir, opt.dpi)
-    fig7 = [(n, _fig7(r, n, out_dir, opt.dpi)) for r, n in long]
-    if long:
-        figs["fig8_recovered_power"] = _fig8_power([r for r, _ in long], [n for _, n in long], out_dir, opt.dpi)
-        led = [(r, n) for r, n in long if r.ledger.count]
-        if led:
-            figs["fig8_cumulative_energy"] = _fig8_energy([r for r, _ in led], [n for _, n in led], out_dir, opt.dpi)
-    if any(r.ledger_final for r in runs):
-        figs["fig9b_energy"] = _fig9b(runs, names, out_dir, opt.dpi)
+    figs = [(plot, _figures.save(plot, out_dir, opt.dpi)) for plot in _figures.build(runs, names, opt)]
 
     warnings = [f"{r.path}: {r.problem()}" for r in runs if r.truncated]  # one line each, for the CLI
-    md = _markdown(runs, names, tables, figs, fig7, opt)
+    md = _markdown(runs, names, tables, figs, opt)
     md_path = out_dir / "report.md"
     md_path.write_text(md)
     json_path = out_dir / "report.json"
     json_path.write_text(json.dumps(json_safe(_json(runs, names)), indent=1, default=str) + "\n")
-    files = [md_path, json_path] + [p for p in figs.values() if p is not None] + [p for _, p in fig7]
+    files = [md_path, json_path] + [p for _, p in figs]
     return ReportResult(files, md_path, tables, runs, warnings)
 
 
@@ -1004,7 +920,8 @@ def _json(runs: list[RunData], names: list[str]) -> dict[str, Any]:
         out.append({
             "name": n, "log": str(r.path), "plan": r.plan, "controller": r.controller, "label": r.label,
             "complete": not r.truncated, "problem": r.problem(), "verdict": r.verdict,
-            "duration_s": r.t_end, "ledger": r.ledger_final, "ledger_is_final": r.ledger_is_final,
+            "duration_s": r.t_end, "created": r.created, "regen_window": r.regen, "regen_windows": r.regen_count,
+            "ledger": r.ledger_final, "ledger_is_final": r.ledger_is_final,
             "pacing": r.pacing_final, "assertions": r.assertions,
             "assertion_counts": assertion_counts(r), "metrics": r.metrics,
             "ledger_mismatches": ledger_mismatches(r),
@@ -1031,7 +948,7 @@ def _verdict_section(runs: list[RunData], names: list[str], table: Table) -> lis
     return md
 
 
-def _markdown(runs, names, tables, figs, fig7, opt: ReportOptions) -> str:
+def _markdown(runs, names, tables, figs: list[tuple[_figures.Plot, Path]], opt: ReportOptions) -> str:
     plans = sorted({r.plan for r in runs if r.plan})
     title = f"Run report: {', '.join(plans)}" if plans else "Run report"
     md = [f"# {title}", "",
@@ -1061,21 +978,21 @@ def _markdown(runs, names, tables, figs, fig7, opt: ReportOptions) -> str:
                 md += [f"> **{n}: metrics and final ledger disagree:** " + "; ".join(bad) + ".", ""]
         md += [m.markdown(), ""]
     md += ["## Figures", ""]
-    if not any(figs.values()):
-        md += ["No `/plant/truth` records: nothing to plot.", ""]
-    for stem, caption in FIGURES:
-        p = figs.get(stem)
-        if p is not None:
-            md += [f"**{caption}**", "", f"![{stem}]({p.name})", ""]
-        elif stem == "fig5d_leso" and figs.get("fig5a_u_dc"):
+    stems = {plot.stem for plot, _ in figs}
+    if not figs:
+        md += ["No `/plant/truth` records and no ledger: nothing to plot.", ""]
+    elif "fig5a_u_dc" not in stems:
+        md += ["No `/plant/truth` records: no time plots.", ""]
+    for plot, path in figs:
+        md += [f"**{plot.caption[:1].upper()}{plot.caption[1:]}**", "", f"![{plot.stem}]({path.name})", ""]
+        if plot.stem == "fig5a_u_dc" and "zoom_regen" not in stems:
+            md += ["*No regenerative window (regen flag set and P_rec > 0) in the logs: no zoom.*", ""]
+        if plot.stem == "fig5c_power" and "fig5d_leso" not in stems:
             md += ["*Fig. 5d: no `/ecu/status` or decoded EcuStatus records in the logs.*", ""]
-    for n, p in fig7:
-        md += [f"**Long-duration cyclic steering, {n}: speed, steering angle, regeneration flag and "
-               f"regenerative power (Fig. 7)**", "", f"![fig7 {n}]({p.name})", ""]
     decimated = [n for r, n in zip(runs, names) if r.truth.binned]
     if decimated:
         md += [f"*Traces of {', '.join(decimated)} are drawn as min/max envelopes over {opt.bins} time "
-               f"columns (more than {opt.raw_limit} samples).*", ""]
+               f"columns (more than {opt.raw_limit} samples); the zoom draws the samples around its window.*", ""]
     md += ["## Bus", "", tables["bus"].markdown(), "",
            "Cycle times: from the `/can/frames` timestamps against the DBC's GenMsgCycleTime ("
            + "; ".join(sorted({r.dbc for r in runs})) + "). E2E errors: decoded frames whose E2E "

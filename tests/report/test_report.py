@@ -17,19 +17,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from hil.cli import main
 from hil.contract import E2EStatus
-from hil.logs import open_log
-from hil.logs import RunLogger
+from hil.logs import RunLogger, open_log
 from hil.report._report import (
     ENERGY_ROWS,
     ReportError,
     ReportOptions,
     Trace,
-    fmt,
     _result,
     _verdict,
+    fmt,
     ledger_mismatches,
     make_report,
     read_run,
@@ -58,9 +58,11 @@ class Written:
 
 def write_run(path: Path, controller: str, *, duration: float = 3.0, dt: float = 1e-3, gain: float = 1.0,
               frames: bool = True, drop_fast_at: int | None = 1200, wrongcrc_at: tuple[int, ...] = (700, 701, 1900),
-              chunk_size: int = 256 * 1024, close: bool = True, runner_style: bool = False) -> Written:
-    """A return-to-centre-like run: steer out, hold, return (cyclic every 6 s). Truth each dt,
-    the DBC schedule on /can/frames each 1 ms (when frames), ledger and /ecu/status each 10 ms."""
+              chunk_size: int = 256 * 1024, close: bool = True, runner_style: bool = False, p_r: float = 0.0) -> Written:
+    """A return-to-centre-like run: steer out, hold, return (cyclic every 6 s: the regen flag is set
+    and P_rec > 0 for 2.2 <= t mod 6 < 2.8). Truth each dt, the DBC schedule on /can/frames each
+    1 ms (when frames), ledger and /ecu/status each 10 ms. p_r: the braking resistor's peak power
+    in the return (0: P_R = 0 throughout, and the final E_R is 0)."""
     meta = {"run": {"plan": "synthetic_return", "controller": controller, "controller_name": controller.split("_")[0]},
             "parameters": {"bus.U_br": 13.6, "bus.u_dc_ref": 12.0}}
     w = Written(path)
@@ -79,7 +81,7 @@ def write_run(path: Path, controller: str, *, duration: float = 3.0, dt: float =
         rec = dict.fromkeys(TRUTH_KEYS, 0.0)
         rec.update(t=t, u_dc=12.0 + 0.8 * gain * p_ava / 25.0, i_q=-4.0 * p_ava / 25.0 if ret else 1.5,
                    omega_m=-25.0 if ret else 0.0, delta_f=delta, P_SAT_ava=p_ava, P_SAT=1.1 * p_ava,
-                   P_rec=p_rec, P_R=0.0, v=30 / 3.6, stage=3 if ret else 1, quadrant=2 if ret else 1,
+                   P_rec=p_rec, P_R=p_r * p_ava / 25.0, v=30 / 3.6, stage=3 if ret else 1, quadrant=2 if ret else 1,
                    regen=int(ret), u_q=-3.0 if ret else 2.0, T_e=0.3 if ret else 0.2)
         rec["delta_cmd"] = delta
         log.truth(t, rec)
@@ -111,7 +113,8 @@ def write_run(path: Path, controller: str, *, duration: float = 3.0, dt: float =
                     w.frames_rx += 1
         if k % max(1, round(0.01 / dt)) == 0:
             log.ledger(t, {**E, "eta_rec": 100 * E["E_rec_net"] / E["E_SAT_ava"] if E["E_SAT_ava"] else 0.0})
-            log.ecu_status(t, {"leso_disturbance": 1e4 * gain * p_ava, "derating": 0, "state": "RUN"})
+            log.ecu_status(t, {"leso_disturbance": 1e4 * gain * p_ava, "leso_bus_voltage": rec["u_dc"] - 0.01,
+                               "derating": 0, "state": "RUN"})
         if k == n // 3:
             log.event(t, "fault_injected", "PlantFast dropped for 1 ms", fault="drop")
     if not close:
@@ -121,7 +124,7 @@ def write_run(path: Path, controller: str, *, duration: float = 3.0, dt: float =
     # Final ledger: values unrelated to the traces, with all 12 logged digits significant, so a
     # report that integrates the traces itself (or rounds) cannot match.
     w.final = {key: (i + 1) * math.pi * 1.1 * gain + 1e-9 * i for i, key in enumerate(LEDGER_KEYS)}
-    w.final["E_R"] = 0.0
+    w.final["E_R"] = 0.0 if not p_r else 0.3 * p_r
     log.ledger(duration, w.final, final=True)
     log.ledger(duration, {**w.final, "E_rec_gross": -1.0})  # a periodic record after the final one
     log.pacing(duration, {"ticks": n, "deadline_misses": 0, "lateness_p99_us": 0.0, "mode": "lockstep",
@@ -178,11 +181,13 @@ def md_table(md: str, first_header: str) -> list[list[str]]:
 def test_report_files_exist_and_markdown_links_every_image(report2) -> None:
     pngs = [f for f in report2.files if f.suffix == ".png"]
     stems = {p.stem for p in pngs}
-    assert {"fig5a_u_dc", "fig5b_i_q", "fig5c_power", "fig5d_leso", "fig6_profile", "fig9b_energy"} <= stems
+    assert {"fig5a_u_dc", "zoom_regen", "fig5b_i_q", "fig5c_power", "fig5d_leso", "fig6_profile",
+            "fig9b_energy"} <= stems
     assert not any(s.startswith(("fig7", "fig8")) for s in stems)  # 3 s runs are not long
     for p in pngs:
         data = p.read_bytes()
         assert data[:8] == PNG and len(data) > 10_000, p
+        assert "| synthetic_return: ladrc PASS, pi FAIL · " in Image.open(p).text["Title"], p  # its runs
     md = report2.markdown_path.read_text()
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
     assert sorted(links) == sorted(p.name for p in pngs)  # every image, relative, nothing dangling
@@ -413,7 +418,15 @@ def test_report_of_real_runner_logs_matches_its_json(tmp_path) -> None:
     assert pacing.row("frames rx")[1:] == [r["metrics"]["frames_rx"] for r in runs]
     bus = {(row[0], row[1], row[3]): row for row in res.tables["bus"].rows}
     assert bus[("ladrc", "PlantFast", "tx")][6] == pytest.approx(1.0, abs=1e-9)  # lockstep: exactly 1 ms
-    assert {p.stem for p in res.files} >= {"fig5a_u_dc", "fig5d_leso", "fig6_profile"}
+    assert {p.stem for p in res.files} >= {"fig5a_u_dc", "zoom_regen", "fig5d_leso", "fig6_profile"}
+    for png in (p for p in res.files if p.suffix == ".png"):
+        title = Image.open(png).text["Title"]
+        assert f"report_check: ladrc {runs[0]['verdict'].upper()}, pi_slow (pi) {runs[1]['verdict'].upper()}" in title
+    table = res.tables["assertions"]  # the runner's events: every column they carry, each filled
+    assert table.columns == ["run", "assertion", "status", "value", "limit", "reason"]
+    for i, col in enumerate(table.columns):
+        assert any(r[i] not in ("", None) for r in table.rows), col
+    assert all(r[2] in ("PASS", "FAIL", "INCONCLUSIVE") and r[3] is not None and r[4] is not None for r in table.rows)
 
 
 # ---------------------------------------------------------------------------- verdicts you can trust
