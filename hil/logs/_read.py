@@ -16,6 +16,7 @@ checks that summary, statistics and indices agree with the data. See docs/logs.m
 
 from __future__ import annotations
 
+import heapq
 import io
 import json
 import os
@@ -157,6 +158,17 @@ class RunLog:
                     return
                 yield from _chunk_runs(data, channel_ids)
 
+    def _chunk_runs(self, channel_ids: set[int] | None) -> Iterator[list[tuple[int, np.ndarray]]]:
+        """_runs() grouped by chunk."""
+        with open(self.path, "rb") as f:
+            for ref in self.chunks:
+                try:
+                    data = _chunk_data(f, ref)
+                except _DAMAGE as exc:
+                    self.damaged = f"chunk at offset {ref.offset}: {type(exc).__name__}: {exc}"
+                    return
+                yield list(_chunk_runs(data, channel_ids))
+
     def _messages(self, channel_ids: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
         """(channel_id, log_time_ns, payload) in file order."""
         for cid, rows in self._runs(channel_ids):
@@ -169,21 +181,44 @@ class RunLog:
         return {cid for cid, c in self.channels.items() if c.topic in wanted}
 
     def iter_records(self, topics: str | Iterable[str]) -> Iterator[tuple[str, int, dict[str, Any]]]:
-        """(topic, log_time_ns, record) for every message on the topics, in file order (a CDR
-        record as a dict of Python values; slow: for the low-rate channels)."""
+        """(topic, log_time_ns, record) for every message on the topics, chunk by chunk, and in
+        log-time order within a chunk (the writer stores a chunk channel by channel); a CDR
+        record as a dict of Python values (slow: for the low-rate channels)."""
+        topics = [topics] if isinstance(topics, str) else list(topics)
+        for runs in self._chunk_runs(self._ids(topics)):
+            blocks = [self._records(cid, rows) for cid, rows in runs]
+            yield from blocks[0] if len(blocks) == 1 else heapq.merge(*blocks, key=itemgetter(1))
+
+    def _records(self, cid: int, rows: np.ndarray) -> Iterator[tuple[str, int, dict[str, Any]]]:
+        topic, layout = self.channels[cid].topic, self._layout(cid)
+        times = rows[:, 15:23].copy().view("<u8").reshape(-1).tolist()
+        if layout is None:
+            for ns, row in zip(times, rows):
+                yield topic, ns, json.loads(row[31:].tobytes())
+            return
+        cols = _legacy(topic, layout.decode(rows[:, 31:]), self)
+        del cols["timestamp_ns"]  # = the log time, which comes with each record
+        lists = {k: v.tolist() for k, v in cols.items()}  # numpy -> Python values, a row at a time
+        for i, ns in enumerate(times):
+            yield topic, ns, {k: v[i] for k, v in lists.items()}
+
+    def iter_blocks(self, topics: str | Iterable[str]) -> Iterator[tuple[str, dict[str, np.ndarray]]]:
+        """(topic, columns) in file order, a block of consecutive messages of one channel at a
+        time (a chunk's share of a CDR channel; columns as channel() gives them, log_time_ns
+        included): a long log's high-rate topics, streamed with numpy instead of a dict per
+        record."""
         topics = [topics] if isinstance(topics, str) else list(topics)
         for cid, rows in self._runs(self._ids(topics)):
             topic, layout = self.channels[cid].topic, self._layout(cid)
-            times = rows[:, 15:23].copy().view("<u8").reshape(-1).tolist()
+            times = rows[:, 15:23].copy().view("<i8").reshape(-1)
             if layout is None:
-                for ns, row in zip(times, rows):
-                    yield topic, ns, json.loads(row[31:].tobytes())
-                continue
-            cols = _legacy(topic, layout.decode(rows[:, 31:]), self)
-            del cols["timestamp_ns"]  # = the log time, which comes with each record
-            lists = {k: v.tolist() for k, v in cols.items()}  # numpy -> Python values, a row at a time
-            for i, ns in enumerate(times):
-                yield topic, ns, {k: v[i] for k, v in lists.items()}
+                cols = columns([json.loads(r[31:].tobytes()) for r in rows], times.tolist())
+            else:
+                cols = layout.decode(rows[:, 31:])
+                del cols["timestamp_ns"]
+                cols = _legacy(topic, cols, self)
+                cols[LOG_TIME_COLUMN] = times
+            yield topic, cols
 
     def read(self, topics: Iterable[str]) -> dict[str, dict[str, np.ndarray]]:
         """Several topics in one pass over the file: topic -> columns (see channel())."""

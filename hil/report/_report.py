@@ -295,6 +295,21 @@ class CycleStats:
     dt_max: float = -math.inf
     gaps: int = 0  # periods longer than 1.5 cycles: a frame missing or late
 
+    def add_many(self, ts: np.ndarray) -> None:
+        """add() for each time of `ts` in order, with numpy."""
+        if not len(ts):
+            return
+        dt = np.diff(ts, prepend=self.last) if self.count else np.diff(ts)
+        if len(dt):
+            self.dt_min = min(self.dt_min, float(dt.min()))
+            self.dt_max = max(self.dt_max, float(dt.max()))
+            if self.cycle_ms:
+                self.gaps += int(np.count_nonzero(dt > 1.5e-3 * self.cycle_ms))
+        if not self.count:
+            self.first = float(ts[0])
+        self.last = float(ts[-1])
+        self.count += len(ts)
+
     def add(self, t: float) -> None:
         if self.count:
             dt = t - self.last
@@ -482,16 +497,18 @@ def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
     log = _open(path)
     cycles, dbc_source = _cycle_table(log)
     scan = _Scan(log, cycles, opt)
-    topics = [TOPIC_FRAMES, TOPIC_TRUTH, TOPIC_LEDGER, TOPIC_ECU_STATUS, TOPIC_PACING, TOPIC_EVENTS]
-    topics += [t for t in log.topics if t.startswith(TOPIC_DECODED_PREFIX)]
-    handlers = {TOPIC_FRAMES: scan.frame, TOPIC_TRUTH: scan.truth_record, TOPIC_LEDGER: scan.ledger_record,
+    # the low-rate topics a record at a time; frames and decoded signals (millions in a long run)
+    # a block at a time, with numpy
+    handlers = {TOPIC_TRUTH: scan.truth_record, TOPIC_LEDGER: scan.ledger_record,
                 TOPIC_ECU_STATUS: scan.ecu_record, TOPIC_PACING: scan.pacing_record, TOPIC_EVENTS: scan.event}
-    for topic, ns, rec in log.iter_records(topics):
-        handler = handlers.get(topic)
-        if handler is not None:
-            handler(ns, rec)
+    for topic, ns, rec in log.iter_records(list(handlers)):
+        handlers[topic](ns, rec)
+    bulk = [TOPIC_FRAMES] + [t for t in log.topics if t.startswith(TOPIC_DECODED_PREFIX)]
+    for topic, cols in log.iter_blocks(bulk):
+        if topic == TOPIC_FRAMES:
+            scan.frame_block(cols)
         else:
-            scan.decoded(topic[len(TOPIC_DECODED_PREFIX):], ns, rec)
+            scan.decoded_block(topic[len(TOPIC_DECODED_PREFIX):], cols)
     label, name = _controller(log)
     if not name and scan.ecu_type is not None:
         from hil.contract import ControllerType
@@ -548,9 +565,13 @@ class _Scan:
 
     def __init__(self, log: RunLog, cycles: dict[int, tuple[str, int]], opt: ReportOptions) -> None:
         if log.chunks:
-            self.t_lo = min(c.message_start_time for c in log.chunks) * 1e-9
-            self.t_hi = max(c.message_end_time for c in log.chunks) * 1e-9
+            # times relative to the log's first message, in integer ns first: a UTC log time in
+            # float64 s keeps only ~0.2 us
+            self.ns0 = min(c.message_start_time for c in log.chunks)
+            self.t_lo = 0.0
+            self.t_hi = (max(c.message_end_time for c in log.chunks) - self.ns0) * 1e-9
         else:
+            self.ns0 = 0
             self.t_lo = self.t_hi = 0.0
         self.opt = opt
         self.cycles = cycles
@@ -586,8 +607,41 @@ class _Scan:
             st = self.bus[key] = CycleStats(key[0], direction, name, cycle)
         st.add(float(rec["timestamp"]))
 
+    def frame_block(self, cols: dict[str, np.ndarray]) -> None:
+        """frame() for a block of frames (RunLog.iter_blocks columns)."""
+        direction = cols["direction"]
+        for d, n in zip(*np.unique(direction, return_counts=True)):
+            self.frames[str(d)] += int(n)
+        err = cols["is_error"].astype(bool)
+        self.error_frames += int(np.count_nonzero(err))
+        ids, ts = cols["id"][~err], cols["timestamp"][~err].astype(float)
+        direction = direction[~err]
+        for fid, d in set(zip(ids.tolist(), direction.tolist())):
+            key = (int(fid), str(d))
+            st = self.bus.get(key)
+            if st is None:
+                name, cycle = self.cycles.get(key[0], ("", 0))
+                st = self.bus[key] = CycleStats(key[0], key[1], name, cycle)
+            st.add_many(ts[(ids == fid) & (direction == d)])
+
+    def decoded_block(self, name: str, cols: dict[str, np.ndarray]) -> None:
+        """decoded() for a block: the E2E status counts with numpy; EcuStatus (100 Hz) row by row."""
+        counts = self.e2e.get(name)
+        if counts is None:
+            counts = self.e2e[name] = Counter()
+        status = cols.get("e2e")
+        if status is None:
+            status = np.full(len(cols["log_time_ns"]), "", dtype=str)
+        for s, n in zip(*np.unique(status, return_counts=True)):
+            counts[str(s)] += int(n)
+        if name == "EcuStatus":
+            keys = [k for k in cols if k != "log_time_ns"]
+            lists = {k: cols[k].tolist() for k in keys}
+            for i, ns in enumerate(cols["log_time_ns"].tolist()):
+                self.decoded(name, ns, {k: v[i] for k, v in lists.items()}, count=False)
+
     def truth_record(self, ns: int, rec: dict[str, Any]) -> None:
-        t = ns * 1e-9
+        t = (ns - self.ns0) * 1e-9
         if self.t_offset is None:  # log time of plant time 0 (realtime logs run on CLOCK_MONOTONIC)
             plant_t = _number(rec.get("t"))
             self.t_offset = t - plant_t if math.isfinite(plant_t) else t
@@ -601,13 +655,14 @@ class _Scan:
         self.window.add("truth", t, row)
         self.t_plant_last = t
 
-    def decoded(self, name: str, ns: int, rec: dict[str, Any]) -> None:
-        counts = self.e2e.get(name)
-        if counts is None:
-            counts = self.e2e[name] = Counter()
-        counts[str(rec.get("e2e", ""))] += 1
+    def decoded(self, name: str, ns: int, rec: dict[str, Any], count: bool = True) -> None:
+        if count:
+            counts = self.e2e.get(name)
+            if counts is None:
+                counts = self.e2e[name] = Counter()
+            counts[str(rec.get("e2e", ""))] += 1
         if name == "EcuStatus":
-            row = (ns * 1e-9, rec.get("LesoDisturbance"), None, rec.get("LesoBusVoltage"))
+            row = ((ns - self.ns0) * 1e-9, rec.get("LesoDisturbance"), None, rec.get("LesoBusVoltage"))
             self.ecu_fallback.add(row)
             self.window.add("ecu_fallback", row[0], row)
             ct = rec.get("ControllerType")
@@ -618,11 +673,11 @@ class _Scan:
         self.ledger_last = rec
         if rec.get("final"):
             self.ledger_final = rec
-        self.ledger.add([ns * 1e-9] + [rec.get(k) for k in LEDGER_KEYS])
+        self.ledger.add([(ns - self.ns0) * 1e-9] + [rec.get(k) for k in LEDGER_KEYS])
 
     def ecu_record(self, ns: int, rec: dict[str, Any]) -> None:
         """/ecu/status: the ECU's quantities (leso_disturbance, controller_type, ...; older logs: DBC names)."""
-        row = (ns * 1e-9, rec.get("leso_disturbance", rec.get("LesoDisturbance")), rec.get("control_action"),
+        row = ((ns - self.ns0) * 1e-9, rec.get("leso_disturbance", rec.get("LesoDisturbance")), rec.get("control_action"),
                rec.get("leso_bus_voltage", rec.get("LesoBusVoltage")))
         self.ecu.add(row)
         self.window.add("ecu", row[0], row)

@@ -253,6 +253,7 @@ def assert_every_channel_valid(path: Path, sample: int = 50) -> None:
     log = open_log(path)
     ours = {t: log.channel(t) for t in log.topics}
     seen: dict[int, int] = {}
+    by_time: dict[str, dict[int, list[int]]] = {}
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
@@ -281,7 +282,13 @@ def assert_every_channel_valid(path: Path, sample: int = 50) -> None:
             stamp = decoded.timestamp.sec * 10**9 + decoded.timestamp.nanosec
             assert stamp == msg.log_time, ch.topic  # the Time field is the log time
             cols = ours[ch.topic]
-            row = int(np.flatnonzero(cols["log_time_ns"] == msg.log_time)[0])
+            # our row for it: the next unused one with its log time (mcap's reader may order
+            # messages differently from ours; several frames share a period's time)
+            rows = by_time.setdefault(ch.topic, {})
+            if not rows:
+                for j, ns in enumerate(cols["log_time_ns"].tolist()):
+                    rows.setdefault(ns, []).append(j)
+            row = rows[msg.log_time].pop(0)
             for i, field in enumerate(keys):
                 theirs, mine = getattr(decoded, f"f{i}"), cols[field][row]
                 if isinstance(mine, np.ndarray):
@@ -553,3 +560,21 @@ def test_memory_flat_for_200k_truth_records(tmp_path: Path) -> None:
     # and the summary's ~1 KB chunk index per written chunk
     assert chunks > 100
     assert grown < 2 * 1024 * 1024, grown
+
+
+def test_decoded_records_carry_the_receiver_status_of_the_frames(tmp_path: Path, contract) -> None:
+    """decode_frames=True: the log's own E2E receiver per message over the frames as logged; a
+    repeated, a skipped and a corrupted frame show as AUTOSAR's REPEATED, WRONGSEQUENCE, WRONGCRC."""
+    tx = Codec(contract)
+    frames = [tx.encode("PlantFast", {"BusVoltage": 12.0}) for _ in range(4)]
+    bad = bytes([frames[3][0] ^ 0xFF]) + frames[3][1:]
+    skipped = tx.encode("PlantFast", {"BusVoltage": 12.0})
+    skipped = tx.encode("PlantFast", {"BusVoltage": 12.0})  # counter + 2: one frame never sent
+    path = tmp_path / "e2e.mcap"
+    with RunLogger(path, metadata={}, contract=contract, decode_frames=True) as log:
+        for k, data in enumerate([frames[0], frames[1], frames[1], frames[2], bad, frames[3], skipped]):
+            log.frame(k * 1e-3, 0x100, data, "tx")
+    dec = open_log(path).decoded("PlantFast")
+    assert list(dec["e2e"]) == ["INITIAL", "OK", "REPEATED", "OK", "WRONGCRC", "OK", "WRONGSEQUENCE"]
+    assert list(dec["e2e_valid"]) == [True, True, False, True, False, True, False]
+    assert list(dec["BusVoltage"]) == [12.0] * 7

@@ -105,3 +105,33 @@ def test_observer_that_cannot_open_a_file_is_one_log_error(tmp_path: Path, contr
     with pytest.raises(LogError, match=f"^log {tmp_path}/run.log: Is a directory$"):
         observer(tmp_path / "run.mcap", contract, also=("candump",))
     assert open_log(tmp_path / "run.mcap").complete
+
+
+def test_a_real_run_log_is_valid_in_every_channel_and_one_bus(tmp_path: Path) -> None:
+    """A hil run's own log (with a fault, so E2E statuses other than OK occur): every channel's
+    messages against their schema by jsonschema and mcap-ros2-support, one bus named can0 for
+    the embedded virtual bus (whose python-can channel is 20 characters), the python-can
+    channel in the metadata, log times in UTC and the run's clock as `t`."""
+    from hil.logs import validate
+    from tests.logs.test_mcaplog import assert_every_channel_valid
+
+    plan = tmp_path / "valid_channels.yaml"
+    plan.write_text("name: valid_channels\nduration: 0.6 s\nscenario:\n  speed: 30 km/h\n  steering:\n"
+                    "    - {ramp_to: 4 deg, over: 0.3 s}\n    - {return_to: 0 deg, over: 0.3 s}\n"
+                    "controllers: ladrc\nfaults:\n"
+                    "  - {at: 0.2 s, duration: 10 ms, kind: corrupt, message: command, what: crc}\n"
+                    "assertions:\n  - {bus: e2e_errors, message: command, at_least: 5}\n")
+    assert main(["run", str(plan), "--log-dir", str(tmp_path / "logs"), "--quiet"]) == 0
+    (path,) = (tmp_path / "logs").glob("*.mcap")
+    validate(path)
+    assert_every_channel_valid(path, sample=1000)
+    log = open_log(path)
+    assert log.buses == ["can0"] and log.metadata["bus0"]["python_can_channel"].startswith("sbw-hil-")
+    fr = log.frames()
+    assert set(fr["channel"]) == {"can0"} and set(fr["direction"]) == {"tx", "rx"}
+    epoch = int(log.metadata["sbw_hil_log"]["epoch_ns"])
+    assert epoch > 1.7e18  # a UTC instant of this century, not 1970
+    assert (fr["log_time_ns"] - epoch == (fr["timestamp"] * 1e9).round().astype("int64")).all()
+    e2e = log.decoded("EcuCommand")["e2e"]
+    assert e2e[0] == "INITIAL" and set(e2e[1:]) == {"OK"}  # the receiver's status of frames on the bus
+    assert any(m["level"] == 3 for m in log.records("/log"))  # the fault as a foxglove.Log warning

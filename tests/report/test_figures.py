@@ -185,11 +185,11 @@ def test_leso_is_drawn_as_its_held_samples_against_the_true_voltage(runs, plots)
     ax_u, ax_z = fig.axes[1], fig.axes[2]
     for r, n in zip(runs, ("ladrc", "pi")):
         ecu = open_log(r.path).ecu_status()
-        t_ecu = ecu["log_time_ns"] * 1e-9 - r.t_offset
+        t_ecu = ecu["t"]  # the run's clock: what the report's time axis is
         for ax, key, gid in ((ax_z, "leso_disturbance", f"z3:{n}"), (ax_u, "leso_bus_voltage", f"estimate:{n}")):
             ln = line(ax, gid)
             assert ln.get_drawstyle() == "steps-post"
-            np.testing.assert_array_equal(ln.get_xdata(), t_ecu)  # at its own sample times, nothing resampled
+            np.testing.assert_allclose(ln.get_xdata(), t_ecu, rtol=0, atol=1e-9)  # its own sample times
             np.testing.assert_array_equal(ln.get_ydata(), ecu[key])
         truth = line(ax_u, f"u_dc:{n}")  # the truth it estimates, on the same axes
         assert len(truth.get_xdata()) == r.truth.count and truth.get_drawstyle() == "default"
