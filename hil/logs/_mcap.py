@@ -835,6 +835,7 @@ class RunLogger:
         if self._closed or self.failure is not None:
             self._refuse()
         payload = to_json(record).encode()
+        self._last_t = max(self._last_t, t)  # a log_aborted event comes after everything logged
         ch.times.append(t)
         ch.rows.append(payload)
         self.records_logged += 1

@@ -16,8 +16,10 @@ checks that summary, statistics and indices agree with the data. See docs/logs.m
 
 from __future__ import annotations
 
+import functools
 import heapq
 import io
+import itertools
 import json
 import os
 import struct
@@ -147,19 +149,13 @@ class RunLog:
 
     def _runs(self, channel_ids: set[int] | None) -> Iterator[tuple[int, np.ndarray]]:
         """(channel_id, rows) in file order: rows is (n, record size) uint8, n message records
-        of one channel side by side (bytes 15:23 the log time, 31: the payload). Stops quietly
-        at a chunk that does not decompress or fails its CRC, recording why in .damaged."""
-        with open(self.path, "rb") as f:
-            for ref in self.chunks:
-                try:
-                    data = _chunk_data(f, ref)
-                except _DAMAGE as exc:
-                    self.damaged = f"chunk at offset {ref.offset}: {type(exc).__name__}: {exc}"
-                    return
-                yield from _chunk_runs(data, channel_ids)
+        of one channel side by side (bytes 15:23 the log time, 31: the payload)."""
+        for runs in self._chunk_runs(channel_ids):
+            yield from runs
 
     def _chunk_runs(self, channel_ids: set[int] | None) -> Iterator[list[tuple[int, np.ndarray]]]:
-        """_runs() grouped by chunk."""
+        """The runs of each chunk (see _runs), a list per chunk. Stops quietly at a chunk that
+        does not decompress or fails its CRC, recording why in .damaged."""
         with open(self.path, "rb") as f:
             for ref in self.chunks:
                 try:
@@ -186,7 +182,11 @@ class RunLog:
         record as a dict of Python values (slow: for the low-rate channels)."""
         topics = [topics] if isinstance(topics, str) else list(topics)
         for runs in self._chunk_runs(self._ids(topics)):
-            blocks = [self._records(cid, rows) for cid, rows in runs]
+            by_channel: dict[int, list[np.ndarray]] = {}  # a channel's records keep their file order
+            for cid, rows in runs:
+                by_channel.setdefault(cid, []).append(rows)
+            blocks = [itertools.chain.from_iterable(map(functools.partial(self._records, cid), parts))
+                      for cid, parts in by_channel.items()]
             yield from blocks[0] if len(blocks) == 1 else heapq.merge(*blocks, key=itemgetter(1))
 
     def _records(self, cid: int, rows: np.ndarray) -> Iterator[tuple[str, int, dict[str, Any]]]:
