@@ -12,7 +12,8 @@
    - batched: hil.logs.RunLogger, records appended to a batch and a chunk built with numpy.
    Thread CPU time per simulated ms (VM deschedules do not count) and bytes per simulated s.
 2. The real thing: `hil run PLAN --controller C --json` with and without its log, `--rounds`
-   times interleaved in this sitting; the run's own wall_time_s (start-up excluded).
+   times interleaved in this sitting; the runs' own wall_time_s summed (start-up excluded; the
+   runs a comparison of C needs are run and logged too); the size is per log.
 
 Last line: log_overhead=<logged/unlogged wall - 1> log_bytes_per_sim_s=<n> (the real run).
 """
@@ -164,9 +165,10 @@ def real_run(plan: str, controller: str, rounds: int) -> tuple[float, float]:
             out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
             if out.returncode not in (0, 1):
                 raise SystemExit(f"hil run failed: {out.stderr.strip()}")
-            rec = json.loads(out.stdout.strip().splitlines()[-1])
-            size = sum(p.stat().st_size for p in Path(tmp).glob("*.mcap"))
-            return rec["wall_time_s"], size, rec.get("duration_s") or _duration(plan)
+            recs = [json.loads(line) for line in out.stdout.strip().splitlines()]
+            logs = list(Path(tmp).glob("*.mcap"))
+            size = sum(p.stat().st_size for p in logs) / max(1, len(logs))  # per run (a comparison's reference runs too)
+            return sum(r["wall_time_s"] for r in recs), size, _duration(plan)
 
     ratios, sizes = [], []
     for r in range(rounds):

@@ -7,7 +7,7 @@ arrays and knows how to translate between the dataclasses and the kernel's flat 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -108,7 +108,9 @@ class Ledger:
         )
 
     def as_dict(self) -> dict[str, float]:
-        return asdict(self)
+        # flat floats: a shallow dict (dataclasses.asdict deep-copies, ~15x slower; the run log
+        # takes one every 50 ms)
+        return {name: getattr(self, name) for name in _LEDGER_FIELDS}
 
     def table(self) -> str:
         rows = [
@@ -286,3 +288,5 @@ class Plant:
         """Ledger state to open a window: ``plant.ledger(since=snap)``."""
         return self.lg.copy()
 
+
+_LEDGER_FIELDS = tuple(f.name for f in fields(Ledger))

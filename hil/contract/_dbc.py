@@ -592,6 +592,30 @@ class MessageCodec(_CodecState):
         """Decode and E2E-check a frame of the right DLC received at `now` [s]."""
         return self.decode_values(data), self.receiver.check(data, now)
 
+    def decode_columns(self, data: np.ndarray) -> list[np.ndarray]:
+        """decode_values() of N frames at once, (N, dlc) uint8 in: one array per signal in DBC
+        order (int64 for factor-1 signals, else float64), the same values (clamped to the raw
+        range the decoder clamps to; saturation is not counted). The log decodes a chunk so."""
+        n, width = data.shape
+        words = np.zeros((n, 8 * ((width + 7) // 8)), dtype=np.uint8)
+        words[:, :width] = data
+        parts = words.view("<u8")  # little endian: bit b of the frame is bit b % 64 of word b // 64
+        out = []
+        for s in self.spec.signals:
+            word, bit = divmod(s.start, 64)
+            raw = parts[:, word] >> np.uint64(bit)
+            if bit + s.length > 64:  # spans two words
+                raw = raw | (parts[:, word + 1] << np.uint64(64 - bit))
+            raw = (raw & np.uint64((1 << s.length) - 1)).astype(np.int64)
+            if s.signed:
+                sign = 1 << (s.length - 1)
+                raw = (raw ^ sign) - sign
+            lo, hi = s.raw_limits()
+            if lo > s.raw_min or hi < s.raw_max:
+                raw = np.clip(raw, lo, hi)
+            out.append(raw if s.is_integer else (raw * s.scale + s.offset if s.offset else raw * s.scale))
+        return out
+
 
 def make_receiver(spec: MessageSpec, max_delta_counter: int = 1, timeout_cycles: float = 3.0) -> E2EReceiver:
     """The receiver state machine for a message's protection (P02 at its standard layout with the

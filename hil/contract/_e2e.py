@@ -12,6 +12,8 @@ import enum
 from dataclasses import dataclass, fields
 from typing import Iterable
 
+import numpy as np
+
 from e2e.p02 import e2e_p02_check, e2e_p02_protect
 
 COUNTER_MODULO = 16  # Profile 2 counter is 4 bit, 0..15, wrapping
@@ -225,6 +227,55 @@ class E2EReceiver:
                 counts.wrong_sequence += 1
                 status = _WRONGSEQUENCE
         self.status = status
+        return status
+
+    def check_many(self, frames: list[bytes], times: np.ndarray, block: np.ndarray | None = None) -> np.ndarray:
+        """check() of each frame in order (the log checks a chunk's frames at once): the same
+        statuses, counts and state, the sequence logic with numpy. uint8 status codes. block:
+        the same frames as an (N, dlc) uint8 array, where Profile 2's counter is read at once."""
+        n = len(frames)
+        status = np.full(n, int(_WRONGCRC), dtype=np.uint8)
+        if not n:
+            return status
+        crc_ok, counter = self._crc_ok, self._counter
+        valid = np.fromiter((bool(crc_ok(d)) for d in frames), dtype=bool, count=n)
+        idx = np.flatnonzero(valid)
+        counts = self.counts
+        counts.wrong_crc += n - len(idx)
+        if not len(idx):
+            self.status = _WRONGCRC if n else self.status
+            return status
+        t = np.asarray(times, dtype=np.float64)[idx]
+        if block is not None and self.protection is None:  # Profile 2: the counter is byte 1's low nibble
+            c = (block[idx, 1] & 0x0F).astype(np.int64)
+        else:
+            c = np.fromiter((counter(frames[i]) for i in idx), dtype=np.int64, count=len(idx))
+        last_c = np.concatenate(([self._last_counter], c[:-1]))
+        last_t = np.concatenate(([np.nan if self._last_rx is None else self._last_rx], t[:-1]))
+        timeout = np.zeros(len(idx), dtype=bool)
+        if self.timeout_s is not None:
+            with np.errstate(invalid="ignore"):
+                timeout = t - last_t > self.timeout_s  # NaN (no frame yet) compares False
+            if self._timed_out:  # a poll timed out before this chunk's first valid frame
+                timeout[0] = True
+        initial = (last_c < 0) | timeout
+        out = np.full(len(idx), int(_OK), dtype=np.uint8)
+        mod = self.modulus
+        if mod:
+            delta = (c - last_c) % mod
+            out[delta == 0] = int(_REPEATED)
+            some = (delta > 1) & (delta <= self.max_delta_counter)
+            out[some] = int(_OKSOMELOST)
+            out[delta > self.max_delta_counter] = int(_WRONGSEQUENCE)
+            counts.lost += int((delta[some & ~initial] - 1).sum())
+        out[initial] = int(_INITIAL)
+        for code, field in ((_OK, "ok"), (_REPEATED, "repeated"), (_OKSOMELOST, "ok_some_lost"),
+                            (_WRONGSEQUENCE, "wrong_sequence"), (_INITIAL, "initial")):
+            setattr(counts, field, getattr(counts, field) + int(np.count_nonzero(out == int(code))))
+        counts.timeouts += int(np.count_nonzero(timeout[1:] if self._timed_out else timeout))
+        status[idx] = out
+        self._last_counter, self._last_rx, self._timed_out = int(c[-1]), float(t[-1]), False
+        self.status = E2EStatus(int(status[-1]))
         return status
 
     def poll_timeout(self, now: float) -> bool:

@@ -61,10 +61,11 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from hil.contract import EXTENDED_KEY, FrameStatus
+from hil.contract import EXTENDED_KEY, VALID_STATUSES, FrameStatus
+from hil.contract._dbc import MessageCodec
 from hil.errors import LogError
 
-from ._cdr import Field, Layout
+from ._cdr import CDR_HEADER, Field, Layout
 from ._channels import logical_channel
 
 LOG_FORMAT_VERSION = "2"
@@ -97,6 +98,7 @@ DEFAULT_COMPRESSION = "zstd"
 REALTIME_OPTIONS: dict[str, Any] = {"chunk_size": 64 * 1024, "compression": "zstd", "defer_chunks": True}
 LIVE_INTERVAL_S = 0.05  # a live view gets what was logged at least this often (wall time)
 
+_VALID_CODES = np.array(sorted(int(s) for s in VALID_STATUSES), dtype=np.uint8)
 # Frame-check failures on a decoded record: 128 + hil.contract FrameStatus (the E2E codes are < 128)
 FRAME_CHECK_BASE = 128
 
@@ -109,7 +111,8 @@ FRAME_FIELDS = (
     Field("is_fd", "bool"),
     Field("is_error", "bool"),
     Field("is_rtr", "bool"),
-    Field("dlc", "uint8", comment="data length in bytes"),
+    Field("dlc", "uint8", comment="python-can's dlc: the data length in bytes (a remote frame: the one it asks for)"),
+    Field("size", "uint8", comment="data bytes carried: dlc, 0 for a remote frame"),
 )
 
 FOXGLOVE_TIME = {"type": "object", "title": "time", "properties": {
@@ -341,26 +344,81 @@ class _Channel:
         self.rows: list[Any] = []  # CDR: value tuples; JSON: payload bytes
         self.count = 0  # messages written
         self.size = 31 + (layout.size if layout is not None else 0)  # bytes per record (CDR)
+        self.blocks: list[dict[str, np.ndarray]] = []  # columns derived a chunk at a time
+        # packed (frames): each record struct-packed into its CDR layout as it comes, so a chunk
+        # is np.frombuffer of the buffer, not thousands of tuples taken apart
+        self.packer: struct.Struct | None = None
+        self.buf = bytearray()
+        self.n = 0
         self.live: Any = None
         self.live_from = 0  # pending rows already published live
+        self.live_blocks = 0  # and blocks
         self.width = 0  # write(): the number of keys of the first record
         self.own_t = False
         self.get: Callable[[Mapping[str, Any]], tuple] = tuple
 
-    def messages(self, epoch_ns: int, start: int = 0) -> tuple[np.ndarray, list[bytes] | np.ndarray]:
-        """(log_time_ns, payloads) of pending rows[start:]: a structured array (CDR) or bytes."""
-        t = np.asarray(self.times[start:], dtype=np.float64)
-        ns = epoch_ns + np.rint(t * 1e9).astype(np.int64)
+    def messages(self, epoch_ns: int, start: int = 0, block_start: int = 0) -> tuple[np.ndarray, Any]:
+        """(log_time_ns, payloads) of pending rows[start:] and blocks[block_start:]: a
+        structured array (CDR) or a list of bytes (JSON)."""
+        if self.packer is not None:
+            arr = self.packed(start).copy()
+            ns = epoch_ns + np.rint(arr["t"] * 1e9).astype(np.int64)
+            arr["_cdr"] = np.frombuffer(CDR_HEADER, dtype="V4")[0]
+            arr["sec"], arr["nanosec"] = np.divmod(ns, 1_000_000_000)
+            return ns, arr
         rows = self.rows[start:]
+        t = np.asarray(self.times[start:], dtype=np.float64)
         if self.layout is None:
-            return ns, rows
-        cols = dict(zip(self.keys, zip(*rows))) if rows else {}
+            return epoch_ns + np.rint(t * 1e9).astype(np.int64), rows
+        cols: dict[str, Any] = dict(zip(self.keys, _transpose(rows, len(self.keys)))) if rows else {}
+        blocks = self.blocks[block_start:]
+        if blocks:  # columns derived a chunk at a time (decoded signals), after the rows
+            parts = ([{k: np.asarray(v) for k, v in cols.items()}] if rows else []) + blocks
+            cols = {k: np.concatenate([p[k] for p in parts]) for k in self.keys}
+            t = np.concatenate([t] + [b["t"] for b in blocks]) if rows else np.concatenate([b["t"] for b in blocks])
+        ns = epoch_ns + np.rint(t * 1e9).astype(np.int64)
         return ns, self.layout.encode(ns, cols)
+
+    def packed(self, start: int = 0) -> np.ndarray:
+        """The packed records[start:] as a structured array (a view of the buffer)."""
+        assert self.layout is not None
+        return np.frombuffer(self.buf, dtype=self.layout.dtype, count=self.n - start, offset=start * self.layout.size)
+
+    def pack(self, *values: Any) -> None:
+        size = self.layout.size  # type: ignore[union-attr]
+        end = (self.n + 1) * size
+        if end > len(self.buf):
+            self.buf.extend(bytes(max(end, 2 * len(self.buf)) - len(self.buf)))
+        self.packer.pack_into(self.buf, self.n * size, *values)  # type: ignore[union-attr]
+        self.n += 1
+
+    @property
+    def pending(self) -> bool:
+        return bool(self.rows or self.blocks or self.n)
+
+
+def _transpose(rows: list[tuple], width: int) -> list[list[Any]]:
+    """Columns of equal-length tuples. zip(*rows) is 6x slower for thousands of rows (one
+    iterator per row)."""
+    return [[r[i] for r in rows] for i in range(width)]
 
 
 def _frames_layout(width: int) -> Layout:
-    return Layout("sbw_hil/msg/CanFrame", [*FRAME_FIELDS, Field("data", "uint8", width, "the first dlc bytes")],
+    return Layout("sbw_hil/msg/CanFrame", [*FRAME_FIELDS, Field("data", "uint8", width, "the first size bytes")],
                   "One raw CAN frame as sent (is_rx false) or received by the harness.")
+
+
+_STRUCT_CODES = {"float64": "d", "int64": "q", "uint64": "Q", "float32": "f", "int32": "i", "uint32": "I",
+                 "int16": "h", "uint16": "H", "int8": "b", "uint8": "B", "bool": "?", "byte": "B"}
+
+
+def _packer(layout: Layout) -> struct.Struct:
+    """A struct for one message of `layout` without its header and Time (filled per chunk), its
+    fields in layout order: Layout packs them without padding, as struct's "<" does."""
+    codes = "".join(f"{f.count}s" if f.count else _STRUCT_CODES[f.type] for f in layout.fields)
+    packer = struct.Struct("<12x" + codes)
+    assert packer.size == layout.size, (packer.size, layout.size)
+    return packer
 
 
 class RunLogger:
@@ -434,6 +492,7 @@ class RunLogger:
         self._schemas: list[Schema] = []
         self._pending = 0  # bytes of records not yet in a chunk
         self._limit = chunk_size * (4 if defer_chunks else 1)  # a record call builds a chunk here
+        self._grace = self.flush_interval_s if defer_chunks else 0.0  # and here, unless idle() did
         self._bus_of: dict[object, int] = {}
         self.buses: list[str] = []
         # uint8[64]: a CAN FD frame may arrive on an FD bus even where the contract has none;
@@ -442,6 +501,7 @@ class RunLogger:
         self._width = width
         self._frames = self._channel(TOPIC_FRAMES, _frames_layout(width),
                                      keys=tuple(f.name for f in FRAME_FIELDS) + ("data",))
+        self._frames.packer = _packer(self._frames.layout)
         self._codec = None
         self._decoders: dict[int, tuple[Any, Any, _Channel | None]] = {}
         self._decoded_from = 0  # frames rows already decoded
@@ -581,10 +641,7 @@ class RunLogger:
     def _added(self, size: int) -> None:
         """After each record: build a chunk when it is full, or when a flush is due."""
         self._pending += size
-        if self._pending >= self._limit:
-            self.flush()
-            return
-        if self._clock() >= self._flush_due + (self.flush_interval_s if self.defer_chunks else 0.0):
+        if self._pending >= self._limit or self._clock() >= self._flush_due + self._grace:
             self.flush()
 
     def idle(self) -> None:
@@ -631,13 +688,46 @@ class RunLogger:
         data = bytes(data)
         if len(data) > self._width:
             raise ValueError(f"frame 0x{arbitration_id:X}: {len(data)} data bytes, this log takes {self._width}")
-        self._frames.times.append(t)
-        self._frames.rows.append((t, arbitration_id, bus, direction == "rx", is_extended, is_fd, is_error,
-                                  is_rtr, len(data) if dlc is None else dlc, data))
+        self._frames.pack(t, arbitration_id, bus, direction == "rx", is_extended, is_fd, is_error,
+                          is_rtr, len(data) if dlc is None else dlc, len(data), data)
         self.frames_logged += 1
         self.records_logged += 1
         self._last_t = t
         self._added(self._frames.size)
+
+    def frame_appender(self, channel: object = None) -> Callable[[float, Any, bool], None]:
+        """add(t, msg, is_rx): frame() for a python-can Message on one bus, for the run loop's
+        hot path (a tuple appended; the checks frame() makes per call are the caller's)."""
+        bus = self._bus_of.get(channel)
+        if bus is None:
+            bus = 0 if channel is None and self.buses else self._new_bus(channel)
+        ch = self._frames
+        pack_into, size = ch.packer.pack_into, ch.size - 31  # type: ignore[union-attr]
+        # a frame's record, and with decode_frames its decoded one (the layouts' sizes, about)
+        cost = ch.size + (ch.size if self._codec is not None else 0)
+        clock = self._clock
+
+        def add(t: float, m: Any, is_rx: bool) -> None:  # ch.pack() and _added(), inlined
+            if self._closed or self.failure is not None:
+                self._refuse()
+            data = m.data
+            off = ch.n * size
+            if off + size > len(ch.buf):
+                ch.buf.extend(bytes(max(size, len(ch.buf))))
+            pack_into(ch.buf, off, t, m.arbitration_id, bus, is_rx, m.is_extended_id, m.is_fd, m.is_error_frame,
+                      m.is_remote_frame, m.dlc, len(data), bytes(data))
+            ch.n += 1
+            self.frames_logged += 1
+            if is_rx:
+                self.frames_rx += 1
+            else:
+                self.frames_tx += 1
+            self._last_t = t
+            self._pending += cost
+            if self._pending >= self._limit or clock() >= self._flush_due + self._grace:
+                self.flush()
+
+        return add
 
     def _new_bus(self, channel: object) -> int:
         index = len(self.buses)
@@ -721,36 +811,52 @@ class RunLogger:
         self._added(ch.size)
 
     def _derive_decoded(self) -> None:
-        """The decoded records of the pending frames: each frame of a contract message with its
-        DLC is decoded and checked by this log's own E2E receiver for that message."""
+        """The decoded records of the pending frames: the frames of each contract message with
+        its DLC, decoded (MessageCodec.decode_columns: all of them at once) and checked by this
+        log's own E2E receiver for that message (E2EReceiver.check_many)."""
         if self._codec is None:
             return
-        decoders = self._decoders
-        rows = self._frames.rows
-        start, self._decoded_from = self._decoded_from, len(rows)
-        for row in rows[start:] if start else rows:
-            key = row[1] | EXTENDED_KEY if row[4] else row[1]
-            d = decoders.get(key)
+        ch = self._frames
+        start, self._decoded_from = self._decoded_from, ch.n
+        if start >= ch.n:
+            return
+        fr = ch.packed(start)
+        key = fr["id"].astype(np.int64)
+        key[fr["is_extended"]] |= EXTENDED_KEY
+        usable = ~(fr["is_error"] | fr["is_rtr"])
+        length = fr["size"]
+        for k in np.unique(key[usable]).tolist():
+            d = self._decoders.get(k)
             if d is None:
-                d = decoders[key] = self._decoder(key)
+                d = self._decoders[k] = self._decoder(k)
             codec, unpack, ch = d
-            if ch is None or len(row[9]) != codec.spec.dlc or row[6] or row[7]:
+            if ch is None:
                 continue
-            t = row[0]
-            status = codec.receiver.check(row[9], t)
-            ch.times.append(t)
-            values = unpack(row[9])
-            if None in values:  # a multiplexed frame carries the signals of its page only
-                values = tuple(math.nan if v is None else v for v in values)
-            ch.rows.append((t, row[2], row[3], int(status), status.valid, *values))
-            self.records_logged += 1
+            sel = np.flatnonzero((key == k) & usable & (length == codec.spec.dlc))
+            if not len(sel):
+                continue
+            block = fr["data"][sel, : codec.spec.dlc]
+            raw, dlc = block.tobytes(), codec.spec.dlc
+            frames = [raw[i:i + dlc] for i in range(0, len(raw), dlc)]
+            status = codec.receiver.check_many(frames, fr["t"][sel], block)
+            if isinstance(codec, MessageCodec):
+                values = codec.decode_columns(block)
+            else:  # Motorola, float or multiplexed signals: cantools, frame by frame
+                decoded = [unpack(f) for f in frames]
+                values = [np.array([math.nan if v is None else v for v in col], dtype=np.float64)
+                          for col in _transpose(decoded, len(ch.keys) - 5)]
+            cols = {"t": fr["t"][sel], "bus": fr["bus"][sel], "is_rx": fr["is_rx"][sel], "e2e_status": status,
+                    "e2e_valid": np.isin(status, _VALID_CODES)}
+            cols.update(zip(ch.keys[5:], values))
+            ch.blocks.append(cols)
+            self.records_logged += len(sel)
 
     def _decoder(self, key: int) -> tuple[Any, Any, _Channel | None]:
         codec = self._codec._by_id.get(key)  # noqa: SLF001 - hil.contract's lookup by key
         if codec is None:
             return None, None, None
         names = tuple(s.name for s in codec.spec.signals)
-        unpack = codec.unpacker(names)
+        unpack = None if isinstance(codec, MessageCodec) else codec.unpacker(names)
         ch = self._decoded_channel(codec.spec.name)
         return codec, unpack, ch
 
@@ -916,19 +1022,19 @@ class RunLogger:
         self._live_due = self._clock() + LIVE_INTERVAL_S
         self._derive_decoded()
         for ch in list(self._channels.values()):
-            if len(ch.rows) <= ch.live_from:
+            if len(ch.rows) + ch.n <= ch.live_from and len(ch.blocks) <= ch.live_blocks:
                 continue
             if ch.live is None:
                 ch.live = self._live.channel(ch.topic, schema_name=ch.schema_name, schema_encoding=ch.schema_encoding,
                                              schema=ch.schema, message_encoding=ch.encoding)
-            ns, payloads = ch.messages(self.epoch_ns, ch.live_from)
+            ns, payloads = ch.messages(self.epoch_ns, ch.live_from, ch.live_blocks)
             data = payloads if ch.layout is None else [p.tobytes() for p in payloads]
             for when, payload in zip(ns.tolist(), data):
                 ch.live.log(payload, when)
-            ch.live_from = len(ch.rows)
+            ch.live_from, ch.live_blocks = len(ch.rows) + ch.n, len(ch.blocks)
 
     def _write_chunk(self) -> None:
-        pending = [ch for ch in self._channels.values() if ch.rows]
+        pending = [ch for ch in self._channels.values() if ch.pending]
         if not pending:
             return
         declare = b"".join(self._declare(ch) for ch in pending if not ch.id)
@@ -1002,7 +1108,9 @@ class RunLogger:
         for ch in pending:
             ch.times.clear()
             ch.rows.clear()
-            ch.live_from = 0
+            ch.blocks.clear()
+            ch.n = 0
+            ch.live_from = ch.live_blocks = 0
         self._pending = self._decoded_from = 0
         self.flush_count += 1
         self.frames_flushed = self.frames_logged

@@ -97,9 +97,12 @@ class LogObserver(Observer):
         self.level = level
         self.bus = bus
         self._frames = self.tee or self.logger
+        # no python-can files alongside: frames straight into the logger's batch
+        self._add = self.logger.frame_appender(bus) if self.tee is None else None
         self._node: Any = None
         self._every = 1
         self._truth_every = 1
+        self._labels: tuple = ()
         self._idle = not clock.lockstep or live is not None
 
     def on_start(self, node: Any, ecu: Any = None) -> None:
@@ -109,6 +112,9 @@ class LogObserver(Observer):
         self._truth_every = 1 if self.level == "full" else self._every
 
     def on_frame(self, direction: str, msg: can.Message) -> None:
+        if self._add is not None:
+            self._add(self._node.t if self.clock.lockstep else self.clock.frame_time(msg), msg, direction == "rx")
+            return
         m = msg
         self._frames.frame(self.clock.frame_time(m), m.arbitration_id, m.data, direction, self.bus,
                            is_extended=m.is_extended_id, is_fd=m.is_fd, is_error=m.is_error_frame,
@@ -120,7 +126,10 @@ class LogObserver(Observer):
             if k % self._truth_every == 0:
                 logger.truth(t, node.plant.truth())
             else:
-                logger.labels(t, *node.plant.labels())
+                labels = node.plant.labels()
+                if labels != self._labels:  # a change: the logger's /plant/labels record
+                    self._labels = labels
+                    logger.labels(t, *labels)
         if k % self._ledger_every == 0:
             logger.ledger(t, node.plant.ledger())
         if k % self._every == 0 and node.ecu_status and self.level != "frames":

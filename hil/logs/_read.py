@@ -319,10 +319,12 @@ class RunLog:
             lists = {k: cols[k].tolist() for k in ("timestamp", "channel", "direction", "id", "is_extended",
                                                      "is_fd", "is_error", "is_rtr", "dlc")}
             lists["log_time_ns"] = cols["timestamp_ns"].tolist()
-            data, dlc, rtr = cols["data"], lists["dlc"], lists["is_rtr"]
+            data = cols["data"]
+            size = cols["size"].tolist() if "size" in cols else \
+                [0 if r else d for r, d in zip(lists["is_rtr"], lists["dlc"])]  # a remote frame: a DLC, no data
             for i in range(n):
                 rec = {k: v[i] for k, v in lists.items()}
-                rec["data"] = [] if rtr[i] else data[i, : dlc[i]].tolist()  # a remote frame has a DLC, no data
+                rec["data"] = data[i, : size[i]].tolist()
                 yield rec
 
     def frames(self) -> np.ndarray:

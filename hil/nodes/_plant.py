@@ -721,13 +721,12 @@ class PlantNode:
 
     def _send_raw(self, fid: int, data: bytes) -> None:
         hook = self.frame_hook
-        if hook is None:
-            msg = self._tx_msg[fid]
-            msg.data = data  # bytes: VirtualBus's deepcopy of bytes is free, of a bytearray not
-        else:
-            spec = self._tx_spec[fid]
-            msg = can.Message(timestamp=time.time(), arbitration_id=spec.frame_id, is_extended_id=spec.is_extended,
-                              is_fd=spec.is_fd, bitrate_switch=spec.is_fd, dlc=len(data), data=data, is_rx=False)
+        msg = self._tx_msg[fid]
+        msg.data = data  # bytes: VirtualBus's deepcopy of bytes is free, of a bytearray not
+        if hook is not None:
+            # the same reused TxFrame (its fast deepcopy), stamped: the observers read it at once
+            # and keep nothing of it (a fresh can.Message here cost ~8 us a frame in deepcopy)
+            msg.timestamp = time.time()
         try:
             self.bus.send(msg)
         except can.CanError:
