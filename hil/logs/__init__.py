@@ -53,9 +53,8 @@ _OBSERVER = ("LogObserver", "LOG_LEVELS", "new_log_path")
 
 
 def __getattr__(name: str) -> object:
-    # The observer pulls in hil.driver and the compiled plant (~2 s of numba import). python-can
-    # imports this package to load its .mcap plugin whenever any program opens any log with
-    # can.Logger or can.LogReader, so the observer is imported on first use only.
+    # The observer is imported on first use (python-can imports this package for its .mcap
+    # plugin whenever a program opens any log); the live view imports hil.driver anyway.
     if name in _OBSERVER:
         from . import _observer
 

@@ -9,7 +9,7 @@ a kill are in docs/logs.md.
 Hot path: a record call appends one tuple to its channel's batch (~0.3 us); nothing is encoded
 per record. When the batch reaches `chunk_size` bytes, or `flush_interval_s` of wall time has
 passed, the whole chunk is built at once: each channel's messages are one numpy structured array
-(the CDR payloads inside the MCAP message records), the message indexes another, then zstd. The
+(the CDR payloads inside the MCAP message records; message indexes only if asked), then zstd. The
 decoded channels are derived there too, from the frames, with the contract's codec and an E2E
 receiver per message (the AUTOSAR receiver status a receiving node would have seen). With
 defer_chunks=True chunks are built only in idle(), which a realtime loop calls in its slack.
@@ -112,7 +112,7 @@ FRAME_FIELDS = (
     Field("is_error", "bool"),
     Field("is_rtr", "bool"),
     Field("dlc", "uint8", comment="python-can's dlc: the data length in bytes (a remote frame: the one it asks for)"),
-    Field("size", "uint8", comment="data bytes carried: dlc, 0 for a remote frame"),
+    Field("size", "uint8", comment="data bytes carried (0 for a remote frame)"),
 )
 
 FOXGLOVE_TIME = {"type": "object", "title": "time", "properties": {
@@ -425,10 +425,9 @@ class RunLogger:
     """Writes one run's MCAP log as the run goes. Use as a context manager.
 
     Every record method takes `t` first (write() after the topic): seconds on the run's clock
-    (simulated time in lockstep, CLOCK_MONOTONIC in realtime), >= 0. A message's log_time is
-    `epoch_ns` + t in ns: pass the UTC instant of t = 0 (the runner: the run's start in
-    lockstep, time.time_ns() - time.monotonic_ns() in realtime); the default is the time the
-    log was opened.
+    (simulated time in lockstep, wall-clock seconds since the run's start in realtime), >= 0.
+    A message's log_time is `epoch_ns` + t in ns: pass the UTC instant of t = 0 (the runner: the
+    run's start); the default is the time the log was opened.
 
     metadata: name -> {key: value} or text, written at once as MCAP metadata records (plan,
     dbc, parameters, seed ...); "versions", "host" and "sbw_hil_log" are added unless given.
@@ -949,7 +948,7 @@ class RunLogger:
 
     def ledger(self, t: float, ledger: Any, final: bool = False) -> None:
         """The energy ledger (a plant_rt Ledger or its as_dict()) on /plant/ledger; the runner
-        calls it every ~10 ms and once with final=True at the end."""
+        calls it every 50 ms and once with final=True at the end."""
         values = ledger if isinstance(ledger, Mapping) else ledger.as_dict()
         self.write(TOPIC_LEDGER, t, {**values, "final": bool(final)},
                    title="sbw_hil.Ledger", description="Energy ledger, J (eta, capture in %).")

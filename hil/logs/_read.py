@@ -330,7 +330,7 @@ class RunLog:
     def frames(self) -> np.ndarray:
         """Every logged frame as a structured array: timestamp f8 (the run's clock),
         log_time_ns i8, channel U (bus name), direction U2, id u4, is_extended/is_fd/is_error/
-        is_rtr ?, dlc u2, data u1[width] (8, or 64 for an FD log; unused bytes 0)."""
+        is_rtr ?, dlc u2, data u1[64] (unused bytes 0; format-1 logs: 8 unless a frame is longer)."""
         cols = self.channel(TOPIC_FRAMES)
         if cols and "t" not in cols:  # format 1: JSON frames
             recs = list(self.iter_frames())
@@ -539,8 +539,8 @@ def open_log(path: str | Path) -> RunLog:
         channels=channels, chunks=chunks, complete=complete, statistics=statistics,
         truncated_bytes=size - pos if not complete else 0, damaged=damaged,
     )
-    # Schemas and channels are written inside chunks (the Writer puts them in the chunk in
-    # progress), so a file without a summary only lists them after the chunks are read.
+    # Format 2 writes schemas and channels at the top level (found above); format 1 (mcap's
+    # Writer) put them inside the chunks, so such a file without a summary lists them only here.
     if not complete:
         _learn_channels(log)
     return log
