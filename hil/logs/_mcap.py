@@ -83,7 +83,6 @@ TOPIC_EVENTS = "/events"
 TOPIC_LOG = "/log"  # the events again as foxglove.Log: Foxglove's Log panel
 
 LABEL_KEYS = ("stage", "quadrant", "regen")  # Plant.truth() keys mirrored on /plant/labels
-BUS_NAME_MAX = 15  # candump/canplayer take interface names of at most IFNAMSIZ - 1 characters
 
 VERSION_PACKAGES = (
     "sbw-hil", "python-can", "cantools", "numpy", "mcap", "numba",

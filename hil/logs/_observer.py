@@ -113,7 +113,7 @@ class LogObserver(Observer):
 
     def on_frame(self, direction: str, msg: can.Message) -> None:
         if self._add is not None:
-            self._add(self._node.t if self.clock.lockstep else self.clock.frame_time(msg), msg, direction == "rx")
+            self._add(self.clock.frame_time(msg), msg, direction == "rx")
             return
         m = msg
         self._frames.frame(self.clock.frame_time(m), m.arbitration_id, m.data, direction, self.bus,
