@@ -65,6 +65,32 @@ def crc_ok(data: bytes, data_id_list: bytes) -> bool:
     return bool(e2e_p02_check(data, data_id_list, length=0))
 
 
+def _crc8h2f_table() -> np.ndarray:
+    """CRC8H2F (polynomial 0x2F, MSB first) of each byte value: one table step per byte."""
+    table = np.zeros(256, dtype=np.uint8)
+    for b in range(256):
+        crc = b
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x2F) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table[b] = crc
+    return table
+
+
+_CRC8H2F = _crc8h2f_table()
+
+
+def crc_ok_many(block: np.ndarray, data_id_list: bytes) -> np.ndarray:
+    """crc_ok() of each row of an (N, DLC) uint8 array at once: the CRC8H2F (start and final
+    XOR 0xFF) of bytes 1..DLC-1 and then DataIDList[counter], one column at a time. Equal to
+    autosar-e2e's check (tests/contract/test_columns.py); a log checks a chunk's frames so."""
+    crc = np.full(len(block), 0xFF, dtype=np.uint8)
+    for j in range(1, block.shape[1]):
+        crc = _CRC8H2F[crc ^ block[:, j]]
+    ids = np.frombuffer(data_id_list, dtype=np.uint8)[block[:, 1] & 0x0F] if block.shape[1] > 1 else \
+        np.zeros(len(block), dtype=np.uint8)
+    return (_CRC8H2F[crc ^ ids] ^ 0xFF) == block[:, 0]
+
+
 @dataclass
 class E2ECounts:
     """How often each receiver outcome happened. `lost` counts missing counter values
@@ -229,16 +255,26 @@ class E2EReceiver:
         self.status = status
         return status
 
-    def check_many(self, frames: list[bytes], times: np.ndarray, block: np.ndarray | None = None) -> np.ndarray:
+    def check_many(self, frames: list[bytes] | None, times: np.ndarray, block: np.ndarray | None = None) -> np.ndarray:
         """check() of each frame in order (the log checks a chunk's frames at once): the same
         statuses, counts and state, the sequence logic with numpy. uint8 status codes. block:
-        the same frames as an (N, dlc) uint8 array, where Profile 2's counter is read at once."""
-        n = len(frames)
+        the same frames as an (N, dlc) uint8 array, where Profile 2's CRC and counter are
+        computed at once (frames None: taken from the block where another protection needs them)."""
+        vector = block is not None and self.protection is None and block.shape[1] >= 2  # Profile 2 at once
+        if frames is None:
+            if block is None:
+                raise ValueError("check_many needs the frames or their block")
+            raw, dlc = block.tobytes(), block.shape[1]
+            frames = [] if vector else [raw[i:i + dlc] for i in range(0, len(raw), dlc)]
+        n = len(block) if vector else len(frames)  # type: ignore[arg-type]
         status = np.full(n, int(_WRONGCRC), dtype=np.uint8)
         if not n:
             return status
         crc_ok, counter = self._crc_ok, self._counter
-        valid = np.fromiter((bool(crc_ok(d)) for d in frames), dtype=bool, count=n)
+        if vector:
+            valid = crc_ok_many(block, self.data_id_list)
+        else:
+            valid = np.fromiter((bool(crc_ok(d)) for d in frames), dtype=bool, count=n)
         idx = np.flatnonzero(valid)
         counts = self.counts
         counts.wrong_crc += n - len(idx)
@@ -246,7 +282,7 @@ class E2EReceiver:
             self.status = _WRONGCRC if n else self.status
             return status
         t = np.asarray(times, dtype=np.float64)[idx]
-        if block is not None and self.protection is None:  # Profile 2: the counter is byte 1's low nibble
+        if vector:  # Profile 2: the counter is byte 1's low nibble
             c = (block[idx, 1] & 0x0F).astype(np.int64)
         else:
             c = np.fromiter((counter(frames[i]) for i in idx), dtype=np.int64, count=len(idx))

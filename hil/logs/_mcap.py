@@ -90,8 +90,10 @@ VERSION_PACKAGES = (
 )
 
 COMPRESSIONS = ("zstd", "none")
-# bench/log_overhead.py (docs/logs.md): a 256 KiB chunk holds ~0.4 s of a 1 kHz run.
-DEFAULT_CHUNK_SIZE = 256 * 1024
+# A 1 MiB chunk (mcap's own default) holds ~2 s of a 1 kHz run at the default level. The work
+# per chunk (decode and E2E a message at a time, compress) is mostly fixed: 256 KiB chunks cost
+# twice the CPU per frame (bench/log_overhead.py) and compress 6 % worse.
+DEFAULT_CHUNK_SIZE = 1024 * 1024
 DEFAULT_COMPRESSION = "zstd"
 # Realtime runs: chunks built in idle(), in the tick's slack, and 4x smaller so one costs little.
 REALTIME_OPTIONS: dict[str, Any] = {"chunk_size": 64 * 1024, "compression": "zstd", "defer_chunks": True}
@@ -396,6 +398,12 @@ class _Channel:
         return bool(self.rows or self.blocks or self.n)
 
 
+def _rows(block: np.ndarray) -> list[bytes]:
+    """The rows of an (N, DLC) uint8 array as N frames' bytes."""
+    raw, dlc = block.tobytes(), block.shape[1]
+    return [raw[i:i + dlc] for i in range(0, len(raw), dlc)]
+
+
 def _transpose(rows: list[tuple], width: int) -> list[list[Any]]:
     """Columns of equal-length tuples. zip(*rows) is 6x slower for thousands of rows (one
     iterator per row)."""
@@ -488,7 +496,7 @@ class RunLogger:
         self._written_channels: list[_Channel] = []
         self._schema_ids: dict[tuple[str, str, bytes], int] = {}
         self._schemas: list[Schema] = []
-        self._pending = 0  # bytes of records not yet in a chunk
+        self._pending = 0  # bytes of records not yet in a chunk, pending frames apart (_full)
         self._limit = chunk_size * (4 if defer_chunks else 1)  # a record call builds a chunk here
         self._grace = self.flush_interval_s if defer_chunks else 0.0  # and here, unless idle() did
         self._bus_of: dict[object, int] = {}
@@ -500,6 +508,8 @@ class RunLogger:
         self._frames = self._channel(TOPIC_FRAMES, _frames_layout(width),
                                      keys=tuple(f.name for f in FRAME_FIELDS) + ("data",))
         self._frames.packer = _packer(self._frames.layout)
+        # a frame's record, and with decode_frames its decoded one (the layouts' sizes, about)
+        self._frame_cost = self._frames.size * (2 if decode_frames and contract is not None else 1)
         self._codec = None
         self._decoders: dict[int, tuple[Any, Any, _Channel | None]] = {}
         self._decoded_from = 0  # frames rows already decoded
@@ -512,12 +522,15 @@ class RunLogger:
         self._label_names = (STAGE_NAMES, QUADRANT_NAMES)
         self._closed = False
         self.failure: LogError | None = None  # the write that failed: nothing more is written
-        self.frames_logged = self.frames_tx = self.frames_rx = 0
-        self.records_logged = 0
+        # frames are counted from the packed buffer when a chunk is written (the hot path only
+        # packs); the properties add the pending ones
+        self._frames_done = self._frames_rx_done = 0
+        self._records_other = 0  # records other than frames
         self.flush_count = 0  # chunks written
         self.frames_flushed = 0  # frames_logged as of the last chunk written
         self.records_flushed = 0
-        self._last_t = 0.0
+        self._t_other = 0.0  # run-clock s of the last record other than a frame
+        self._t_frames = 0.0  # of the last frame in a chunk already written
         self._stats = Statistics(message_count=0, schema_count=0, channel_count=0, attachment_count=0,
                                  metadata_count=0, chunk_count=0, message_start_time=0, message_end_time=0,
                                  channel_message_counts=defaultdict(int))
@@ -636,10 +649,40 @@ class RunLogger:
             self.failure = log_error(self.path, e)
         return self.failure
 
+    # ------------------------------------------------------------------ counters
+
+    @property
+    def frames_logged(self) -> int:
+        return self._frames_done + self._frames.n
+
+    @property
+    def frames_rx(self) -> int:
+        return self._frames_rx_done + int(np.count_nonzero(self._frames.packed()["is_rx"]))
+
+    @property
+    def frames_tx(self) -> int:
+        return self.frames_logged - self.frames_rx
+
+    @property
+    def records_logged(self) -> int:
+        return self._records_other + self.frames_logged
+
+    @property
+    def _last_t(self) -> float:
+        """Run-clock s of the last record logged (an abort event comes after it)."""
+        ch = self._frames
+        t = float(ch.packed(ch.n - 1)["t"][0]) if ch.n else self._t_frames
+        return max(t, self._t_other)
+
+    def _full(self) -> bool:
+        """The records in progress fill a chunk: bytes pending plus the frames' (a frame's
+        record and, decoded, about as much again)."""
+        return self._pending + self._frames.n * self._frame_cost >= self._limit
+
     def _added(self, size: int) -> None:
         """After each record: build a chunk when it is full, or when a flush is due."""
         self._pending += size
-        if self._pending >= self._limit or self._clock() >= self._flush_due + self._grace:
+        if self._full() or self._clock() >= self._flush_due + self._grace:
             self.flush()
 
     def idle(self) -> None:
@@ -649,7 +692,7 @@ class RunLogger:
         if self._closed:
             return
         now = self._clock()
-        if self._pending >= self.chunk_size or now >= self._flush_due:
+        if self._pending + self._frames.n * self._frame_cost >= self.chunk_size or now >= self._flush_due:
             self.flush()
         elif self._live is not None and now >= self._live_due:
             self._publish_live()
@@ -675,11 +718,7 @@ class RunLogger:
         bus = self._bus_of.get(channel)
         if bus is None:
             bus = 0 if channel is None and self.buses else self._new_bus(channel)
-        if direction == "rx":
-            self.frames_rx += 1
-        elif direction == "tx":
-            self.frames_tx += 1
-        else:
+        if direction not in ("tx", "rx"):
             raise ValueError(f"direction {direction!r}: use 'tx' or 'rx'")
         if not t >= 0.0:
             raise ValueError(f"log time {t!r} s is negative")
@@ -688,42 +727,39 @@ class RunLogger:
             raise ValueError(f"frame 0x{arbitration_id:X}: {len(data)} data bytes, this log takes {self._width}")
         self._frames.pack(t, arbitration_id, bus, direction == "rx", is_extended, is_fd, is_error,
                           is_rtr, len(data) if dlc is None else dlc, len(data), data)
-        self.frames_logged += 1
-        self.records_logged += 1
-        self._last_t = t
-        self._added(self._frames.size)
+        self._added(0)
 
-    def frame_appender(self, channel: object = None) -> Callable[[float, Any, bool], None]:
-        """add(t, msg, is_rx): frame() for a python-can Message on one bus, for the run loop's
-        hot path (a tuple appended; the checks frame() makes per call are the caller's)."""
+    def frame_appender(self, channel: object = None,
+                       time_of: Callable[[Any], float] = lambda m: m.timestamp) -> Callable[[str, Any], None]:
+        """add(direction, msg): frame() for a python-can Message on one bus, for the run loop's
+        hot path (a frame hook, hil.driver's on_frame): the record packed at time_of(msg), all
+        else at chunk time. The checks frame() makes per call are the caller's."""
         bus = self._bus_of.get(channel)
         if bus is None:
             bus = 0 if channel is None and self.buses else self._new_bus(channel)
         ch = self._frames
         pack_into, size = ch.packer.pack_into, ch.size - 31  # type: ignore[union-attr]
-        # a frame's record, and with decode_frames its decoded one (the layouts' sizes, about)
-        cost = ch.size + (ch.size if self._codec is not None else 0)
-        clock = self._clock
+        # full at `cap` frames: _full()'s test with nothing else pending. Past it, one _added(0)
+        # per frame tests the chunk with the other records too, as every record call does.
+        cap = max(1, self._limit // self._frame_cost)
+        if len(ch.buf) < cap * size:
+            ch.buf.extend(bytes(cap * size - len(ch.buf)))
+        buf = ch.buf  # a bytearray that only grows (pack() extends it in place)
+        clock, added = self._clock, self._added
 
-        def add(t: float, m: Any, is_rx: bool) -> None:  # ch.pack() and _added(), inlined
+        def add(direction: str, m: Any) -> None:
             if self._closed or self.failure is not None:
                 self._refuse()
-            data = m.data
-            off = ch.n * size
-            if off + size > len(ch.buf):
-                ch.buf.extend(bytes(max(size, len(ch.buf))))
-            pack_into(ch.buf, off, t, m.arbitration_id, bus, is_rx, m.is_extended_id, m.is_fd, m.is_error_frame,
-                      m.is_remote_frame, m.dlc, len(data), bytes(data))
-            ch.n += 1
-            self.frames_logged += 1
-            if is_rx:
-                self.frames_rx += 1
-            else:
-                self.frames_tx += 1
-            self._last_t = t
-            self._pending += cost
-            if self._pending >= self._limit or clock() >= self._flush_due + self._grace:
-                self.flush()
+            n, data = ch.n, m.data
+            if n >= cap:
+                if (n + 1) * size > len(buf):
+                    buf.extend(bytes(len(buf)))
+            pack_into(buf, n * size, time_of(m), m.arbitration_id, bus, direction == "rx", m.is_extended_id, m.is_fd,
+                      m.is_error_frame, m.is_remote_frame, m.dlc, len(data), data)
+            ch.n = n + 1
+            # a chunk when full; a flush due on the wall clock, tested every 64 frames
+            if n >= cap or not n & 63 and clock() >= self._flush_due + self._grace:
+                added(0)
 
         return add
 
@@ -805,7 +841,7 @@ class RunLogger:
         ch.times.append(float(t))
         ch.rows.append((float(t), 0, direction == "rx", code, valid,
                         *(_float(values.get(k)) for k in sigs)))
-        self.records_logged += 1
+        self._records_other += 1
         self._added(ch.size)
 
     def _derive_decoded(self) -> None:
@@ -834,20 +870,18 @@ class RunLogger:
             if not len(sel):
                 continue
             block = fr["data"][sel, : codec.spec.dlc]
-            raw, dlc = block.tobytes(), codec.spec.dlc
-            frames = [raw[i:i + dlc] for i in range(0, len(raw), dlc)]
-            status = codec.receiver.check_many(frames, fr["t"][sel], block)
+            status = codec.receiver.check_many(None, fr["t"][sel], block)
             if isinstance(codec, MessageCodec):
                 values = codec.decode_columns(block)
             else:  # Motorola, float or multiplexed signals: cantools, frame by frame
-                decoded = [unpack(f) for f in frames]
+                decoded = [unpack(f) for f in _rows(block)]
                 values = [np.array([math.nan if v is None else v for v in col], dtype=np.float64)
                           for col in _transpose(decoded, len(ch.keys) - 5)]
             cols = {"t": fr["t"][sel], "bus": fr["bus"][sel], "is_rx": fr["is_rx"][sel], "e2e_status": status,
                     "e2e_valid": np.isin(status, _VALID_CODES)}
             cols.update(zip(ch.keys[5:], values))
             ch.blocks.append(cols)
-            self.records_logged += len(sel)
+            self._records_other += len(sel)
 
     def _decoder(self, key: int) -> tuple[Any, Any, _Channel | None]:
         codec = self._codec._by_id.get(key)  # noqa: SLF001 - hil.contract's lookup by key
@@ -888,8 +922,8 @@ class RunLogger:
                 ch.rows.append((_float(record.get("t", t)), *(_float(record.get(k)) for k in ch.keys[1:])))
             size = ch.size
         ch.times.append(t)
-        self.records_logged += 1
-        self._last_t = t
+        self._records_other += 1
+        self._t_other = max(self._t_other, t)
         self._added(size)
 
     def _numeric_channel(self, topic: str, title: str, sample: Mapping[str, object], description: str) -> _Channel:
@@ -939,10 +973,10 @@ class RunLogger:
         if self._closed or self.failure is not None:
             self._refuse()
         payload = to_json(record).encode()
-        self._last_t = max(self._last_t, t)  # a log_aborted event comes after everything logged
+        self._t_other = max(self._t_other, t)
         ch.times.append(t)
         ch.rows.append(payload)
-        self.records_logged += 1
+        self._records_other += 1
         self._added(31 + len(payload))
 
     def ledger(self, t: float, ledger: Any, final: bool = False) -> None:
@@ -1103,6 +1137,13 @@ class RunLogger:
         st.message_start_time = start if st.chunk_count == 0 else min(st.message_start_time, start)
         st.message_end_time = max(st.message_end_time, end)
         st.chunk_count += 1
+        fr = self._frames
+        if fr.n:
+            packed = fr.packed()
+            self._frames_rx_done += int(np.count_nonzero(packed["is_rx"]))
+            self._t_frames = float(packed["t"][-1])
+            self._frames_done += fr.n
+            del packed  # a view of the buffer: it would pin its size
         for ch in pending:
             ch.times.clear()
             ch.rows.clear()

@@ -97,8 +97,8 @@ class LogObserver(Observer):
         self.level = level
         self.bus = bus
         self._frames = self.tee or self.logger
-        # no python-can files alongside: frames straight into the logger's batch
-        self._add = self.logger.frame_appender(bus) if self.tee is None else None
+        if self.tee is None:  # no python-can files alongside: the frame hook packs into the batch
+            self.on_frame = self.logger.frame_appender(bus, clock.frame_time)  # type: ignore[method-assign]
         self._node: Any = None
         self._every = 1
         self._truth_every = 1
@@ -112,10 +112,7 @@ class LogObserver(Observer):
         self._truth_every = 1 if self.level == "full" else self._every
 
     def on_frame(self, direction: str, msg: can.Message) -> None:
-        if self._add is not None:
-            self._add(self.clock.frame_time(msg), msg, direction == "rx")
-            return
-        m = msg
+        m = msg  # with python-can files alongside (without: the logger's appender, bound in __init__)
         self._frames.frame(self.clock.frame_time(m), m.arbitration_id, m.data, direction, self.bus,
                            is_extended=m.is_extended_id, is_fd=m.is_fd, is_error=m.is_error_frame,
                            is_rtr=m.is_remote_frame, dlc=m.dlc)

@@ -672,15 +672,19 @@ class PlantNode:
         if self._demand_codec is None:
             self._set_demand(k)  # no cyclic frame carries the demand: sampled every period
         data = self._fast_pack(*self._fast_values(self, m), counter=k % self._tick_mod)
-        if self._tx_faults is None and self.frame_hook is None:  # _transmit and _send_raw, inlined
-            msg = self._fast_msg
+        if self._tx_faults is None:  # _transmit and _send_raw, inlined
+            msg, hook = self._fast_msg, self.frame_hook
             msg.data = data
+            if hook is not None:
+                msg.timestamp = time.time()
             try:
                 self.bus.send(msg)
             except can.CanError:
                 self.counters.tx_errors += 1
             else:
                 self.counters.frames_tx += 1
+                if hook is not None:
+                    hook("tx", msg)
         else:
             self._transmit(self._fast_id, data)
 

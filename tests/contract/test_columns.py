@@ -61,7 +61,29 @@ def test_check_many_is_check(which: str, seed: int) -> None:
         step = rng.randrange(1, 50)
         for lo in range(0, len(frames), step):  # in pieces, as chunks come: the state carries over
             part = frames[lo:lo + step]
-            block = np.frombuffer(b"".join(part), np.uint8).reshape(len(part), -1) if lo % 2 else None
-            got += many.check_many(part, times[lo:lo + step], block).tolist()
+            # a block with the frames, a block alone (what the log passes), the frames alone
+            how = (lo // step) % 3
+            block = np.frombuffer(b"".join(part), np.uint8).reshape(len(part), -1) if how < 2 else None
+            got += many.check_many(None if how == 1 else part, times[lo:lo + step], block).tolist()
         assert got == ref, name
         assert many.counts == one.counts and many.status == one.status, name
+
+
+@pytest.mark.parametrize("dlc", [2, 3, 8, 12, 64])
+def test_crc_ok_many_is_autosar_e2e_check(dlc: int) -> None:
+    """The vectorised CRC8H2F against autosar-e2e's Profile 2 check, on protected frames and on
+    random ones (about one in 256 of those passes by chance: both must agree on every row)."""
+    from hil.contract._e2e import crc_ok, crc_ok_many, protect
+
+    rng = np.random.default_rng(dlc)
+    ids = bytes(rng.integers(0, 256, 16, dtype=np.uint8))
+    rows = []
+    for i in range(3000):
+        b = bytearray(rng.integers(0, 256, dlc, dtype=np.uint8).tobytes())
+        if i % 2:
+            protect(b, ids, i)
+        rows.append(bytes(b))
+    block = np.frombuffer(b"".join(rows), dtype=np.uint8).reshape(-1, dlc)
+    want = np.array([crc_ok(r, ids) for r in rows])
+    assert want.sum() >= 1500
+    assert np.array_equal(crc_ok_many(block, ids), want)

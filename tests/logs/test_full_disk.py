@@ -150,11 +150,12 @@ def one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
 @pytest.mark.parametrize("when", ["run", "close"])
 def test_hil_run_on_a_full_disk_exits_2_with_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                        capsys: pytest.CaptureFixture[str], when: str) -> None:
-    disk = Disk(monkeypatch, capacity=150_000 if when == "run" else None)
+    # room for the header and the first 1 MiB chunk (~2 s at the default level), not the second
+    disk = Disk(monkeypatch, capacity=250_000 if when == "run" else None)
     if when == "close":
         disk.fill_at_close(monkeypatch)
     logs = tmp_path / "logs"
-    rc = main(["run", str(write_plan(tmp_path, "full_disk", duration="3 s")), "--log-dir", str(logs)])
+    rc = main(["run", str(write_plan(tmp_path, "full_disk", duration="6 s")), "--log-dir", str(logs)])
     (path,) = logs.iterdir()
     assert (rc, one_line_error(capsys)) == (2, f"hil run: error: log {path}: {ENOSPC}")
     assert disk.failures == 1
@@ -164,7 +165,7 @@ def test_hil_run_on_a_full_disk_exits_2_with_one_line(tmp_path: Path, monkeypatc
     t = log.truth()["t"]
     assert len(t) > 10 and np.all(np.diff(t) > 0)  # the truth every 10 ms (level default)
     if when == "run":
-        assert t[-1] < 2.9  # cut while running, not at the end
+        assert t[-1] < 5.9  # cut while running, not at the end
 
 
 @pytest.fixture
