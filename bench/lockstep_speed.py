@@ -11,7 +11,14 @@ least disturbed by other load (--median: the median run instead).
 
 --profile adds a cProfile run and groups its own time by component (python-can, codec and E2E,
 controller, plant kernel, nodes, driver). cProfile inflates call-heavy code, so read the shares,
-not the absolute microseconds. The last line is exactly `realtime_factor=<value>`.
+not the absolute microseconds.
+
+The same sitting also runs a naive tick (naive_tick): the same frames a period, 1 kHz PlantFast
+and EcuCommand, PlantSlow and EcuStatus every 10 ms, PlantStatus every 100 ms, written as one
+would with the default libraries: cantools encode (strict) and decode, python-can's virtual
+bus, no physics, no E2E, a proportional law. Absolute speeds on a shared VM drift 2x between
+days; the ratio of the two, measured side by side, does not. The last line is exactly
+`realtime_factor=<loop> naive_factor=<naive tick> vs_naive=<loop / naive tick>`.
 """
 
 from __future__ import annotations
@@ -23,7 +30,11 @@ import pstats
 import statistics
 import sys
 import time
+import uuid
 from collections import Counter
+
+import can
+import cantools
 
 from hil.contract import load_contract
 from hil.driver import run_closed_loop
@@ -67,6 +78,53 @@ def profile_breakdown(duration: float, controller: str, record: bool) -> list[tu
     return [(k, v / total) for k, v in agg.most_common()]
 
 
+def naive_tick(duration: float, dbc_path: str) -> float:
+    """Simulated seconds per wall second of the naive tick (see the module docstring)."""
+    db = cantools.database.load_file(dbc_path)
+    msg = {m.name: m for m in db.messages}
+    channel = f"naive-{uuid.uuid4().hex[:8]}"
+    plant = can.Bus(interface="virtual", channel=channel)
+    ecu = can.Bus(interface="virtual", channel=channel)
+
+    def send(bus: can.BusABC, name: str, values: dict) -> None:
+        m = msg[name]
+        bus.send(can.Message(arbitration_id=m.frame_id, data=m.encode(values, strict=True), is_extended_id=False))
+
+    def receive(bus: can.BusABC) -> dict:
+        got = {}
+        while (frame := bus.recv(0.0)) is not None:
+            got[frame.arbitration_id] = db.decode_message(frame.arbitration_id, frame.data)
+        return got
+
+    fast = {s.name: 0 for s in msg["PlantFast"].signals}
+    slow = {s.name: 0 for s in msg["PlantSlow"].signals}
+    status = {s.name: 0 for s in msg["PlantStatus"].signals}
+    cmd = {s.name: 0 for s in msg["EcuCommand"].signals}
+    ecu_status = {s.name: 0 for s in msg["EcuStatus"].signals}
+    n = round(duration * 1000)
+    t0 = time.perf_counter()
+    try:
+        for k in range(n):
+            fast["PlantFast_Counter"] = k % 16
+            send(plant, "PlantFast", fast)
+            if k % 10 == 0:
+                send(plant, "PlantSlow", slow)
+            if k % 100 == 0:
+                send(plant, "PlantStatus", status)
+            seen = receive(ecu)
+            sample = seen.get(msg["PlantFast"].frame_id, {})
+            cmd["SeqEcho"] = k % 16  # the answer to this period's sample
+            cmd["CurrentQRef"] = -0.5 * sample.get("CurrentQ", 0.0)  # a proportional law
+            send(ecu, "EcuCommand", cmd)
+            if k % 10 == 0:
+                send(ecu, "EcuStatus", ecu_status)
+            receive(plant)
+    finally:
+        plant.shutdown()
+        ecu.shutdown()
+    return duration / (time.perf_counter() - t0)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
@@ -99,7 +157,10 @@ def main(argv: list[str] | None = None) -> int:
         print("cProfile own time by component (10 s run; shares, profiling inflates small calls):")
         for comp, share in profile_breakdown(10.0, args.controller, args.record):
             print(f"  {comp:<48} {100 * share:5.1f} %")
-    print(f"realtime_factor={ps.periods * 1e-3 / wall:.1f}")
+    factor = ps.periods * 1e-3 / wall
+    naive = max(naive_tick(args.duration, str(contract.path)) for _ in range(args.repeat))  # best, as the loop's
+    print(f"naive tick (cantools, virtual bus, no physics, no E2E): {naive:.1f}x real time, best of {args.repeat}")
+    print(f"realtime_factor={factor:.1f} naive_factor={naive:.1f} vs_naive={factor / naive:.2f}")
     return 0
 
 
