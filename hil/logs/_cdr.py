@@ -113,6 +113,18 @@ class Layout:
         out["timestamp_ns"] = rows["sec"].astype(np.int64) * 1_000_000_000 + rows["nanosec"]
         return out
 
+    def view(self, records: np.ndarray, offset: int) -> dict[str, np.ndarray]:
+        """decode() without the copies: each field a view into `records`, C-contiguous (N, record
+        size) uint8 rows with the payload at `offset`, so nothing is copied that is not used (a
+        frame's 64 data bytes) and the fields live as long as the rows do."""
+        fields = self.dtype.fields
+        dtype = np.dtype({"names": list(fields), "formats": [fields[k][0] for k in fields],
+                          "offsets": [fields[k][1] + offset for k in fields], "itemsize": records.shape[1]})
+        rows = records.view(dtype).reshape(-1)
+        out = {f.name: rows[f.name] for f in self.fields}
+        out["timestamp_ns"] = rows["sec"].astype(np.int64) * 1_000_000_000 + rows["nanosec"]
+        return out
+
 
 def parse_layout(name: str, text: str) -> Layout | None:
     """The Layout of a ros2msg schema text written by Layout.text, or None if the text is

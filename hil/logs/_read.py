@@ -66,6 +66,7 @@ from ._mcap import (
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 LOG_TIME_COLUMN = "log_time_ns"
+GROUP_BYTES = 4 << 20  # decompressed chunk bytes whose runs iter_blocks joins into one block per channel
 # A damaged record can fail in the parser (struct.error, McapError), the decompressor (zstd and
 # lz4 raise their own types) or the CRC check (ValueError): all of them mean "stop here".
 _DAMAGE = (Exception,)
@@ -154,16 +155,38 @@ class RunLog:
             yield from runs
 
     def _chunk_runs(self, channel_ids: set[int] | None) -> Iterator[list[tuple[int, np.ndarray]]]:
-        """The runs of each chunk (see _runs), a list per chunk. Stops quietly at a chunk that
-        does not decompress or fails its CRC, recording why in .damaged."""
+        """The runs of each chunk (see _runs), a list per chunk."""
+        for data in self._chunk_datas(self.chunks):
+            yield list(_chunk_runs(data, channel_ids))
+
+    def _chunk_datas(self, chunks: Iterable[ChunkRef]) -> Iterator[bytes]:
+        """Each chunk's records, decompressed and CRC-checked, in file order. Stops quietly at a
+        chunk that does not decompress or fails its CRC, recording why in .damaged."""
         with open(self.path, "rb") as f:
-            for ref in self.chunks:
+            for ref in chunks:
                 try:
                     data = _chunk_data(f, ref)
                 except _DAMAGE as exc:
                     self.damaged = f"chunk at offset {ref.offset}: {type(exc).__name__}: {exc}"
                     return
-                yield list(_chunk_runs(data, channel_ids))
+                yield data
+
+    def _grouped_runs(self, channel_ids: set[int], chunks: Iterable[ChunkRef]
+                      ) -> Iterator[tuple[int, list[np.ndarray]]]:
+        """(channel_id, runs): a channel's runs (see _runs) of consecutive chunks of about
+        GROUP_BYTES in all, a channel at a time in order of first appearance in the group; each
+        channel's runs keep their file order. A long log's small chunks so become a few large
+        blocks: numpy's cost per call, not per row, is what a chunk's share costs."""
+        group: dict[int, list[np.ndarray]] = {}
+        size = 0
+        for data in self._chunk_datas(chunks):
+            for cid, rows in _chunk_runs(data, channel_ids):
+                group.setdefault(cid, []).append(rows)
+            size += len(data)
+            if size >= GROUP_BYTES:
+                yield from group.items()
+                group, size = {}, 0
+        yield from group.items()  # what was read before the end or a damaged chunk
 
     def _messages(self, channel_ids: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
         """(channel_id, log_time_ns, payload) in file order."""
@@ -202,22 +225,37 @@ class RunLog:
         for i, ns in enumerate(times):
             yield topic, ns, {k: v[i] for k, v in lists.items()}
 
-    def iter_blocks(self, topics: str | Iterable[str]) -> Iterator[tuple[str, dict[str, np.ndarray]]]:
-        """(topic, columns) in file order, a block of consecutive messages of one channel at a
-        time (a chunk's share of a CDR channel; columns as channel() gives them, log_time_ns
-        included): a long log's high-rate topics, streamed with numpy instead of a dict per
-        record."""
+    def iter_blocks(self, topics: str | Iterable[str], *, records: bool = False, start_ns: int | None = None,
+                    end_ns: int | None = None) -> Iterator[tuple[str, Any]]:
+        """(topic, block) for the topics in one pass over the file, a block of consecutive
+        messages of one channel at a time: a long log streamed with numpy instead of a dict per
+        record. A block holds a channel's messages of a few consecutive chunks (about
+        GROUP_BYTES of the log); each channel's blocks come in file order.
+
+        A block is columns as channel() gives them (log_time_ns included; a CDR channel's fields
+        are views of the block's rows: copy what you keep); with records=True a JSON channel's
+        block is a list of (log_time_ns, record) instead, the records exactly as logged (events
+        and pacing vary in their keys). start_ns / end_ns (log time): only the chunks whose
+        messages overlap that span are read, whole (a second look at one stretch of a long log,
+        at the cost of that stretch)."""
         topics = [topics] if isinstance(topics, str) else list(topics)
-        for cid, rows in self._runs(self._ids(topics)):
+        chunks = self.chunks
+        if start_ns is not None or end_ns is not None:
+            lo = start_ns if start_ns is not None else -(1 << 63)
+            hi = end_ns if end_ns is not None else 1 << 63
+            chunks = [c for c in chunks if c.message_end_time >= lo and c.message_start_time <= hi]
+        for cid, parts in self._grouped_runs(self._ids(topics), chunks):
             topic, layout = self.channels[cid].topic, self._layout(cid)
-            times = rows[:, 15:23].copy().view("<i8").reshape(-1)
-            if layout is None:
-                cols = columns([json.loads(r[31:].tobytes()) for r in rows], times.tolist())
-            else:
-                cols = layout.decode(rows[:, 31:])
-                del cols["timestamp_ns"]
-                cols = _legacy(topic, cols, self)
-                cols[LOG_TIME_COLUMN] = times
+            if layout is None:  # JSON: a run holds records of one size, so the parts differ in width
+                times = [ns for rows in parts for ns in rows[:, 15:23].copy().view("<i8").reshape(-1).tolist()]
+                recs = [json.loads(r[31:].tobytes()) for rows in parts for r in rows]
+                yield topic, list(zip(times, recs)) if records else columns(recs, times)
+                continue
+            rows = np.concatenate(parts) if len(parts) > 1 else np.ascontiguousarray(parts[0])
+            cols = layout.view(rows, 31)  # no copies: a frame's 64 data bytes are seldom used
+            del cols["timestamp_ns"]
+            cols = _legacy(topic, cols, self)
+            cols[LOG_TIME_COLUMN] = rows[:, 15:23].copy().view("<i8").reshape(-1)
             yield topic, cols
 
     def read(self, topics: Iterable[str]) -> dict[str, dict[str, np.ndarray]]:
@@ -382,12 +420,14 @@ def _chunk_runs(data: bytes, channel_ids: set[int] | None) -> Iterator[tuple[int
             off += size
             continue
         k = (end - off) // size
-        rows = buf[off: off + k * size].reshape(k, size)
-        same = (rows[:, :11] == rows[0, :11]).all(axis=1)
-        n = k if same.all() else int(np.argmin(same))
-        cid = int(rows[0, 9]) | int(rows[0, 10]) << 8
+        # the records' 11-byte heads as two overlapping u8 columns (bytes 0-7 and 3-10): the
+        # first that differs ends the run; a few numpy calls per run, whatever its length
+        a = np.ndarray((k,), "<u8", data, off, (size,))
+        b = np.ndarray((k,), "<u8", data, off + 3, (size,))
+        n = int(((a == a[0]) & (b == b[0])).argmin()) or k  # 0: all alike (row 0 is)
+        cid = int(buf[off + 9]) | int(buf[off + 10]) << 8
         if channel_ids is None or cid in channel_ids:
-            yield cid, rows[:n]
+            yield cid, buf[off: off + n * size].reshape(n, size)
         off += n * size
 
 
@@ -452,25 +492,21 @@ def _legacy(topic: str, cols: dict[str, np.ndarray], log: RunLog) -> dict[str, n
     """The names frames and decoded records had in JSON logs, next to the CDR fields."""
     if topic == TOPIC_FRAMES or topic.startswith(TOPIC_DECODED_PREFIX):
         cols = {"timestamp": cols["t"], **cols}
-        cols["direction"] = np.where(cols["is_rx"], "rx", "tx")
+        cols["direction"] = _DIRECTIONS[cols["is_rx"].astype(np.intp)]
         if "bus" in cols:
             names = np.array(log.buses or ["can0"])
             cols["channel"] = names[np.minimum(cols["bus"], len(names) - 1)]
     if topic.startswith(TOPIC_DECODED_PREFIX):
         codes = cols["e2e_status"]
-        cols["e2e"] = np.array([_STATUS_NAMES.get(int(c), str(int(c))) for c in codes], dtype=str) \
-            if len(codes) < 64 else _status_names(codes)
+        cols["e2e"] = _STATUS_TABLE[codes] if codes.dtype == np.uint8 else \
+            np.array([_STATUS_NAMES.get(int(c), str(int(c))) for c in codes], dtype=str)
     return cols
 
 
-def _status_names(codes: np.ndarray) -> np.ndarray:
-    uniq, inv = np.unique(codes, return_inverse=True)
-    names = np.array([_STATUS_NAMES.get(int(c), str(int(c))) for c in uniq], dtype=str)
-    return names[inv]
-
-
+_DIRECTIONS = np.array(["tx", "rx"])
 _STATUS_NAMES = {int(s): s.name for s in E2EStatus} | {FRAME_CHECK_BASE + int(s): s.name for s in FrameStatus} \
     | {255: ""}
+_STATUS_TABLE = np.array([_STATUS_NAMES.get(c, str(c)) for c in range(256)], dtype=str)
 
 
 # ---------------------------------------------------------------------------- opening
