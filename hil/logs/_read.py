@@ -23,7 +23,8 @@ import itertools
 import json
 import os
 import struct
-from collections import Counter
+from collections import Counter, deque
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from operator import itemgetter
@@ -66,6 +67,7 @@ from ._mcap import (
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 LOG_TIME_COLUMN = "log_time_ns"
+READ_AHEAD = 2  # chunks decompressed ahead of the one in use (RunLog._chunk_datas)
 GROUP_BYTES = 4 << 20  # decompressed chunk bytes whose runs iter_blocks joins into one block per channel
 # A damaged record can fail in the parser (struct.error, McapError), the decompressor (zstd and
 # lz4 raise their own types) or the CRC check (ValueError): all of them mean "stop here".
@@ -161,15 +163,25 @@ class RunLog:
 
     def _chunk_datas(self, chunks: Iterable[ChunkRef]) -> Iterator[bytes]:
         """Each chunk's records, decompressed and CRC-checked, in file order. Stops quietly at a
-        chunk that does not decompress or fails its CRC, recording why in .damaged."""
-        with open(self.path, "rb") as f:
-            for ref in chunks:
-                try:
-                    data = _chunk_data(f, ref)
-                except _DAMAGE as exc:
-                    self.damaged = f"chunk at offset {ref.offset}: {type(exc).__name__}: {exc}"
-                    return
-                yield data
+        chunk that does not decompress or fails its CRC, recording why in .damaged.
+
+        A worker thread reads and decompresses up to READ_AHEAD chunks ahead: the decompressor
+        and the CRC release the GIL, so on a second core their cost hides behind the caller's."""
+        chunks = list(chunks)
+        with open(self.path, "rb") as f, ThreadPoolExecutor(1) as pool:
+            ahead = deque(pool.submit(_chunk_data, f, ref) for ref in chunks[:READ_AHEAD])
+            try:
+                for i, ref in enumerate(chunks):
+                    if i + READ_AHEAD < len(chunks):
+                        ahead.append(pool.submit(_chunk_data, f, chunks[i + READ_AHEAD]))
+                    try:
+                        data = ahead.popleft().result()
+                    except _DAMAGE as exc:
+                        self.damaged = f"chunk at offset {ref.offset}: {type(exc).__name__}: {exc}"
+                        return
+                    yield data
+            finally:
+                pool.shutdown(cancel_futures=True)  # stopped early (damage, or the caller): no further
 
     def _grouped_runs(self, channel_ids: set[int], chunks: Iterable[ChunkRef]
                       ) -> Iterator[tuple[int, list[np.ndarray]]]:
