@@ -432,11 +432,11 @@ def _chunk_runs(data: bytes, channel_ids: set[int] | None) -> Iterator[tuple[int
             off += size
             continue
         k = (end - off) // size
-        # the records' 11-byte heads as two overlapping u8 columns (bytes 0-7 and 3-10): the
-        # first that differs ends the run; a few numpy calls per run, whatever its length
-        a = np.ndarray((k,), "<u8", data, off, (size,))
-        b = np.ndarray((k,), "<u8", data, off + 3, (size,))
-        n = int(((a == a[0]) & (b == b[0])).argmin()) or k  # 0: all alike (row 0 is)
+        if k == 1 or data[off + size: off + size + 11] != data[off: off + 11]:
+            n = 1  # a record of its own (JSON records differ in size): no numpy
+        else:  # the 11-byte heads of the rows that could follow, as one void column
+            heads = np.ndarray((k,), "V11", data, off, (size,))
+            n = int((heads != heads[0]).argmax()) or k  # 0: none differs
         cid = int(buf[off + 9]) | int(buf[off + 10]) << 8
         if channel_ids is None or cid in channel_ids:
             yield cid, buf[off: off + n * size].reshape(n, size)
