@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import math
 import tempfile
-from collections import Counter, deque
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -39,9 +39,11 @@ from hil.logs import (
     TOPIC_TRUTH,
     LogReadError,
     RunLog,
+    columns,
     json_safe,
     open_log,
 )
+from hil.logs._read import LOG_TIME_COLUMN
 
 from . import _figures
 
@@ -97,6 +99,7 @@ E2E_OK = frozenset(s.name for s in VALID_STATUSES)  # AUTOSAR: data usable, by n
 BATCH = 8192  # rows converted to numpy at a time
 WINDOW_MARGIN_S = 0.5  # raw rows kept either side of the zoomed regenerative window (RegenWindow)
 WINDOW_GAP_S = 0.1  # regenerative samples closer than this belong to one window
+DIRECTIONS = np.array(["tx", "rx"])  # a CDR frame's is_rx as the direction's name
 
 
 @dataclass(frozen=True)
@@ -143,6 +146,12 @@ class Trace:
         if len(self._rows) >= BATCH:
             self._flush()
 
+    def add_rows(self, a: np.ndarray) -> None:
+        """add() for each row of an (n, 1 + len(keys)) float64 array, in order (a block)."""
+        self._flush()
+        if len(a):
+            self._take(a)
+
     def _flush(self) -> None:
         if not self._rows:
             return
@@ -151,6 +160,9 @@ class Trace:
         except (TypeError, ValueError):  # a string where a number was expected
             a = np.array([[_number(v) for v in r] for r in self._rows], dtype=np.float64)
         self._rows = []
+        self._take(a)
+
+    def _take(self, a: np.ndarray) -> None:
         self._count += len(a)
         if self._lo is None:
             if self._count <= self.raw_limit:
@@ -169,6 +181,13 @@ class Trace:
         assert self._lo is not None and self._hi is not None and self._n is not None
         a = a[np.isfinite(a[:, 0])]
         idx = np.clip(((a[:, 0] - self.t_lo) * self.scale).astype(np.int64), 0, self.bins - 1)
+        if len(idx) and (idx[1:] >= idx[:-1]).all():  # rows in time order: a column's rows are one slice
+            starts = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
+            col = idx[starts]
+            self._lo[col] = np.fmin(self._lo[col], np.fmin.reduceat(a[:, 1:], starts))
+            self._hi[col] = np.fmax(self._hi[col], np.fmax.reduceat(a[:, 1:], starts))
+            self._n[col] += np.diff(np.r_[starts, len(idx)])
+            return
         np.fmin.at(self._lo, idx, a[:, 1:])  # fmin/fmax: NaN samples do not erase a column
         np.fmax.at(self._hi, idx, a[:, 1:])
         self._n += np.bincount(idx, minlength=self.bins)
@@ -199,82 +218,116 @@ def _number(v: Any) -> float:
         return math.nan
 
 
+def _floats(cols: dict[str, np.ndarray], key: str, n: int) -> np.ndarray:
+    """A column as float64, as Trace takes values: NaN where the key is missing, null or not a
+    number."""
+    v = cols.get(key)
+    if v is None:
+        return np.full(n, np.nan)
+    if v.dtype.kind in "biuf":
+        return v.astype(np.float64)
+    return np.array([_number(x) for x in v.tolist()], dtype=np.float64)
+
+
 @dataclass
-class _Capture:
-    """One regenerative window as it streams in, with the raw rows around it."""
+class Window:
+    """One regenerative window (log times, s)."""
 
     start: float
-    end: float  # its last regenerative sample that the rows cover
-    last_on: float  # its last regenerative sample
-    traces: dict[str, Trace]
+    end: float  # its last regenerative sample; with cut, the last of the rows kept around it
     energy: float = 0.0  # J: P_rec integrated over its samples
     cut: bool = False  # longer than the rows kept: `end` is where they stop
 
 
 class RegenWindow:
-    """The regenerative windows of a run, found as the truth streams in: runs of samples with the
-    regen flag set and P_rec > 0 (the machine regenerates and the bus gains), gaps shorter than
-    `gap_s` bridged. Of the one that recovered the most energy, every stream's raw rows are kept
-    from `margin_s` before its start to `margin_s` after its end (at most `limit` each), so the
-    zoom plots samples even where the whole-run traces became envelopes; of the others only the
-    count. Times are log times (s)."""
+    """The regenerative windows of a run, found as the truth streams in a block at a time: runs of
+    samples with the regen flag set and P_rec > 0 (the machine regenerates and the bus gains),
+    gaps up to `gap_s` bridged, each with its energy (P_rec times the time since the sample
+    before, over its samples). Keeps how many there were and the one that recovered the most
+    energy (the first of equals); the window still open at a block's end carries over."""
 
-    def __init__(self, streams: dict[str, tuple[str, ...]], margin_s: float, gap_s: float, limit: int) -> None:
-        self.count = 0  # windows in the run
-        self.best: _Capture | None = None
-        self._streams = streams
-        self._margin, self._gap, self._limit = margin_s, gap_s, limit
-        self._recent: dict[str, deque] = {name: deque() for name in streams}  # the last margin_s of rows
-        self._open: list[_Capture] = []  # windows still collecting rows
+    def __init__(self, gap_s: float) -> None:
+        self.count = 0
+        self.best: Window | None = None
+        self._gap = gap_s
+        self._open: Window | None = None
         self._t_prev: float | None = None
 
-    def sample(self, t: float, p_rec: float, on: bool) -> None:
-        """One truth sample at log time t, before its rows are added: regenerative or not."""
-        dt = t - self._t_prev if self._t_prev is not None else 0.0
-        self._t_prev = t
-        for cap in [c for c in self._open if t > c.last_on + self._gap + self._margin]:
-            self._retire(cap)
-        if not on:
+    def add(self, t: np.ndarray, p_rec: np.ndarray, on: np.ndarray) -> None:
+        """A block of truth samples in order: log times, P_rec, regenerative or not."""
+        if not len(t):
             return
-        cap = next((c for c in self._open if t - c.last_on <= self._gap), None)
-        if cap is None:
+        dt = np.diff(t, prepend=t[0] if self._t_prev is None else self._t_prev)
+        self._t_prev = float(t[-1])
+        idx = np.flatnonzero(on)
+        if not idx.size:
+            return
+        t_on, energy = t[idx], p_rec[idx] * dt[idx]
+        last = self._open.end if self._open is not None else -math.inf
+        new = np.diff(t_on, prepend=last) > self._gap  # True: starts a window
+        group = np.cumsum(new)  # 0: the samples that continue the open window
+        sums = np.bincount(group, weights=energy)
+        ends = np.r_[np.flatnonzero(new)[1:] - 1, len(t_on) - 1]  # each new window's last sample
+        if self._open is not None and not new[0]:
+            self._open.energy += float(sums[0])
+            self._open.end = float(t_on[np.flatnonzero(new)[0] - 1] if new.any() else t_on[-1])
+        for g, (a, b) in enumerate(zip(np.flatnonzero(new), ends), start=1):
+            self._close()
             self.count += 1
-            cap = _Capture(t, t, t, self._traces())
-            for name, rows in self._recent.items():
-                for _, row in rows:
-                    cap.traces[name].add(row)
-            self._open.append(cap)
-        cap.last_on = t
-        cap.cut = cap.cut or any(tr.count >= self._limit for tr in cap.traces.values())
-        if not cap.cut:
-            cap.end = t
-        cap.energy += p_rec * dt
+            self._open = Window(float(t_on[a]), float(t_on[b]), float(sums[g]))
 
-    def add(self, stream: str, t: float, row: Any) -> None:
-        rows = self._recent[stream]
-        rows.append((t, row))
-        while t - rows[0][0] > self._margin:
-            rows.popleft()
-        for cap in self._open:
-            trace = cap.traces[stream]
-            if trace.count < self._limit:
-                trace.add(row)
-            else:  # the window goes on past what is kept: the zoom ends where the rows do (sample)
-                cap.cut = True
+    def finish(self) -> Window | None:
+        """At the end of the log: the most energetic window, None if there was none."""
+        self._close()
+        return self.best
 
-    def finish(self) -> dict[str, Trace]:
-        """At the end of the log: the rows kept around the most energetic window (none: empty)."""
-        for cap in list(self._open):
-            self._retire(cap)
-        return self.best.traces if self.best is not None else self._traces()
+    def _close(self) -> None:
+        if self._open is not None and (self.best is None or self._open.energy > self.best.energy):
+            self.best = self._open
+        self._open = None
 
-    def _traces(self) -> dict[str, Trace]:
-        return {name: Trace(keys, 0.0, 0.0, 1, self._limit) for name, keys in self._streams.items()}
 
-    def _retire(self, cap: _Capture) -> None:
-        self._open.remove(cap)
-        if self.best is None or cap.energy > self.best.energy:
-            self.best = cap
+class WindowRows:
+    """The raw rows of some streams around one window, read in a second look at that stretch of
+    the log: from `margin_s` before its start to `margin_s` after its end, and the row before
+    (so a held signal's step starts at the edge), at most `limit` rows a stream; a stream with
+    more is cut where its kept rows stop. So the zoom plots samples even where the whole-run
+    traces became envelopes."""
+
+    def __init__(self, window: Window, streams: dict[str, tuple[str, ...]], margin_s: float, limit: int) -> None:
+        self.lo, self.hi = window.start - margin_s, window.end + margin_s
+        self._keys, self._limit = streams, limit
+        self._before: dict[str, np.ndarray] = {}
+        self._rows: dict[str, list[np.ndarray]] = {name: [] for name in streams}
+        self._kept = dict.fromkeys(streams, 0)
+        self.dropped: dict[str, float] = {}  # the cut streams: time of their first row not kept
+
+    def add(self, stream: str, a: np.ndarray) -> None:
+        """A block of the stream's rows (t first), in time order."""
+        t = a[:, 0]
+        if not self._kept[stream]:
+            before = np.flatnonzero(t < self.lo)
+            if before.size:
+                self._before[stream] = a[before[-1]]
+        inside = a[(t >= self.lo) & (t <= self.hi)]
+        room = self._limit - self._kept[stream] - (stream in self._before)
+        if len(inside) > room:
+            room = max(room, 0)
+            self.dropped.setdefault(stream, float(inside[room, 0]))
+            inside = inside[:room]
+        self._rows[stream].append(inside)
+        self._kept[stream] += len(inside)
+
+    def traces(self) -> dict[str, Trace]:
+        out = {}
+        for name, keys in self._keys.items():
+            tr = Trace(keys, 0.0, 0.0, 1, self._limit)
+            if name in self._before:
+                tr.add_rows(self._before[name][None, :])
+            for rows in self._rows[name]:
+                tr.add_rows(rows)
+            out[name] = tr
+        return out
 
 
 # ---------------------------------------------------------------------------- bus statistics
@@ -296,7 +349,7 @@ class CycleStats:
     gaps: int = 0  # periods longer than 1.5 cycles: a frame missing or late
 
     def add_many(self, ts: np.ndarray) -> None:
-        """add() for each time of `ts` in order, with numpy."""
+        """The next frames' times, in order."""
         if not len(ts):
             return
         dt = np.diff(ts, prepend=self.last) if self.count else np.diff(ts)
@@ -309,20 +362,6 @@ class CycleStats:
             self.first = float(ts[0])
         self.last = float(ts[-1])
         self.count += len(ts)
-
-    def add(self, t: float) -> None:
-        if self.count:
-            dt = t - self.last
-            if dt < self.dt_min:
-                self.dt_min = dt
-            if dt > self.dt_max:
-                self.dt_max = dt
-            if self.cycle_ms and dt > 1.5e-3 * self.cycle_ms:
-                self.gaps += 1
-        else:
-            self.first = t
-        self.last = t
-        self.count += 1
 
     @property
     def mean_ms(self) -> float:
@@ -497,31 +536,29 @@ def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
     log = _open(path)
     cycles, dbc_source = _cycle_table(log)
     scan = _Scan(log, cycles, opt)
-    # the low-rate topics a record at a time; frames and decoded signals (millions in a long run)
-    # a block at a time, with numpy
-    handlers = {TOPIC_TRUTH: scan.truth_record, TOPIC_LEDGER: scan.ledger_record,
-                TOPIC_ECU_STATUS: scan.ecu_record, TOPIC_PACING: scan.pacing_record, TOPIC_EVENTS: scan.event}
-    for topic, ns, rec in log.iter_records(list(handlers)):
-        handlers[topic](ns, rec)
-    bulk = [TOPIC_FRAMES] + [t for t in log.topics if t.startswith(TOPIC_DECODED_PREFIX)]
-    for topic, cols in log.iter_blocks(bulk):
-        if topic == TOPIC_FRAMES:
-            scan.frame_block(cols)
+    # every topic in one pass, a block at a time with numpy; events and pacing as logged
+    handlers = {TOPIC_TRUTH: scan.truth_block, TOPIC_LEDGER: scan.ledger_block, TOPIC_ECU_STATUS: scan.ecu_block,
+                TOPIC_PACING: scan.pacing_block, TOPIC_EVENTS: scan.event_block, TOPIC_FRAMES: scan.frame_block}
+    decoded = [t for t in log.topics if t.startswith(TOPIC_DECODED_PREFIX)]
+    for topic, block in log.iter_blocks(list(handlers) + decoded, records=True):
+        if topic in handlers:
+            handlers[topic](block)
         else:
-            scan.decoded_block(topic[len(TOPIC_DECODED_PREFIX):], cols)
+            scan.decoded_block(topic[len(TOPIC_DECODED_PREFIX):], _columns_of(block))
+    use_status = bool(scan.ecu.count or not scan.ecu_fallback.count)
     label, name = _controller(log)
-    if not name and scan.ecu_type is not None:
+    ecu_type = scan.ecu_type if use_status else scan.ecu_type_decoded
+    if not name and ecu_type is not None:
         from hil.contract import ControllerType
 
         try:
-            name = ControllerType(scan.ecu_type).name.lower()
+            name = ControllerType(ecu_type).name.lower()
         except ValueError:
             pass
     offset = scan.t_offset if scan.t_offset is not None else scan.t_lo
     end = (scan.t_plant_last if math.isfinite(scan.t_plant_last) else scan.t_hi) - offset
-    zoom = scan.window.finish()
-    best = scan.window.best
-    use_status = scan.ecu.count or not scan.ecu_fallback.count
+    best = scan.window.finish()
+    zoom = scan.zoom(log, best, use_status)
     run = RunData(
         path=path, label=label or name or path.stem, controller=name or label or "?",
         plan=_plan_name(log), complete=log.complete, truncated_bytes=log.truncated_bytes,
@@ -532,7 +569,7 @@ def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
         run_end=dict(log.metadata.get("run_end", {})), truth=scan.truth, ledger=scan.ledger,
         ecu=scan.ecu if use_status else scan.ecu_fallback, t_offset=offset, t_end=end,
         U_br=_param(log, "bus.U_br", U_BR_DEFAULT), u_dc_ref=_param(log, "bus.u_dc_ref", U_DC_REF_DEFAULT),
-        dbc=dbc_source, zoom_truth=zoom["truth"], zoom_ecu=zoom["ecu" if use_status else "ecu_fallback"],
+        dbc=dbc_source, zoom_truth=zoom["truth"], zoom_ecu=zoom["ecu"],
         regen=(best.start - offset, best.end - offset) if best is not None else None,
         regen_energy=best.energy if best is not None else 0.0, regen_count=scan.window.count, created=_created(log),
     )
@@ -561,7 +598,7 @@ def _open(path: Path) -> RunLog:
 
 
 class _Scan:
-    """What read_run gathers from the records of one log, topic by topic."""
+    """What read_run gathers from the blocks of one log (RunLog.iter_blocks), topic by topic."""
 
     def __init__(self, log: RunLog, cycles: dict[int, tuple[str, int]], opt: ReportOptions) -> None:
         if log.chunks:
@@ -579,8 +616,7 @@ class _Scan:
         self.ledger = self._trace(LEDGER_KEYS)
         self.ecu = self._trace(ECU_KEYS)
         self.ecu_fallback = self._trace(ECU_KEYS)  # from /can/decoded/EcuStatus if no /ecu/status
-        self.window = RegenWindow({"truth": TRUTH_KEYS + ("T_exc",), "ecu": ECU_KEYS, "ecu_fallback": ECU_KEYS},
-                                  WINDOW_MARGIN_S, WINDOW_GAP_S, opt.raw_limit)
+        self.window = RegenWindow(WINDOW_GAP_S)
         self.bus: dict[tuple[int, str], CycleStats] = {}
         self.e2e: dict[str, Counter] = {}
         self.events: list[dict[str, Any]] = []
@@ -589,109 +625,180 @@ class _Scan:
         self.error_frames = 0
         self.t_offset: float | None = None
         self.t_plant_last = math.nan
-        self.ecu_type: int | None = None
+        self.ecu_type: int | None = None  # the last controller type of /ecu/status
+        self.ecu_type_decoded: int | None = None  # ... of the decoded EcuStatus frames
 
     def _trace(self, keys: tuple[str, ...]) -> Trace:
         return Trace(keys, self.t_lo, self.t_hi, self.opt.bins, self.opt.raw_limit)
 
-    def frame(self, ns: int, rec: dict[str, Any]) -> None:
-        direction = rec.get("direction", "?")
-        self.frames[direction] += 1
-        if rec.get("is_error"):
-            self.error_frames += 1
-            return
-        key = (int(rec["id"]), direction)
-        st = self.bus.get(key)
-        if st is None:
-            name, cycle = self.cycles.get(key[0], ("", 0))
-            st = self.bus[key] = CycleStats(key[0], direction, name, cycle)
-        st.add(float(rec["timestamp"]))
+    def _t(self, cols: dict[str, np.ndarray]) -> np.ndarray:
+        return (cols[LOG_TIME_COLUMN] - self.ns0) * 1e-9
 
-    def frame_block(self, cols: dict[str, np.ndarray]) -> None:
-        """frame() for a block of frames (RunLog.iter_blocks columns)."""
-        direction = cols["direction"]
-        for d, n in zip(*np.unique(direction, return_counts=True)):
-            self.frames[str(d)] += int(n)
-        err = cols["is_error"].astype(bool)
-        self.error_frames += int(np.count_nonzero(err))
-        ids, ts = cols["id"][~err], cols["timestamp"][~err].astype(float)
-        direction = direction[~err]
-        for fid, d in set(zip(ids.tolist(), direction.tolist())):
-            key = (int(fid), str(d))
-            st = self.bus.get(key)
+    def frame_block(self, block: Any) -> None:
+        """Frame counts and each message's cycle statistics, a block of frames at a time."""
+        cols = _columns_of(block)
+        if "is_rx" in cols:  # CDR frames: the direction as a flag, no strings to sort
+            names, code = DIRECTIONS, cols["is_rx"].astype(np.int64)
+        else:
+            names, code = np.unique(cols["direction"], return_inverse=True)
+        for d, n in zip(names.tolist(), np.bincount(code, minlength=len(names)).tolist()):
+            if n:
+                self.frames[str(d)] += n
+        ok = ~cols["is_error"].astype(bool)
+        self.error_frames += int(len(ok) - np.count_nonzero(ok))
+        # each (id, direction)'s frames in order, grouped by one stable sort
+        key = cols["id"][ok].astype(np.int64) * len(names) + code[ok]
+        order = np.argsort(key, kind="stable")
+        key, ts = key[order], cols["timestamp"][ok][order].astype(float)
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else key
+        for a, b in zip(starts.tolist(), np.r_[starts[1:], len(key)].tolist()):
+            fid, d = divmod(int(key[a]), len(names))
+            st = self.bus.get((fid, str(names[d])))
             if st is None:
-                name, cycle = self.cycles.get(key[0], ("", 0))
-                st = self.bus[key] = CycleStats(key[0], key[1], name, cycle)
-            st.add_many(ts[(ids == fid) & (direction == d)])
+                name, cycle = self.cycles.get(fid, ("", 0))
+                st = self.bus[(fid, str(names[d]))] = CycleStats(fid, str(names[d]), name, cycle)
+            st.add_many(ts[a:b])
 
     def decoded_block(self, name: str, cols: dict[str, np.ndarray]) -> None:
-        """decoded() for a block: the E2E status counts with numpy; EcuStatus (100 Hz) row by row."""
+        """E2E status counts; EcuStatus also the ECU trace's fallback (older logs: no /ecu/status)."""
         counts = self.e2e.get(name)
         if counts is None:
             counts = self.e2e[name] = Counter()
         status = cols.get("e2e")
         if status is None:
-            status = np.full(len(cols["log_time_ns"]), "", dtype=str)
-        for s, n in zip(*np.unique(status, return_counts=True)):
+            status = np.full(len(cols[LOG_TIME_COLUMN]), "", dtype=str)
+        if "e2e_status" in cols:  # CDR: count the codes (no strings to sort), name each once
+            _, first, n = np.unique(cols["e2e_status"], return_index=True, return_counts=True)
+            found = sorted(zip(status[first].tolist(), n.tolist()))  # by name, as np.unique of the names
+        else:
+            found = zip(*np.unique(status, return_counts=True))
+        for s, n in found:
             counts[str(s)] += int(n)
         if name == "EcuStatus":
-            keys = [k for k in cols if k != "log_time_ns"]
-            lists = {k: cols[k].tolist() for k in keys}
-            for i, ns in enumerate(cols["log_time_ns"].tolist()):
-                self.decoded(name, ns, {k: v[i] for k, v in lists.items()}, count=False)
+            self.ecu_fallback.add_rows(self.ecu_frame_rows(cols))
+            n = len(cols[LOG_TIME_COLUMN])
+            self.ecu_type_decoded = _last_int(_floats(cols, "ControllerType", n), self.ecu_type_decoded)
 
-    def truth_record(self, ns: int, rec: dict[str, Any]) -> None:
-        t = (ns - self.ns0) * 1e-9
+    def truth_block(self, block: Any) -> None:
+        cols = _columns_of(block)
+        t, rows = self.truth_rows(cols)
+        if not len(t):
+            return
         if self.t_offset is None:  # log time of plant time 0 (realtime logs run on CLOCK_MONOTONIC)
-            plant_t = _number(rec.get("t"))
-            self.t_offset = t - plant_t if math.isfinite(plant_t) else t
-        row = [t] + [rec.get(k) for k in TRUTH_KEYS]
-        om, pa = rec.get("omega_m"), rec.get("P_SAT_ava")
-        ok = isinstance(om, (int, float)) and isinstance(pa, (int, float)) and abs(om) >= OMEGA_MIN
-        row.append(pa / abs(om) if ok else 0.0)
-        self.truth.add(row)
-        p_rec = _number(rec.get("P_rec"))
-        self.window.sample(t, p_rec, bool(rec.get("regen")) and p_rec > 0)
-        self.window.add("truth", t, row)
-        self.t_plant_last = t
+            plant_t = _number(cols["t"][0]) if "t" in cols else math.nan
+            self.t_offset = float(t[0]) - plant_t if math.isfinite(plant_t) else float(t[0])
+        self.truth.add_rows(rows)
+        self.window.add(t, *_regen(rows))
+        self.t_plant_last = float(t[-1])
 
-    def decoded(self, name: str, ns: int, rec: dict[str, Any], count: bool = True) -> None:
-        if count:
-            counts = self.e2e.get(name)
-            if counts is None:
-                counts = self.e2e[name] = Counter()
-            counts[str(rec.get("e2e", ""))] += 1
-        if name == "EcuStatus":
-            row = ((ns - self.ns0) * 1e-9, rec.get("LesoDisturbance"), None, rec.get("LesoBusVoltage"))
-            self.ecu_fallback.add(row)
-            self.window.add("ecu_fallback", row[0], row)
-            ct = rec.get("ControllerType")
-            if isinstance(ct, (int, float)) and math.isfinite(ct):
-                self.ecu_type = int(ct)
+    def truth_rows(self, cols: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """(t, rows): the truth trace's rows, t then TRUTH_KEYS then T_exc = P_SAT_ava / |omega_m|
+        (0 below OMEGA_MIN, where it is not defined)."""
+        t = self._t(cols)
+        n = len(t)
+        vals = {k: _floats(cols, k, n) for k in TRUTH_KEYS}
+        om = np.abs(vals["omega_m"])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t_exc = np.where(om >= OMEGA_MIN, vals["P_SAT_ava"] / om, 0.0)
+        return t, np.column_stack([t, *vals.values(), t_exc])
 
-    def ledger_record(self, ns: int, rec: dict[str, Any]) -> None:
-        self.ledger_last = rec
-        if rec.get("final"):
-            self.ledger_final = rec
-        self.ledger.add([(ns - self.ns0) * 1e-9] + [rec.get(k) for k in LEDGER_KEYS])
+    def ecu_rows(self, cols: dict[str, np.ndarray]) -> np.ndarray:
+        """/ecu/status rows: t, then ECU_KEYS (older logs: the DBC's names)."""
+        t = self._t(cols)
+        n = len(t)
+        dist = "leso_disturbance" if "leso_disturbance" in cols else "LesoDisturbance"
+        volt = "leso_bus_voltage" if "leso_bus_voltage" in cols else "LesoBusVoltage"
+        return np.column_stack((t, _floats(cols, dist, n), _floats(cols, "control_action", n), _floats(cols, volt, n)))
 
-    def ecu_record(self, ns: int, rec: dict[str, Any]) -> None:
-        """/ecu/status: the ECU's quantities (leso_disturbance, controller_type, ...; older logs: DBC names)."""
-        row = ((ns - self.ns0) * 1e-9, rec.get("leso_disturbance", rec.get("LesoDisturbance")), rec.get("control_action"),
-               rec.get("leso_bus_voltage", rec.get("LesoBusVoltage")))
-        self.ecu.add(row)
-        self.window.add("ecu", row[0], row)
-        ct = rec.get("controller_type")
-        if isinstance(ct, (int, float)) and math.isfinite(ct):
-            self.ecu_type = int(ct)
+    def ecu_frame_rows(self, cols: dict[str, np.ndarray]) -> np.ndarray:
+        """Decoded EcuStatus rows in the layout of ecu_rows (the frame carries no control action)."""
+        t = self._t(cols)
+        n = len(t)
+        return np.column_stack((t, _floats(cols, "LesoDisturbance", n), np.full(n, np.nan),
+                                _floats(cols, "LesoBusVoltage", n)))
 
-    def pacing_record(self, ns: int, rec: dict[str, Any]) -> None:
-        self.pacing_last = rec
-        if rec.get("final"):
-            self.pacing_final = rec
+    def ecu_block(self, block: Any) -> None:
+        """/ecu/status: the ECU's quantities (leso_disturbance, controller_type, ...)."""
+        cols = _columns_of(block)
+        self.ecu.add_rows(self.ecu_rows(cols))
+        self.ecu_type = _last_int(_floats(cols, "controller_type", len(cols[LOG_TIME_COLUMN])), self.ecu_type)
 
-    def event(self, ns: int, rec: dict[str, Any]) -> None:
-        self.events.append(rec)
+    def ledger_block(self, block: Any) -> None:
+        cols = _columns_of(block)
+        t = self._t(cols)
+        self.ledger.add_rows(np.column_stack([t] + [_floats(cols, k, len(t)) for k in LEDGER_KEYS]))
+        self.ledger_last, self.ledger_final = _last_and_final(block, self.ledger_last, self.ledger_final)
+
+    def pacing_block(self, block: Any) -> None:
+        self.pacing_last, self.pacing_final = _last_and_final(block, self.pacing_last, self.pacing_final)
+
+    def event_block(self, block: Any) -> None:
+        self.events += _records_of(block)
+
+    def zoom(self, log: RunLog, best: Window | None, use_status: bool) -> dict[str, Trace]:
+        """The raw truth and ECU rows around the most energetic regenerative window, read again
+        from the chunks that hold them (WindowRows); a window longer than the rows kept ends
+        where they stop (best.end, best.cut)."""
+        streams = {"truth": TRUTH_KEYS + ("T_exc",), "ecu": ECU_KEYS}
+        if best is None:
+            return {name: Trace(keys, 0.0, 0.0, 1, self.opt.raw_limit) for name, keys in streams.items()}
+        rows = WindowRows(best, streams, WINDOW_MARGIN_S, self.opt.raw_limit)
+        ecu_topic = TOPIC_ECU_STATUS if use_status else TOPIC_DECODED_PREFIX + "EcuStatus"
+        span = [self.ns0 + round(x * 1e9) for x in (rows.lo, rows.hi)]
+        for topic, block in log.iter_blocks([TOPIC_TRUTH, ecu_topic], records=True, start_ns=span[0], end_ns=span[1]):
+            cols = _columns_of(block)
+            if topic == TOPIC_TRUTH:
+                rows.add("truth", self.truth_rows(cols)[1])
+            else:
+                rows.add("ecu", self.ecu_rows(cols) if use_status else self.ecu_frame_rows(cols))
+        traces = rows.traces()
+        if rows.dropped:  # the zoom ends where the kept rows stop: at the last regenerative sample before
+            t, ys = traces["truth"].series()
+            p_rec, on = _regen(np.column_stack([t] + [ys[k] for k in TRUTH_KEYS]))
+            t_on = t[on & (t < min(rows.dropped.values()))]
+            best.end, best.cut = (float(t_on[-1]) if t_on.size else best.start), True
+        return traces
+
+
+def _regen(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(P_rec, regenerative) of truth rows: the regen flag set and P_rec > 0."""
+    p_rec, flag = rows[:, 1 + TRUTH_KEYS.index("P_rec")], rows[:, 1 + TRUTH_KEYS.index("regen")]
+    return p_rec, (np.nan_to_num(flag) != 0) & (p_rec > 0)
+
+
+def _last_int(v: np.ndarray, before: int | None) -> int | None:
+    """The last finite value of v as an int, else `before`."""
+    finite = v[np.isfinite(v)]
+    return int(finite[-1]) if finite.size else before
+
+
+def _columns_of(block: Any) -> dict[str, np.ndarray]:
+    """A block of RunLog.iter_blocks(records=True) as columns (a JSON channel's records too)."""
+    if not isinstance(block, list):
+        return block
+    cols = columns([rec for _, rec in block])
+    cols[LOG_TIME_COLUMN] = np.array([ns for ns, _ in block], dtype=np.int64)
+    return cols
+
+
+def _records_of(block: Any) -> list[dict[str, Any]]:
+    """A block's records as logged (a CDR channel's: a dict of Python values per row)."""
+    if isinstance(block, list):
+        return [rec for _, rec in block]
+    return [_row(block, i) for i in range(len(block[LOG_TIME_COLUMN]))]
+
+
+def _row(cols: dict[str, np.ndarray], i: int) -> dict[str, Any]:
+    return {k: v[i].tolist() for k, v in cols.items() if k != LOG_TIME_COLUMN}
+
+
+def _last_and_final(block: Any, last: Any, final: Any) -> tuple[Any, Any]:
+    """(last record, last record with `final` set) as logged, after the block (`last`, `final`:
+    so far)."""
+    if isinstance(block, list):
+        return block[-1][1], next((rec for _, rec in reversed(block) if rec.get("final")), final)
+    finals = np.flatnonzero(block["final"].astype(bool)) if "final" in block else []
+    return _row(block, len(block[LOG_TIME_COLUMN]) - 1), _row(block, int(finals[-1])) if len(finals) else final
 
 
 def _assertion(e: dict[str, Any]) -> dict[str, Any]:

@@ -16,7 +16,15 @@ from PIL import Image
 
 from hil.logs import open_log
 from hil.report import _figures as F
-from hil.report._report import RegenWindow, ReportOptions, _assertion_table, _names, read_run
+from hil.report._report import (
+    RegenWindow,
+    ReportOptions,
+    Window,
+    WindowRows,
+    _assertion_table,
+    _names,
+    read_run,
+)
 from tests.report.test_report import write_run
 
 DT = 1e-3  # write_run's default truth period
@@ -154,27 +162,44 @@ def test_zoom_of_a_long_run_plots_samples_not_the_envelope(tmp_path) -> None:
 
 
 def test_regen_window_bridges_gaps_keeps_margins_and_picks_the_most_energy() -> None:
-    win = RegenWindow({"truth": ("p",)}, margin_s=0.05, gap_s=0.02, limit=1000)
     t = np.round(np.arange(0.0, 2.0, 0.01), 6)
     p = np.where((t >= 0.3) & (t < 0.5), 1.0, 0.0)  # a small window with a 10 ms hole
     p[t == 0.4] = 0.0
     p = np.where((t >= 1.0) & (t < 1.4), 2.0, p)  # the big one
     p = np.where((t >= 1.45) & (t < 1.5), 2.0, p)  # 50 ms later: a window of its own
-    for ti, pi in zip(t, p):
-        win.sample(ti, pi, pi > 0)
-        win.add("truth", ti, (ti, pi))
-    kept = win.finish()["truth"].series()[0]
-    assert win.count == 3
-    assert (win.best.start, win.best.end) == pytest.approx((1.0, 1.39))
-    assert win.best.energy == pytest.approx(2.0 * 0.4, rel=0.03)
-    assert kept[0] == pytest.approx(0.95) and kept[-1] == pytest.approx(1.39 + 0.02 + 0.05, abs=0.011)
-    cut = RegenWindow({"truth": ("p",)}, margin_s=0.05, gap_s=0.02, limit=20)
-    for ti in t:
-        on = 1.0 <= ti < 1.4
-        cut.sample(ti, 1.0, on)
-        cut.add("truth", ti, (ti, 1.0))
-    rows = cut.finish()["truth"].series()[0]
-    assert len(rows) == 20 and cut.best.cut and cut.best.end <= rows[-1]  # the zoom ends where its rows do
+    found = []
+    for blocks in (1, 7, len(t)):  # however the truth is split into blocks, windows span them
+        win = RegenWindow(gap_s=0.02)
+        for a in np.array_split(np.arange(len(t)), blocks):
+            win.add(t[a], p[a], p[a] > 0)
+        best = win.finish()
+        assert win.count == 3
+        assert (best.start, best.end) == pytest.approx((1.0, 1.39))
+        assert best.energy == pytest.approx(2.0 * 0.4, rel=0.03)
+        found.append(best)
+    assert found[0].energy == pytest.approx(found[1].energy, rel=1e-12) == pytest.approx(found[2].energy, rel=1e-12)
+    rows = np.column_stack((t, p))
+    around = WindowRows(found[0], {"truth": ("p",)}, margin_s=0.05, limit=1000)
+    for block in np.array_split(rows, 5):
+        around.add("truth", block)
+    kept = around.traces()["truth"].series()[0]
+    # margin_s either side, and the row before (a held signal's step starts at the zoom's edge)
+    assert kept[0] == pytest.approx(0.94) and kept[1] == pytest.approx(0.95) and kept[-1] == pytest.approx(1.44)
+    assert not around.dropped
+    cut = WindowRows(Window(1.0, 1.39), {"truth": ("p",)}, margin_s=0.05, limit=20)
+    for block in np.array_split(rows, 5):
+        cut.add("truth", block)
+    kept = cut.traces()["truth"].series()[0]
+    assert len(kept) == 20 and cut.dropped["truth"] == pytest.approx(kept[-1] + 0.01)  # at most `limit` rows
+
+
+def test_zoom_of_a_window_longer_than_the_rows_kept_ends_where_they_stop(tmp_path) -> None:
+    w = write_run(tmp_path / "cut.mcap", "ladrc", duration=4.0, dt=0.01, frames=False)
+    run = read_run(w.path, ReportOptions(bins=50, raw_limit=60))  # 0.6 s window + margins: 160 rows
+    t = run.zoom_truth.series()[0] - run.t_offset
+    assert len(t) == 60 and run.zoom_ecu.count <= 60
+    a, b = run.regen
+    assert a == pytest.approx(RETURN[0], abs=0.011) and b < RETURN[1] - 0.1 and b <= t[-1]
 
 
 # ---------------------------------------------------------------------------- the LESO
