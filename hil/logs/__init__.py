@@ -17,7 +17,6 @@ from ._export import (
     iter_messages,
     log_messages,
 )
-from ._live import LIVE_ENCODINGS, LIVE_HOST, LIVE_PORT, LIVE_SUBPROTOCOL, LiveChannel, LiveView, WallClockHold
 from ._mcap import (
     DEFAULT_CHUNK_SIZE,
     DEFAULT_COMPRESSION,
@@ -50,13 +49,19 @@ __all__ = [
 ]
 
 _OBSERVER = ("LogObserver", "LOG_LEVELS", "new_log_path")
+_LIVE = ("LIVE_ENCODINGS", "LIVE_HOST", "LIVE_PORT", "LIVE_SUBPROTOCOL", "LiveChannel", "LiveView", "WallClockHold")
 
 
 def __getattr__(name: str) -> object:
-    # The observer is imported on first use (python-can imports this package for its .mcap
-    # plugin whenever a program opens any log); the live view imports hil.driver anyway.
+    # The observer and the live view are imported on first use: python-can imports this package
+    # for its .mcap plugin whenever a program opens any log, and the live view brings in
+    # hil.driver (numba, the plant) and foxglove, half a second that a reader does not need.
     if name in _OBSERVER:
         from . import _observer
 
         return getattr(_observer, name)
+    if name in _LIVE:
+        from . import _live
+
+        return getattr(_live, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
