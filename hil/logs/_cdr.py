@@ -72,6 +72,7 @@ class Layout:
         self.keys = tuple(f.name for f in self.fields)
         self._arrays = {f.name: f.count for f in self.fields if f.count}
         self._integers = {f.name for f in self.fields if not f.count and np.dtype(PRIMITIVES[f.type]).kind in "iu"}
+        self._views: dict[tuple[int, int], np.dtype] = {}  # view()'s dtypes by (offset, record size)
 
     @property
     def text(self) -> str:
@@ -117,9 +118,13 @@ class Layout:
         """decode() without the copies: each field a view into `records`, C-contiguous (N, record
         size) uint8 rows with the payload at `offset`, so nothing is copied that is not used (a
         frame's 64 data bytes) and the fields live as long as the rows do."""
-        fields = self.dtype.fields
-        dtype = np.dtype({"names": list(fields), "formats": [fields[k][0] for k in fields],
-                          "offsets": [fields[k][1] + offset for k in fields], "itemsize": records.shape[1]})
+        key = (offset, records.shape[1])
+        dtype = self._views.get(key)
+        if dtype is None:  # built once per record size: a dtype costs more than a block's view
+            fields = self.dtype.fields
+            dtype = self._views[key] = np.dtype({
+                "names": list(fields), "formats": [fields[k][0] for k in fields],
+                "offsets": [fields[k][1] + offset for k in fields], "itemsize": records.shape[1]})
         rows = records.view(dtype).reshape(-1)
         out = {f.name: rows[f.name] for f in self.fields}
         out["timestamp_ns"] = rows["sec"].astype(np.int64) * 1_000_000_000 + rows["nanosec"]
