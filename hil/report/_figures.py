@@ -10,6 +10,7 @@ goes into a global figure registry, nothing stays open.
 from __future__ import annotations
 
 import math
+import os
 import re
 import textwrap
 from collections.abc import Sequence
@@ -55,6 +56,34 @@ def save(plot: Plot, out_dir: Path, dpi: int) -> Path:
     plot.figure.savefig(path, dpi=dpi, metadata={"Title": " | ".join(plot.title.splitlines()),
                                                  "Description": "logs: " + ", ".join(plot.logs)})
     return path
+
+
+def save_all(plots: Sequence[Plot], out_dir: Path, dpi: int) -> list[Path]:
+    """save() for each plot, on two processes where there are two cores: a PNG is most of a
+    second of matplotlib (text, layout, Agg) that threads would take in turns (the GIL). The
+    second process is a fork that saves every other plot and exits; if it fails, this process
+    saves those plots again, so that an error is raised here."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    if len(plots) < 2 or cores < 2 or not hasattr(os, "fork"):
+        return [save(p, out_dir, dpi) for p in plots]
+    pid = os.fork()
+    if pid == 0:  # the child: its share, then out without running the parent's exit handlers
+        ok = False
+        try:
+            for p in plots[1::2]:
+                save(p, out_dir, dpi)
+            ok = True
+        finally:
+            os._exit(0 if ok else 1)
+    try:
+        for p in plots[0::2]:
+            save(p, out_dir, dpi)
+    finally:
+        _, status = os.waitpid(pid, 0)
+    if status:
+        for p in plots[1::2]:
+            save(p, out_dir, dpi)
+    return [Path(out_dir) / f"{p.stem}.png" for p in plots]
 
 
 # ---------------------------------------------------------------------------- titles

@@ -1063,7 +1063,8 @@ def make_report(logs: list[Path], out_dir: Path, options: ReportOptions | None =
         "pacing": _pacing_table(runs, names),
         "bus": _bus_table(runs, names),
     }
-    figs = [(plot, _figures.save(plot, out_dir, opt.dpi)) for plot in _figures.build(runs, names, opt)]
+    plots = _figures.build(runs, names, opt)
+    figs = list(zip(plots, _figures.save_all(plots, out_dir, opt.dpi)))
 
     warnings = [f"{r.path}: {r.problem()}" for r in runs if r.truncated]  # one line each, for the CLI
     md = _markdown(runs, names, tables, figs, opt)

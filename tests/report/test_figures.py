@@ -74,6 +74,24 @@ def test_every_figure_is_titled_with_its_runs(runs, plots, tmp_path) -> None:
     assert meta["Description"] == "logs: " + ", ".join(str(r.path) for r in runs)
 
 
+def test_save_all_writes_what_save_writes_and_redoes_a_failed_share(plots, tmp_path, monkeypatch) -> None:
+    chosen = [plots[s] for s in ("fig5a_u_dc", "fig9b_energy", "fig5b_i_q")]
+    (tmp_path / "alone").mkdir()
+    alone = [F.save(p, tmp_path / "alone", 40) for p in chosen]
+    (tmp_path / "all").mkdir()
+    paths = F.save_all(chosen, tmp_path / "all", 40)  # two processes here (2 cores), one elsewhere
+    assert [p.name for p in paths] == [p.name for p in alone]
+    assert [p.read_bytes() for p in paths] == [p.read_bytes() for p in alone]
+    # the second process failed: this one saves its share too
+    saved, real_save, real_wait = [], F.save, F.os.waitpid
+    monkeypatch.setattr(F, "save", lambda p, d, dpi: saved.append(p.stem) or real_save(p, d, dpi))
+    monkeypatch.setattr(F.os, "waitpid", lambda pid, options: (real_wait(pid, options)[0], 1 << 8))
+    (tmp_path / "redo").mkdir()
+    F.save_all(chosen, tmp_path / "redo", 40)
+    assert sorted(saved) == sorted(p.stem for p in chosen)
+    assert all((tmp_path / "redo" / p.name).read_bytes() == p.read_bytes() for p in alone)
+
+
 def test_run_line_names_plan_controller_verdict_and_when(runs) -> None:
     one = F.run_line([runs[0]], ["ladrc"])
     assert one == f"synthetic_return: ladrc PASS · {runs[0].created} · log ladrc.mcap"  # a single run: its log
