@@ -117,7 +117,8 @@ class Layout:
     def view(self, records: np.ndarray, offset: int) -> dict[str, np.ndarray]:
         """decode() without the copies: each field a view into `records`, C-contiguous (N, record
         size) uint8 rows with the payload at `offset`, so nothing is copied that is not used (a
-        frame's 64 data bytes) and the fields live as long as the rows do."""
+        frame's 64 data bytes) and the fields live as long as the rows do. No timestamp_ns: a
+        message record carries its log time ahead of the payload."""
         key = (offset, records.shape[1])
         dtype = self._views.get(key)
         if dtype is None:  # built once per record size: a dtype costs more than a block's view
@@ -126,9 +127,7 @@ class Layout:
                 "names": list(fields), "formats": [fields[k][0] for k in fields],
                 "offsets": [fields[k][1] + offset for k in fields], "itemsize": records.shape[1]})
         rows = records.view(dtype).reshape(-1)
-        out = {f.name: rows[f.name] for f in self.fields}
-        out["timestamp_ns"] = rows["sec"].astype(np.int64) * 1_000_000_000 + rows["nanosec"]
-        return out
+        return {f.name: rows[f.name] for f in self.fields}
 
 
 def parse_layout(name: str, text: str) -> Layout | None:

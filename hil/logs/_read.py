@@ -264,9 +264,7 @@ class RunLog:
                 yield topic, list(zip(times, recs)) if records else columns(recs, times)
                 continue
             rows = np.concatenate(parts) if len(parts) > 1 else np.ascontiguousarray(parts[0])
-            cols = layout.view(rows, 31)  # no copies: a frame's 64 data bytes are seldom used
-            del cols["timestamp_ns"]
-            cols = _legacy(topic, cols, self)
+            cols = _legacy(topic, layout.view(rows, 31), self)  # no copies: a frame's 64 data bytes are seldom used
             cols[LOG_TIME_COLUMN] = rows[:, 15:23].copy().view("<i8").reshape(-1)
             yield topic, cols
 
