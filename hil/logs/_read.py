@@ -25,7 +25,7 @@ import os
 import struct
 from collections import Counter, deque
 from concurrent.futures import ThreadPoolExecutor
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
@@ -237,7 +237,8 @@ class RunLog:
         for i, ns in enumerate(times):
             yield topic, ns, {k: v[i] for k, v in lists.items()}
 
-    def iter_blocks(self, topics: str | Iterable[str], *, records: bool = False, start_ns: int | None = None,
+    def iter_blocks(self, topics: str | Iterable[str], *, records: bool = False,
+                    fields: Mapping[str, Iterable[str]] | None = None, start_ns: int | None = None,
                     end_ns: int | None = None) -> Iterator[tuple[str, Any]]:
         """(topic, block) for the topics in one pass over the file, a block of consecutive
         messages of one channel at a time: a long log streamed with numpy instead of a dict per
@@ -247,10 +248,13 @@ class RunLog:
         A block is columns as channel() gives them (log_time_ns included; a CDR channel's fields
         are views of the block's rows: copy what you keep); with records=True a JSON channel's
         block is a list of (log_time_ns, record) instead, the records exactly as logged (events
-        and pacing vary in their keys). start_ns / end_ns (log time): only the chunks whose
-        messages overlap that span are read, whole (a second look at one stretch of a long log,
-        at the cost of that stretch)."""
+        and pacing vary in their keys). fields (topic -> names): that topic's columns only those,
+        and of a CDR channel then none of the JSON-era names (timestamp, direction, channel,
+        e2e; status_names() gives e2e): what is not asked for is neither copied nor derived.
+        start_ns / end_ns (log time): only the chunks whose messages overlap that span are read,
+        whole (a second look at one stretch of a long log, at the cost of that stretch)."""
         topics = [topics] if isinstance(topics, str) else list(topics)
+        keep = {t: {*names, LOG_TIME_COLUMN} for t, names in (fields or {}).items()}
         chunks = self.chunks
         if start_ns is not None or end_ns is not None:
             lo = start_ns if start_ns is not None else -(1 << 63)
@@ -261,12 +265,16 @@ class RunLog:
             if layout is None:  # JSON: a run holds records of one size, so the parts differ in width
                 times = [ns for rows in parts for ns in rows[:, 15:23].copy().view("<i8").reshape(-1).tolist()]
                 recs = [json.loads(r[31:].tobytes()) for rows in parts for r in rows]
-                yield topic, list(zip(times, recs)) if records else columns(recs, times)
-                continue
-            rows = np.concatenate(parts) if len(parts) > 1 else np.ascontiguousarray(parts[0])
-            cols = _legacy(topic, layout.view(rows, 31), self)  # no copies: a frame's 64 data bytes are seldom used
-            cols[LOG_TIME_COLUMN] = rows[:, 15:23].copy().view("<i8").reshape(-1)
-            yield topic, cols
+                if records:
+                    yield topic, list(zip(times, recs))
+                    continue
+                cols = columns(recs, times)
+            else:
+                rows = np.concatenate(parts) if len(parts) > 1 else np.ascontiguousarray(parts[0])
+                cols = layout.view(rows, 31)  # no copies: a frame's 64 data bytes are seldom used
+                cols = _legacy(topic, cols, self) if topic not in keep else cols
+                cols[LOG_TIME_COLUMN] = rows[:, 15:23].copy().view("<i8").reshape(-1)
+            yield topic, cols if topic not in keep else {k: v for k, v in cols.items() if k in keep[topic]}
 
     def read(self, topics: Iterable[str]) -> dict[str, dict[str, np.ndarray]]:
         """Several topics in one pass over the file: topic -> columns (see channel())."""
@@ -507,10 +515,15 @@ def _legacy(topic: str, cols: dict[str, np.ndarray], log: RunLog) -> dict[str, n
             names = np.array(log.buses or ["can0"])
             cols["channel"] = names[np.minimum(cols["bus"], len(names) - 1)]
     if topic.startswith(TOPIC_DECODED_PREFIX):
-        codes = cols["e2e_status"]
-        cols["e2e"] = _STATUS_TABLE[codes] if codes.dtype == np.uint8 else \
-            np.array([_STATUS_NAMES.get(int(c), str(int(c))) for c in codes], dtype=str)
+        cols["e2e"] = status_names(cols["e2e_status"])
     return cols
+
+
+def status_names(codes: np.ndarray) -> np.ndarray:
+    """A decoded record's e2e_status codes as names (the `e2e` column): E2EStatus, FrameStatus."""
+    if codes.dtype == np.uint8:  # as logged: a lookup, not a loop
+        return _STATUS_TABLE[codes]
+    return np.array([_STATUS_NAMES.get(int(c), str(int(c))) for c in codes], dtype=str)
 
 
 _DIRECTIONS = np.array(["tx", "rx"])

@@ -106,3 +106,17 @@ def test_a_caller_may_stop_early(path: Path) -> None:
     first = next(blocks)
     blocks.close()  # the read-ahead stops with it
     assert first[0] == TOPIC_TRUTH and len(first[1]["t"]) > 0 and not log.damaged
+
+
+def test_fields_keep_only_what_is_asked_for(path: Path) -> None:
+    log = open_log(path)
+    asked = {TOPIC_FRAMES: ("t", "id", "is_rx", "direction"), TOPIC_EVENTS: ("kind", "nothing")}
+    got = gather(log.iter_blocks([TOPIC_FRAMES, TOPIC_EVENTS], fields=asked))
+    frames, events = joined(got[TOPIC_FRAMES]), joined(got[TOPIC_EVENTS])
+    assert set(frames) == {"t", "id", "is_rx", "log_time_ns"}  # a CDR channel's own fields: no direction derived
+    assert set(events) == {"kind", "log_time_ns"}  # a JSON channel's keys
+    want = log.channel(TOPIC_FRAMES)
+    for k in frames:
+        np.testing.assert_array_equal(frames[k], want[k])
+    np.testing.assert_array_equal(events["kind"], log.channel(TOPIC_EVENTS)["kind"])
+    assert list(_read.status_names(np.array([0, 2], dtype=np.uint8))) == ["OK", "WRONGCRC"]
