@@ -43,7 +43,7 @@ from hil.logs import (
     json_safe,
     open_log,
 )
-from hil.logs._read import LOG_TIME_COLUMN
+from hil.logs._read import LOG_TIME_COLUMN, status_names
 
 from . import _figures
 
@@ -100,6 +100,9 @@ BATCH = 8192  # rows converted to numpy at a time
 WINDOW_MARGIN_S = 0.5  # raw rows kept either side of the zoomed regenerative window (RegenWindow)
 WINDOW_GAP_S = 0.1  # regenerative samples closer than this belong to one window
 DIRECTIONS = np.array(["tx", "rx"])  # a CDR frame's is_rx as the direction's name
+# what the report reads of frames and decoded records: CDR fields, or a JSON log's keys
+FRAME_FIELDS = ("t", "timestamp", "id", "is_rx", "direction", "is_error")
+DECODED_FIELDS = ("e2e_status", "e2e", "LesoDisturbance", "LesoBusVoltage", "ControllerType")
 
 
 @dataclass(frozen=True)
@@ -540,7 +543,8 @@ def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
     handlers = {TOPIC_TRUTH: scan.truth_block, TOPIC_LEDGER: scan.ledger_block, TOPIC_ECU_STATUS: scan.ecu_block,
                 TOPIC_PACING: scan.pacing_block, TOPIC_EVENTS: scan.event_block, TOPIC_FRAMES: scan.frame_block}
     decoded = [t for t in log.topics if t.startswith(TOPIC_DECODED_PREFIX)]
-    for topic, block in log.iter_blocks(list(handlers) + decoded, records=True):
+    fields = {TOPIC_FRAMES: FRAME_FIELDS} | {t: DECODED_FIELDS for t in decoded}  # not a frame's data, nor names
+    for topic, block in log.iter_blocks(list(handlers) + decoded, records=True, fields=fields):
         if topic in handlers:
             handlers[topic](block)
         else:
@@ -649,7 +653,8 @@ class _Scan:
         # each (id, direction)'s frames in order, grouped by one stable sort
         key = cols["id"][ok].astype(np.int64) * len(names) + code[ok]
         order = np.argsort(key, kind="stable")
-        key, ts = key[order], cols["timestamp"][ok][order].astype(float)
+        ts = cols["timestamp"] if "timestamp" in cols else cols["t"]  # a JSON frame's time, a CDR one's
+        key, ts = key[order], ts[ok][order].astype(float)
         starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else key
         for a, b in zip(starts.tolist(), np.r_[starts[1:], len(key)].tolist()):
             fid, d = divmod(int(key[a]), len(names))
@@ -664,13 +669,11 @@ class _Scan:
         counts = self.e2e.get(name)
         if counts is None:
             counts = self.e2e[name] = Counter()
-        status = cols.get("e2e")
-        if status is None:
-            status = np.full(len(cols[LOG_TIME_COLUMN]), "", dtype=str)
-        if "e2e_status" in cols:  # CDR: count the codes (no strings to sort), name each once
-            _, first, n = np.unique(cols["e2e_status"], return_index=True, return_counts=True)
-            found = sorted(zip(status[first].tolist(), n.tolist()))  # by name, as np.unique of the names
+        if "e2e" not in cols and "e2e_status" in cols:  # CDR: count the codes, then name them
+            codes, n = np.unique(cols["e2e_status"], return_counts=True)
+            found = sorted(zip(status_names(codes).tolist(), n.tolist()))  # by name, as np.unique of names
         else:
+            status = cols.get("e2e", np.full(len(cols[LOG_TIME_COLUMN]), "", dtype=str))
             found = zip(*np.unique(status, return_counts=True))
         for s, n in found:
             counts[str(s)] += int(n)
