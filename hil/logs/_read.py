@@ -24,8 +24,8 @@ import json
 import os
 import struct
 from collections import Counter, deque
-from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Iterable, Iterator, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
@@ -48,9 +48,8 @@ from mcap.records import (
 )
 from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 
-from hil.errors import LogReadError, LogValidationError
-
 from hil.contract import E2EStatus, FrameStatus
+from hil.errors import LogReadError, LogValidationError
 
 from ._cdr import Layout, parse_layout
 from ._mcap import (
@@ -187,8 +186,8 @@ class RunLog:
                       ) -> Iterator[tuple[int, list[np.ndarray]]]:
         """(channel_id, runs): a channel's runs (see _runs) of consecutive chunks of about
         GROUP_BYTES in all, a channel at a time in order of first appearance in the group; each
-        channel's runs keep their file order. A long log's small chunks so become a few large
-        blocks: numpy's cost per call, not per row, is what a chunk's share costs."""
+        channel's runs keep their file order. Why: a chunk's share of a channel is a few dozen
+        rows, and numpy costs per call, not per row."""
         group: dict[int, list[np.ndarray]] = {}
         size = 0
         for data in self._chunk_datas(chunks):

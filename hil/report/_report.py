@@ -757,7 +757,7 @@ class _Scan:
         traces = rows.traces()
         if rows.dropped:  # the zoom ends where the kept rows stop: at the last regenerative sample before
             t, ys = traces["truth"].series()
-            p_rec, on = _regen(np.column_stack([t] + [ys[k] for k in TRUTH_KEYS]))
+            _, on = _regen(np.column_stack([t] + [ys[k] for k in TRUTH_KEYS]))
             t_on = t[on & (t < min(rows.dropped.values()))]
             best.end, best.cut = (float(t_on[-1]) if t_on.size else best.start), True
         return traces

@@ -9,8 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.logs import RunLogger, open_log
-from hil.logs import _read
+from hil.logs import RunLogger, _read, open_log
 from hil.logs._mcap import TOPIC_ECU_STATUS, TOPIC_EVENTS, TOPIC_FRAMES, TOPIC_PACING, TOPIC_TRUTH
 
 TOPICS = [TOPIC_FRAMES, TOPIC_TRUTH, TOPIC_ECU_STATUS, TOPIC_EVENTS, TOPIC_PACING]
