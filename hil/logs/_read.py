@@ -66,7 +66,7 @@ from ._mcap import (
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 LOG_TIME_COLUMN = "log_time_ns"
-READ_AHEAD = 2  # chunks decompressed ahead of the one in use (RunLog._chunk_datas)
+READ_AHEAD = 16  # chunks decompressed ahead of the one in use (RunLog._chunk_datas): 4 MiB at 256 KiB
 GROUP_BYTES = 4 << 20  # decompressed chunk bytes whose runs iter_blocks joins into one block per channel
 # A damaged record can fail in the parser (struct.error, McapError), the decompressor (zstd and
 # lz4 raise their own types) or the CRC check (ValueError): all of them mean "stop here".
