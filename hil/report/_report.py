@@ -652,7 +652,8 @@ class _Scan:
         self.error_frames += int(len(ok) - np.count_nonzero(ok))
         # each (id, direction)'s frames in order, grouped by one stable sort
         key = cols["id"][ok].astype(np.int64) * len(names) + code[ok]
-        order = np.argsort(key, kind="stable")
+        small = len(key) and 0 <= key.min() and key.max() < 1 << 16  # 11-bit IDs: a 16-bit key sorts by radix
+        order = np.argsort(key.astype(np.uint16) if small else key, kind="stable")
         ts = cols["timestamp"] if "timestamp" in cols else cols["t"]  # a JSON frame's time, a CDR one's
         key, ts = key[order], ts[ok][order].astype(float)
         starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else key
