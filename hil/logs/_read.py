@@ -66,7 +66,7 @@ from ._mcap import (
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 LOG_TIME_COLUMN = "log_time_ns"
-READ_AHEAD = 16  # chunks decompressed ahead of the one in use (RunLog._chunk_datas): 4 MiB at 256 KiB
+READ_AHEAD_BYTES = 8 << 20  # decompressed chunk bytes read ahead of the chunk in use (RunLog._chunk_datas)
 GROUP_BYTES = 4 << 20  # decompressed chunk bytes whose runs iter_blocks joins into one block per channel
 # A damaged record can fail in the parser (struct.error, McapError), the decompressor (zstd and
 # lz4 raise their own types) or the CRC check (ValueError): all of them mean "stop here".
@@ -81,6 +81,7 @@ class ChunkRef:
     length: int
     message_start_time: int
     message_end_time: int
+    uncompressed_size: int = 0  # bytes of its records once decompressed
 
 
 @dataclass
@@ -164,17 +165,24 @@ class RunLog:
         """Each chunk's records, decompressed and CRC-checked, in file order. Stops quietly at a
         chunk that does not decompress or fails its CRC, recording why in .damaged.
 
-        A worker thread reads and decompresses up to READ_AHEAD chunks ahead: the decompressor
-        and the CRC release the GIL, so on a second core their cost hides behind the caller's."""
+        A worker thread reads and decompresses up to READ_AHEAD_BYTES ahead (two chunks at least):
+        the decompressor and the CRC release the GIL, so on a second core their cost hides behind
+        the caller's. The slack matters: between its C calls the worker waits for the GIL, up to
+        the 5 ms switch interval while the caller runs Python."""
         chunks = list(chunks)
         with open(self.path, "rb") as f, ThreadPoolExecutor(1) as pool:
-            ahead = deque(pool.submit(_chunk_data, f, ref) for ref in chunks[:READ_AHEAD])
+            ahead: deque[tuple[ChunkRef, Any]] = deque()  # (chunk, its future), in file order
+            queued = n = 0
             try:
-                for i, ref in enumerate(chunks):
-                    if i + READ_AHEAD < len(chunks):
-                        ahead.append(pool.submit(_chunk_data, f, chunks[i + READ_AHEAD]))
+                while ahead or n < len(chunks):
+                    while n < len(chunks) and (len(ahead) < 2 or queued < READ_AHEAD_BYTES):
+                        ahead.append((chunks[n], pool.submit(_chunk_data, f, chunks[n])))
+                        queued += chunks[n].uncompressed_size
+                        n += 1
+                    ref, future = ahead.popleft()
+                    queued -= ref.uncompressed_size
                     try:
-                        data = ahead.popleft().result()
+                        data = future.result()
                     except _DAMAGE as exc:
                         self.damaged = f"chunk at offset {ref.offset}: {type(exc).__name__}: {exc}"
                         return
@@ -563,9 +571,9 @@ def open_log(path: str | Path) -> RunLog:
                 if opcode == Opcode.CHUNK:
                     # Only the chunk header is parsed here; contents are checked when read.
                     stream = ReadDataStream(f)
-                    start, end = stream.read8(), stream.read8()
+                    start, end, size_records = stream.read8(), stream.read8(), stream.read8()
                     f.seek(pos + 9 + length)
-                    chunks.append(ChunkRef(pos, length, start, end))
+                    chunks.append(ChunkRef(pos, length, start, end, size_records))
                 elif opcode == Opcode.FOOTER:
                     complete = True
                     pos += 9 + length
