@@ -280,7 +280,7 @@ class RunLog:
                 rows = np.concatenate(parts) if len(parts) > 1 else np.ascontiguousarray(parts[0])
                 cols = layout.view(rows, 31)  # no copies: a frame's 64 data bytes are seldom used
                 cols = _legacy(topic, cols, self) if topic not in keep else cols
-                cols[LOG_TIME_COLUMN] = rows[:, 15:23].copy().view("<i8").reshape(-1)
+                cols[LOG_TIME_COLUMN] = np.ndarray((len(rows),), "<i8", rows, 15, (rows.shape[1],))  # a view too
             yield topic, cols if topic not in keep else {k: v for k, v in cols.items() if k in keep[topic]}
 
     def read(self, topics: Iterable[str]) -> dict[str, dict[str, np.ndarray]]:
