@@ -23,8 +23,9 @@ import itertools
 import json
 import os
 import struct
-from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections import Counter, deque
+from collections.abc import Iterable, Iterator, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
@@ -47,9 +48,8 @@ from mcap.records import (
 )
 from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 
-from hil.errors import LogReadError, LogValidationError
-
 from hil.contract import E2EStatus, FrameStatus
+from hil.errors import LogReadError, LogValidationError
 
 from ._cdr import Layout, parse_layout
 from ._mcap import (
@@ -66,6 +66,8 @@ from ._mcap import (
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 LOG_TIME_COLUMN = "log_time_ns"
+READ_AHEAD_BYTES = 8 << 20  # decompressed chunk bytes read ahead of the chunk in use (RunLog._chunk_datas)
+GROUP_BYTES = 4 << 20  # decompressed chunk bytes whose runs iter_blocks joins into one block per channel
 # A damaged record can fail in the parser (struct.error, McapError), the decompressor (zstd and
 # lz4 raise their own types) or the CRC check (ValueError): all of them mean "stop here".
 _DAMAGE = (Exception,)
@@ -79,6 +81,7 @@ class ChunkRef:
     length: int
     message_start_time: int
     message_end_time: int
+    uncompressed_size: int = 0  # bytes of its records once decompressed
 
 
 @dataclass
@@ -154,16 +157,55 @@ class RunLog:
             yield from runs
 
     def _chunk_runs(self, channel_ids: set[int] | None) -> Iterator[list[tuple[int, np.ndarray]]]:
-        """The runs of each chunk (see _runs), a list per chunk. Stops quietly at a chunk that
-        does not decompress or fails its CRC, recording why in .damaged."""
-        with open(self.path, "rb") as f:
-            for ref in self.chunks:
-                try:
-                    data = _chunk_data(f, ref)
-                except _DAMAGE as exc:
-                    self.damaged = f"chunk at offset {ref.offset}: {type(exc).__name__}: {exc}"
-                    return
-                yield list(_chunk_runs(data, channel_ids))
+        """The runs of each chunk (see _runs), a list per chunk."""
+        for data in self._chunk_datas(self.chunks):
+            yield list(_chunk_runs(data, channel_ids))
+
+    def _chunk_datas(self, chunks: Iterable[ChunkRef]) -> Iterator[bytes]:
+        """Each chunk's records, decompressed and CRC-checked, in file order. Stops quietly at a
+        chunk that does not decompress or fails its CRC, recording why in .damaged.
+
+        A worker thread reads and decompresses up to READ_AHEAD_BYTES ahead (two chunks at least):
+        the decompressor and the CRC release the GIL, so on a second core their cost hides behind
+        the caller's. The slack matters: between its C calls the worker waits for the GIL, up to
+        the 5 ms switch interval while the caller runs Python."""
+        chunks = list(chunks)
+        with open(self.path, "rb") as f, ThreadPoolExecutor(1) as pool:
+            ahead: deque[tuple[ChunkRef, Any]] = deque()  # (chunk, its future), in file order
+            queued = n = 0
+            try:
+                while ahead or n < len(chunks):
+                    while n < len(chunks) and (len(ahead) < 2 or queued < READ_AHEAD_BYTES):
+                        ahead.append((chunks[n], pool.submit(_chunk_data, f, chunks[n])))
+                        queued += chunks[n].uncompressed_size
+                        n += 1
+                    ref, future = ahead.popleft()
+                    queued -= ref.uncompressed_size
+                    try:
+                        data = future.result()
+                    except _DAMAGE as exc:
+                        self.damaged = f"chunk at offset {ref.offset}: {type(exc).__name__}: {exc}"
+                        return
+                    yield data
+            finally:
+                pool.shutdown(cancel_futures=True)  # stopped early (damage, or the caller): no further
+
+    def _grouped_runs(self, channel_ids: set[int], chunks: Iterable[ChunkRef]
+                      ) -> Iterator[tuple[int, list[np.ndarray]]]:
+        """(channel_id, runs): a channel's runs (see _runs) of consecutive chunks of about
+        GROUP_BYTES in all, a channel at a time in order of first appearance in the group; each
+        channel's runs keep their file order. Why: a chunk's share of a channel is a few dozen
+        rows, and numpy costs per call, not per row."""
+        group: dict[int, list[np.ndarray]] = {}
+        size = 0
+        for data in self._chunk_datas(chunks):
+            for cid, rows in _chunk_runs(data, channel_ids):
+                group.setdefault(cid, []).append(rows)
+            size += len(data)
+            if size >= GROUP_BYTES:
+                yield from group.items()
+                group, size = {}, 0
+        yield from group.items()  # what was read before the end or a damaged chunk
 
     def _messages(self, channel_ids: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
         """(channel_id, log_time_ns, payload) in file order."""
@@ -202,23 +244,44 @@ class RunLog:
         for i, ns in enumerate(times):
             yield topic, ns, {k: v[i] for k, v in lists.items()}
 
-    def iter_blocks(self, topics: str | Iterable[str]) -> Iterator[tuple[str, dict[str, np.ndarray]]]:
-        """(topic, columns) in file order, a block of consecutive messages of one channel at a
-        time (a chunk's share of a CDR channel; columns as channel() gives them, log_time_ns
-        included): a long log's high-rate topics, streamed with numpy instead of a dict per
-        record."""
+    def iter_blocks(self, topics: str | Iterable[str], *, records: bool = False,
+                    fields: Mapping[str, Iterable[str]] | None = None, start_ns: int | None = None,
+                    end_ns: int | None = None) -> Iterator[tuple[str, Any]]:
+        """(topic, block) for the topics in one pass over the file, a block of consecutive
+        messages of one channel at a time: a long log streamed with numpy instead of a dict per
+        record. A block holds a channel's messages of a few consecutive chunks (about
+        GROUP_BYTES of the log); each channel's blocks come in file order.
+
+        A block is columns as channel() gives them (log_time_ns included; a CDR channel's fields
+        are views of the block's rows: copy what you keep); with records=True a JSON channel's
+        block is a list of (log_time_ns, record) instead, the records exactly as logged (events
+        and pacing vary in their keys). fields (topic -> names): that topic's columns only those,
+        and of a CDR channel then none of the JSON-era names (timestamp, direction, channel,
+        e2e; status_names() gives e2e): what is not asked for is neither copied nor derived.
+        start_ns / end_ns (log time): only the chunks whose messages overlap that span are read,
+        whole (a second look at one stretch of a long log, at the cost of that stretch)."""
         topics = [topics] if isinstance(topics, str) else list(topics)
-        for cid, rows in self._runs(self._ids(topics)):
+        keep = {t: {*names, LOG_TIME_COLUMN} for t, names in (fields or {}).items()}
+        chunks = self.chunks
+        if start_ns is not None or end_ns is not None:
+            lo = start_ns if start_ns is not None else -(1 << 63)
+            hi = end_ns if end_ns is not None else 1 << 63
+            chunks = [c for c in chunks if c.message_end_time >= lo and c.message_start_time <= hi]
+        for cid, parts in self._grouped_runs(self._ids(topics), chunks):
             topic, layout = self.channels[cid].topic, self._layout(cid)
-            times = rows[:, 15:23].copy().view("<i8").reshape(-1)
-            if layout is None:
-                cols = columns([json.loads(r[31:].tobytes()) for r in rows], times.tolist())
+            if layout is None:  # JSON: a run holds records of one size, so the parts differ in width
+                times = [ns for rows in parts for ns in rows[:, 15:23].copy().view("<i8").reshape(-1).tolist()]
+                recs = [json.loads(r[31:].tobytes()) for rows in parts for r in rows]
+                if records:
+                    yield topic, list(zip(times, recs))
+                    continue
+                cols = columns(recs, times)
             else:
-                cols = layout.decode(rows[:, 31:])
-                del cols["timestamp_ns"]
-                cols = _legacy(topic, cols, self)
-                cols[LOG_TIME_COLUMN] = times
-            yield topic, cols
+                rows = np.concatenate(parts) if len(parts) > 1 else np.ascontiguousarray(parts[0])
+                cols = layout.view(rows, 31)  # no copies: a frame's 64 data bytes are seldom used
+                cols = _legacy(topic, cols, self) if topic not in keep else cols
+                cols[LOG_TIME_COLUMN] = np.ndarray((len(rows),), "<i8", rows, 15, (rows.shape[1],))  # a view too
+            yield topic, cols if topic not in keep else {k: v for k, v in cols.items() if k in keep[topic]}
 
     def read(self, topics: Iterable[str]) -> dict[str, dict[str, np.ndarray]]:
         """Several topics in one pass over the file: topic -> columns (see channel())."""
@@ -382,12 +445,14 @@ def _chunk_runs(data: bytes, channel_ids: set[int] | None) -> Iterator[tuple[int
             off += size
             continue
         k = (end - off) // size
-        rows = buf[off: off + k * size].reshape(k, size)
-        same = (rows[:, :11] == rows[0, :11]).all(axis=1)
-        n = k if same.all() else int(np.argmin(same))
-        cid = int(rows[0, 9]) | int(rows[0, 10]) << 8
+        if k == 1 or data[off + size: off + size + 11] != data[off: off + 11]:
+            n = 1  # a record of its own (JSON records differ in size): no numpy
+        else:  # the 11-byte heads of the rows that could follow, as one void column
+            heads = np.ndarray((k,), "V11", data, off, (size,))
+            n = int((heads != heads[0]).argmax()) or k  # 0: none differs
+        cid = int(buf[off + 9]) | int(buf[off + 10]) << 8
         if channel_ids is None or cid in channel_ids:
-            yield cid, rows[:n]
+            yield cid, buf[off: off + n * size].reshape(n, size)
         off += n * size
 
 
@@ -452,25 +517,26 @@ def _legacy(topic: str, cols: dict[str, np.ndarray], log: RunLog) -> dict[str, n
     """The names frames and decoded records had in JSON logs, next to the CDR fields."""
     if topic == TOPIC_FRAMES or topic.startswith(TOPIC_DECODED_PREFIX):
         cols = {"timestamp": cols["t"], **cols}
-        cols["direction"] = np.where(cols["is_rx"], "rx", "tx")
+        cols["direction"] = _DIRECTIONS[cols["is_rx"].astype(np.intp)]
         if "bus" in cols:
             names = np.array(log.buses or ["can0"])
             cols["channel"] = names[np.minimum(cols["bus"], len(names) - 1)]
     if topic.startswith(TOPIC_DECODED_PREFIX):
-        codes = cols["e2e_status"]
-        cols["e2e"] = np.array([_STATUS_NAMES.get(int(c), str(int(c))) for c in codes], dtype=str) \
-            if len(codes) < 64 else _status_names(codes)
+        cols["e2e"] = status_names(cols["e2e_status"])
     return cols
 
 
-def _status_names(codes: np.ndarray) -> np.ndarray:
-    uniq, inv = np.unique(codes, return_inverse=True)
-    names = np.array([_STATUS_NAMES.get(int(c), str(int(c))) for c in uniq], dtype=str)
-    return names[inv]
+def status_names(codes: np.ndarray) -> np.ndarray:
+    """A decoded record's e2e_status codes as names (the `e2e` column): E2EStatus, FrameStatus."""
+    if codes.dtype == np.uint8:  # as logged: a lookup, not a loop
+        return _STATUS_TABLE[codes]
+    return np.array([_STATUS_NAMES.get(int(c), str(int(c))) for c in codes], dtype=str)
 
 
+_DIRECTIONS = np.array(["tx", "rx"])
 _STATUS_NAMES = {int(s): s.name for s in E2EStatus} | {FRAME_CHECK_BASE + int(s): s.name for s in FrameStatus} \
     | {255: ""}
+_STATUS_TABLE = np.array([_STATUS_NAMES.get(c, str(c)) for c in range(256)], dtype=str)
 
 
 # ---------------------------------------------------------------------------- opening
@@ -505,9 +571,9 @@ def open_log(path: str | Path) -> RunLog:
                 if opcode == Opcode.CHUNK:
                     # Only the chunk header is parsed here; contents are checked when read.
                     stream = ReadDataStream(f)
-                    start, end = stream.read8(), stream.read8()
+                    start, end, size_records = stream.read8(), stream.read8(), stream.read8()
                     f.seek(pos + 9 + length)
-                    chunks.append(ChunkRef(pos, length, start, end))
+                    chunks.append(ChunkRef(pos, length, start, end, size_records))
                 elif opcode == Opcode.FOOTER:
                     complete = True
                     pos += 9 + length
