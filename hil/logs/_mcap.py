@@ -496,7 +496,7 @@ class RunLogger:
         self._written_channels: list[_Channel] = []
         self._schema_ids: dict[tuple[str, str, bytes], int] = {}
         self._schemas: list[Schema] = []
-        self._pending = 0  # bytes of records not yet in a chunk, pending frames apart (_full)
+        self._pending = 0  # bytes of records not yet in a chunk, pending frames apart (_pending_bytes)
         self._limit = chunk_size * (4 if defer_chunks else 1)  # a record call builds a chunk here
         self._grace = self.flush_interval_s if defer_chunks else 0.0  # and here, unless idle() did
         self._bus_of: dict[object, int] = {}
@@ -674,15 +674,15 @@ class RunLogger:
         t = float(ch.packed(ch.n - 1)["t"][0]) if ch.n else self._t_frames
         return max(t, self._t_other)
 
-    def _full(self) -> bool:
-        """The records in progress fill a chunk: bytes pending plus the frames' (a frame's
-        record and, decoded, about as much again)."""
-        return self._pending + self._frames.n * self._frame_cost >= self._limit
+    def _pending_bytes(self) -> int:
+        """Bytes of the records in progress: the others' plus the frames' (a frame's record and,
+        decoded, about as much again)."""
+        return self._pending + self._frames.n * self._frame_cost
 
     def _added(self, size: int) -> None:
         """After each record: build a chunk when it is full, or when a flush is due."""
         self._pending += size
-        if self._full() or self._clock() >= self._flush_due + self._grace:
+        if self._pending_bytes() >= self._limit or self._clock() >= self._flush_due + self._grace:
             self.flush()
 
     def idle(self) -> None:
@@ -692,7 +692,7 @@ class RunLogger:
         if self._closed:
             return
         now = self._clock()
-        if self._pending + self._frames.n * self._frame_cost >= self.chunk_size or now >= self._flush_due:
+        if self._pending_bytes() >= self.chunk_size or now >= self._flush_due:
             self.flush()
         elif self._live is not None and now >= self._live_due:
             self._publish_live()
@@ -739,7 +739,7 @@ class RunLogger:
             bus = 0 if channel is None and self.buses else self._new_bus(channel)
         ch = self._frames
         pack_into, size = ch.packer.pack_into, ch.size - 31  # type: ignore[union-attr]
-        # full at `cap` frames: _full()'s test with nothing else pending. Past it, one _added(0)
+        # full at `cap` frames with nothing else pending. Past it, one _added(0)
         # per frame tests the chunk with the other records too, as every record call does.
         cap = max(1, self._limit // self._frame_cost)
         if len(ch.buf) < cap * size:

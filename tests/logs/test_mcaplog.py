@@ -397,7 +397,7 @@ def test_defer_chunks_writes_in_idle(tmp_path: Path) -> None:
     path = tmp_path / "defer.mcap"
     log = RunLogger(path, metadata={}, chunk_size=8 * 1024, defer_chunks=True, clock=clock)
     n = 0
-    while log._pending < 8 * 1024:  # noqa: SLF001 - filling exactly one chunk's worth
+    while log._pending_bytes() < 8 * 1024:  # noqa: SLF001 - filling exactly one chunk's worth
         log.frame(n * 1e-3, 0x100, bytes(8), "tx")
         n += 1
     assert log.flush_count == 0  # a full chunk, but no record call writes it
@@ -405,7 +405,7 @@ def test_defer_chunks_writes_in_idle(tmp_path: Path) -> None:
     assert log.flush_count == 1 and open_log(path).frame_count == n
     pending = 0
     while log.flush_count == 1:  # without idle(): written inline at the 4x hard cap
-        pending = log._pending  # noqa: SLF001
+        pending = log._pending_bytes()  # noqa: SLF001
         log.frame(n * 1e-3, 0x100, bytes(8), "tx")
         n += 1
     assert 0.95 * 4 * 8 * 1024 < pending <= 4 * 8 * 1024
@@ -542,7 +542,7 @@ def test_exception_closes_the_log(tmp_path: Path, error: BaseException) -> None:
 @pytest.mark.slow  # tracemalloc makes the 200k records ~8x slower (~15 s)
 def test_memory_flat_for_200k_truth_records(tmp_path: Path) -> None:
     truth = truth_at(1234)
-    with RunLogger(tmp_path / "mem.mcap", metadata={}) as log:
+    with RunLogger(tmp_path / "mem.mcap", metadata={}, chunk_size=256 * 1024) as log:
         for k in range(5000):  # warm up: channels registered, first chunks written
             log.truth(k * 1e-3, truth)
         tracemalloc.start()
