@@ -107,7 +107,7 @@ def mcap_writer(calls: list[tuple], path: Path) -> None:
     from mcap.writer import CompressionType, Writer
 
     with open(path, "wb") as f:
-        w = Writer(f, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
+        w = Writer(f, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
         w.start()
         sid = w.register_schema("bench", "ros2msg", b"")
         ids: dict[str, int] = {}
