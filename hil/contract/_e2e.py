@@ -80,15 +80,20 @@ _CRC8H2F = _crc8h2f_table()
 
 
 def crc_ok_many(block: np.ndarray, data_id_list: bytes) -> np.ndarray:
-    """crc_ok() of each row of an (N, DLC) uint8 array at once: the CRC8H2F (start and final
+    """crc_ok() of each row of an (N, DLC >= 2) uint8 array at once: the CRC8H2F (start and final
     XOR 0xFF) of bytes 1..DLC-1 and then DataIDList[counter], one column at a time. Equal to
     autosar-e2e's check (tests/contract/test_columns.py); a log checks a chunk's frames so."""
     crc = np.full(len(block), 0xFF, dtype=np.uint8)
     for j in range(1, block.shape[1]):
         crc = _CRC8H2F[crc ^ block[:, j]]
-    ids = np.frombuffer(data_id_list, dtype=np.uint8)[block[:, 1] & 0x0F] if block.shape[1] > 1 else \
-        np.zeros(len(block), dtype=np.uint8)
+    ids = np.frombuffer(data_id_list, dtype=np.uint8)[block[:, 1] & 0x0F]  # DLC >= 2: byte 1 holds the counter
     return (_CRC8H2F[crc ^ ids] ^ 0xFF) == block[:, 0]
+
+
+def block_rows(block: np.ndarray) -> list[bytes]:
+    """The rows of an (N, DLC) uint8 array as N frames' bytes."""
+    raw, dlc = block.tobytes(), block.shape[1]
+    return [raw[i:i + dlc] for i in range(0, len(raw), dlc)]
 
 
 @dataclass
@@ -264,8 +269,7 @@ class E2EReceiver:
         if frames is None:
             if block is None:
                 raise ValueError("check_many needs the frames or their block")
-            raw, dlc = block.tobytes(), block.shape[1]
-            frames = [] if vector else [raw[i:i + dlc] for i in range(0, len(raw), dlc)]
+            frames = [] if vector else block_rows(block)
         n = len(block) if vector else len(frames)  # type: ignore[arg-type]
         status = np.full(n, int(_WRONGCRC), dtype=np.uint8)
         if not n:

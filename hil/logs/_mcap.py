@@ -63,6 +63,7 @@ from mcap.records import (
 
 from hil.contract import EXTENDED_KEY, VALID_STATUSES, FrameStatus
 from hil.contract._dbc import MessageCodec
+from hil.contract._e2e import block_rows
 from hil.errors import LogError
 
 from ._cdr import CDR_HEADER, Field, Layout
@@ -396,12 +397,6 @@ class _Channel:
     @property
     def pending(self) -> bool:
         return bool(self.rows or self.blocks or self.n)
-
-
-def _rows(block: np.ndarray) -> list[bytes]:
-    """The rows of an (N, DLC) uint8 array as N frames' bytes."""
-    raw, dlc = block.tobytes(), block.shape[1]
-    return [raw[i:i + dlc] for i in range(0, len(raw), dlc)]
 
 
 def _transpose(rows: list[tuple], width: int) -> list[list[Any]]:
@@ -874,7 +869,7 @@ class RunLogger:
             if isinstance(codec, MessageCodec):
                 values = codec.decode_columns(block)
             else:  # Motorola, float or multiplexed signals: cantools, frame by frame
-                decoded = [unpack(f) for f in _rows(block)]
+                decoded = [unpack(f) for f in block_rows(block)]
                 values = [np.array([math.nan if v is None else v for v in col], dtype=np.float64)
                           for col in _transpose(decoded, len(ch.keys) - 5)]
             cols = {"t": fr["t"][sel], "bus": fr["bus"][sel], "is_rx": fr["is_rx"][sel], "e2e_status": status,
