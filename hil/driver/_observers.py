@@ -285,50 +285,61 @@ EVENTS = ("safe_state", "cmd_timeout", "e2e_error", "overvoltage", "overspeed", 
 
 
 class EventEdges(Observer):
-    """The onset times of every flag of EVENTS; `emit(t, kind, detail)` (a log) sees each onset."""
+    """The onset times of every flag of EVENTS; `emit(t, kind, detail)` (a log) sees each onset.
+
+    The flags are one tuple built in one call per period (`_state`), compared whole with the
+    last one: a period where nothing changed costs one comparison, not a call per flag."""
 
     def __init__(self, U_br: float, emit: Callable[..., None] | None = None) -> None:
         self.U_br = U_br
         self.emit = emit
         self.onsets: dict[str, list[float]] = {k: [] for k in EVENTS}
-        self._prev = [False] * len(EVENTS)
-        self._flags: list[Callable[[Any], bool]] = []
+        self._prev: tuple[bool, ...] = (False,) * len(EVENTS)
+        self._state: Callable[[Any], tuple[bool, ...]] = lambda n: self._prev
 
     def on_start(self, node: Any, ecu: Any = None) -> None:
         aux, u, counters = node.plant.aux, node.plant.u, node.counters
         U_br, n_to = self.U_br, node.cmd_timeout_periods
-        rx = [c for _, c in receivers(node, ecu)]
-        last = {"lockstep": 0, "e2e": 0}
+        e2e = e2e_errors(node, ecu)
+        last = [0, 0]  # E2E errors and lockstep timeouts at the period before: "rose" is more than then
+        udc_max, overspeed, diode, srcon, duty, regen = (M.A_UDC_MAX, M.A_OVERSPEED, M.A_DIODE, M.U_SRCON,
+                                                         M.A_DUTY, M.A_REGEN)
 
-        def rose(key: str, value: int) -> bool:
-            up, last[key] = value > last[key], value
-            return up
+        def state(n: Any) -> tuple[bool, ...]:  # in the order of EVENTS
+            errs, timeouts = e2e(), counters.lockstep_timeouts
+            rose = (errs > last[0], timeouts > last[1])
+            last[0], last[1] = errs, timeouts
+            status = n.ecu_status
+            return (n.state == SAFE_STATE, n.missed_periods >= n_to, rose[0], aux[udc_max] > U_br,
+                    aux[overspeed] > 0.5, rose[1], aux[diode] > 0.5, u[srcon] < 0.5, aux[duty] > 0.0,
+                    aux[regen] > 0.5, bool(status.get("derating", 0)),
+                    status.get("controller_state", 0) == CONTROLLER_FAULT)
 
-        flags = {
-            "safe_state": lambda n: n.state == SAFE_STATE,
-            "cmd_timeout": lambda n: n.missed_periods >= n_to,
-            "e2e_error": lambda n: rose("e2e", sum(c.errors_and_lost for c in rx)),
-            "overvoltage": lambda n: aux[M.A_UDC_MAX] > U_br,
-            "overspeed": lambda n: aux[M.A_OVERSPEED] > 0.5,
-            "lockstep_timeout": lambda n: rose("lockstep", counters.lockstep_timeouts),
-            "diode_conduction": lambda n: aux[M.A_DIODE] > 0.5,
-            "source_lost": lambda n: u[M.U_SRCON] < 0.5,
-            "braking": lambda n: aux[M.A_DUTY] > 0.0,
-            "regen": lambda n: aux[M.A_REGEN] > 0.5,
-            "derating": lambda n: bool(n.ecu_status.get("derating", 0)),
-            "controller_fault": lambda n: n.ecu_status.get("controller_state", 0) == CONTROLLER_FAULT,
-        }
-        self._flags = [flags[k] for k in EVENTS]
+        self._state = state
 
     def after_period(self, node: Any) -> None:
-        prev, t = self._prev, node.t
-        for j, flag in enumerate(self._flags):
-            on = flag(node)
+        now = self._state(node)
+        prev = self._prev
+        if now == prev:
+            return
+        t = node.t
+        for j, on in enumerate(now):
             if on and not prev[j]:
                 self.onsets[EVENTS[j]].append(t)
                 if self.emit is not None:
                     self.emit(t, EVENTS[j], "onset")
-            prev[j] = on
+        self._prev = now
+
+
+def e2e_errors(node: Any, ecu: Any) -> Callable[[], int]:
+    """The E2E errors of every receiver the harness runs so far (errors_and_lost summed), read
+    field by field: an observer asks every period."""
+    rx = [c for _, c in receivers(node, ecu)]
+
+    def total() -> int:
+        return sum(c.repeated + c.wrong_sequence + c.wrong_crc + c.timeouts + c.lost for c in rx)
+
+    return total
 
 
 # ------------------------------------------------------------------------------------ bus
@@ -381,12 +392,19 @@ class E2EErrorTimes(Observer):
         self.times: dict[str, list[float]] = {}
         self._rx: list[tuple[int, str, Any]] = []
         self._prev: list[int] = []
+        self._total: Callable[[], int] = lambda: 0
+        self._seen = 0
 
     def on_start(self, node: Any, ecu: Any = None) -> None:
         self._rx = [(i, name, counts) for i, (name, counts) in enumerate(receivers(node, ecu))]
         self._prev = [0] * len(self._rx)
+        self._total = e2e_errors(node, ecu)
 
     def after_period(self, node: Any) -> None:
+        total = self._total()
+        if total == self._seen:  # no new error anywhere: nothing to look up per receiver
+            return
+        self._seen = total
         prev = self._prev
         for i, name, counts in self._rx:
             errs = counts.errors_and_lost

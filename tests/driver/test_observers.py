@@ -76,3 +76,19 @@ def test_frame_times_of_some_messages_and_their_malformed_frames():
     for m in (_Msg(1, 7, 0.2), _Msg(9, 8, 0.4)):
         every.on_frame("rx", m)
     assert every.frames == {"A": [0.2]} and every.malformed == {} and every.unexpected == [0.4]
+
+
+def test_the_per_period_e2e_total_is_errors_and_lost_summed():
+    """e2e_errors reads E2ECounts field by field (every period): it must count what
+    errors_and_lost counts, whatever fields the counts gain."""
+    from dataclasses import fields
+    from types import SimpleNamespace
+
+    from hil.contract._e2e import E2ECounts
+
+    counts = [E2ECounts(), E2ECounts()]
+    for i, f in enumerate(fields(E2ECounts)):
+        setattr(counts[i % 2], f.name, 1 << i)  # one bit per field: a field summed wrongly shows
+    node = SimpleNamespace(rx_counts=lambda: [("PlantFast", counts[0])])
+    ecu = SimpleNamespace(rx_counts=lambda: [("EcuCommand", counts[1])])
+    assert observers.e2e_errors(node, ecu)() == sum(c.errors_and_lost for c in counts)
