@@ -17,14 +17,27 @@ The same sitting also runs a naive tick (naive_tick): the same frames a period, 
 and EcuCommand, PlantSlow and EcuStatus every 10 ms, PlantStatus every 100 ms, written as one
 would with the default libraries: cantools encode (strict) and decode, python-can's virtual
 bus, no physics, no E2E, a proportional law. Absolute speeds on a shared VM drift 2x between
-days; the ratio of the two, measured side by side, does not. The last line is exactly
-`realtime_factor=<loop> naive_factor=<naive tick> vs_naive=<loop / naive tick>`.
+days; the ratio of the two, measured side by side, does not.
+
+The bus floor (bus_floor): the naive tick's frames over the same virtual bus with their bytes
+made once, nothing else: what moving the frames alone costs. No loop over that bus can beat
+naive_factor x naive/floor (the ceiling printed), however cheap its physics, codec and controller.
+
+And the runner (hil.plans.run_plan, what `hil run --no-log` does): test_plans/paper/fig8_cyclic_60s.yaml
+(its own 60 s, whatever --duration) with the same controller alone (its `compare` assertions, which need the reference
+run, left out), with everything else a plan run does: the scenario, the recording of what its
+assertions need, events, bus checks, the assertions and the verdict. Loop, runner and naive tick
+take turns, round by round, so a burst of load hits all three alike. The last line is exactly
+`realtime_factor=<loop> naive_factor=<naive tick> vs_naive=<loop / naive tick>
+runner_factor=<runner> runner_vs_loop=<runner / loop> ceiling_vs_naive=<naive tick / bus floor>`
+(on one line).
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import dataclasses
 import platform
 import pstats
 import statistics
@@ -32,6 +45,7 @@ import sys
 import time
 import uuid
 from collections import Counter
+from pathlib import Path
 
 import can
 import cantools
@@ -39,6 +53,7 @@ import cantools
 from hil.contract import load_contract
 from hil.driver import run_closed_loop
 from hil.driver import Manoeuvre
+from hil.plans import RunOptions, load_plan, run_plan
 
 MANOEUVRE = Manoeuvre(v_kmh=30.0, delta_deg=12.0, t_return=0.4)
 
@@ -79,7 +94,7 @@ def profile_breakdown(duration: float, controller: str, record: bool) -> list[tu
 
 
 def naive_tick(duration: float, dbc_path: str) -> float:
-    """Simulated seconds per wall second of the naive tick (see the module docstring)."""
+    """Wall seconds of `duration` simulated seconds of the naive tick (see the module docstring)."""
     db = cantools.database.load_file(dbc_path)
     msg = {m.name: m for m in db.messages}
     channel = f"naive-{uuid.uuid4().hex[:8]}"
@@ -122,7 +137,63 @@ def naive_tick(duration: float, dbc_path: str) -> float:
     finally:
         plant.shutdown()
         ecu.shutdown()
-    return duration / (time.perf_counter() - t0)
+    return time.perf_counter() - t0
+
+
+def bus_floor(duration: float) -> float:
+    """Wall seconds of the naive tick's frames alone: the same IDs and rates over python-can's
+    virtual bus, each node reading until its queue is empty, the bytes made once."""
+    channel = f"floor-{uuid.uuid4().hex[:8]}"
+    plant = can.Bus(interface="virtual", channel=channel)
+    ecu = can.Bus(interface="virtual", channel=channel)
+    data = bytes(8)
+
+    def send(bus: can.BusABC, frame_id: int) -> None:
+        bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+
+    t0 = time.perf_counter()
+    try:
+        for k in range(round(duration * 1000)):
+            send(plant, 0x100)
+            if k % 10 == 0:
+                send(plant, 0x101)
+            if k % 100 == 0:
+                send(plant, 0x102)
+            while ecu.recv(0.0) is not None:
+                pass
+            send(ecu, 0x200)
+            if k % 10 == 0:
+                send(ecu, 0x201)
+            while plant.recv(0.0) is not None:
+                pass
+    finally:
+        plant.shutdown()
+        ecu.shutdown()
+    return time.perf_counter() - t0
+
+
+RUNNER_PLAN = Path(__file__).resolve().parent.parent / "test_plans" / "paper" / "fig8_cyclic_60s.yaml"
+
+
+def runner_plan(controller: str):
+    """RUNNER_PLAN with `controller` alone and without its comparisons."""
+    plan = load_plan(RUNNER_PLAN)
+    spec = next((c for c in plan.controllers if controller in (c.label, c.name)), None)
+    if spec is None:
+        spec = dataclasses.replace(plan.controllers[0], label=controller, name=controller)
+    return dataclasses.replace(plan, controllers=(spec,),
+                               assertions=tuple(a for a in plan.assertions if not hasattr(a, "other")))  # compare: another run's
+
+
+def runner(plan) -> float:
+    """Wall seconds of one unlogged run_plan of the plan; its verdict must be pass (a run that
+    went wrong is no speed)."""
+    t0 = time.perf_counter()
+    result = run_plan(plan, RunOptions(log_dir=None))
+    wall = time.perf_counter() - t0
+    verdicts = [r.verdict for r in result.runs]
+    assert verdicts == ["pass"], f"{RUNNER_PLAN.name}: {verdicts}"
+    return wall
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -138,12 +209,16 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--duration must be >= 1 s and --repeat >= 1")
     contract = load_contract()
     run_closed_loop(MANOEUVRE, args.controller, duration=0.5, contract=contract)  # numba load, imports
-    walls = []
-    for _ in range(args.repeat):
+    plan = runner_plan(args.controller)
+    walls, runs, naives, floors = [], [], [], []
+    for _ in range(args.repeat):  # in turns: loop, runner, naive tick, bus floor
         t0 = time.perf_counter()
         res = run_closed_loop(MANOEUVRE, args.controller, duration=args.duration, repeat=True,
                               contract=contract, record=args.record)
         walls.append(time.perf_counter() - t0)
+        runs.append(runner(plan))
+        naives.append(naive_tick(args.duration, str(contract.path)))
+        floors.append(bus_floor(args.duration))
     wall = statistics.median(walls) if args.median else min(walls)
     ps, es = res.plant_stats, res.ecu_stats
     assert res.fault is None and ps.cmd_missed == 0 and ps.e2e_error_count == 0
@@ -157,10 +232,19 @@ def main(argv: list[str] | None = None) -> int:
         print("cProfile own time by component (10 s run; shares, profiling inflates small calls):")
         for comp, share in profile_breakdown(10.0, args.controller, args.record):
             print(f"  {comp:<48} {100 * share:5.1f} %")
+    pick = statistics.median if args.median else min
     factor = ps.periods * 1e-3 / wall
-    naive = max(naive_tick(args.duration, str(contract.path)) for _ in range(args.repeat))  # best, as the loop's
-    print(f"naive tick (cantools, virtual bus, no physics, no E2E): {naive:.1f}x real time, best of {args.repeat}")
-    print(f"realtime_factor={factor:.1f} naive_factor={naive:.1f} vs_naive={factor / naive:.2f}")
+    naive = args.duration / pick(naives)
+    run_factor = plan.duration / pick(runs)
+    print(f"runner ({RUNNER_PLAN.name}, {plan.duration:g} s, {args.controller} alone, no log): "
+          f"{run_factor:.1f}x real time ({', '.join(f'{w:.2f}' for w in runs)} s)")
+    print(f"naive tick (cantools, virtual bus, no physics, no E2E): {naive:.1f}x real time "
+          f"({', '.join(f'{w:.2f}' for w in naives)} s)")
+    ceiling = pick(naives) / pick(floors)
+    print(f"bus floor (the naive tick's frames alone): {args.duration / pick(floors):.1f}x real time "
+          f"({', '.join(f'{w:.2f}' for w in floors)} s): no loop over this bus beats {ceiling:.2f}x the naive tick")
+    print(f"realtime_factor={factor:.1f} naive_factor={naive:.1f} vs_naive={factor / naive:.2f} "
+          f"runner_factor={run_factor:.1f} runner_vs_loop={run_factor / factor:.2f} ceiling_vs_naive={ceiling:.2f}")
     return 0
 
 

@@ -337,7 +337,10 @@ def e2e_errors(node: Any, ecu: Any) -> Callable[[], int]:
     rx = [c for _, c in receivers(node, ecu)]
 
     def total() -> int:
-        return sum(c.repeated + c.wrong_sequence + c.wrong_crc + c.timeouts + c.lost for c in rx)
+        n = 0
+        for c in rx:  # a plain loop: a generator costs twice as much here
+            n += c.repeated + c.wrong_sequence + c.wrong_crc + c.timeouts + c.lost
+        return n
 
     return total
 

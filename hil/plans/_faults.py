@@ -118,9 +118,24 @@ class FaultSchedule(Observer):
         self.onsets: dict[str, list[float]] = {}  # fault kind -> start times
         self._ends: list[tuple[int, Callable[[], None]]] = []
         self._k_lv = self._k_timed = self._k_edge = 0
+        self._due = self._next_due()
+
+    def _next_due(self) -> float:
+        """The first period at which anything is due (inf: nothing more): the periods before it
+        cost one comparison."""
+        ticks = [e[0] for e in self._ends]
+        if self._k_lv < len(self.lv):
+            ticks.append(self.lv[self._k_lv][0])
+        if self._k_timed < len(self.timed):
+            ticks.append(self.timed[self._k_timed][0])
+        if self._k_edge < len(self.edges):
+            ticks.append(self.edges[self._k_edge].tick)
+        return min(ticks, default=math.inf)
 
     def before_period(self, node: Any) -> None:
         k = node.k  # the period about to run: t_k .. t_k+1 (events "at t" start the period t_k >= t)
+        if k < self._due:
+            return
         while self._k_lv < len(self.lv) and self.lv[self._k_lv][0] <= k:
             _apply_lv(node, self.lv[self._k_lv][1])
             self._k_lv += 1
@@ -139,6 +154,7 @@ class FaultSchedule(Observer):
             if self.emit is not None:
                 self.emit(node.t, ev.kind, ev.fault.label, fault_kind=ev.fault.kind, index=ev.fault.index)
             self._k_edge += 1
+        self._due = self._next_due()
 
 
 def _apply_lv(node: Any, ev: Any) -> None:

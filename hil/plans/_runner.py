@@ -180,7 +180,7 @@ class _Observers:
     schedule: FaultSchedule
     traces: TraceRecorder
     peaks: PeakFigures
-    e2e: E2EErrorTimes
+    e2e: E2EErrorTimes | None  # only for `bus: e2e_errors` checks
     events: EventEdges
     frames: FrameTimes | None
     log: LogObserver | None
@@ -203,7 +203,8 @@ def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, par
         schedule=FaultSchedule(plan, timed, emit),
         traces=TraceRecorder(signals, plan.n_periods, on_bus=on_bus, signals=bindings),  # u_dc_max: streamed apart
         peaks=PeakFigures(),
-        e2e=E2EErrorTimes(),
+        e2e=E2EErrorTimes() if any(isinstance(c, A.BusCheck) and c.check == "e2e_errors"
+                                   for c in plan.assertions) else None,
         events=EventEdges(params.bus.U_br, emit),
         frames=_frame_times(plan, contract, clock),
         log=log,
@@ -387,7 +388,7 @@ def _collect(plan: Plan, spec: ControllerSpec, nodes: Nodes, obs: _Observers, wa
         traces=obs.traces.traces(),
         metrics=metrics,
         bus=A.BusLog(frames={k: np.asarray(v) for k, v in (fr.frames if fr else {}).items()},
-                     e2e_errors={k: np.asarray(v) for k, v in obs.e2e.times.items()},
+                     e2e_errors={k: np.asarray(v) for k, v in (obs.e2e.times if obs.e2e else {}).items()},
                      unexpected=np.asarray(fr.unexpected if fr else []),
                      unexpected_ids=tuple(sorted(fr.unexpected_ids)) if fr else (),
                      malformed={k: np.asarray(v) for k, v in (fr.malformed if fr else {}).items()}),
