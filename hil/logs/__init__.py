@@ -1,4 +1,4 @@
-"""Run logs: the MCAP writer and reader, the logging observer of the run loop, exports through
+"""Run logs: the MCAP writer and reader, the report digest the writer attaches, the logging observer of the run loop, exports through
 python-can's writers, python-can's reader and writer for .mcap (its log plugins), and the live
 view (the run's channels over the Foxglove WebSocket protocol)."""
 
@@ -34,6 +34,30 @@ from ._mcap import (
     json_safe,
 )
 from ._cdr import Field, Layout, parse_layout
+from ._digest import (
+    BINS,
+    DECODED_FIELDS,
+    DIGEST_ATTACHMENT,
+    DIGEST_VERSION,
+    ECU_KEYS,
+    FRAME_FIELDS,
+    LEDGER_KEYS,
+    RAW_LIMIT,
+    TRUTH_KEYS,
+    TRUTH_TRACE,
+    CycleStats,
+    Digest,
+    DigestError,
+    RegenWindow,
+    Trace,
+    Window,
+    columns_of,
+    ecu_frame_rows,
+    ecu_rows,
+    regen,
+    truth_rows,
+)
+from ._digest import TOPICS as DIGEST_TOPICS
 from ._read import LogReadError, LogValidationError, RunLog, columns, open_log, validate
 
 __all__ = [
@@ -44,6 +68,9 @@ __all__ = [
     "TOPIC_DECODED_PREFIX", "TOPIC_ECU_STATUS", "TOPIC_EVENTS", "TOPIC_FRAMES", "TOPIC_LEDGER", "TOPIC_PACING",
     "TOPIC_TRUTH", "TOPIC_LABELS", "TOPIC_LOG", "LogObserver", "LOG_LEVELS", "new_log_path",
     "Field", "Layout", "parse_layout",
+    "BINS", "DECODED_FIELDS", "DIGEST_ATTACHMENT", "DIGEST_TOPICS", "DIGEST_VERSION", "ECU_KEYS", "FRAME_FIELDS",
+    "LEDGER_KEYS", "RAW_LIMIT", "TRUTH_KEYS", "TRUTH_TRACE", "CycleStats", "Digest", "DigestError", "RegenWindow",
+    "Trace", "Window", "columns_of", "ecu_frame_rows", "ecu_rows", "regen", "truth_rows",
     "LogReadError", "LogValidationError", "RunLog", "columns", "open_log", "validate",
     "LIVE_ENCODINGS", "LIVE_HOST", "LIVE_PORT", "LIVE_SUBPROTOCOL", "LiveChannel", "LiveView", "WallClockHold",
 ]

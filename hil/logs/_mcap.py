@@ -465,6 +465,7 @@ class RunLogger:
         decode_frames: bool = False,
         live: Any = None,
         message_indexes: bool = False,
+        digest: bool = True,
     ) -> None:
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression {compression!r}: use one of {', '.join(COMPRESSIONS)}")
@@ -511,6 +512,12 @@ class RunLogger:
         if decode_frames and contract is not None:
             from hil.contract import Codec  # the log's own receivers: the nodes' stay untouched
             self._codec = Codec(contract)
+        self._digest = None
+        if digest:
+            from ._digest import Digest  # here: _digest reads with _read, which imports this module
+
+            cycles = {m.frame_id: (m.name, m.cycle_ms) for m in contract.messages} if contract is not None else {}
+            self._digest = Digest(cycles)
         self._labels: tuple | None = None
         # imported here, not at module level: plant_rt pulls in numba
         from plant_rt.plant import QUADRANT_NAMES, STAGE_NAMES
@@ -1072,6 +1079,8 @@ class RunLogger:
         for ch in pending:
             ns, payloads = ch.messages(self.epoch_ns)
             n = len(ns)
+            if self._digest is not None:
+                self._feed_digest(ch, ns, payloads)
             seq = np.arange(ch.count + 1, ch.count + n + 1, dtype=np.uint32) if ch is self._frames else 0
             if ch.layout is not None:
                 rec = np.zeros(n, dtype=_message_dtype(ch.layout.size))
@@ -1150,6 +1159,14 @@ class RunLogger:
         self.frames_flushed = self.frames_logged
         self.records_flushed = self.records_logged
 
+    def _feed_digest(self, ch: _Channel, ns: np.ndarray, payloads: Any) -> None:
+        """A chunk's messages of one channel to the digest. A digest that fails is dropped (the
+        report then scans the log), never the log."""
+        try:
+            self._digest.add_chunk(ch.topic, ns, payloads, ch.layout)
+        except Exception:  # noqa: BLE001 - a bug in the digest must not cost the run its log
+            self._digest = None
+
     # ------------------------------------------------------------------ closing
 
     def close(self, error: BaseException | None = None) -> None:
@@ -1185,6 +1202,12 @@ class RunLogger:
             "clean": "false" if error is not None else "true",
             "error": "" if error is None else f"{type(error).__name__}: {error}",
         })
+        if self._digest is not None:  # after the last chunk: it sums up every message
+            from ._digest import DIGEST_ATTACHMENT
+
+            now_ns = time.time_ns()
+            self._attachment(Attachment(create_time=now_ns, log_time=now_ns, name=DIGEST_ATTACHMENT,
+                                        media_type="application/x-npz", data=self._digest.to_bytes()))
         if self._stream is None:
             return
         b = RecordBuilder()

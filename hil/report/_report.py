@@ -4,11 +4,14 @@
     res = make_report([Path("logs/ret/ladrc.mcap"), Path("logs/ret/pi.mcap")], Path("logs/ret-report"))
     res.markdown_path, res.files, res.tables["energy"]
 
-Each log is read in one streaming pass over only the topics the report uses. Traces are
-decimated while they stream in: up to `raw_limit` samples a trace is kept as is, beyond that it
-becomes a min/max envelope over `bins` time columns (a pixel column each), so a 1800 s run at
-1 kHz costs a few hundred kB of memory and plots as fast as a 2 s one, and no pulse or peak is
-lost to the decimation. Table values are the logged records themselves (the final ledger record,
+What the report reads of a log is its digest (hil.logs.Digest): RunLogger gathers it as it
+writes and attaches it at close, so a closed log is not scanned; an older, truncated or damaged
+log, or a digest that does not parse, disagrees with the log or was built with other options, is
+read in one streaming pass over the topics the report uses into a digest built by the same
+classes, so both give the same report. Traces are decimated while they stream in: up to
+`raw_limit` samples a trace is kept as is, beyond that it becomes a min/max envelope over
+`bins` to 2 x `bins` time columns, so a 1800 s run at 1 kHz costs a few hundred kB of memory and
+plots as fast as a 2 s one, and no pulse or peak is lost to the decimation. Table values are the logged records themselves (the final ledger record,
 the final pacing record, the assertion and verdict events), never recomputed. The figures are
 built in _figures.py. What the report contains and how its figures map to the paper:
 docs/reports.md.
@@ -30,32 +33,40 @@ import numpy as np
 from hil.contract import VALID_STATUSES
 from hil.errors import ReportError
 from hil.logs import (
+    DIGEST_ATTACHMENT,
+    DIGEST_TOPICS,
+    ECU_KEYS,
+    LEDGER_KEYS,
     TOPIC_DECODED_PREFIX,
     TOPIC_ECU_STATUS,
     TOPIC_EVENTS,
     TOPIC_FRAMES,
-    TOPIC_LEDGER,
-    TOPIC_PACING,
     TOPIC_TRUTH,
+    TRUTH_KEYS,
+    TRUTH_TRACE,
+    CycleStats,
+    Digest,
+    DigestError,
     LogReadError,
     RunLog,
-    columns,
+    Trace,
+    Window,
+    columns_of,
+    ecu_frame_rows,
+    ecu_rows,
     json_safe,
     open_log,
+    regen,
+    truth_rows,
 )
-from hil.logs._read import LOG_TIME_COLUMN, status_names
+from hil.logs import BINS, DECODED_FIELDS, FRAME_FIELDS, RAW_LIMIT
 
 from . import _figures
 
 U_BR_DEFAULT = 13.6  # V, braking threshold of Table 3 (plant_rt.params BusParams.U_br)
 U_DC_REF_DEFAULT = 12.0  # V, rated bus voltage
-OMEGA_MIN = 1.0  # rad/s: below it the excess SAT torque P_SAT_ava / |omega_m| is not defined
-
-# Truth keys the plots use, in the row layout of the truth trace (t first, T_exc derived last).
-TRUTH_KEYS = ("u_dc", "i_q", "i_d", "P_SAT_ava", "P_SAT", "P_rec", "P_R", "duty", "omega_m",
-              "T_e", "u_q", "v", "delta_f", "delta_cmd", "regen")
-LEDGER_KEYS = ("E_rec_gross", "E_rec_net", "E_R", "E_SAT_ava", "E_steer")
-ECU_KEYS = ("leso_disturbance", "control_action", "leso_bus_voltage")
+__all__ = ["ReportOptions", "ReportResult", "RunData", "Table", "Trace", "CycleStats", "Window", "WindowRows",
+           "TRUTH_KEYS", "LEDGER_KEYS", "ECU_KEYS", "make_report", "read_run"]
 
 # Eq (16) and the definitions after it, in the order of the balance (docs/model.md):
 #   E_SAT_ava - E_SAT_abs = dE_C + E_bat + E_L + E_cu + E_Fe + E_inv + E_mech + E_R
@@ -96,287 +107,63 @@ VERDICTS = ("pass", "fail", "inconclusive", "error", "aborted")
 ASSERTION_RESULTS = ("pass", "fail", "inconclusive")
 INCOMPLETE = "INCOMPLETE"
 E2E_OK = frozenset(s.name for s in VALID_STATUSES)  # AUTOSAR: data usable, by name
-BATCH = 8192  # rows converted to numpy at a time
 WINDOW_MARGIN_S = 0.5  # raw rows kept either side of the zoomed regenerative window (RegenWindow)
-WINDOW_GAP_S = 0.1  # regenerative samples closer than this belong to one window
-DIRECTIONS = np.array(["tx", "rx"])  # a CDR frame's is_rx as the direction's name
-# what the report reads of frames and decoded records: CDR fields, or a JSON log's keys
-FRAME_FIELDS = ("t", "timestamp", "id", "is_rx", "direction", "is_error")
-DECODED_FIELDS = ("e2e_status", "e2e", "LesoDisturbance", "LesoBusVoltage", "ControllerType")
 
 
 @dataclass(frozen=True)
 class ReportOptions:
-    bins: int = 2000  # envelope columns: more than the ~1000 px of a plot's axis
-    raw_limit: int = 8000  # a trace with at most this many samples is plotted sample by sample
+    bins: int = BINS  # envelope columns, at least (at most twice): more than the ~1000 px of an axis
+    raw_limit: int = RAW_LIMIT  # a trace with at most this many samples is plotted sample by sample
     long_run_s: float = 60.0  # longer runs also get the Fig. 7/8 plots
     dpi: int = 110
     max_events: int = 50  # events listed per run in the Markdown (all go to report.json)
+    use_digest: bool = True  # False: scan every log even where its digest would do (tests, checks)
 
-
-# ---------------------------------------------------------------------------- decimation
-
-
-class Trace:
-    """Rows (t, v1, v2, ...) of one topic as they stream in. Up to raw_limit rows are kept; past
-    that every row is folded into per-column min/max over `bins` equal time columns of
-    [t_lo, t_hi], so memory is O(bins) whatever the length and every extreme survives."""
-
-    def __init__(self, keys: tuple[str, ...], t_lo: float, t_hi: float, bins: int, raw_limit: int) -> None:
-        self.keys = keys
-        self.t_lo = t_lo
-        self.scale = bins / (t_hi - t_lo) if t_hi > t_lo else 0.0
-        self.bins = bins
-        self.raw_limit = raw_limit
-        self._count = 0  # rows converted so far
-        self._rows: list[Any] = []
-        self._raw: list[np.ndarray] = []
-        self._lo: np.ndarray | None = None
-        self._hi: np.ndarray | None = None
-        self._n: np.ndarray | None = None
-
-    @property
-    def count(self) -> int:
-        return self._count + len(self._rows)
-
-    @property
-    def binned(self) -> bool:
-        self._flush()
-        return self._lo is not None
-
-    def add(self, row: Any) -> None:
-        self._rows.append(row)
-        if len(self._rows) >= BATCH:
-            self._flush()
-
-    def add_rows(self, a: np.ndarray) -> None:
-        """add() for each row of an (n, 1 + len(keys)) float64 array, in order (a block)."""
-        self._flush()
-        if len(a):
-            self._take(a)
-
-    def _flush(self) -> None:
-        if not self._rows:
-            return
-        try:
-            a = np.array(self._rows, dtype=np.float64)  # None (JSON null) becomes NaN
-        except (TypeError, ValueError):  # a string where a number was expected
-            a = np.array([[_number(v) for v in r] for r in self._rows], dtype=np.float64)
-        self._rows = []
-        self._take(a)
-
-    def _take(self, a: np.ndarray) -> None:
-        self._count += len(a)
-        if self._lo is None:
-            if self._count <= self.raw_limit:
-                self._raw.append(a)
-                return
-            k = len(self.keys)
-            self._lo = np.full((self.bins, k), np.inf)
-            self._hi = np.full((self.bins, k), -np.inf)
-            self._n = np.zeros(self.bins, dtype=np.int64)
-            for r in self._raw:
-                self._fold(r)
-            self._raw = []
-        self._fold(a)
-
-    def _fold(self, a: np.ndarray) -> None:
-        assert self._lo is not None and self._hi is not None and self._n is not None
-        a = a[np.isfinite(a[:, 0])]
-        idx = np.clip(((a[:, 0] - self.t_lo) * self.scale).astype(np.int64), 0, self.bins - 1)
-        if len(idx) and (idx[1:] >= idx[:-1]).all():  # rows in time order: a column's rows are one slice
-            starts = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
-            col = idx[starts]
-            self._lo[col] = np.fmin(self._lo[col], np.fmin.reduceat(a[:, 1:], starts))
-            self._hi[col] = np.fmax(self._hi[col], np.fmax.reduceat(a[:, 1:], starts))
-            self._n[col] += np.diff(np.r_[starts, len(idx)])
-            return
-        np.fmin.at(self._lo, idx, a[:, 1:])  # fmin/fmax: NaN samples do not erase a column
-        np.fmax.at(self._hi, idx, a[:, 1:])
-        self._n += np.bincount(idx, minlength=self.bins)
-
-    def series(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """(t, {key: y}): the samples, or for an envelope each column's min then max at the
-        column's centre (a line through them draws the band an undecimated plot would)."""
-        self._flush()
-        if self._lo is None:
-            a = np.concatenate(self._raw) if self._raw else np.zeros((0, len(self.keys) + 1))
-            return a[:, 0], {k: a[:, i + 1] for i, k in enumerate(self.keys)}
-        assert self._hi is not None and self._n is not None
-        used = self._n > 0
-        centres = self.t_lo + (np.nonzero(used)[0] + 0.5) / self.scale if self.scale else np.zeros(int(used.sum()))
-        t = np.repeat(centres, 2)
-        out = {}
-        for i, k in enumerate(self.keys):
-            y = np.column_stack((self._lo[used, i], self._hi[used, i])).ravel()
-            y[~np.isfinite(y)] = np.nan
-            out[k] = y
-        return t, out
-
-
-def _number(v: Any) -> float:
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
-
-
-def _floats(cols: dict[str, np.ndarray], key: str, n: int) -> np.ndarray:
-    """A column as float64, as Trace takes values: NaN where the key is missing, null or not a
-    number."""
-    v = cols.get(key)
-    if v is None:
-        return np.full(n, np.nan)
-    if v.dtype.kind in "biuf":
-        return v.astype(np.float64)
-    return np.array([_number(x) for x in v.tolist()], dtype=np.float64)
-
-
-@dataclass
-class Window:
-    """One regenerative window (log times, s)."""
-
-    start: float
-    end: float  # its last regenerative sample; with cut, the last of the rows kept around it
-    energy: float = 0.0  # J: P_rec integrated over its samples
-    cut: bool = False  # longer than the rows kept: `end` is where they stop
-
-
-class RegenWindow:
-    """The regenerative windows of a run, found as the truth streams in a block at a time: runs of
-    samples with the regen flag set and P_rec > 0 (the machine regenerates and the bus gains),
-    gaps up to `gap_s` bridged, each with its energy (P_rec times the time since the sample
-    before, over its samples). Keeps how many there were and the one that recovered the most
-    energy (the first of equals); the window still open at a block's end carries over."""
-
-    def __init__(self, gap_s: float) -> None:
-        self.count = 0
-        self.best: Window | None = None
-        self._gap = gap_s
-        self._open: Window | None = None
-        self._t_prev: float | None = None
-
-    def add(self, t: np.ndarray, p_rec: np.ndarray, on: np.ndarray) -> None:
-        """A block of truth samples in order: log times, P_rec, regenerative or not."""
-        if not len(t):
-            return
-        dt = np.diff(t, prepend=t[0] if self._t_prev is None else self._t_prev)
-        self._t_prev = float(t[-1])
-        idx = np.flatnonzero(on)
-        if not idx.size:
-            return
-        t_on, energy = t[idx], p_rec[idx] * dt[idx]
-        last = self._open.end if self._open is not None else -math.inf
-        new = np.diff(t_on, prepend=last) > self._gap  # True: starts a window
-        group = np.cumsum(new)  # 0: the samples that continue the open window
-        sums = np.bincount(group, weights=energy)
-        ends = np.r_[np.flatnonzero(new)[1:] - 1, len(t_on) - 1]  # each new window's last sample
-        if self._open is not None and not new[0]:
-            self._open.energy += float(sums[0])
-            self._open.end = float(t_on[np.flatnonzero(new)[0] - 1] if new.any() else t_on[-1])
-        for g, (a, b) in enumerate(zip(np.flatnonzero(new), ends), start=1):
-            self._close()
-            self.count += 1
-            self._open = Window(float(t_on[a]), float(t_on[b]), float(sums[g]))
-
-    def finish(self) -> Window | None:
-        """At the end of the log: the most energetic window, None if there was none."""
-        self._close()
-        return self.best
-
-    def _close(self) -> None:
-        if self._open is not None and (self.best is None or self._open.energy > self.best.energy):
-            self.best = self._open
-        self._open = None
 
 
 class WindowRows:
     """The raw rows of some streams around one window, read in a second look at that stretch of
-    the log: from `margin_s` before its start to `margin_s` after its end, and the row before
+    the log: from `margin_ns` before its start to `margin_ns` after its end, and the row before
     (so a held signal's step starts at the edge), at most `limit` rows a stream; a stream with
     more is cut where its kept rows stop. So the zoom plots samples even where the whole-run
     traces became envelopes."""
 
-    def __init__(self, window: Window, streams: dict[str, tuple[str, ...]], margin_s: float, limit: int) -> None:
-        self.lo, self.hi = window.start - margin_s, window.end + margin_s
+    def __init__(self, window: Window, streams: dict[str, tuple[str, ...]], margin_ns: int, limit: int) -> None:
+        self.lo, self.hi = window.start - margin_ns, window.end + margin_ns
         self._keys, self._limit = streams, limit
-        self._before: dict[str, np.ndarray] = {}
-        self._rows: dict[str, list[np.ndarray]] = {name: [] for name in streams}
+        self._before: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._rows: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {name: [] for name in streams}
         self._kept = dict.fromkeys(streams, 0)
-        self.dropped: dict[str, float] = {}  # the cut streams: time of their first row not kept
+        self.dropped: dict[str, int] = {}  # the cut streams: log time (ns) of their first row not kept
 
-    def add(self, stream: str, a: np.ndarray) -> None:
-        """A block of the stream's rows (t first), in time order."""
-        t = a[:, 0]
+    def add(self, stream: str, ns: np.ndarray, vals: np.ndarray) -> None:
+        """A block of the stream's rows (log times ns, values), in time order."""
         if not self._kept[stream]:
-            before = np.flatnonzero(t < self.lo)
+            before = np.flatnonzero(ns < self.lo)
             if before.size:
-                self._before[stream] = a[before[-1]]
-        inside = a[(t >= self.lo) & (t <= self.hi)]
+                self._before[stream] = (ns[before[-1:]], vals[before[-1:]])
+        inside = (ns >= self.lo) & (ns <= self.hi)
+        ns, vals = ns[inside], vals[inside]
         room = self._limit - self._kept[stream] - (stream in self._before)
-        if len(inside) > room:
+        if len(ns) > room:
             room = max(room, 0)
-            self.dropped.setdefault(stream, float(inside[room, 0]))
-            inside = inside[:room]
-        self._rows[stream].append(inside)
-        self._kept[stream] += len(inside)
+            self.dropped.setdefault(stream, int(ns[room]))
+            ns, vals = ns[:room], vals[:room]
+        self._rows[stream].append((ns, vals))
+        self._kept[stream] += len(ns)
 
-    def traces(self) -> dict[str, Trace]:
+    def traces(self, ns0: int) -> dict[str, Trace]:
+        """A Trace of the rows kept per stream, t = 0 at log time ns0."""
         out = {}
         for name, keys in self._keys.items():
-            tr = Trace(keys, 0.0, 0.0, 1, self._limit)
+            tr = Trace(keys, 1, self._limit)
+            tr.ns0 = ns0
             if name in self._before:
-                tr.add_rows(self._before[name][None, :])
-            for rows in self._rows[name]:
-                tr.add_rows(rows)
+                tr.add(*self._before[name])
+            for ns, vals in self._rows[name]:
+                tr.add(ns, vals)
             out[name] = tr
         return out
-
-
-# ---------------------------------------------------------------------------- bus statistics
-
-
-@dataclass
-class CycleStats:
-    """Observed period of one message in one direction, from the frame log, against the DBC."""
-
-    frame_id: int
-    direction: str
-    name: str  # DBC name, "" if the ID is not in the DBC
-    cycle_ms: int  # DBC GenMsgCycleTime, 0 = event-driven or unknown
-    count: int = 0
-    first: float = math.nan
-    last: float = math.nan
-    dt_min: float = math.inf
-    dt_max: float = -math.inf
-    gaps: int = 0  # periods longer than 1.5 cycles: a frame missing or late
-
-    def add_many(self, ts: np.ndarray) -> None:
-        """The next frames' times, in order."""
-        if not len(ts):
-            return
-        dt = np.diff(ts, prepend=self.last) if self.count else np.diff(ts)
-        if len(dt):
-            self.dt_min = min(self.dt_min, float(dt.min()))
-            self.dt_max = max(self.dt_max, float(dt.max()))
-            if self.cycle_ms:
-                self.gaps += int(np.count_nonzero(dt > 1.5e-3 * self.cycle_ms))
-        if not self.count:
-            self.first = float(ts[0])
-        self.last = float(ts[-1])
-        self.count += len(ts)
-
-    @property
-    def mean_ms(self) -> float:
-        return 1e3 * (self.last - self.first) / (self.count - 1) if self.count > 1 else math.nan
-
-    @property
-    def min_ms(self) -> float:
-        return 1e3 * self.dt_min if self.count > 1 else math.nan
-
-    @property
-    def max_ms(self) -> float:
-        return 1e3 * self.dt_max if self.count > 1 else math.nan
 
 
 # ---------------------------------------------------------------------------- one run
@@ -393,6 +180,7 @@ class RunData:
     complete: bool
     truncated_bytes: int
     damaged: str
+    source: str  # what was read: "digest" (the log's own) or "scan" (every chunk)
     ledger_final: dict[str, Any] | None  # the final=1 record exactly as logged, else the last
     ledger_is_final: bool
     pacing_final: dict[str, Any] | None
@@ -433,6 +221,13 @@ class RunData:
             return (f"truncated: not closed by its writer, {self.truncated_bytes} bytes after the last "
                     f"complete record dropped; reported up to t = {self.t_end:.3f} s")
         return ""
+
+
+def _number(v: Any) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
 
 
 def _meta(log: RunLog, record: str, key: str) -> Any:
@@ -530,28 +325,26 @@ def _cycle_table(log: RunLog) -> tuple[dict[int, tuple[str, int]], str]:
         contract = load_contract()
     return {m.frame_id: (m.name, m.cycle_ms) for m in contract.messages}, source
 
-
 def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
-    """Read what the report needs from one log in one pass. Raises ReportError for a file that
-    is missing or not MCAP; a truncated or damaged log reads up to its last good chunk."""
+    """Read what the report needs from one log: its digest if it has a usable one, else in one
+    pass over its chunks. Raises ReportError for a file that is missing or not MCAP; a truncated
+    or damaged log reads up to its last good chunk."""
     opt = options or ReportOptions()
     path = Path(path)
     log = _open(path)
     cycles, dbc_source = _cycle_table(log)
-    scan = _Scan(log, cycles, opt)
-    # every topic in one pass, a block at a time with numpy; events and pacing as logged
-    handlers = {TOPIC_TRUTH: scan.truth_block, TOPIC_LEDGER: scan.ledger_block, TOPIC_ECU_STATUS: scan.ecu_block,
-                TOPIC_PACING: scan.pacing_block, TOPIC_EVENTS: scan.event_block, TOPIC_FRAMES: scan.frame_block}
-    decoded = [t for t in log.topics if t.startswith(TOPIC_DECODED_PREFIX)]
-    fields = {TOPIC_FRAMES: FRAME_FIELDS} | {t: DECODED_FIELDS for t in decoded}  # not a frame's data, nor names
-    for topic, block in log.iter_blocks(list(handlers) + decoded, records=True, fields=fields):
-        if topic in handlers:
-            handlers[topic](block)
-        else:
-            scan.decoded_block(topic[len(TOPIC_DECODED_PREFIX):], _columns_of(block))
-    use_status = bool(scan.ecu.count or not scan.ecu_fallback.count)
+    digest = stored_digest(log, cycles, opt) if opt.use_digest else None
+    source = "digest" if digest is not None else "scan"
+    if digest is None:
+        digest = scan_digest(log, cycles, opt)
+    # times relative to the log's first message, in integer ns first: a UTC log time in float64 s
+    # keeps only ~0.2 us
+    ns0 = min((c.message_start_time for c in log.chunks), default=0)
+    t_hi = (max(c.message_end_time for c in log.chunks) - ns0) * 1e-9 if log.chunks else 0.0
+    best = digest.finish(ns0)
+    use_status = bool(digest.ecu.count or not digest.ecu_fallback.count)
     label, name = _controller(log)
-    ecu_type = scan.ecu_type if use_status else scan.ecu_type_decoded
+    ecu_type = digest.ecu_type if use_status else digest.ecu_type_decoded
     if not name and ecu_type is not None:
         from hil.contract import ControllerType
 
@@ -559,33 +352,70 @@ def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
             name = ControllerType(ecu_type).name.lower()
         except ValueError:
             pass
-    offset = scan.t_offset if scan.t_offset is not None else scan.t_lo
-    end = (scan.t_plant_last if math.isfinite(scan.t_plant_last) else scan.t_hi) - offset
-    best = scan.window.finish()
-    zoom = scan.zoom(log, best, use_status)
+    offset = 0.0  # log time (s) of plant time 0 (realtime logs run on CLOCK_MONOTONIC)
+    if digest.truth_first is not None:
+        first_ns, plant_t = digest.truth_first
+        offset = (first_ns - ns0) * 1e-9 - plant_t if math.isfinite(plant_t) else (first_ns - ns0) * 1e-9
+    end = ((digest.truth_last_ns - ns0) * 1e-9 if digest.truth_last_ns is not None else t_hi) - offset
+    zoom = _zoom(log, best, use_status, ns0, opt)
     run = RunData(
         path=path, label=label or name or path.stem, controller=name or label or "?",
         plan=_plan_name(log), complete=log.complete, truncated_bytes=log.truncated_bytes,
-        damaged=log.damaged, ledger_final=scan.ledger_final or scan.ledger_last,
-        ledger_is_final=scan.ledger_final is not None, pacing_final=scan.pacing_final or scan.pacing_last,
-        events=scan.events, bus=sorted(scan.bus.values(), key=lambda s: (s.frame_id, s.direction)), e2e=scan.e2e,
-        frames_tx=scan.frames["tx"], frames_rx=scan.frames["rx"], error_frames=scan.error_frames,
-        run_end=dict(log.metadata.get("run_end", {})), truth=scan.truth, ledger=scan.ledger,
-        ecu=scan.ecu if use_status else scan.ecu_fallback, t_offset=offset, t_end=end,
+        damaged=log.damaged, source=source, ledger_final=digest.ledger_final or digest.ledger_last,
+        ledger_is_final=digest.ledger_final is not None,
+        pacing_final=digest.pacing_final or digest.pacing_last, events=digest.events,
+        bus=sorted(digest.bus.values(), key=lambda s: (s.frame_id, s.direction)), e2e=digest.e2e_counts(),
+        frames_tx=digest.frames["tx"], frames_rx=digest.frames["rx"], error_frames=digest.error_frames,
+        run_end=dict(log.metadata.get("run_end", {})), truth=digest.truth, ledger=digest.ledger,
+        ecu=digest.ecu if use_status else digest.ecu_fallback, t_offset=offset, t_end=end,
         U_br=_param(log, "bus.U_br", U_BR_DEFAULT), u_dc_ref=_param(log, "bus.u_dc_ref", U_DC_REF_DEFAULT),
         dbc=dbc_source, zoom_truth=zoom["truth"], zoom_ecu=zoom["ecu"],
-        regen=(best.start - offset, best.end - offset) if best is not None else None,
-        regen_energy=best.energy if best is not None else 0.0, regen_count=scan.window.count, created=_created(log),
+        regen=((best.start - ns0) * 1e-9 - offset, (best.end - ns0) * 1e-9 - offset) if best is not None else None,
+        regen_energy=best.energy if best is not None else 0.0, regen_count=digest.window.count,
+        created=_created(log),
     )
-    run.assertions = [_assertion(e) for e in scan.events if e.get("kind") in ASSERTION_KINDS]
+    run.assertions = [_assertion(e) for e in digest.events if e.get("kind") in ASSERTION_KINDS]
     run.verdict = _verdict(run)
     for a in run.assertions:
         a["result"] = INCOMPLETE if run.verdict == INCOMPLETE else _result(a)
-    for e in reversed(scan.events):
+    for e in reversed(digest.events):
         if e.get("kind") == "verdict" and isinstance(e.get("metrics"), dict):
             run.metrics = e["metrics"]
             break
     return run
+
+
+def stored_digest(log: RunLog, cycles: dict[int, tuple[str, int]], opt: ReportOptions) -> Digest | None:
+    """The log's own digest, if the report may use it: the log closed by its writer and whole,
+    the digest of a known version, built with these options and this DBC's cycle times, and its
+    message counts those of the log's Statistics record. Else None: scan."""
+    data = log.attachments.get(DIGEST_ATTACHMENT)
+    if data is None or not log.complete or log.damaged or log.statistics is None:
+        return None
+    try:
+        d = Digest.from_bytes(data)
+    except DigestError:
+        return None
+    if (d.bins, d.raw_limit) != (opt.bins, opt.raw_limit):
+        return None
+    if {k: v for k, v in d.counts.items() if v} != {k: v for k, v in log.topic_counts.items() if v}:
+        return None
+    if len(d.events) != d.counts.get(TOPIC_EVENTS, 0):
+        return None
+    if any(cycles.get(s.frame_id, ("", 0)) != (s.name, s.cycle_ms) for s in d.bus.values()):
+        return None  # the writer's contract is not the DBC the report reads: gaps counted on other cycles
+    return d
+
+
+def scan_digest(log: RunLog, cycles: dict[int, tuple[str, int]], opt: ReportOptions) -> Digest:
+    """The digest of a log from all of its chunks, in one pass (RunLog.iter_blocks), a block at
+    a time with numpy; events and pacing as logged."""
+    d = Digest(cycles, opt.bins, opt.raw_limit)
+    decoded = [t for t in log.topics if t.startswith(TOPIC_DECODED_PREFIX)]
+    fields = {TOPIC_FRAMES: FRAME_FIELDS} | {t: DECODED_FIELDS for t in decoded}  # not a frame's data
+    for topic, block in log.iter_blocks(list(DIGEST_TOPICS) + decoded, records=True, fields=fields):
+        d.add(topic, block)
+    return d
 
 
 def _open(path: Path) -> RunLog:
@@ -601,208 +431,31 @@ def _open(path: Path) -> RunLog:
         raise ReportError(f"{path}: {exc.strerror or exc}") from None
 
 
-class _Scan:
-    """What read_run gathers from the blocks of one log (RunLog.iter_blocks), topic by topic."""
-
-    def __init__(self, log: RunLog, cycles: dict[int, tuple[str, int]], opt: ReportOptions) -> None:
-        if log.chunks:
-            # times relative to the log's first message, in integer ns first: a UTC log time in
-            # float64 s keeps only ~0.2 us
-            self.ns0 = min(c.message_start_time for c in log.chunks)
-            self.t_lo = 0.0
-            self.t_hi = (max(c.message_end_time for c in log.chunks) - self.ns0) * 1e-9
+def _zoom(log: RunLog, best: Window | None, use_status: bool, ns0: int, opt: ReportOptions) -> dict[str, Trace]:
+    """The raw truth and ECU rows around the most energetic regenerative window, read again from
+    the chunks that hold them (WindowRows); a window longer than the rows kept ends where they
+    stop (best.end, best.cut)."""
+    streams = {"truth": TRUTH_TRACE, "ecu": ECU_KEYS}
+    if best is None:
+        out = {name: Trace(keys, 1, opt.raw_limit) for name, keys in streams.items()}
+        for tr in out.values():
+            tr.ns0 = ns0
+        return out
+    rows = WindowRows(best, streams, round(WINDOW_MARGIN_S * 1e9), opt.raw_limit)
+    ecu_topic = TOPIC_ECU_STATUS if use_status else TOPIC_DECODED_PREFIX + "EcuStatus"
+    for topic, block in log.iter_blocks([TOPIC_TRUTH, ecu_topic], records=True, start_ns=rows.lo, end_ns=rows.hi):
+        cols = columns_of(block)
+        if topic == TOPIC_TRUTH:
+            rows.add("truth", *truth_rows(cols))
         else:
-            self.ns0 = 0
-            self.t_lo = self.t_hi = 0.0
-        self.opt = opt
-        self.cycles = cycles
-        self.truth = self._trace(TRUTH_KEYS + ("T_exc",))
-        self.ledger = self._trace(LEDGER_KEYS)
-        self.ecu = self._trace(ECU_KEYS)
-        self.ecu_fallback = self._trace(ECU_KEYS)  # from /can/decoded/EcuStatus if no /ecu/status
-        self.window = RegenWindow(WINDOW_GAP_S)
-        self.bus: dict[tuple[int, str], CycleStats] = {}
-        self.e2e: dict[str, Counter] = {}
-        self.events: list[dict[str, Any]] = []
-        self.ledger_last = self.ledger_final = self.pacing_last = self.pacing_final = None
-        self.frames: Counter = Counter()
-        self.error_frames = 0
-        self.t_offset: float | None = None
-        self.t_plant_last = math.nan
-        self.ecu_type: int | None = None  # the last controller type of /ecu/status
-        self.ecu_type_decoded: int | None = None  # ... of the decoded EcuStatus frames
-
-    def _trace(self, keys: tuple[str, ...]) -> Trace:
-        return Trace(keys, self.t_lo, self.t_hi, self.opt.bins, self.opt.raw_limit)
-
-    def _t(self, cols: dict[str, np.ndarray]) -> np.ndarray:
-        return (cols[LOG_TIME_COLUMN] - self.ns0) * 1e-9
-
-    def frame_block(self, block: Any) -> None:
-        """Frame counts and each message's cycle statistics, a block of frames at a time."""
-        cols = _columns_of(block)
-        if "is_rx" in cols:  # CDR frames: the direction as a flag, no strings to sort
-            names, code = DIRECTIONS, cols["is_rx"].astype(np.int64)
-        else:
-            names, code = np.unique(cols["direction"], return_inverse=True)
-        for d, n in zip(names.tolist(), np.bincount(code, minlength=len(names)).tolist()):
-            if n:
-                self.frames[str(d)] += n
-        ok = ~cols["is_error"].astype(bool)
-        self.error_frames += int(len(ok) - np.count_nonzero(ok))
-        # each (id, direction)'s frames in order, grouped by one stable sort
-        key = cols["id"][ok].astype(np.int64) * len(names) + code[ok]
-        small = len(key) and 0 <= key.min() and key.max() < 1 << 16  # 11-bit IDs: a 16-bit key sorts by radix
-        order = np.argsort(key.astype(np.uint16) if small else key, kind="stable")
-        ts = cols["timestamp"] if "timestamp" in cols else cols["t"]  # a JSON frame's time, a CDR one's
-        key, ts = key[order], ts[ok][order].astype(float)
-        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else key
-        for a, b in zip(starts.tolist(), np.r_[starts[1:], len(key)].tolist()):
-            fid, d = divmod(int(key[a]), len(names))
-            st = self.bus.get((fid, str(names[d])))
-            if st is None:
-                name, cycle = self.cycles.get(fid, ("", 0))
-                st = self.bus[(fid, str(names[d]))] = CycleStats(fid, str(names[d]), name, cycle)
-            st.add_many(ts[a:b])
-
-    def decoded_block(self, name: str, cols: dict[str, np.ndarray]) -> None:
-        """E2E status counts; EcuStatus also the ECU trace's fallback (older logs: no /ecu/status)."""
-        counts = self.e2e.get(name)
-        if counts is None:
-            counts = self.e2e[name] = Counter()
-        if "e2e" not in cols and "e2e_status" in cols:  # CDR: count the codes, then name them
-            codes, n = np.unique(cols["e2e_status"], return_counts=True)
-            found = sorted(zip(status_names(codes).tolist(), n.tolist()))  # by name, as np.unique of names
-        else:
-            status = cols.get("e2e", np.full(len(cols[LOG_TIME_COLUMN]), "", dtype=str))
-            found = zip(*np.unique(status, return_counts=True))
-        for s, n in found:
-            counts[str(s)] += int(n)
-        if name == "EcuStatus":
-            self.ecu_fallback.add_rows(self.ecu_frame_rows(cols))
-            n = len(cols[LOG_TIME_COLUMN])
-            self.ecu_type_decoded = _last_int(_floats(cols, "ControllerType", n), self.ecu_type_decoded)
-
-    def truth_block(self, block: Any) -> None:
-        cols = _columns_of(block)
-        t, rows = self.truth_rows(cols)
-        if not len(t):
-            return
-        if self.t_offset is None:  # log time of plant time 0 (realtime logs run on CLOCK_MONOTONIC)
-            plant_t = _number(cols["t"][0]) if "t" in cols else math.nan
-            self.t_offset = float(t[0]) - plant_t if math.isfinite(plant_t) else float(t[0])
-        self.truth.add_rows(rows)
-        self.window.add(t, *_regen(rows))
-        self.t_plant_last = float(t[-1])
-
-    def truth_rows(self, cols: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """(t, rows): the truth trace's rows, t then TRUTH_KEYS then T_exc = P_SAT_ava / |omega_m|
-        (0 below OMEGA_MIN, where it is not defined)."""
-        t = self._t(cols)
-        n = len(t)
-        vals = {k: _floats(cols, k, n) for k in TRUTH_KEYS}
-        om = np.abs(vals["omega_m"])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t_exc = np.where(om >= OMEGA_MIN, vals["P_SAT_ava"] / om, 0.0)
-        return t, np.column_stack([t, *vals.values(), t_exc])
-
-    def ecu_rows(self, cols: dict[str, np.ndarray]) -> np.ndarray:
-        """/ecu/status rows: t, then ECU_KEYS (older logs: the DBC's names)."""
-        t = self._t(cols)
-        n = len(t)
-        dist = "leso_disturbance" if "leso_disturbance" in cols else "LesoDisturbance"
-        volt = "leso_bus_voltage" if "leso_bus_voltage" in cols else "LesoBusVoltage"
-        return np.column_stack((t, _floats(cols, dist, n), _floats(cols, "control_action", n), _floats(cols, volt, n)))
-
-    def ecu_frame_rows(self, cols: dict[str, np.ndarray]) -> np.ndarray:
-        """Decoded EcuStatus rows in the layout of ecu_rows (the frame carries no control action)."""
-        t = self._t(cols)
-        n = len(t)
-        return np.column_stack((t, _floats(cols, "LesoDisturbance", n), np.full(n, np.nan),
-                                _floats(cols, "LesoBusVoltage", n)))
-
-    def ecu_block(self, block: Any) -> None:
-        """/ecu/status: the ECU's quantities (leso_disturbance, controller_type, ...)."""
-        cols = _columns_of(block)
-        self.ecu.add_rows(self.ecu_rows(cols))
-        self.ecu_type = _last_int(_floats(cols, "controller_type", len(cols[LOG_TIME_COLUMN])), self.ecu_type)
-
-    def ledger_block(self, block: Any) -> None:
-        cols = _columns_of(block)
-        t = self._t(cols)
-        self.ledger.add_rows(np.column_stack([t] + [_floats(cols, k, len(t)) for k in LEDGER_KEYS]))
-        self.ledger_last, self.ledger_final = _last_and_final(block, self.ledger_last, self.ledger_final)
-
-    def pacing_block(self, block: Any) -> None:
-        self.pacing_last, self.pacing_final = _last_and_final(block, self.pacing_last, self.pacing_final)
-
-    def event_block(self, block: Any) -> None:
-        self.events += _records_of(block)
-
-    def zoom(self, log: RunLog, best: Window | None, use_status: bool) -> dict[str, Trace]:
-        """The raw truth and ECU rows around the most energetic regenerative window, read again
-        from the chunks that hold them (WindowRows); a window longer than the rows kept ends
-        where they stop (best.end, best.cut)."""
-        streams = {"truth": TRUTH_KEYS + ("T_exc",), "ecu": ECU_KEYS}
-        if best is None:
-            return {name: Trace(keys, 0.0, 0.0, 1, self.opt.raw_limit) for name, keys in streams.items()}
-        rows = WindowRows(best, streams, WINDOW_MARGIN_S, self.opt.raw_limit)
-        ecu_topic = TOPIC_ECU_STATUS if use_status else TOPIC_DECODED_PREFIX + "EcuStatus"
-        span = [self.ns0 + round(x * 1e9) for x in (rows.lo, rows.hi)]
-        for topic, block in log.iter_blocks([TOPIC_TRUTH, ecu_topic], records=True, start_ns=span[0], end_ns=span[1]):
-            cols = _columns_of(block)
-            if topic == TOPIC_TRUTH:
-                rows.add("truth", self.truth_rows(cols)[1])
-            else:
-                rows.add("ecu", self.ecu_rows(cols) if use_status else self.ecu_frame_rows(cols))
-        traces = rows.traces()
-        if rows.dropped:  # the zoom ends where the kept rows stop: at the last regenerative sample before
-            t, ys = traces["truth"].series()
-            _, on = _regen(np.column_stack([t] + [ys[k] for k in TRUTH_KEYS]))
-            t_on = t[on & (t < min(rows.dropped.values()))]
-            best.end, best.cut = (float(t_on[-1]) if t_on.size else best.start), True
-        return traces
-
-
-def _regen(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(P_rec, regenerative) of truth rows: the regen flag set and P_rec > 0."""
-    p_rec, flag = rows[:, 1 + TRUTH_KEYS.index("P_rec")], rows[:, 1 + TRUTH_KEYS.index("regen")]
-    return p_rec, (np.nan_to_num(flag) != 0) & (p_rec > 0)
-
-
-def _last_int(v: np.ndarray, before: int | None) -> int | None:
-    """The last finite value of v as an int, else `before`."""
-    finite = v[np.isfinite(v)]
-    return int(finite[-1]) if finite.size else before
-
-
-def _columns_of(block: Any) -> dict[str, np.ndarray]:
-    """A block of RunLog.iter_blocks(records=True) as columns (a JSON channel's records too)."""
-    if not isinstance(block, list):
-        return block
-    cols = columns([rec for _, rec in block])
-    cols[LOG_TIME_COLUMN] = np.array([ns for ns, _ in block], dtype=np.int64)
-    return cols
-
-
-def _records_of(block: Any) -> list[dict[str, Any]]:
-    """A block's records as logged (a CDR channel's: a dict of Python values per row)."""
-    if isinstance(block, list):
-        return [rec for _, rec in block]
-    return [_row(block, i) for i in range(len(block[LOG_TIME_COLUMN]))]
-
-
-def _row(cols: dict[str, np.ndarray], i: int) -> dict[str, Any]:
-    return {k: v[i].tolist() for k, v in cols.items() if k != LOG_TIME_COLUMN}
-
-
-def _last_and_final(block: Any, last: Any, final: Any) -> tuple[Any, Any]:
-    """(last record, last record with `final` set) as logged, after the block (`last`, `final`:
-    so far)."""
-    if isinstance(block, list):
-        return block[-1][1], next((rec for _, rec in reversed(block) if rec.get("final")), final)
-    finals = np.flatnonzero(block["final"].astype(bool)) if "final" in block else []
-    return _row(block, len(block[LOG_TIME_COLUMN]) - 1), _row(block, int(finals[-1])) if len(finals) else final
+            rows.add("ecu", *(ecu_rows(cols) if use_status else ecu_frame_rows(cols)))
+    traces = rows.traces(ns0)
+    if rows.dropped:  # the zoom ends where the kept rows stop: at the last regenerative sample before
+        ns, vals = traces["truth"].samples()
+        _, on = regen(vals)
+        ns_on = ns[on & (ns < min(rows.dropped.values()))]
+        best.end, best.cut = (int(ns_on[-1]) if ns_on.size else best.start), True
+    return traces
 
 
 def _assertion(e: dict[str, Any]) -> dict[str, Any]:

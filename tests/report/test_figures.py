@@ -16,10 +16,9 @@ from PIL import Image
 
 from hil.logs import open_log
 from hil.report import _figures as F
+from hil.logs import RegenWindow, Window
 from hil.report._report import (
-    RegenWindow,
     ReportOptions,
-    Window,
     WindowRows,
     _assertion_table,
     _names,
@@ -180,35 +179,36 @@ def test_zoom_of_a_long_run_plots_samples_not_the_envelope(tmp_path) -> None:
 
 
 def test_regen_window_bridges_gaps_keeps_margins_and_picks_the_most_energy() -> None:
-    t = np.round(np.arange(0.0, 2.0, 0.01), 6)
-    p = np.where((t >= 0.3) & (t < 0.5), 1.0, 0.0)  # a small window with a 10 ms hole
-    p[t == 0.4] = 0.0
-    p = np.where((t >= 1.0) & (t < 1.4), 2.0, p)  # the big one
-    p = np.where((t >= 1.45) & (t < 1.5), 2.0, p)  # 50 ms later: a window of its own
+    ns = np.arange(0, 2_000_000_000, 10_000_000, dtype=np.int64)  # 10 ms samples, log time ns
+    t = ns * 1e-9
+    p = np.where((t >= 0.3 - 1e-9) & (t < 0.5 - 1e-9), 1.0, 0.0)  # a small window with a 10 ms hole
+    p[ns == 400_000_000] = 0.0
+    p = np.where((t >= 1.0 - 1e-9) & (t < 1.4 - 1e-9), 2.0, p)  # the big one
+    p = np.where((t >= 1.45 - 1e-9) & (t < 1.5 - 1e-9), 2.0, p)  # 50 ms later: a window of its own
     found = []
     for blocks in (1, 7, len(t)):  # however the truth is split into blocks, windows span them
-        win = RegenWindow(gap_s=0.02)
+        win = RegenWindow(gap_ns=20_000_000)
         for a in np.array_split(np.arange(len(t)), blocks):
-            win.add(t[a], p[a], p[a] > 0)
+            win.add(ns[a], p[a], p[a] > 0)
         best = win.finish()
         assert win.count == 3
-        assert (best.start, best.end) == pytest.approx((1.0, 1.39))
+        assert (best.start, best.end) == (1_000_000_000, 1_390_000_000)
         assert best.energy == pytest.approx(2.0 * 0.4, rel=0.03)
         found.append(best)
-    assert found[0].energy == pytest.approx(found[1].energy, rel=1e-12) == pytest.approx(found[2].energy, rel=1e-12)
-    rows = np.column_stack((t, p))
-    around = WindowRows(found[0], {"truth": ("p",)}, margin_s=0.05, limit=1000)
-    for block in np.array_split(rows, 5):
-        around.add("truth", block)
-    kept = around.traces()["truth"].series()[0]
-    # margin_s either side, and the row before (a held signal's step starts at the zoom's edge)
-    assert kept[0] == pytest.approx(0.94) and kept[1] == pytest.approx(0.95) and kept[-1] == pytest.approx(1.44)
+    assert found[0].energy == found[1].energy == found[2].energy  # exact: integer times, the same sums
+    vals = p[:, None]
+    around = WindowRows(found[0], {"truth": ("p",)}, margin_ns=50_000_000, limit=1000)
+    for a in np.array_split(np.arange(len(t)), 5):
+        around.add("truth", ns[a], vals[a])
+    kept = around.traces(0)["truth"].samples()[0]
+    # margin either side, and the row before (a held signal's step starts at the zoom's edge)
+    assert kept[0] == 940_000_000 and kept[1] == 950_000_000 and kept[-1] == 1_440_000_000
     assert not around.dropped
-    cut = WindowRows(Window(1.0, 1.39), {"truth": ("p",)}, margin_s=0.05, limit=20)
-    for block in np.array_split(rows, 5):
-        cut.add("truth", block)
-    kept = cut.traces()["truth"].series()[0]
-    assert len(kept) == 20 and cut.dropped["truth"] == pytest.approx(kept[-1] + 0.01)  # at most `limit` rows
+    cut = WindowRows(Window(1_000_000_000, 1_390_000_000), {"truth": ("p",)}, margin_ns=50_000_000, limit=20)
+    for a in np.array_split(np.arange(len(t)), 5):
+        cut.add("truth", ns[a], vals[a])
+    kept = cut.traces(0)["truth"].samples()[0]
+    assert len(kept) == 20 and cut.dropped["truth"] == kept[-1] + 10_000_000  # at most `limit` rows
 
 
 def test_zoom_of_a_window_longer_than_the_rows_kept_ends_where_they_stop(tmp_path) -> None:

@@ -283,35 +283,64 @@ def test_overlay_names_repeat_labels_with_the_log(tmp_path) -> None:
 @pytest.mark.slow
 def test_trace_envelope_keeps_extremes_and_stays_small() -> None:
     n, bins = 400_000, 1000
-    t = np.arange(n) * 1e-3
-    y = np.sin(t)
+    ns = np.arange(n, dtype=np.int64) * 1_000_000  # 1 ms samples
+    y = np.sin(ns * 1e-9)
     y[234_567] = 50.0  # a one-sample pulse must survive decimation
     y[777] = -7.0
-    tr = Trace(("y",), 0.0, t[-1], bins, 8000)
-    rows = list(zip(t.tolist(), y.tolist()))
+    tr = Trace(("y",), bins, 8000)
     tracemalloc.start()
-    for row in rows:
-        tr.add(row)
+    for a in range(0, n, 1000):
+        tr.add(ns[a:a + 1000], y[a:a + 1000, None])
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    assert peak < 4_000_000  # kept as tuples the samples would take ~40 MB
+    assert peak < 1_000_000  # the samples themselves are 6.4 MB
     ts, ys = tr.series()
-    assert tr.binned and len(ts) == 2 * bins
+    # columns of a power-of-two width in ns, anchored at the first sample, between bins and 2 bins
+    width = 1 << 19  # 0.52 ms x 2000 < 400 s <= 0.52 ms x 2 x 2000... the smallest that fits
+    while (ns[-1] - ns[0]) // width >= 2 * bins:
+        width *= 2
+    col = ns // width
+    assert tr.binned and len(ts) == 2 * (col[-1] + 1) and bins <= col[-1] + 1 < 2 * bins
     assert ys["y"].max() == 50.0 and ys["y"].min() == -7.0
-    # each column's min/max is that of its samples
-    col = np.clip(((t - 0.0) * (bins / t[-1])).astype(np.int64), 0, bins - 1)
-    j = 345
+    j = 345  # each column's min/max is that of its samples
     assert ys["y"][2 * j] == y[col == j].min() and ys["y"][2 * j + 1] == y[col == j].max()
+    assert ts[2 * j] == pytest.approx((j + 0.5) * width * 1e-9)
+
+
+def test_trace_envelope_does_not_depend_on_blocks_or_the_end() -> None:
+    rng = np.random.default_rng(3)
+    ns = np.cumsum(rng.integers(500_000, 1_500_000, 30_000)).astype(np.int64)
+    y = rng.normal(size=(len(ns), 2))
+    y[rng.integers(0, len(ns), 50), 1] = np.nan
+    whole = Trace(("a", "b"), 100, 500)
+    whole.add(ns, y)
+    for cuts in (7, 113, 2999):
+        parts = Trace(("a", "b"), 100, 500)
+        for a in np.array_split(np.arange(len(ns)), cuts):
+            parts.add(ns[a], y[a])
+        t1, y1 = whole.series()
+        t2, y2 = parts.series()
+        np.testing.assert_array_equal(t1, t2)
+        for k in ("a", "b"):
+            np.testing.assert_array_equal(y1[k], y2[k])
+    # a prefix of the stream bins its columns as the whole does, until the width doubles
+    head = Trace(("a", "b"), 100, 500)
+    head.add(ns[:20_000], y[:20_000])
+    assert head.binned and head.series()[0][0] == whole.series()[0][0] or head.series()[0][0] < whole.series()[0][0]
 
 
 def test_short_trace_is_kept_sample_by_sample() -> None:
-    tr = Trace(("a", "b"), 0.0, 1.0, 100, 500)
-    for k in range(400):
-        tr.add((k / 400, k, None if k == 3 else "x" if k == 4 else 2 * k))
+    tr = Trace(("a", "b"), 100, 500)
+    ns = np.arange(400, dtype=np.int64) * 2_500_000
+    vals = np.column_stack((np.arange(400.0), 2.0 * np.arange(400)))
+    vals[3, 1] = np.nan
+    tr.add(ns[:200], vals[:200])
+    tr.add(ns[200:], vals[200:])
+    tr.ns0 = -1_000_000_000
     ts, ys = tr.series()
-    assert not tr.binned and len(ts) == 400
+    assert not tr.binned and len(ts) == 400 and ts[0] == 1.0
     np.testing.assert_array_equal(ys["a"], np.arange(400))
-    assert math.isnan(ys["b"][3]) and math.isnan(ys["b"][4]) and ys["b"][5] == 10
+    assert math.isnan(ys["b"][3]) and ys["b"][5] == 10
 
 
 @pytest.mark.slow
