@@ -109,8 +109,12 @@ def run_line(runs: Sequence[RunData], names: Sequence[str]) -> str:
 def _figure(n: int, what: str, runs: Sequence[RunData], names: Sequence[str], height: float = 2.4,
             ncols: int = 1, sharex: bool = True) -> tuple[Figure, list[Any], str]:
     title = f"{what}\n{run_line(runs, names)}"
-    fig = Figure(figsize=(WIDTH_IN, 1.2 + height * n), layout="constrained")
+    # Fixed margins where the panels share their x axis: constrained layout measures every text
+    # of the figure, ~30 % of a PNG's cost. Fig. 9b (captions under its bars) keeps it.
+    fig = Figure(figsize=(WIDTH_IN, 1.2 + height * n), layout=None if sharex else "constrained")
     axs = fig.subplots(n, ncols, sharex=sharex, squeeze=False)
+    if sharex:
+        _fixed_margins(fig, n, title.count("\n") + 1)
     fig.suptitle(title, fontsize=10)
     for ax in axs.ravel():
         ax.grid(True, alpha=0.3)
@@ -118,6 +122,21 @@ def _figure(n: int, what: str, runs: Sequence[RunData], names: Sequence[str], he
         for ax in axs[-1]:
             ax.set_xlabel("t / s")
     return fig, list(axs.ravel()), title
+
+
+MARGIN_IN = {"left": 0.8, "right": 0.15, "bottom": 0.5, "gap": 0.32, "title_line": 0.19, "title_pad": 0.22}
+
+
+def _fixed_margins(fig: Figure, rows: int, title_lines: int) -> None:
+    """Margins in inches (MARGIN_IN) for panels sharing one x axis: the y labels and ticks on
+    the left, the x label at the bottom, room above each panel for its own title, the figure's
+    title lines at the top."""
+    w, h = fig.get_size_inches()
+    m = MARGIN_IN
+    top = m["title_pad"] + m["title_line"] * title_lines
+    panel = (h - top - m["bottom"] - m["gap"] * (rows - 1)) / rows
+    fig.subplots_adjust(left=m["left"] / w, right=1 - m["right"] / w, bottom=m["bottom"] / h, top=1 - top / h,
+                        hspace=m["gap"] / panel)
 
 
 def _plot(stem: str, fig: Figure, title: str, caption: str, runs: Sequence[RunData]) -> Plot:
