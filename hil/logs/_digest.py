@@ -19,6 +19,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import zipfile
 from collections import Counter
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -32,6 +33,7 @@ from ._read import LOG_TIME_COLUMN, columns, status_names
 
 DIGEST_ATTACHMENT = "sbw_hil_digest.npz"
 DIGEST_VERSION = 1  # bump when what a digest holds, or how it is computed, changes
+ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # the members' date in the .npz: none
 BINS = 2000  # envelope columns at least (at most twice that): more than the ~1000 px of an axis
 RAW_LIMIT = 8000  # a trace with at most this many samples is kept sample by sample
 OMEGA_MIN = 1.0  # rad/s: below it the excess SAT torque P_SAT_ava / |omega_m| is not defined
@@ -549,7 +551,12 @@ class Digest:
         # Python's JSON keeps NaN and inf (a CDR ledger record may hold them) and every float exactly
         arrays["digest.json"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
         out = io.BytesIO()
-        np.savez_compressed(out, **arrays)
+        with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:  # np.savez_compressed's format, undated:
+            for name, a in arrays.items():  # the same digest gives the same bytes
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=ZIP_DATE)
+                info.compress_type = zipfile.ZIP_DEFLATED
+                with z.open(info, "w") as f:
+                    np.lib.format.write_array(f, np.asarray(a), allow_pickle=False)
         return out.getvalue()
 
     @classmethod
