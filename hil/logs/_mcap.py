@@ -445,7 +445,8 @@ class RunLogger:
     after each chunk (optional in MCAP; 16 uncompressed bytes per message, as much as the
     compressed messages themselves: off by default, readers use the chunk indexes). live: a hil.logs LiveView: every channel is also
     published there (at least every LIVE_INTERVAL_S of wall time, from idle()). path None: no
-    file, only the live view.
+    file, only the live view. digest: gather what hil report reads (hil.logs.Digest) from each
+    chunk as it is written and attach it at close (docs/logs.md, "The report digest").
     """
 
     def __init__(
@@ -513,7 +514,7 @@ class RunLogger:
             from hil.contract import Codec  # the log's own receivers: the nodes' stay untouched
             self._codec = Codec(contract)
         self._digest = None
-        if digest:
+        if digest and self.path is not None:
             from ._digest import Digest  # here: _digest reads with _read, which imports this module
 
             cycles = {m.frame_id: (m.name, m.cycle_ms) for m in contract.messages} if contract is not None else {}
@@ -1205,9 +1206,14 @@ class RunLogger:
         if self._digest is not None:  # after the last chunk: it sums up every message
             from ._digest import DIGEST_ATTACHMENT
 
-            now_ns = time.time_ns()
-            self._attachment(Attachment(create_time=now_ns, log_time=now_ns, name=DIGEST_ATTACHMENT,
-                                        media_type="application/x-npz", data=self._digest.to_bytes()))
+            try:
+                data = self._digest.to_bytes()
+            except Exception:  # noqa: BLE001 - as in _feed_digest: no digest, the log closed all the same
+                data = None
+            if data is not None:
+                now_ns = time.time_ns()
+                self._attachment(Attachment(create_time=now_ns, log_time=now_ns, name=DIGEST_ATTACHMENT,
+                                            media_type="application/x-npz", data=data))
         if self._stream is None:
             return
         b = RecordBuilder()

@@ -84,11 +84,12 @@ def test_written_digest_is_the_digest_of_a_scan(tmp_path, contract, chunk_size) 
     assert d.ecu.count == 1200 and d.ecu_fallback.count == 1200
 
 
-def test_a_digest_that_fails_costs_only_itself(tmp_path, contract, monkeypatch) -> None:
+@pytest.mark.parametrize("where", ["add_chunk", "to_bytes"])
+def test_a_digest_that_fails_costs_only_itself(tmp_path, contract, monkeypatch, where) -> None:
     def broken(self, *a, **k):
         raise RuntimeError("a bug")
 
-    monkeypatch.setattr(Digest, "add_chunk", broken)
+    monkeypatch.setattr(Digest, where, broken)
     path = tmp_path / "run.mcap"
     write(path, contract, 64 * 1024, n_ms=3000)
     log = open_log(path)
