@@ -27,8 +27,15 @@ from typing import Any
 import numpy as np
 
 from ._cdr import Layout
-from ._mcap import TOPIC_DECODED_PREFIX, TOPIC_ECU_STATUS, TOPIC_EVENTS, TOPIC_FRAMES, TOPIC_LEDGER, TOPIC_PACING, \
-    TOPIC_TRUTH
+from ._mcap import (
+    TOPIC_DECODED_PREFIX,
+    TOPIC_ECU_STATUS,
+    TOPIC_EVENTS,
+    TOPIC_FRAMES,
+    TOPIC_LEDGER,
+    TOPIC_PACING,
+    TOPIC_TRUTH,
+)
 from ._read import LOG_TIME_COLUMN, columns, status_names
 
 DIGEST_ATTACHMENT = "sbw_hil_digest.npz"
@@ -588,6 +595,6 @@ class Digest:
             d.counts = Counter(meta["counts"])
         except DigestError:
             raise
-        except Exception as exc:  # zip, npy, JSON or a missing key: all mean "do not use it"
+        except Exception as exc:  # noqa: BLE001 - zip, npy, JSON or a missing key: all mean "do not use it"
             raise DigestError(f"digest does not parse: {type(exc).__name__}: {exc}") from None
         return d

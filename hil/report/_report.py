@@ -33,10 +33,14 @@ import numpy as np
 from hil.contract import VALID_STATUSES
 from hil.errors import ReportError
 from hil.logs import (
+    BINS,
+    DECODED_FIELDS,
     DIGEST_ATTACHMENT,
     DIGEST_TOPICS,
     ECU_KEYS,
+    FRAME_FIELDS,
     LEDGER_KEYS,
+    RAW_LIMIT,
     TOPIC_DECODED_PREFIX,
     TOPIC_ECU_STATUS,
     TOPIC_EVENTS,
@@ -59,14 +63,26 @@ from hil.logs import (
     regen,
     truth_rows,
 )
-from hil.logs import BINS, DECODED_FIELDS, FRAME_FIELDS, RAW_LIMIT
 
 from . import _figures
 
 U_BR_DEFAULT = 13.6  # V, braking threshold of Table 3 (plant_rt.params BusParams.U_br)
 U_DC_REF_DEFAULT = 12.0  # V, rated bus voltage
-__all__ = ["ReportOptions", "ReportResult", "RunData", "Table", "Trace", "CycleStats", "Window", "WindowRows",
-           "TRUTH_KEYS", "LEDGER_KEYS", "ECU_KEYS", "make_report", "read_run"]
+__all__ = [
+    "ECU_KEYS",
+    "LEDGER_KEYS",
+    "TRUTH_KEYS",
+    "CycleStats",
+    "ReportOptions",
+    "ReportResult",
+    "RunData",
+    "Table",
+    "Trace",
+    "Window",
+    "WindowRows",
+    "make_report",
+    "read_run",
+]
 
 # Eq (16) and the definitions after it, in the order of the balance (docs/model.md):
 #   E_SAT_ava - E_SAT_abs = dE_C + E_bat + E_L + E_cu + E_Fe + E_inv + E_mech + E_R

@@ -12,7 +12,16 @@ import numpy as np
 import pytest
 
 from hil.contract import Codec, load_contract
-from hil.logs import DIGEST_ATTACHMENT, DIGEST_TOPICS, FRAME_FIELDS, DECODED_FIELDS, Digest, RunLogger, open_log, validate
+from hil.logs import (
+    DECODED_FIELDS,
+    DIGEST_ATTACHMENT,
+    DIGEST_TOPICS,
+    FRAME_FIELDS,
+    Digest,
+    RunLogger,
+    open_log,
+    validate,
+)
 from hil.logs._mcap import TOPIC_DECODED_PREFIX
 
 
