@@ -9,6 +9,7 @@
     parameters   --params --set                       simulate, plant (plant parameters); ecu (controller)
     manoeuvre    --speed --angle --steer-time --hold  simulate, plant (and --return-time --after)
     live         --live [PORT] --live-host            run, plant (the live view, docs/live.md)
+    jobs         --jobs N                             run (parallel processes; plan_jobs)
     plan runs    --log-dir --no-log --json --quiet    run, rerun
                  --timeout
 """
@@ -118,6 +119,40 @@ def add_live(p: argparse.ArgumentParser) -> None:
     p.add_argument("--live-host", default=None, metavar="HOST",
                    help=f"address the live view listens on (default {LIVE_HOST}: this machine only); another "
                         "(e.g. 0.0.0.0) shows the run to anyone who can reach this machine, with no authentication")
+
+
+def add_jobs(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--jobs", type=_positive, default=None, metavar="N",
+                   help="run the controllers of a plan and the plans in N parallel processes (default: the usable "
+                        "cores on a virtual bus; 1 on any other bus or with --live)")
+
+
+def _positive(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, found {text!r}")
+    return n
+
+
+def plan_jobs(args: argparse.Namespace, plans: Sequence[Any], buses: Sequence[PlanBus]) -> int:
+    """--jobs, else the usable cores; 1 where runs in parallel would meet: on a bus other than
+    python-can's virtual one (each process has its own), or with --live (one view). UsageError
+    for --jobs > 1 there, naming the bus and its source."""
+    from hil.plans import default_jobs
+
+    shared = [(plan, bus) for plan, bus in zip(plans, buses) if bus.interface.typed != "virtual"]
+    if args.jobs is None:
+        return 1 if shared or args.live is not None else default_jobs()
+    if args.jobs > 1 and args.live is not None:
+        raise UsageError(f"--jobs {args.jobs}: --live shows one run at a time; use --jobs 1")
+    if args.jobs > 1 and shared:
+        plan, bus = shared[0]
+        raise UsageError(f"--jobs {args.jobs}: {plan.path} runs on {bus.interface} channel {bus.channel.value}, "
+                         "where runs in parallel would hear each other; use --jobs 1")
+    return args.jobs
 
 
 def _port(text: str) -> int:

@@ -1,5 +1,8 @@
 """`hil run`: test plans run, their verdicts printed (or --json, --junit), their MCAP logs written.
 
+--jobs N runs the controllers of a plan and the plans given in parallel processes
+(hil.plans.run_plans): the results print in the serial order, with the same verdicts and status.
+
 Exit status: 0 every run passed, 1 an assertion failed (or a run ended in error), 2 invalid
 input or a run could not start, 3 nothing failed but something could not be judged (verdict
 "inconclusive"), 130 interrupted (the log is finalised, the verdict says "aborted").
@@ -13,6 +16,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
+from contextlib import closing
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -40,6 +44,7 @@ def add_subparser(subparsers: Any) -> None:
     r.add_argument("--also", action="append", default=[], choices=EXPORT_FORMATS,
                    help="also write the frames in this format next to the MCAP log")
     r.add_argument("--junit", metavar="FILE", help="write a JUnit XML report")
+    _args.add_jobs(r)
     _args.add_live(r)
     r.set_defaults(func=cmd_run, polls_stop=True)
 
@@ -84,7 +89,7 @@ def _saying_once(line: str, progress: _Progress) -> Callable[[str, float, float]
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from hil.plans import RunOptions, format_table, run_plan
+    from hil.plans import RunOptions, format_table, run_plans
 
     bus_kwargs = _args.bus_kwargs(args)  # first: a plan taken for one is named before plans are looked for
     paths = args.plans or [str(_args.DEFAULT_PLAN_DIR / "return_to_center.yaml")]
@@ -101,6 +106,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     # every plan's bus (flag > plan > python-can's configuration > a virtual bus) before any run:
     # a misspelt interface is one line naming its source, and no log is begun
     buses = [_args.plan_bus(args, bus_kwargs, plan) for plan in plans]
+    jobs = _args.plan_jobs(args, plans, buses)
     # Ctrl-C and SIGTERM set a flag the loop polls every period: the run ends "aborted" with
     # its log closed, even when the signal lands inside a C callback (see hil.cli._interrupt)
     results = []
@@ -108,22 +114,21 @@ def cmd_run(args: argparse.Namespace) -> int:
     started = time.time()  # the JUnit suite's timestamp and time
     with _args.live_view(args, "run") as live, stop_on_signals() as stop:
         opts.live = live  # one view for every run of the command: each run's log advertises its channels again
-        for plan, bus in zip(plans, buses):
-            if stop.is_set():
-                interrupted = True
-                break
-            said = _saying_once(f"hil run: {plan.name}: {bus.describe()}", progress)
-            res = run_plan(plan, replace(opts, progress=said, **bus.options()), contract=contract, stop=stop.is_set)
-            progress.done()
-            results.append(res)
-            for out in res.runs:
-                if args.json:
-                    print(json.dumps(out.as_json()), flush=True)
-                else:
-                    _print_run(out, format_table)
-            if any(o.verdict == "aborted" for o in res.runs):
-                interrupted = True
-                break
+        items = [(plan, replace(opts, progress=_saying_once(f"hil run: {plan.name}: {bus.describe()}", progress),
+                                **bus.options())) for plan, bus in zip(plans, buses)]
+        # none begins after a Ctrl-C; with --jobs the later ones may run already: closing stops them
+        with closing(run_plans(items, jobs, contract=contract, stop=stop.is_set)) as each:
+            for res in each:
+                progress.done()
+                results.append(res)
+                for out in res.runs:
+                    if args.json:
+                        print(json.dumps(out.as_json()), flush=True)
+                    else:
+                        _print_run(out, format_table)
+                if any(o.verdict == "aborted" for o in res.runs):
+                    interrupted = True
+                    break
         interrupted = interrupted or stop.is_set()
     if args.junit:
         _write_junit(Path(args.junit), results, started)
@@ -170,11 +175,13 @@ def _print_run(out: Any, format_table: Any) -> None:
 
 
 def _summary(runs: list[Any]) -> str:
+    peaks = [o.peak_rss_mb for o in runs if o.peak_rss_mb is not None]  # the references ran too
+    memory = f"; peak memory {max(peaks):.0f} MiB in one process" if peaks else ""
     runs = [o for o in runs if not o.reference]  # the references' verdicts are shown above theirs
     n_pass = sum(o.verdict == "pass" for o in runs)
     others = [f"{o.plan}/{o.controller}: {o.verdict}" for o in runs if o.verdict != "pass"]
     tail = f"; not passed: {', '.join(others)}" if others else ""
-    return f"{n_pass} of {len(runs)} runs passed{tail}"
+    return f"{n_pass} of {len(runs)} runs passed{memory}{tail}"
 
 
 def _write_junit(path: Path, results: list[Any], started: float) -> None:

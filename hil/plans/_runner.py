@@ -12,7 +12,8 @@ import json
 import math
 import platform
 import time
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -37,7 +38,7 @@ from hil.driver import (
     run_metrics,
     virtual_bus_factory,
 )
-from hil.errors import BusError, ControllerError, ControllerSilent, RunError, RunFault, did_you_mean
+from hil.errors import BusError, ControllerError, ControllerSilent, HilError, RunError, RunFault, did_you_mean
 from hil.logs import LiveView, LogObserver, WallClockHold, new_log_path
 from hil.nodes import make_pacer
 from hil.plans import _assertions as A
@@ -46,6 +47,7 @@ from plant_rt.plant import Ledger
 
 from ._faults import FaultSchedule, PlanFaults
 from ._plan import ControllerSpec, Plan, default_signal_aliases
+from ._pool import Task, TaskResult, Worker, peak_rss_mb, run_tasks
 from ._provenance import LOG_ATTACHMENTS, canonical_params, flatten, provenance
 from ._scenario import CompiledScenario
 from ._waits import WaitSteps
@@ -88,6 +90,10 @@ class RunOutcome:
     error: str | None = None
     reference: bool = False  # run only for the comparisons of the controller --controller chose
     provenance: dict[str, Any] = field(default_factory=dict)  # hil.plans._provenance: version, revision, hashes
+    # MiB, the peak RSS of the process that ran it, at its end (hil.plans._pool.peak_rss_mb): with
+    # --jobs 1 the one process of every run so far, in a worker its own (the pages it shares with
+    # the parent it was forked from included)
+    peak_rss_mb: float | None = None
 
     def as_json(self) -> dict[str, Any]:
         return {
@@ -102,6 +108,7 @@ class RunOutcome:
             "log": self.log,
             "error": self.error,
             "provenance": dict(self.provenance),
+            "peak_rss_mb": None if self.peak_rss_mb is None else round(self.peak_rss_mb, 1),
             **({"reference": True} if self.reference else {}),
         }
 
@@ -131,8 +138,9 @@ class ControllerRun:
     stats: Any = None
     idle_faults: list[Any] = field(default_factory=list)  # plan faults that injected nothing
 
-    def finish(self) -> None:
-        """The final ledger, pacing, assertion results and verdict into the log, then close it."""
+    def finish(self, error: BaseException | None = None) -> None:
+        """The final ledger, pacing, assertion results and verdict into the log, then close it
+        (error: not clean, a log_aborted event naming it: an interrupted run)."""
         if self.log is None:
             return
         out, logger, t = self.outcome, self.log.logger, self.outcome.sim_time_s
@@ -146,7 +154,7 @@ class ControllerRun:
                              limit=_num(r.limit), reason=r.detail)
             logger.event(t, "verdict", out.verdict, metrics={k: _num(out.metrics.get(k)) for k in METRIC_KEYS})
         finally:
-            self.log.close()
+            self.log.close(error=error)
 
 
 def effective_params(plan: Plan) -> PlantParams:
@@ -495,10 +503,8 @@ def _select(plan: Plan, name: str | None) -> list[ControllerSpec]:
     return [c for c in plan.controllers if c.label in labels] + [c for c in chosen if c not in plan.controllers]
 
 
-def run_plan(plan: Plan, opts: RunOptions | None = None, contract: Contract | None = None,
-             stop: Callable[[], bool] | None = None) -> PlanResult:
-    opts = opts or RunOptions()
-    contract = contract or load_contract(*plan.contract_files)  # the command line's, the plan's or the default
+def _selection(plan: Plan, opts: RunOptions) -> tuple[list[ControllerSpec], set[str] | None]:
+    """The controllers to run and, with --controller, the labels it chose (the rest are references)."""
     specs = _select(plan, opts.controller)
     if opts.controller is not None and not any(opts.controller in (c.label, c.name) for c in plan.controllers):
         from hil.controllers.registry import CONTROLLERS
@@ -507,10 +513,19 @@ def run_plan(plan: Plan, opts: RunOptions | None = None, contract: Contract | No
             raise RunError(f"--controller {opts.controller!r}: unknown controller"
                            f"{did_you_mean(opts.controller, [*CONTROLLERS, 'external'])}")
     chosen = {c.label for c in specs if opts.controller in (c.label, c.name)} if opts.controller else None
+    return specs, chosen
+
+
+def run_plan(plan: Plan, opts: RunOptions | None = None, contract: Contract | None = None,
+             stop: Callable[[], bool] | None = None) -> PlanResult:
+    opts = opts or RunOptions()
+    contract = contract or load_contract(*plan.contract_files)  # the command line's, the plan's or the default
+    specs, chosen = _selection(plan, opts)
     runs: list[ControllerRun] = []
     try:
         for spec in specs:
             run = run_controller(plan, spec, opts, contract, stop)
+            run.outcome.peak_rss_mb = peak_rss_mb()
             # a reference: its verdict is shown but the exit status is the chosen controller's,
             # whose comparisons read it (inconclusive there if the reference could not be judged)
             run.outcome.reference = chosen is not None and spec.label not in chosen
@@ -526,29 +541,157 @@ def run_plan(plan: Plan, opts: RunOptions | None = None, contract: Contract | No
 
 
 def _judge(plan: Plan, runs: list[ControllerRun]) -> None:
-    # a run that stopped early (error, aborted) has no whole-run figures to compare with: fail closed
-    records = {r.outcome.controller: r.record for r in runs if r.outcome.verdict not in ("error", "aborted")}
+    records = _comparable([(r.outcome.verdict, r.record) for r in runs])
     for run in runs:
-        out = run.outcome
-        others = {k: v for k, v in records.items() if k != out.controller}
-        out.results = A.evaluate(plan.assertions, run.record, others) + _run_checks(run)
-        out.verdict = _verdict(out)
+        _judge_run(plan, run, records)
 
 
-def _finish_all(runs: list[ControllerRun], error: BaseException | None = None) -> None:
+def _comparable(runs: list[tuple[str, A.RunRecord]]) -> dict[str, A.RunRecord]:
+    """The records the comparisons may read, by controller. A run that stopped early (error,
+    aborted) has no whole-run figures to compare with: fail closed."""
+    return {rec.controller: rec for verdict, rec in runs if verdict not in ("error", "aborted")}
+
+
+def _judge_run(plan: Plan, run: ControllerRun, records: dict[str, A.RunRecord]) -> None:
+    out = run.outcome
+    others = {k: v for k, v in records.items() if k != out.controller}
+    out.results = A.evaluate(plan.assertions, run.record, others) + _run_checks(run)
+    out.verdict = _verdict(out)
+
+
+INTERRUPTED = "Ctrl-C or SIGTERM"  # what stopped an aborted run, in its log's log_aborted event
+
+
+def _finish_all(runs: list[ControllerRun], error: BaseException | None = None, why: str = INTERRUPTED) -> None:
     """Close every run's log, even when one of them failed to close; then raise the first error,
-    so no log is left open. error: the plan stopped before its verdicts (logs marked not clean)."""
+    so no log is left open. error: the plan stopped before its verdicts (logs marked not clean);
+    an aborted run's log ends not clean too, with `why` it stopped."""
     first: BaseException | None = None
     for run in runs:
         try:
             if error is None:
-                run.finish()
+                out = run.outcome
+                run.finish(KeyboardInterrupt(f"{why}: the run stopped at t = {out.sim_time_s:.3f} s")
+                           if out.verdict == "aborted" else None)
             elif run.log is not None:
                 run.log.close(error=error)
         except BaseException as e:  # noqa: BLE001 - re-raised below, after the others are closed
             first = first or e
     if first is not None and error is None:
         raise first
+
+
+# ------------------------------------------------------------------------------------ plans in parallel
+
+def run_plans(plans: Sequence[tuple[Plan, RunOptions]], jobs: int = 1, contract: Contract | None = None,
+              stop: Callable[[], bool] | None = None, start: str | None = None) -> Iterator[PlanResult]:
+    """run_plan for each (plan, options), in order; none after stop() is true. jobs > 1: every
+    controller's run in a process of its own (hil.plans._pool, at most `jobs` at a time, `start`
+    its start method) with the results, verdicts and errors a serial run gives, in its order (only
+    the progress callbacks interleave). There each RunOutcome.record holds what the comparisons
+    read (metrics, counters), not the traces. A plan that cannot run raises when its turn comes.
+    A single run stays in this process (a process of its own would buy nothing)."""
+    if jobs <= 1 or sum(len(_select(plan, opts.controller)) for plan, opts in plans) <= 1:
+        for plan, opts in plans:
+            if stop is not None and stop():
+                return
+            yield run_plan(plan, opts, contract, stop)
+        return
+    prepared: list[tuple[Plan, list[tuple[ControllerSpec, bool]]]] = []  # each run's spec, and is it a reference
+    tasks: list[Task] = []
+    progress: list[Callable[..., None] | None] = []
+    failure: HilError | None = None  # the first plan that cannot run: raised after those before it
+    for plan, opts in plans:
+        try:
+            c = contract or load_contract(*plan.contract_files)
+            specs, chosen = _selection(plan, opts)
+        except HilError as e:
+            failure = e
+            break
+        compared = any(isinstance(a, A.CompareCheck) for a in plan.assertions)
+        sent = replace(opts, progress=None, live=None)  # what the child can take: its progress goes by pipe
+        runs = [(spec, chosen is not None and spec.label not in chosen) for spec in specs]
+        for spec, reference in runs:
+            # a plan's runs are one group, as a serial run's: one that cannot start stops the plan
+            tasks.append(Task(_run_in_worker, (plan, spec, sent, c, reference, compared, opts.progress is not None),
+                              group=len(prepared), name=f"{plan.name} / {spec.label}"))
+            progress.append(opts.progress)
+        prepared.append((plan, runs))
+
+    def on_progress(index: int, *args: Any) -> None:
+        call = progress[index]
+        if call is not None:
+            call(*args)
+
+    from plant_rt.model import period_kernel
+
+    period_kernel()  # compiled (or loaded from numba's cache) once here: forked children start with it
+    results = run_tasks(tasks, jobs, join=_join, stop=stop, on_progress=on_progress, start=start)
+    try:
+        for plan, specs in prepared:
+            ended = [(spec, reference, next(results)) for spec, reference in specs]
+            raised = next((r.error for _, _, r in ended if r.status == "raised" and isinstance(r.error, HilError)),
+                          None)
+            if raised is not None:
+                raise raised
+            outcomes = [_outcome(plan, spec, reference, r) for spec, reference, r in ended if r.status != "cancelled"]
+            if not outcomes:  # stopped before it began
+                return
+            yield PlanResult(plan, outcomes)
+    finally:
+        results.close()
+    if failure is not None:
+        raise failure
+
+
+def _run_in_worker(worker: Worker, plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Contract,
+                   reference: bool, compared: bool, progress: bool) -> RunOutcome:
+    """One controller's run in a worker process: run, hand the parent what the comparisons read,
+    wait for the plan's other runs (their records, or the error of one that could not start),
+    judge, log the verdict, close the log. Without comparisons it is judged before it waits, and
+    its traces are let go."""
+    run = run_controller(plan, spec, replace(opts, progress=worker.progress if progress else None), contract,
+                         worker.stop)
+    out = run.outcome
+    out.reference = reference
+    ran = out.verdict  # before the judging: "pending", or "error" / "aborted" (not to be compared with)
+    slim = A.RunRecord(controller=run.record.controller, metrics=dict(run.record.metrics),
+                       counters=dict(run.record.counters), t_end=run.record.t_end, period=run.record.period)
+    try:
+        if not compared:
+            _judge_run(plan, run, {})
+            run.record = out.record = slim
+        records = worker.exchange((ran, slim))
+        if compared:
+            _judge_run(plan, run, records)
+    except BaseException as e:  # the plan stopped (another run could not start), or the pool closed
+        _finish_all([run], e)
+        raise
+    _finish_all([run], why=worker.why or INTERRUPTED)
+    out.record = slim
+    return out
+
+
+def _join(group: Any, members: list[TaskResult]) -> list[Any]:
+    """The parent's side of a plan's comparisons: every run gets the records of the others (the
+    error instead, raised in each, when one of the plan's runs could not start)."""
+    raised = next((m.error for m in members if m.status == "raised" and isinstance(m.error, HilError)), None)
+    if raised is not None:
+        return [raised] * len(members)
+    records = _comparable([m.value for m in members if m.status == "partial"])
+    return [records] * len(members)
+
+
+def _outcome(plan: Plan, spec: ControllerSpec, reference: bool, r: TaskResult) -> RunOutcome:
+    """A worker's result as the run's outcome; a worker that died or crashed is a run in error."""
+    if r.status == "done":
+        out: RunOutcome = r.value
+        out.peak_rss_mb = r.peak_rss_mb
+        return out
+    why = f"its process died ({r.detail})" if r.status == "died" else \
+        f"its process crashed: {type(r.error).__name__}: {r.error}" + (f" (at {r.detail})" if r.detail else "")
+    return RunOutcome(plan=plan.name, controller=spec.label, verdict="error", peak_rss_mb=r.peak_rss_mb,
+                      error=f"{plan.path}: controller {spec.label!r}: {why}", reference=reference)
 
 
 def _run_checks(run: ControllerRun) -> list[A.AssertionResult]:
