@@ -42,9 +42,9 @@ def _json_lines(out: str) -> list[dict]:
 
 
 def _result(line: dict) -> dict:
-    """A --json line less what differs between two runs of the same run: wall time, log path,
-    and the reference flag (set where the comparison's other controller ran for it alone)."""
-    return {k: v for k, v in line.items() if k not in ("wall_time_s", "log", "reference")}
+    """A --json line less what differs between two runs of the same run: wall time, peak memory,
+    log path, and the reference flag (set where the comparison's other controller ran for it alone)."""
+    return {k: v for k, v in line.items() if k not in ("wall_time_s", "peak_rss_mb", "log", "reference")}
 
 
 def _run_and_rerun(plan: Path, tmp: Path, capsys: pytest.CaptureFixture[str]) -> tuple[list[dict], list[dict], int,

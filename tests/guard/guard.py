@@ -80,6 +80,7 @@ def run_case(plan: str, controller: str | None) -> list[dict[str, object]]:
             j = json.loads(line)
             log = j.pop("log")
             j.pop("wall_time_s")
+            j.pop("peak_rss_mb")  # a measurement of the machine, as the wall time
             j.pop("provenance")  # the code's git revision and version: not the result
             j["frames"] = frame_digest(log)
             runs.append(j)
