@@ -156,9 +156,12 @@ def _portable(e: BaseException) -> BaseException:
     message does not), else a stand-in with its message: a HilError keeps its exit status."""
     try:
         pickle.loads(pickle.dumps(e))
-        return e
     except Exception:  # noqa: BLE001 - any failure means: send the stand-in
-        pass
+        return _stand_in(e)
+    return e
+
+
+def _stand_in(e: BaseException) -> BaseException:
     if isinstance(e, HilError):
         out = HilError(str(e))
         out.exit_status = e.exit_status
@@ -298,7 +301,7 @@ class _Pool:
         except (EOFError, OSError):
             pass  # the pipe closed: the process is gone, told below
         if s.result is not None:
-            s.proc.join(STOP_GRACE_S)  # it sent its end: it exits now
+            s.proc.join(1.0)  # it sent its end and exits now (one that lingers is reaped by close())
         elif s.proc.exitcode is not None or not s.proc.is_alive():
             code = s.proc.exitcode
             how = f"killed by {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit status {code}"

@@ -623,9 +623,7 @@ def run_plans(plans: Sequence[tuple[Plan, RunOptions]], jobs: int = 1, contract:
         if call is not None:
             call(*args)
 
-    from plant_rt.model import period_kernel
-
-    period_kernel()  # compiled (or loaded from numba's cache) once here: forked children start with it
+    _warm(prepared)
     results = run_tasks(tasks, jobs, join=_join, stop=stop, on_progress=on_progress, start=start)
     try:
         for plan, specs in prepared:
@@ -642,6 +640,24 @@ def run_plans(plans: Sequence[tuple[Plan, RunOptions]], jobs: int = 1, contract:
         results.close()
     if failure is not None:
         raise failure
+
+
+def _warm(plans: list[tuple[Plan, list[tuple[ControllerSpec, bool]]]]) -> None:
+    """Load here, once, what each run's process would load for itself: the plant's compiled
+    kernel and the controllers' (LADRC's), from numba's cache; processes forked from this one
+    start with them."""
+    from contextlib import suppress
+
+    from plant_rt.model import period_kernel
+
+    period_kernel()
+    seen = set()
+    for plan, runs in plans:
+        for spec, _ in runs:
+            if spec.name not in seen and spec.name != "external":
+                seen.add(spec.name)
+                with suppress(ControllerError):  # its run says so, as in a serial run
+                    make_controller(spec.name, effective_params(plan), T=plan.control_period, **dict(spec.overrides))
 
 
 def _run_in_worker(worker: Worker, plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Contract,

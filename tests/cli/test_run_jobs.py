@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.cli._args import plan_jobs, plan_bus
+from hil.cli._args import plan_bus, plan_jobs
 from hil.cli._run import exit_status
-from hil.plans import RunOptions, default_jobs, load_plan, load_plans, run_plans
+from hil.plans import RunOptions, default_jobs, load_plans, run_plans
 from tests.plans.test_runner import ROOT, SHORT, write_plan
 
 COMPARED = ("  - {max: u_dc_max, below: 13.6 V}\n"
@@ -68,7 +68,7 @@ def test_jobs_2_gives_what_jobs_1_gives(tmp_path):
     for jobs in (1, 2):
         r = subprocess.run([sys.executable, "-m", "hil.cli", "run", *plans, "--json", "--jobs", str(jobs),
                             "--log-dir", str(tmp_path / f"logs{jobs}")], cwd=ROOT, capture_output=True, text=True,
-                           timeout=600)
+                           timeout=600, check=False)
         assert r.returncode == 1, r.stderr  # ladrc's E_rec_gross is not above pi's
         assert "Traceback" not in r.stderr
         out[jobs] = r.stdout.strip().splitlines()
@@ -186,7 +186,7 @@ def test_an_interrupt_stops_every_child_and_every_log_ends_closed_with_log_abort
 
 
 def _args(**kw) -> argparse.Namespace:
-    base = dict(jobs=None, live=None, interface=None, channel=None, bitrate=None)
+    base = {"jobs": None, "live": None, "interface": None, "channel": None, "bitrate": None}
     return argparse.Namespace(**{**base, **kw})
 
 
