@@ -31,6 +31,7 @@ messages:
       VoltageQRef: voltage_q_ref
       CurrentQRef: current_q_ref
       CommandMode: command_mode
+      BrakeChopperRequest: brake_request
   PlantSlow:
     protection: {profile: P02}
     signals:

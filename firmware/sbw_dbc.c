@@ -24,6 +24,7 @@ static const struct sbw_signal ecu_command[EC_N] = {
     {"VoltageQRef", 28, 12, 1, 0.01, -20.48, 20.47},
     {"CurrentQRef", 40, 12, 1, 0.02, -40.96, 40.94},
     {"CommandMode", 52, 2, 0, 1, 0, 3},
+    {"BrakeChopperRequest", 54, 1, 0, 1, 0, 1},
 };
 static const struct sbw_signal plant_slow[PS_N] = {
     {"PlantState", 12, 4, 0, 1, 0, 3},

@@ -87,6 +87,7 @@ static int answer(struct sbw_node *n, unsigned seq, const double *v, struct sbw_
     cv[EC_VOLTAGE_Q_REF] = cmd.u_q;
     cv[EC_CURRENT_Q_REF] = cmd.i_q;
     cv[EC_COMMAND_MODE] = cmd.mode;
+    cv[EC_BRAKE_CHOPPER_REQUEST] = 0; /* the LADRC keeps the bus below U_br: never a request */
     emit(&out[0], SBW_MSG_ECU_COMMAND, cv, &n->cmd_counter);
     int k = 1;
     /* the 5th PlantFast after a PlantSlow (its own tick is number 0); without PlantSlow the

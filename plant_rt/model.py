@@ -38,7 +38,8 @@ X_BETA, X_R, X_DELTA, X_DDELTA, X_ID, X_IQ, X_UDC, X_INTD, X_INTQ, N_X = range(1
 
 # ---------------------------------------------------------------- input vector (held per call)
 # U_MODE: 0 gates off (diode bridge), 1 voltage mode (u_d*, u_q*), 2 current mode (i_d*, i_q*)
-U_MODE, U_UD, U_UQ, U_ID, U_IQ, U_V, U_TAUD, U_PL, U_SRCON, N_U = range(10)
+# U_BRREQ: 1 while the ECU requests the braking chopper (closed, 100 % duty, besides eq (17))
+U_MODE, U_UD, U_UQ, U_ID, U_IQ, U_V, U_TAUD, U_PL, U_SRCON, U_BRREQ, N_U = range(11)
 
 SRC_NONE, SRC_BENCH, SRC_BATTERY = 0, 1, 2
 MODE_OFF, MODE_VOLTAGE, MODE_CURRENT = 0, 1, 2
@@ -265,7 +266,9 @@ def _step_n(x, u, p, n, lg, aux):
             x[X_IQ] = 0.0
         # ---- DC bus, eq (27), advanced exactly: C du/dt = I_c - G u over the step
         duty = p[P_KBR] * (u_dc - p[P_UBR])  # eq (17)
-        if x[X_UDC] <= p[P_UBR] or duty < 0.0:
+        if u[U_BRREQ] > 0.5:
+            duty = 1.0  # requested: the switch closed the whole step (eq (18) books it as E_R)
+        elif x[X_UDC] <= p[P_UBR] or duty < 0.0:
             duty = 0.0
         elif duty > 1.0:
             duty = 1.0

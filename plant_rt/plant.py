@@ -220,6 +220,10 @@ class Plant:
         self.p[M.P_SRC] = _SRC_CODE[kind]
         self.set_source(kind != "none")
 
+    def set_brake_request(self, on: bool) -> None:
+        """The ECU's chopper request: closed (100 % duty) while on, eq (17) alone while off."""
+        self.u[M.U_BRREQ] = 1.0 if on else 0.0
+
     def set_disturbance(self, tau_d: float) -> None:
         self.u[M.U_TAUD] = tau_d
 

@@ -401,6 +401,11 @@ def _check_whole(r: _Reader, iomap: IoMap, node: yaml.Node) -> None:
     for role in ("tick", "command"):
         if sum(m.role == role for m in iomap.messages) != 1:
             raise r.error(node, "messages", f"exactly one message needs role: {role}")
+    # the plant applies the request with the command it answers, so only the command may carry it
+    req = iomap.carrier("brake_request")
+    if req is not None and req[0].role != "command":
+        raise r.error_at(req[1].line, f"messages.{req[0].name}.signals.{req[1].signal}",
+                         "brake_request belongs in the command message (role: command), which the plant applies")
     for needed in ("bus_voltage", "current_q", "motor_speed", "steer_angle", "command_mode"):
         if needed not in seen:
             raise r.error(node, "messages", f"no signal carries {needed}, which every run needs")

@@ -51,6 +51,9 @@ QUANTITIES: dict[str, Quantity] = {q.name: q for q in (
     _q("voltage_d_ref", "ecu", "V", "voltage", -12.0, 12.0, "d-axis voltage reference u_d* (voltage mode)"),
     _q("voltage_q_ref", "ecu", "V", "voltage", -12.0, 12.0, "q-axis voltage reference u_q* (voltage mode)"),
     _q("current_q_ref", "ecu", "A", "current", -40.0, 40.0, "q-axis current reference i_q* (current mode)"),
+    _q("brake_request", "ecu", "-", "dimensionless", 0, 1,
+       "1: the plant closes the braking chopper for the period (100 % duty, besides eq (17) above U_br); "
+       "optional, a matrix without it never requests", True),
     _q("seq_echo", "ecu", "-", "dimensionless", 0, 15,
        "the counter of the tick message this command answers (lockstep pairing by echo)", True),
     # the ECU's status (ECU -> plant, harness)

@@ -48,6 +48,7 @@ class Command:
     u_d: float = 0.0
     u_q: float = 0.0
     i_q: float = 0.0
+    brake_request: bool = False  # close the braking chopper this period (EcuCommand.BrakeChopperRequest)
 
 
 @dataclass

@@ -43,12 +43,13 @@ _DEG = math.pi / 180.0
 _SAFE, _INIT = int(PlantState.SAFE_STATE), int(PlantState.INIT)
 _TICK_QUANTITIES = ("plant_state", "bus_voltage", "current_q", "current_d", "motor_speed")
 _TICK_DEFAULTS = (0, math.nan, 0.0, 0.0, 0.0)
-_CMD_ARGS = ("seq_echo", "voltage_d_ref", "voltage_q_ref", "current_q_ref", "command_mode")  # _answer's order
+_CMD_ARGS = ("seq_echo", "voltage_d_ref", "voltage_q_ref", "current_q_ref", "command_mode",
+             "brake_request")  # _answer's order
 
 
 def _command_packer(mc) -> Callable[..., bytes]:
-    """pack(seq, u_d, u_q, i_q, mode) -> the command frame, each in its signal's unit; a
-    quantity the map leaves out is not sent."""
+    """pack(seq, u_d, u_q, i_q, mode, brake_request) -> the command frame, each in its signal's
+    unit; a quantity the map leaves out is not sent (a map without brake_request: no request)."""
     names: list[str] = []
     args: list[str] = []
     for i, q in enumerate(_CMD_ARGS):
@@ -59,7 +60,7 @@ def _command_packer(mc) -> Callable[..., bytes]:
     pack = mc.packer(names)
     if args == [f"a{i}" for i in range(len(_CMD_ARGS))]:
         return pack
-    return eval(f"lambda a0, a1, a2, a3, a4: pack({', '.join(args)})", {"pack": pack})  # noqa: S307
+    return eval(f"lambda a0, a1, a2, a3, a4, a5: pack({', '.join(args)})", {"pack": pack})  # noqa: S307
 
 
 
@@ -275,7 +276,7 @@ class EcuNode:
             raise RunFault(f"non-finite controller output (u_d {cmd.u_d}, u_q {cmd.u_q}, i_q {cmd.i_q}) "
                            f"at t = {m.t:.4f} s")
         self.last_command = cmd
-        data = self._cmd_pack(seq, cmd.u_d, cmd.u_q, cmd.i_q, cmd.mode)
+        data = self._cmd_pack(seq, cmd.u_d, cmd.u_q, cmd.i_q, cmd.mode, 1 if cmd.brake_request else 0)
         if self.frame_hook is None:  # _send, inlined
             msg = self._cmd_msg
             msg.data = data

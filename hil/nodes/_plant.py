@@ -53,7 +53,7 @@ from ._stats import PlantStats
 PACING_MODES = ("lockstep", "realtime")
 # what a command decodes to, in this order, and the value of a quantity the map leaves out
 _CMD_QUANTITIES = (("seq_echo", -1), ("command_mode", 0), ("voltage_d_ref", 0.0), ("voltage_q_ref", 0.0),
-                   ("current_q_ref", 0.0))
+                   ("current_q_ref", 0.0), ("brake_request", 0))
 _STATUS_QUANTITIES = frozenset(("fault_flags", "cmd_timeout_count", "e2e_error_count"))
 # a tick quantity as an expression of the node n and its measurement m (_tick_values)
 _TICK_EXPR = {"plant_state": "n.state", "bus_voltage": f"m[{S_UDC}]", "current_q": f"m[{S_IQ}]",
@@ -66,6 +66,7 @@ _UNUSABLE = frozenset((E2EStatus.WRONGCRC, E2EStatus.WRONGSEQUENCE))  # an answe
 _INIT, _RUN, _SAFE, _FAULT = PlantState.INIT, PlantState.RUN, PlantState.SAFE_STATE, PlantState.FAULT
 _A_UDC_MAX, _A_OVERSPEED, _A_DIODE, _A_DUTY, _A_NONFINITE = (M.A_UDC_MAX, M.A_OVERSPEED, M.A_DIODE, M.A_DUTY,
                                                          M.A_NONFINITE)
+_U_BRREQ = M.U_BRREQ
 # FaultFlags bits as plain ints: IntFlag arithmetic costs a microsecond per operation
 F_CMD_TIMEOUT, F_E2E, F_OVERVOLTAGE, F_OVERSPEED, F_SAFE, F_LOCKSTEP, F_DIODE, F_SOURCE = (
     int(FaultFlag.CMD_TIMEOUT), int(FaultFlag.E2E_ERROR), int(FaultFlag.OVERVOLTAGE),
@@ -248,7 +249,7 @@ class PlantNode:
         self.measurement: list[float] = [0.0] * 6
         self.ecu_status: dict[str, float | int] = {}
         self.harness_control: dict[str, float | int] = {}
-        self._cmd = (0, 0.0, 0.0, 0.0)  # mode, u_d, u_q, i_q of the last valid command
+        self._cmd = (0, 0.0, 0.0, 0.0, 0)  # mode, u_d, u_q, i_q, brake request of the last valid command
         self._fresh = False
         self._expect = 0
         self._answer_gone = False
@@ -290,8 +291,8 @@ class PlantNode:
     # ------------------------------------------------------------------ public
     @property
     def command(self) -> tuple:
-        """(CommandMode, VoltageDRef, VoltageQRef, CurrentQRef) of the last valid EcuCommand,
-        the one the plant applies (held over missed periods)."""
+        """(CommandMode, VoltageDRef, VoltageQRef, CurrentQRef, BrakeChopperRequest) of the last
+        valid EcuCommand, the one the plant applies (held over missed periods)."""
         return self._cmd
 
     @property
@@ -511,14 +512,14 @@ class PlantNode:
             else:  # the ECU's status (a multiplexed one carries part of it per frame)
                 self.ecu_status = {**self.ecu_status, **v}
             return False
-        seq = v[0]  # v: (seq, mode, u_d, u_q, i_q), _CMD_QUANTITIES
+        seq = v[0]  # v: (seq, mode, u_d, u_q, i_q, brake request), _CMD_QUANTITIES
         if self.lockstep:
             if self._echo and seq != self._expect:
                 self.counters.stale_commands += 1
                 return False
         elif self._echo:
             self._latency[min((self.k - seq) % self._tick_mod, 15)] += 1
-        self._cmd = v[1:]  # (mode, u_d, u_q, i_q)
+        self._cmd = v[1:]  # (mode, u_d, u_q, i_q, brake request)
         self._fresh = True
         return True
 
@@ -591,7 +592,8 @@ class PlantNode:
                     st.safe_state_entries += 1
         plant = self.plant
         if self.state is _RUN:
-            mode, u_d, u_q, i_q = self._cmd  # held over missed periods (zero-order hold)
+            mode, u_d, u_q, i_q, brake = self._cmd  # held over missed periods (zero-order hold)
+            plant.u[_U_BRREQ] = 1.0 if brake else 0.0  # the chopper request (docs/model.md)
             if mode == 1:
                 plant.command_voltage(u_d, u_q)
             elif mode == 2:
@@ -604,6 +606,7 @@ class PlantNode:
             # i_q* = 0 from 6 deg at 30 km/h), and no energy is pumped into the bus; the chopper
             # still guards it. See docs/nodes.md.
             plant.command_voltage(0.0, 0.0)
+            plant.u[_U_BRREQ] = 0.0  # no request: eq (17) alone guards the bus
             st.safe_state_periods += 1
             self._window |= F_SAFE
         else:
