@@ -60,7 +60,7 @@ class ControllerStatus:
 
 
 class Controller(Protocol):
-    name: str  # "ladrc" | "pi" | "pid" | "dissipation"
+    name: str  # "ladrc" | "pi" | "pid" | "dissipation" | "traditional"
 
     def reset(self) -> None: ...
 
@@ -86,6 +86,7 @@ class Nominal:
     K_t: float
     I_max: float
     m_svpwm: float  # modulator's linear range |u_dq| <= m_svpwm * u_dc
+    R_L: float  # braking resistor, ohm (Table 3): what a requested chopper period burns
 
     @classmethod
     def from_plant(cls, p: PlantParams) -> "Nominal":
@@ -94,6 +95,7 @@ class Nominal:
             R_s=mo.R_s, L_d=mo.L_d, L_q=mo.L_q, psi_f=mo.psi_f, P_n=mo.P_n, C_dc=p.bus.C_dc,
             u_dc_ref=p.bus.u_dc_ref, U_br=p.bus.U_br, kappa=st.kappa,
             J=st.J_eq + st.kappa**2 * mo.J_m, K_t=mo.K_t, I_max=mo.I_max, m_svpwm=p.inverter.m_svpwm,
+            R_L=p.bus.R_L,
         )
 
 

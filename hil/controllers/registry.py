@@ -1,4 +1,4 @@
-"""make_controller: the four reference controllers by name, with validated parameter overrides."""
+"""make_controller: the reference controllers by name, with validated parameter overrides."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from .base import Controller, Nominal
 from .dissipation import DissipationController, DissipationParams
 from .ladrc import LadrcController, LadrcParams
 from .pi import PiController, PidController, PidParams, PiParams
+from .traditional import TraditionalController, TraditionalParams
 
 MAX_MAGNITUDE = 1e12  # |value| of any numeric controller parameter (docs/controllers.md)
 
@@ -21,6 +22,7 @@ CONTROLLERS: dict[str, tuple[type, type]] = {
     "pi": (PiController, PiParams),
     "pid": (PidController, PidParams),
     "dissipation": (DissipationController, DissipationParams),
+    "traditional": (TraditionalController, TraditionalParams),
 }
 
 

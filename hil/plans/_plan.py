@@ -29,6 +29,7 @@ from yaml.constructor import ConstructorError, SafeConstructor
 from hil.contract import QUANTITIES
 from hil.driver import COUNTER_METRICS, EVENTS, FIGURES, PLAN_FIGURES, QUANTITY_CHANNELS, TRUTH_CHANNELS
 from hil.errors import PlanError, did_you_mean
+from hil.controllers.registry import CONTROLLERS as REGISTERED_CONTROLLERS
 from hil.controllers.registry import MAX_MAGNITUDE as CONTROLLER_MAGNITUDE
 from plant_rt.params import MAX_MAGNITUDE as PARAM_MAGNITUDE
 from plant_rt.params import (
@@ -58,7 +59,7 @@ from hil.units import (
 
 # --------------------------------------------------------------------------- vocabulary
 
-REFERENCE_CONTROLLERS = ("ladrc", "pi", "pid", "dissipation")
+REFERENCE_CONTROLLERS = tuple(REGISTERED_CONTROLLERS)  # ladrc, pi, pid, dissipation, traditional
 CONTROLLERS = REFERENCE_CONTROLLERS + ("external",)  # external: an ECU already on the bus
 
 # Recorded truth channels (SI) a plan may put statistics on (hil.driver's recorder).
