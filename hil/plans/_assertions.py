@@ -76,7 +76,12 @@ class Window:
 
 @dataclass(frozen=True)
 class StatCheck:
-    """max / min / mean / final of a recorded signal over a window."""
+    """max / min / mean / final / integral of a recorded signal over a window. integral: the sum
+    of the samples times the control period (each stands for its period, as in TimeCheck), so a
+    power gives an energy; `native` is then the integral's unit.
+
+    each: "return": judged in each of `windows` (the scenario's return segments, hil.plans._plan)
+    instead of `window`; it holds when it holds in every one, and its value is the worst window's."""
 
     stat: str
     signal: str
@@ -86,6 +91,8 @@ class StatCheck:
     name: str = ""
     controllers: tuple[str, ...] = ()  # empty: every controller's run
     line: int = field(default=0, compare=False)
+    each: str = ""
+    windows: tuple[Window, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -340,7 +347,7 @@ _TIME = Native("time")
 def default_name(c: Check) -> str:
     """Readable generated name, e.g. 'max(u_dc) in [0.4 s, end] < 13.6 V'."""
     if isinstance(c, StatCheck):
-        where = "" if c.window.whole else f" in {c.window.text()}"
+        where = f" in each {c.each}" if c.each else "" if c.window.whole else f" in {c.window.text()}"
         return f"{c.stat}({c.signal}){where} {_lim(c.native, c.limit)}{_ctl(c.controllers)}"
     if isinstance(c, TimeCheck):
         rel = ">" if c.above else "<"
@@ -424,18 +431,47 @@ def _period(t: np.ndarray) -> float:
     return float(np.median(d)) if len(d) else 0.0
 
 
-def _stat(c: StatCheck, run: RunRecord) -> AssertionResult:
-    got = _trace(run, c.signal, c.window)
-    if isinstance(got, str):
-        return _inconclusive(c, run, c.native, c.limit, got)
-    t, x = got
+def _stat_value(c: StatCheck, run: RunRecord, t: np.ndarray, x: np.ndarray) -> tuple[float, str]:
+    if c.stat == "integral":
+        return float(np.sum(x)) * run.dt, ""
     fn = {"max": np.max, "min": np.min, "mean": np.mean, "final": lambda a: a[-1]}[c.stat]
     v = float(fn(x))
     detail = ""
     if c.stat in ("max", "min"):
         i = int(np.argmax(x) if c.stat == "max" else np.argmin(x))
         detail = f"at t = {t[i]:.4g} s"
+    return v, detail
+
+
+def _stat(c: StatCheck, run: RunRecord) -> AssertionResult:
+    if c.each:
+        return _stat_each(c, run)
+    got = _trace(run, c.signal, c.window)
+    if isinstance(got, str):
+        return _inconclusive(c, run, c.native, c.limit, got)
+    v, detail = _stat_value(c, run, *got)
     return _result(c, run, c.limit.holds(v), c.native, v, c.limit.value, c.limit.op, detail)
+
+
+def _stat_each(c: StatCheck, run: RunRecord) -> AssertionResult:
+    """The statistic in each window; the worst one is the value (fail closed: one window that
+    cannot be judged makes the whole inconclusive, naming it)."""
+    n = len(c.windows)
+    if not n:
+        return _inconclusive(c, run, c.native, c.limit, f"no {c.each} to judge")
+    values = []
+    for i, w in enumerate(c.windows):
+        got = _trace(run, c.signal, w)
+        if isinstance(got, str):
+            return _inconclusive(c, run, c.native, c.limit, f"{c.each} {i + 1} of {n} {w.text()}: {got}")
+        values.append(_stat_value(c, run, *got)[0])
+    v = np.asarray(values)
+    lim = c.limit
+    bad = v - lim.value if lim.op in ("below", "at_most") else lim.value - v if lim.op != "equals" else np.abs(v - lim.value)
+    worst = int(np.argmax(bad))
+    held = sum(lim.holds(float(x)) for x in v)
+    detail = f"worst: {c.each} {worst + 1} of {n} {c.windows[worst].text()}; holds in {held} of {n}"
+    return _result(c, run, held == n, c.native, float(v[worst]), lim.value, lim.op, detail)
 
 
 def _longest(flag: np.ndarray) -> int:

@@ -973,10 +973,11 @@ def _faults(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary) -> 
 
 _CMP = tuple(A.OPS)
 _MAX_COUNT = int(MAGNITUDE["dimensionless"][0])  # counts: the magnitude of plain numbers
-_STATS = ("max", "min", "mean", "final")
+_STATS = ("max", "min", "mean", "final", "integral")
+EACH = ("return",)  # `each:` windows: the scenario's return_to segments
 _COMMON = ("name", "controller")
 _ASSERT_KINDS: dict[str, tuple[str, ...]] = {
-    **{s: (s, "window", "tol") + _CMP + _COMMON for s in _STATS},
+    **{s: (s, "window", "each", "tol") + _CMP + _COMMON for s in _STATS},
     "time_above": ("time_above", "threshold", "window", "continuous") + _CMP + _COMMON,
     "time_below": ("time_below", "threshold", "window", "continuous") + _CMP + _COMMON,
     "settling": ("settling", "target", "band", "after", "until") + _CMP + _COMMON,
@@ -998,6 +999,8 @@ class _Ctx:
     period: float
     controllers: tuple[str, ...]
     faults: tuple[S.Fault, ...]
+    returns: tuple[tuple[float, float], ...] = ()  # the scenario's return_to segments, [t0, t1] s
+    waits: bool = False  # the scenario has wait_until steps: its times move in the run
 
 
 def _limit(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]], native: Native,
@@ -1052,6 +1055,23 @@ def _window(c: _Ctx, m: Mapping[str, tuple[yaml.Node, yaml.Node]], k: str) -> A.
             raise c.w.error(items[1], wk + "[1]", f"an end within the run (<= {c.duration:g} s) or 'end'",
                             f"{end:g} s")
     return A.Window(start, end)
+
+
+def _each(c: _Ctx, m: Mapping[str, tuple[yaml.Node, yaml.Node]], k: str) -> tuple[str, tuple[A.Window, ...]]:
+    """`each: return`: one window per return_to segment of the scenario, [its start, its end]."""
+    if "each" not in m:
+        return "", ()
+    ek = _join(k, "each")
+    node = m["each"][1]
+    if "window" in m:
+        raise c.w.error(m["each"][0], ek, "'each' or 'window', not both", "both")
+    each = c.w.choice(node, ek, EACH, "a kind of window:")
+    if c.waits:
+        raise c.w.error(node, ek, "a scenario without wait_until steps (they move the returns to where the "
+                                  "run finds the condition)", "wait_until steps")
+    if not c.returns:
+        raise c.w.error(node, ek, "a scenario with return_to segments", "none")
+    return each, tuple(A.Window(t0, t1) for t0, t1 in c.returns)
 
 
 def _word(c: _Ctx, node: yaml.Node, word: str) -> bool:
@@ -1121,7 +1141,14 @@ def _assertion(c: _Ctx, n: yaml.Node, k: str) -> A.Check:
     kk = _join(k, kind)
     if kind in _STATS:
         sig, native = _signal_name(c, kn, kk)
-        return A.StatCheck(kind, sig, native, _limit(c, n, k, m, native), _window(c, m, k), name, _filter(c, m, k), line)
+        if kind == "integral":  # of a power: an energy (the only integral a plan needs so far)
+            if native.dimension != "power":
+                raise w.error(kn, kk, "a power signal (its integral over the window is an energy)",
+                              f"{sig!r} ({native.dimension})")
+            native = Native("energy", native.scale)
+        each, windows = _each(c, m, k)
+        return A.StatCheck(kind, sig, native, _limit(c, n, k, m, native), _window(c, m, k), name, _filter(c, m, k), line,
+                           each, windows)
     if kind in ("time_above", "time_below"):
         sig, native = _signal_name(c, kn, kk)
         if "threshold" not in m:
@@ -1417,7 +1444,9 @@ def _plan_of(w: _Walker, root: yaml.Node, m: Mapping[str, tuple[yaml.Node, yaml.
         raise w.error(m["duration"][1], "duration", f"a duration covering the scenario (>= {_t(end)})", _t(duration))
     _wait_timeouts(w, scn, duration)
 
-    ctx = _Ctx(w, vocab, duration, period, tuple(s.label for s in controllers), faults)
+    pieces = S.layout(scn.steering)
+    ctx = _Ctx(w, vocab, duration, period, tuple(s.label for s in controllers), faults,
+               S.return_windows(pieces), any(p.kind == "wait" for p in pieces))
     checks = _assertions(ctx, get("assertions"), "assertions")
     return Plan(name=name, path=p, duration=duration, description=description, bus=bus, pacing=pacing,
                 control_period=period, seed=seed, plant=plant, noise=noise, scenario=scn,

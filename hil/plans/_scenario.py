@@ -289,6 +289,11 @@ def layout(segments: tuple[Segment, ...]) -> list[Piece]:
     return pieces
 
 
+def return_windows(pieces: list[Piece]) -> tuple[tuple[float, float], ...]:
+    """[t0, t1] of each return_to segment that takes time, in order: a plan's `each: return`."""
+    return tuple((p.t0, p.t1) for p in pieces if p.kind == "return" and p.t1 > p.t0)
+
+
 def steering_end(pieces: list[Piece]) -> float:
     return pieces[-1].t1 if pieces else 0.0
 

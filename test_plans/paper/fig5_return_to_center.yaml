@@ -22,7 +22,7 @@ scenario:
     - {hold: 1 s}
     - {return_to: 0 deg, over: 0.4 s}   # 2.2 s .. 2.6 s: the regenerative interval
     - {hold: 1.4 s}
-controllers: [ladrc, pi, pid, dissipation]
+controllers: [ladrc, pi, pid, dissipation, traditional]
 assertions:
   # Fig. 5a: every bus law stays below the 13.6 V braking threshold; the chopper never fires
   - {max: u_dc_max, below: 13.6 V, controller: [ladrc, pi, pid]}
@@ -47,14 +47,25 @@ assertions:
   # peak power than the dissipation baseline because they refuse what the bus cannot absorb
   - {metric: P_SAT_ava_peak, above: 45 W}
   - {metric: P_rec_peak, below: 32 W, controller: [ladrc, pi, pid]}
-  - {metric: P_rec_peak, above: 32 W, controller: dissipation}
+  - {metric: P_rec_peak, above: 32 W, controller: [dissipation, traditional]}
   # Fig. 5d: the LESO's total disturbance z3 changes sign in the regenerative interval only
   - {min: leso_disturbance, window: [0.5 s, 2.15 s], above: 0, controller: ladrc}
   - {min: leso_disturbance, window: [2.2 s, 2.8 s], below: -100000, controller: ladrc}
   # the net recovered energy is the same with or without the bus law (within 0.3 J of 5 J):
   # what the LADRC buys is an idle chopper, not more energy (docs/controllers.md)
-  - {metric: E_rec_net, above: 4 J}
+  - {metric: E_rec_net, above: 4 J, controller: [ladrc, pi, pid, dissipation]}
   - {compare: E_rec_net, controller: ladrc, equals: dissipation, tol: 0.3 J}
+  # ... and LADRC against PI as the model finds it: the same net energy, a lower peak (above)
+  - {compare: E_rec_net, controller: ladrc, equals: pi, tol: 0.3 J}
+  # the paper's traditional dissipation (Fig. 8, introduction): the same return, its returned
+  # energy burnt in the braking resistor below U_br, so it retains about 0 J; the chopper keeps
+  # the bus lower than any bus law does (model: 12.65 V, 6.6 J into the resistor, net -0.06 J)
+  - {metric: E_rec_net, equals: 0 J, tol: 0.3 J, controller: traditional}
+  - {integral: P_R, each: return, above: 4 J, controller: traditional}
+  - {max: u_dc_max, below: 13.0 V, controller: traditional}
+  # every strategy regenerates in the return window (gross: what the recovery strategies retain
+  # is E_rec_net above, one return here; the traditional drive burns it)
+  - {integral: P_rec, each: return, above: 4 J}
   # Fig. 6 / housekeeping: the wheel follows the command, the ledger of eq (16) closes, the bus is clean
   - {max: steer_angle, below: 9.5 deg}
   - {final: steer_angle, window: [3.5 s, end], below: 0.5 deg}

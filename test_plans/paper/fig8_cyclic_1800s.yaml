@@ -28,13 +28,14 @@ scenario:
         - {hold: 2 s}
         - {return_to: 0 deg, over: 3 s}
         - {hold: 2 s}
-controllers: [dissipation, pi, pid, ladrc]
+controllers: [dissipation, pi, pid, ladrc, traditional]
 assertions:
   # the recovered power never exceeds what the 20 W LV load takes: the bus stays at the supply's
-  # 12 V, no bus law has anything to do and the chopper never fires
+  # 12 V, no bus law has anything to do and the chopper never fires (but for the traditional
+  # drive, which fires it on purpose)
   - {max: u_dc_max, below: 12.2 V}
-  - {metric: E_R, equals: 0 J, tol: 1e-9 J}
-  - {event: braking, at_most: 0}
+  - {metric: E_R, equals: 0 J, tol: 1e-9 J, controller: [dissipation, pi, pid, ladrc]}
+  - {event: braking, at_most: 0, controller: [dissipation, pi, pid, ladrc]}
   # Fig. 8: pulses of gross recovered power, all below the paper's 10 W "secondary" level
   # (model peak ~5 W; the paper's 50 W pulses are out of reach at 5 km/h, see the comparison)
   - {max: P_rec, below: 10 W}
@@ -43,13 +44,26 @@ assertions:
   - {time_above: P_rec, threshold: 0 W, at_least: 270 s}
   - {time_above: P_rec, threshold: 0 W, at_most: 450 s}
   - {event: regen, at_least: 180}
-  # cumulative gross recovered energy (model: 20.2 J per 60 s), the same for all four strategies:
-  # with nothing to regulate, the bus laws and the dissipation baseline recover alike
+  # cumulative gross recovered energy (model: 20.2 J per 60 s), the same for all five strategies:
+  # with nothing to regulate, the bus laws, the dissipation baseline and the traditional drive
+  # (the same steering) recover alike
   - {metric: E_rec_gross, above: 450 J}
   - {compare: E_rec_gross, equals: dissipation, tol: 10 J}
   # the pulses repeat to the end: recovery in the last minute as in the first
   - {time_above: P_rec, threshold: 1 W, window: [0 s, 60 s], at_least: 5 s}
   - {time_above: P_rec, threshold: 1 W, window: [1740 s, end], at_least: 5 s}
+  # Fig. 8's claims. Every recovery strategy retains energy in each return (its E_R is 0 above, so
+  # what it recovers it keeps; model: 2.9-3.9 J a return); the traditional drive sends the same
+  # returned energy to the braking resistor in each return and retains about 0 J (model: -0.12 J
+  # per minute, the chopper control's estimate of the returned power being a little high)
+  - {integral: P_rec, each: return, above: 2 J}
+  - {integral: P_R, each: return, above: 2 J, controller: traditional}
+  - {metric: E_rec_net, above: 450 J, controller: [dissipation, pi, pid, ladrc]}
+  - {metric: E_rec_net, equals: 0 J, tol: 10 J, controller: traditional}
+  # LADRC against PI as the model finds it: the same retained energy (the bus never leaves 12 V,
+  # no bus law acts); the paper's "PI mainly low-amplitude pulses" is not reproduced
+  # (docs/paper-comparison.md)
+  - {compare: E_rec_net, controller: ladrc, equals: pi, tol: 5 J}
   # the wheel follows the +-25 deg command; the ledger of eq (16) closes
   - {max: steer_angle, below: 26 deg}
   - {min: steer_angle, above: -26 deg}

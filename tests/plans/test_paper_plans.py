@@ -29,8 +29,10 @@ def test_paper_plans_load_and_validate():
     assert set(SHORT) | {"fig8_cyclic_1800s"} <= set(plans)
     assert plans["fig8_cyclic_1800s"].duration == 1800.0
     for name in ("fig5_return_to_center", "chopper_stress", "fig8_cyclic_1800s", "fig8_cyclic_60s"):
+        # Fig. 5 and Fig. 8 compare the paper's traditional dissipation too (issue 14)
+        extra = set() if name == "chopper_stress" else {"traditional"}
         assert [c.name for c in plans[name].controllers] and {c.name for c in plans[name].controllers} == {
-            "ladrc", "pi", "pid", "dissipation"}
+            "ladrc", "pi", "pid", "dissipation"} | extra
     for p in plans.values():
         assert p.assertions, p.name
 
