@@ -445,16 +445,45 @@ def _fig7(r: RunData, name: str) -> Plot:
                  "regeneration flag and regenerative power (Fig. 7)", [r])
 
 
+RETAINED = "retained_power"  # gid of Fig. 8's retained-power line
+
+
+def retained_power(ledger: Trace, offset: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(t, P): the retained (net) recovered power, the slope of the ledger's cumulative
+    E_rec_net = E_rec_gross - E_R between its records (an envelope: between its columns'
+    midpoints), at the middle of each interval. Why the ledger and not P_rec - P_R from the
+    truth: a chopper switched per period (the traditional drive) burns 14 W pulses whose mean is
+    what it retains, and a binned truth trace keeps only each column's extremes."""
+    t, y = _series(ledger, offset)
+    e = y.get("E_rec_net")
+    if e is None or len(t) < 2:
+        return np.zeros(0), np.zeros(0)
+    if ledger.binned:  # (min, max) per column: its midpoint
+        t, e = t[::2], 0.5 * (e[::2] + e[1::2])
+    dt = np.diff(t)
+    ok = dt > 0
+    return (0.5 * (t[1:] + t[:-1]))[ok], (np.diff(e)[ok] / dt[ok])
+
+
 def _fig8_power(runs, names):
-    fig, axs, title = _figure(len(runs), "Fig. 8: instantaneous gross recovered power", runs, names, 1.8)
+    fig, axs, title = _figure(len(runs), "Fig. 8: retained (net) recovered power", runs, names, 1.8)
     for i, (ax, r, n) in enumerate(zip(axs, runs, names)):
         t, y = _series(r.truth, r.t_offset)
-        ax.plot(t, y["P_rec"], color=f"C{i}", lw=0.8)
-        ax.set_ylabel("P_rec / W")
+        ax.plot(t, y["P_rec"], color="0.75", lw=0.6, label="gross P_rec")
+        tp, p = retained_power(r.ledger, r.t_offset)
+        ax.plot(tp, p, color=f"C{i}", lw=0.9, label="retained, d(E_rec_net)/dt", gid=RETAINED)
+        ax.set_ylabel("P / W")
         ax.set_title(n, fontsize=9, loc="left")
-        zero_note(ax, "P_rec", [(n, y["P_rec"])], energy=_ledger([r], [n], "E_rec_gross"))
-    return _plot("fig8_recovered_power", fig, title, "instantaneous gross recovered power per controller (Fig. 8)",
-                 runs)
+        key, net = _ledger([r], [n], "E_rec_net")
+        if math.isfinite(net[n]):
+            span = r.t_end if r.t_end > 0 else math.nan
+            ax.text(0.99, 0.96, f"retained E_rec_net = {net[n]:.3g} J (mean {net[n] / span:.3g} W)",
+                    transform=ax.transAxes, va="top", ha="right", fontsize=8, gid=RETAINED,
+                    bbox={"boxstyle": "round,pad=0.3", "fc": "white", "ec": "0.6", "alpha": 0.9})
+        if i == 0:
+            ax.legend(loc="upper left", fontsize=7)
+    return _plot("fig8_recovered_power", fig, title, "retained (net) recovered power per controller, the slope of the "
+                 "ledger's E_rec_net = E_rec_gross - E_R, over the gross recovered power P_rec (grey) (Fig. 8)", runs)
 
 
 def _fig8_energy(runs, names):
