@@ -157,7 +157,10 @@ def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Na
                 for m in contract.messages}
     roles = {m.role: m.name for m in contract.messages if m.role}
     # the signals the map binds (recorded as their quantity times the factor, hil.driver) and the quantities
-    dbc_signals = {b.signal: _dbc_native(m.signal(b.signal).unit) for m in contract.messages for b in m.bindings}
+    # (only those the recorder has a channel for: SeqEcho, BrakeChopperRequest, FaultFlags ... are
+    # not recorded, and a plan naming one is refused at its line rather than failing in the run)
+    dbc_signals = {b.signal: _dbc_native(m.signal(b.signal).unit) for m in contract.messages for b in m.bindings
+                   if b.quantity in QUANTITY_CHANNELS}
     quantities = {name: _quantity_native(q.unit) for name, q in QUANTITIES.items() if name in QUANTITY_CHANNELS}
     sensors = {q: q for q in SENSOR_QUANTITIES}
     sensors.update({b.signal: b.quantity for m in contract.messages for b in m.bindings if b.quantity in sensors})
@@ -166,7 +169,8 @@ def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Na
     aliases = default_signal_aliases(contract)
     sensors.update({a: q for a, (q, _) in aliases.items() if q in sensors})
     roles.update({old: roles[role] for old, role in default_roles if old not in messages and role in roles})
-    known = {**TRUTH_SIGNALS, **quantities, **{a: _dbc_native(default_signals[a][2]) for a in aliases},
+    known = {**TRUTH_SIGNALS, **quantities,
+             **{a: _dbc_native(default_signals[a][2]) for a, (q, _) in aliases.items() if q in QUANTITY_CHANNELS},
              **dbc_signals}
     if signals is None:
         sig: dict[str, Native] = known
