@@ -414,16 +414,19 @@ def _trace(run: RunRecord, signal: str, window: Window) -> tuple[np.ndarray, np.
     if len(x) != len(t):
         return f"signal {signal!r} has {len(x)} samples, 't' has {len(t)}"
     t = np.asarray(t)
-    m = window.mask(t)
-    if not m.any():
+    # the samples of window.mask(t), as one slice of the time-ordered trace (a plan's `each:`
+    # judges 180 windows of a 1.8 M-sample trace)
+    i0 = int(np.searchsorted(t, window.start - _EPS, "left"))
+    i1 = len(t) if window.end is None else int(np.searchsorted(t, window.end + _EPS, "right"))
+    if i1 <= i0:
         return f"no samples in {window.text()}" + (f" (the run ended at t = {t[-1]:.4g} s)" if len(t) else "")
-    if window.end is not None and len(t) > 1 and window.end > t[-1] + 1.5 * _period(t):
+    if window.end is not None and len(t) > 1 and window.end > t[-1] + 1.5 * run.dt:
         return f"the run ended at t = {t[-1]:.4g} s, before the window {window.text()} did"
-    xs = np.asarray(x, dtype=float)[m]
+    xs = np.asarray(x[i0:i1], dtype=float)
     bad = ~np.isfinite(xs)
     if bad.any():
         return f"{int(bad.sum())} of {len(xs)} samples of {signal!r} in {window.text()} are not finite"
-    return t[m], xs
+    return t[i0:i1], xs
 
 
 def _period(t: np.ndarray) -> float:
