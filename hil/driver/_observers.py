@@ -143,11 +143,17 @@ class TraceRecorder(Observer):
 
     def __init__(self, names: Iterable[str], n_periods: int,
                  on_bus: Mapping[str, Callable[[np.ndarray], np.ndarray]] | None = None,
-                 signals: Mapping[str, tuple[str, float]] | None = None) -> None:
+                 signals: Mapping[str, tuple[str, float]] | None = None, *,
+                 sink: Callable[[dict[str, np.ndarray]], None] | None = None, keep: bool = True) -> None:
         """on_bus: for the signals (and quantities) a node publishes, what a receiver decodes from
         the values (hil.contract's SignalSpec.on_bus): their traces are the values that were on
         the bus. signals: DBC signal -> (quantity, factor), the contract's bindings
-        (Contract.signal_quantity()); a signal's channel is its quantity's times the factor."""
+        (Contract.signal_quantity()); a signal's channel is its quantity's times the factor.
+        sink: called with each chunk's traces ("t" and the channels, as traces() gives them) when
+        it is full and, at stop(), with the last one; keep=False: the chunks are not kept after
+        it (traces() is then empty), so memory stays one chunk whatever the run's length."""
+        self.sink, self.keep = sink, keep
+        self._done = 0  # periods in the chunks before the current one
         self.signals = dict(signals) if signals is not None else _default_signals()
         self.names = sorted(n for n in set(names) if n in CHANNELS or n in self.signals)
         self.on_bus = dict(on_bus or {})
@@ -160,6 +166,7 @@ class TraceRecorder(Observer):
         self._direct: list[tuple[np.ndarray, np.ndarray, int]] = []
         self._other: list[tuple[np.ndarray, Callable[[Any], float]]] = []
         self._params: np.ndarray | None = None
+        self._stopped = False
 
     def on_start(self, node: Any, ecu: Any = None) -> None:
         plant = node.plant
@@ -176,9 +183,11 @@ class TraceRecorder(Observer):
 
     def _next_chunk(self) -> None:
         if self.i:
-            self._chunks.append((self.t, self.data))
-        done = sum(len(t) for t, _ in self._chunks)
-        size = max(0, min(TRACE_CHUNK, self.n_periods - done)) if self.names else 0  # no channel: no "t"
+            self._hand_over()
+            if self.keep:
+                self._chunks.append((self.t, self.data))
+            self._done += self.i
+        size = max(0, min(TRACE_CHUNK, self.n_periods - self._done)) if self.names else 0  # no channel: no "t"
         self.t, self.data, self.i = np.zeros(size), {k: np.zeros(size) for k in self.names}, 0
         self._direct = [(self.data[n], src, j) for n, src, j in self._sources if j is not None]
         self._other = [(self.data[n], src) for n, src, j in self._sources if j is None]
@@ -199,16 +208,35 @@ class TraceRecorder(Observer):
             dst[i] = read(node)
         self.i = i + 1
 
-    def traces(self) -> dict[str, np.ndarray]:
-        parts = [*self._chunks, (self.t[: self.i], {k: v[: self.i] for k, v in self.data.items()})]
+    def _fixed(self, t: np.ndarray, data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Raw samples as their traces (each fix works sample by sample, so a chunk at a time)."""
         out = {}
         for k in self.names:
-            v = np.concatenate([d[k] for _, d in parts]) if len(parts) > 1 else parts[0][1][k]
+            v = data[k]
             for fix in _fixes(k, self._params, self.on_bus, self.signals):
                 v = fix(v)
             out[k] = v
-        out["t"] = np.concatenate([t for t, _ in parts]) if len(parts) > 1 else parts[0][0]
+        out["t"] = t
         return out
+
+    def _hand_over(self) -> None:
+        if self.sink is not None and self.i:
+            self.sink(self._fixed(self.t[: self.i], {k: v[: self.i] for k, v in self.data.items()}))
+
+    def stop(self) -> None:
+        """The run is over: the last chunk to the sink (once)."""
+        if self.sink is not None and self.i and not self._stopped:
+            self._hand_over()
+        self._stopped = True
+
+    def traces(self) -> dict[str, np.ndarray]:
+        if not self.keep:
+            return {}
+        parts = [*self._chunks, (self.t[: self.i], {k: v[: self.i] for k, v in self.data.items()})]
+        if len(parts) == 1:
+            return self._fixed(*parts[0])
+        return self._fixed(np.concatenate([t for t, _ in parts]),
+                           {k: np.concatenate([d[k] for _, d in parts]) for k in self.names})
 
 
 def _source(name: str, signals: Mapping[str, tuple[str, float]]) -> tuple[str, float, str, Any]:

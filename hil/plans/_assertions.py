@@ -252,6 +252,8 @@ class RunRecord:
     metrics: ledger and figures (E_R J, eta_rec %, u_dc_max V, ...), floats
     counters: pacing stats (PacingStats.as_dict numbers) and runner counts (frames_tx, ...)
     events: event name -> onset times (s), e.g. "safe_state" when the plant entered it
+    folds: the trace checks folded while the run went (TraceFolds); the runner keeps no traces
+      then unless asked (RunOptions.keep_traces), and evaluate() judges those checks from here
     """
 
     controller: str
@@ -262,6 +264,7 @@ class RunRecord:
     events: dict[str, np.ndarray] = field(default_factory=dict)
     t_end: float | None = None  # s, where the run ended (the runner sets it; else from the traces)
     period: float = 0.0  # s, the control period (else from the traces)
+    folds: TraceFolds | None = None  # the trace checks folded as the run went (else from traces)
 
     @property
     def end(self) -> float:
@@ -404,116 +407,294 @@ def _inconclusive(c: Check, run: RunRecord, native: Native, limit: Limit, detail
     return AssertionResult(r.name, False, r.value, r.limit, detail, r.unit, r.op, r.controller, INCONCLUSIVE)
 
 
-def _trace(run: RunRecord, signal: str, window: Window) -> tuple[np.ndarray, np.ndarray] | str:
-    t = run.traces.get("t")
-    if t is None:
-        return "no time trace 't' recorded"
-    x = run.traces.get(signal)
-    if x is None:
-        return f"signal {signal!r} not recorded"
-    if len(x) != len(t):
-        return f"signal {signal!r} has {len(x)} samples, 't' has {len(t)}"
-    t = np.asarray(t)
-    # the samples of window.mask(t), as one slice of the time-ordered trace (a plan's `each:`
-    # judges 180 windows of a 1.8 M-sample trace)
-    i0 = int(np.searchsorted(t, window.start - _EPS, "left"))
-    i1 = len(t) if window.end is None else int(np.searchsorted(t, window.end + _EPS, "right"))
-    if i1 <= i0:
-        return f"no samples in {window.text()}" + (f" (the run ended at t = {t[-1]:.4g} s)" if len(t) else "")
-    if window.end is not None and len(t) > 1 and window.end > t[-1] + 1.5 * run.dt:
-        return f"the run ended at t = {t[-1]:.4g} s, before the window {window.text()} did"
-    xs = np.asarray(x[i0:i1], dtype=float)
-    bad = ~np.isfinite(xs)
-    if bad.any():
-        return f"{int(bad.sum())} of {len(xs)} samples of {signal!r} in {window.text()} are not finite"
-    return t[i0:i1], xs
-
-
 def _period(t: np.ndarray) -> float:
     d = np.diff(t)
     return float(np.median(d)) if len(d) else 0.0
 
 
-def _stat_value(c: StatCheck, run: RunRecord, t: np.ndarray, x: np.ndarray) -> tuple[float, str]:
-    if c.stat == "integral":
-        return float(np.sum(x)) * run.dt, ""
-    fn = {"max": np.max, "min": np.min, "mean": np.mean, "final": lambda a: a[-1]}[c.stat]
-    v = float(fn(x))
-    detail = ""
-    if c.stat in ("max", "min"):
-        i = int(np.argmax(x) if c.stat == "max" else np.argmin(x))
-        detail = f"at t = {t[i]:.4g} s"
-    return v, detail
+# --------------------------------------------------------------------------- trace folds
+
+# The trace checks (StatCheck, TimeCheck, SettlingCheck) are judged by folding their signal a
+# piece at a time, so a run need not keep its history: the runner folds each chunk of its
+# TraceRecorder as it fills (memory flat in run length), and evaluate() folds a RunRecord's
+# whole traces in pieces of the same length, so both give the same bits.
+FOLD_PIECE = 65536  # samples: hil.driver's TRACE_CHUNK (tests/plans/test_folds.py holds them equal)
 
 
-def _stat(c: StatCheck, run: RunRecord) -> AssertionResult:
-    if c.each:
-        return _stat_each(c, run)
-    got = _trace(run, c.signal, c.window)
-    if isinstance(got, str):
-        return _inconclusive(c, run, c.native, c.limit, got)
-    v, detail = _stat_value(c, run, *got)
-    return _result(c, run, c.limit.holds(v), c.native, v, c.limit.value, c.limit.op, detail)
+class _Span:
+    """The samples of one signal inside one window as they stream in, in time order."""
+
+    __slots__ = ("window", "n", "bad")
+
+    def __init__(self, window: Window) -> None:
+        self.window = window
+        self.n = 0
+        self.bad = 0  # samples that are not finite
+
+    def take(self, t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The piece's samples inside the window (one slice: t is in order), counted."""
+        w = self.window
+        i0 = int(np.searchsorted(t, w.start - _EPS, "left"))
+        i1 = len(t) if w.end is None else int(np.searchsorted(t, w.end + _EPS, "right"))
+        if i1 <= i0:
+            return None
+        xs = np.asarray(x[i0:i1], dtype=float)
+        self.n += len(xs)
+        self.bad += len(xs) - int(np.count_nonzero(np.isfinite(xs)))
+        return t[i0:i1], xs
+
+    def problem(self, signal: str, whole: _Timeline, dt: float) -> str:
+        """Why the window cannot be judged, else ""."""
+        w = self.window
+        if not self.n:
+            return f"no samples in {w.text()}" + (f" (the run ended at t = {whole.t_last:.4g} s)" if whole.n else "")
+        if w.end is not None and whole.n > 1 and w.end > whole.t_last + 1.5 * dt:
+            return f"the run ended at t = {whole.t_last:.4g} s, before the window {w.text()} did"
+        if self.bad:
+            return f"{self.bad} of {self.n} samples of {signal!r} in {w.text()} are not finite"
+        return ""
 
 
-def _stat_each(c: StatCheck, run: RunRecord) -> AssertionResult:
-    """The statistic in each window; the worst one is the value (fail closed: one window that
-    cannot be judged makes the whole inconclusive, naming it)."""
-    n = len(c.windows)
-    if not n:
-        return _inconclusive(c, run, c.native, c.limit, f"no {c.each} to judge")
-    values = []
-    for i, w in enumerate(c.windows):
-        got = _trace(run, c.signal, w)
-        if isinstance(got, str):
-            return _inconclusive(c, run, c.native, c.limit, f"{c.each} {i + 1} of {n} {w.text()}: {got}")
-        values.append(_stat_value(c, run, *got)[0])
-    v = np.asarray(values)
-    lim = c.limit
-    bad = v - lim.value if lim.op in ("below", "at_most") else lim.value - v if lim.op != "equals" else np.abs(v - lim.value)
-    worst = int(np.argmax(bad))
-    held = sum(lim.holds(float(x)) for x in v)
-    detail = f"worst: {c.each} {worst + 1} of {n} {c.windows[worst].text()}; holds in {held} of {n}"
-    return _result(c, run, held == n, c.native, float(v[worst]), lim.value, lim.op, detail)
+class _Timeline:
+    """The run's time trace as it streams in: samples and the last time."""
+
+    __slots__ = ("n", "t_last")
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.t_last = math.nan
+
+    def add(self, t: np.ndarray) -> None:
+        if len(t):
+            self.n += len(t)
+            self.t_last = float(t[-1])
 
 
-def _longest(flag: np.ndarray) -> int:
-    best = run = 0
-    for f in flag:
-        run = run + 1 if f else 0
-        best = max(best, run)
-    return best
+class _StatAcc:
+    """max (and where), min (and where), sum and last value of one window's samples."""
+
+    __slots__ = ("span", "max", "t_max", "min", "t_min", "sum", "last")
+
+    def __init__(self, window: Window) -> None:
+        self.span = _Span(window)
+        self.max = self.min = self.last = math.nan
+        self.t_max = self.t_min = math.nan
+        self.sum = 0.0
+
+    def add(self, t: np.ndarray, x: np.ndarray) -> None:
+        got = self.span.take(t, x)
+        if got is None:
+            return
+        ts, xs = got
+        i, j = int(np.argmax(xs)), int(np.argmin(xs))
+        if not xs[i] <= self.max:  # strictly greater (or the first piece): the first maximum stays
+            self.max, self.t_max = float(xs[i]), float(ts[i])
+        if not xs[j] >= self.min:
+            self.min, self.t_min = float(xs[j]), float(ts[j])
+        self.sum += float(np.sum(xs))
+        self.last = float(xs[-1])
+
+    def value(self, stat: str, dt: float) -> tuple[float, str]:
+        if stat == "integral":
+            return self.sum * dt, ""
+        if stat == "mean":
+            return self.sum / self.span.n, ""
+        if stat == "final":
+            return self.last, ""
+        v, at = (self.max, self.t_max) if stat == "max" else (self.min, self.t_min)
+        return v, f"at t = {at:.4g} s"
 
 
-def _time(c: TimeCheck, run: RunRecord) -> AssertionResult:
-    got = _trace(run, c.signal, c.window)
-    if isinstance(got, str):
-        return _inconclusive(c, run, _TIME, c.limit, got)
-    t, x = got
-    flag = x > c.threshold if c.above else x < c.threshold
-    dt = run.dt
-    n = _longest(flag) if c.continuous else int(flag.sum())
-    v = n * dt  # each sample stands for one control period
-    first = f", first at t = {t[flag][0]:.4g} s" if flag.any() else ""
-    detail = f"{int(flag.sum())} of {len(x)} samples{first}"
-    return _result(c, run, c.limit.holds(v), _TIME, v, c.limit.value, c.limit.op, detail)
+def _runs(flag: np.ndarray) -> tuple[int, int, int]:
+    """(leading, longest, trailing) stretches of True in a bool array."""
+    off = np.flatnonzero(~flag)
+    n = len(flag)
+    if not len(off):
+        return n, n, n
+    inner = int((np.diff(off) - 1).max()) if len(off) > 1 else 0
+    lead, trail = int(off[0]), n - 1 - int(off[-1])
+    return lead, max(lead, inner, trail), trail
 
 
-def _settling(c: SettlingCheck, run: RunRecord) -> AssertionResult:
-    got = _trace(run, c.signal, Window(c.after, c.end))
-    if isinstance(got, str):
-        return _inconclusive(c, run, _TIME, c.limit, got)
-    t, x = got
-    outside = np.abs(x - c.target) > c.band
-    if not outside.any():
-        v, detail = 0.0, "inside the band from the start"
-    elif outside[-1]:
-        v, detail = math.inf, f"outside the band at the window's end (t = {t[-1]:.4g} s, value {x[-1]:.4g})"
-    else:
-        last = int(np.nonzero(outside)[0][-1])
-        v = float(t[last + 1] - c.after)
-        detail = f"enters the band for good at t = {t[last + 1]:.4g} s"
-    return _result(c, run, c.limit.holds(v), _TIME, v, c.limit.value, c.limit.op, detail)
+class _StatFold:
+    def __init__(self, check: StatCheck) -> None:
+        self.check, self.seen = check, False  # seen: the signal came with a piece
+        self.accs = [_StatAcc(w) for w in (check.windows if check.each else (check.window,))]
+
+    def add(self, t: np.ndarray, x: np.ndarray) -> None:
+        for acc in self.accs:
+            acc.add(t, x)
+
+    def result(self, run: RunRecord, whole: _Timeline) -> AssertionResult:
+        c: StatCheck = self.check  # type: ignore[assignment]
+        dt, lim = run.dt, c.limit
+        if not c.each:
+            acc = self.accs[0]
+            why = acc.span.problem(c.signal, whole, dt)
+            if why:
+                return _inconclusive(c, run, c.native, lim, why)
+            v, detail = acc.value(c.stat, dt)
+            return _result(c, run, lim.holds(v), c.native, v, lim.value, lim.op, detail)
+        # each: the statistic in each window, the worst one the value (fail closed: one window
+        # that cannot be judged makes the whole inconclusive, naming it)
+        n = len(self.accs)
+        if not n:
+            return _inconclusive(c, run, c.native, lim, f"no {c.each} to judge")
+        values = []
+        for i, acc in enumerate(self.accs):
+            why = acc.span.problem(c.signal, whole, dt)
+            if why:
+                return _inconclusive(c, run, c.native, lim, f"{c.each} {i + 1} of {n} {acc.span.window.text()}: {why}")
+            values.append(acc.value(c.stat, dt)[0])
+        v = np.asarray(values)
+        bad = (v - lim.value if lim.op in ("below", "at_most") else lim.value - v if lim.op != "equals"
+               else np.abs(v - lim.value))
+        worst = int(np.argmax(bad))
+        held = sum(lim.holds(float(x)) for x in v)
+        detail = f"worst: {c.each} {worst + 1} of {n} {c.windows[worst].text()}; holds in {held} of {n}"
+        return _result(c, run, held == n, c.native, float(v[worst]), lim.value, lim.op, detail)
+
+
+class _TimeFold:
+    def __init__(self, check: TimeCheck) -> None:
+        self.check, self.seen = check, False  # seen: the signal came with a piece
+        self.span = _Span(check.window)
+        self.flagged = 0
+        self.longest = self.open = 0  # the longest stretch so far, the one still going
+        self.t_first = math.nan  # the first flagged sample
+
+    def add(self, t: np.ndarray, x: np.ndarray) -> None:
+        c: TimeCheck = self.check  # type: ignore[assignment]
+        got = self.span.take(t, x)
+        if got is None:
+            return
+        ts, xs = got
+        flag = xs > c.threshold if c.above else xs < c.threshold
+        k = int(np.count_nonzero(flag))
+        if k and not self.flagged:
+            self.t_first = float(ts[int(np.argmax(flag))])
+        self.flagged += k
+        lead, longest, trail = _runs(flag)
+        self.longest = max(self.longest, self.open + lead, longest)
+        self.open = self.open + len(flag) if lead == len(flag) else trail
+
+    def result(self, run: RunRecord, whole: _Timeline) -> AssertionResult:
+        c: TimeCheck = self.check  # type: ignore[assignment]
+        why = self.span.problem(c.signal, whole, run.dt)
+        if why:
+            return _inconclusive(c, run, _TIME, c.limit, why)
+        n = self.longest if c.continuous else self.flagged
+        v = n * run.dt  # each sample stands for one control period
+        first = f", first at t = {self.t_first:.4g} s" if self.flagged else ""
+        detail = f"{self.flagged} of {self.span.n} samples{first}"
+        return _result(c, run, c.limit.holds(v), _TIME, v, c.limit.value, c.limit.op, detail)
+
+
+class _SettlingFold:
+    def __init__(self, check: SettlingCheck) -> None:
+        self.check, self.seen = check, False  # seen: the signal came with a piece
+        self.span = _Span(Window(check.after, check.end))
+        self.outside = False  # any sample outside the band
+        self.entered = math.nan  # the time of the sample after the last one outside
+        self.waiting = False  # the last sample outside ended a piece: the next piece's first enters
+        self.t_last = self.x_last = math.nan
+        self.last_outside = False
+
+    def add(self, t: np.ndarray, x: np.ndarray) -> None:
+        c: SettlingCheck = self.check  # type: ignore[assignment]
+        got = self.span.take(t, x)
+        if got is None:
+            return
+        ts, xs = got
+        if self.waiting:
+            self.entered, self.waiting = float(ts[0]), False
+        out = np.flatnonzero(np.abs(xs - c.target) > c.band)
+        if len(out):
+            self.outside = True
+            last = int(out[-1])
+            if last + 1 < len(ts):
+                self.entered = float(ts[last + 1])
+            else:
+                self.waiting = True
+        self.t_last, self.x_last = float(ts[-1]), float(xs[-1])
+        self.last_outside = bool(len(out)) and int(out[-1]) == len(ts) - 1
+
+    def result(self, run: RunRecord, whole: _Timeline) -> AssertionResult:
+        c: SettlingCheck = self.check  # type: ignore[assignment]
+        why = self.span.problem(c.signal, whole, run.dt)
+        if why:
+            return _inconclusive(c, run, _TIME, c.limit, why)
+        if not self.outside:
+            v, detail = 0.0, "inside the band from the start"
+        elif self.last_outside:
+            v, detail = math.inf, (f"outside the band at the window's end (t = {self.t_last:.4g} s, "
+                                   f"value {self.x_last:.4g})")
+        else:
+            v = self.entered - c.after
+            detail = f"enters the band for good at t = {self.entered:.4g} s"
+        return _result(c, run, c.limit.holds(v), _TIME, v, c.limit.value, c.limit.op, detail)
+
+
+TRACE_CHECKS = (StatCheck, TimeCheck, SettlingCheck)
+_FOLDS = {StatCheck: _StatFold, TimeCheck: _TimeFold, SettlingCheck: _SettlingFold}
+
+
+class TraceFolds:
+    """The trace checks of one controller's run, folded as its traces stream in: add() each
+    piece of the traces ("t" and the signals, the same length, in time order), then
+    RunRecord(folds=...) and evaluate() judge them. A check whose signal never came is "not
+    recorded"; without any "t", "no time trace"."""
+
+    def __init__(self, checks: Sequence[Check], controller: str) -> None:
+        self.whole = _Timeline()
+        self.has_t = False
+        self.folds: dict[Check, _StatFold | _TimeFold | _SettlingFold] = {}
+        for c in checks:
+            if isinstance(c, TRACE_CHECKS) and applies(c, controller) and c not in self.folds:
+                self.folds[c] = _FOLDS[type(c)](c)
+        self.signals = sorted({c.signal for c in self.folds})  # type: ignore[attr-defined]
+
+    def add(self, traces: Mapping[str, np.ndarray]) -> None:
+        t = traces.get("t")
+        if t is None:
+            return
+        self.has_t = True
+        t = np.asarray(t)
+        self.whole.add(t)
+        for c, fold in self.folds.items():
+            x = traces.get(c.signal)  # type: ignore[attr-defined]
+            if x is not None:
+                fold.seen = True
+                fold.add(t, x)
+
+    def result(self, c: Check, run: RunRecord) -> AssertionResult:
+        fold = self.folds[c]
+        native = _TIME if isinstance(c, (TimeCheck, SettlingCheck)) else c.native  # type: ignore[union-attr]
+        if not self.has_t:
+            return _inconclusive(c, run, native, c.limit, "no time trace 't' recorded")  # type: ignore[union-attr]
+        if not fold.seen:
+            return _inconclusive(c, run, native, c.limit, f"signal {c.signal!r} not recorded")  # type: ignore[union-attr]
+        return fold.result(run, self.whole)
+
+
+def _trace_result(c: Check, run: RunRecord) -> AssertionResult:
+    """A trace check from run.folds, or else from run.traces folded in FOLD_PIECE pieces."""
+    if run.folds is not None and c in run.folds.folds:
+        return run.folds.result(c, run)
+    t, x = run.traces.get("t"), run.traces.get(c.signal)  # type: ignore[union-attr]
+    if t is not None and x is not None and len(x) != len(t):
+        native = _TIME if isinstance(c, (TimeCheck, SettlingCheck)) else c.native  # type: ignore[union-attr]
+        return _inconclusive(c, run, native, c.limit,  # type: ignore[union-attr]
+                             f"signal {c.signal!r} has {len(x)} samples, 't' has {len(t)}")  # type: ignore[union-attr]
+    folds = TraceFolds([c], run.controller)
+    if t is not None:
+        t = np.asarray(t)
+        for i in range(0, max(len(t), 1), FOLD_PIECE):
+            piece = {"t": t[i:i + FOLD_PIECE]}
+            if x is not None:
+                piece[c.signal] = x[i:i + FOLD_PIECE]  # type: ignore[union-attr]
+            folds.add(piece)
+    return folds.result(c, run)
 
 
 def _metric(c: MetricCheck, run: RunRecord) -> AssertionResult:
@@ -653,12 +834,8 @@ def evaluate(checks: Sequence[Check], run: RunRecord, others: Mapping[str, RunRe
     for c in checks:
         if not applies(c, run.controller):
             continue
-        if isinstance(c, StatCheck):
-            out.append(_stat(c, run))
-        elif isinstance(c, TimeCheck):
-            out.append(_time(c, run))
-        elif isinstance(c, SettlingCheck):
-            out.append(_settling(c, run))
+        if isinstance(c, TRACE_CHECKS):
+            out.append(_trace_result(c, run))
         elif isinstance(c, MetricCheck):
             out.append(_metric(c, run))
         elif isinstance(c, BusCheck):

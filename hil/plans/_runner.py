@@ -71,6 +71,9 @@ class RunOptions:
     # the live view the log also publishes every channel to (needs log_dir); a lockstep run is
     # then held to real time (WallClockHold) so that it can be watched
     live: LiveView | None = None
+    # keep the recorded traces in RunOutcome.record.traces (tests, notebooks); without, the trace
+    # assertions are folded chunk by chunk as the run goes and memory stays flat in run length
+    keep_traces: bool = False
 
 
 @dataclass
@@ -179,6 +182,7 @@ class _Observers:
     clock: RunClock
     schedule: FaultSchedule
     traces: TraceRecorder
+    folds: A.TraceFolds  # the trace assertions, fed by `traces` a chunk at a time
     peaks: PeakFigures
     e2e: E2EErrorTimes | None  # only for `bus: e2e_errors` checks
     events: EventEdges
@@ -195,13 +199,15 @@ class _Observers:
 def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, params: PlantParams,
                timed: list, log: LogObserver | None, clock: RunClock, comp: CompiledScenario) -> _Observers:
     emit = log.logger.event if log is not None else None
-    signals = {c.signal for c in plan.assertions if isinstance(c, (A.StatCheck, A.TimeCheck, A.SettlingCheck))}
+    folds = A.TraceFolds(plan.assertions, label)
     on_bus, bindings = _on_bus(contract), {**default_signal_aliases(contract), **contract.signal_quantity()}
     return _Observers(
         hold=WallClockHold(plan.control_period) if opts.live is not None and clock.lockstep else None,
         clock=clock,
         schedule=FaultSchedule(plan, timed, emit),
-        traces=TraceRecorder(signals, plan.n_periods, on_bus=on_bus, signals=bindings),  # u_dc_max: streamed apart
+        traces=TraceRecorder(folds.signals, plan.n_periods, on_bus=on_bus, signals=bindings, sink=folds.add,
+                             keep=opts.keep_traces),
+        folds=folds,
         peaks=PeakFigures(),
         e2e=E2EErrorTimes() if any(isinstance(c, A.BusCheck) and c.check == "e2e_errors"
                                    for c in plan.assertions) else None,
@@ -386,6 +392,7 @@ def _collect(plan: Plan, spec: ControllerSpec, nodes: Nodes, obs: _Observers, wa
     rec = A.RunRecord(
         controller=spec.label,
         traces=obs.traces.traces(),
+        folds=obs.folds,
         metrics=metrics,
         bus=A.BusLog(frames={k: np.asarray(v) for k, v in (fr.frames if fr else {}).items()},
                      e2e_errors={k: np.asarray(v) for k, v in (obs.e2e.times if obs.e2e else {}).items()},

@@ -114,15 +114,15 @@ def test_the_view_reaches_the_log_and_holds_lockstep_to_the_wall_clock(spy, tmp_
 
     monkeypatch.setattr(runner, "WallClockHold", Counting)
     plan = load_plan(write_plan(tmp_path, "live_wiring"))
-    (plain,) = run_plan(plan, RunOptions(log_dir=tmp_path / "plain")).runs
+    (plain,) = run_plan(plan, RunOptions(log_dir=tmp_path / "plain", keep_traces=True)).runs
     with LiveView(port=0) as view:
-        (held,) = run_plan(plan, RunOptions(log_dir=tmp_path / "held", live=view)).runs
+        (held,) = run_plan(plan, RunOptions(log_dir=tmp_path / "held", live=view, keep_traces=True)).runs
     assert spy == [None, view]
     assert periods == list(range(plan.n_periods))  # every period held, none skipped
     assert fake.ns >= (plan.n_periods - 1) * round(plan.control_period * 1e9)  # held to the (fake) wall clock
     assert held.verdict == plain.verdict == "pass"
     assert held.metrics == plain.metrics and held.ledger == plain.ledger
-    assert held.record.traces.keys() == plain.record.traces.keys()
+    assert held.record.traces.keys() == plain.record.traces.keys() and plain.record.traces
     assert all((held.record.traces[k] == plain.record.traces[k]).all() for k in plain.record.traces)
 
 

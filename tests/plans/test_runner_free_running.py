@@ -52,7 +52,7 @@ assertions:
 
 def test_a_wait_holds_then_the_steering_continues_shifted(tmp_path):
     plan = _plan(tmp_path, RETURN)
-    (out,) = run_plan(plan, RunOptions(log_dir=tmp_path)).runs
+    (out,) = run_plan(plan, RunOptions(log_dir=tmp_path, keep_traces=True)).runs
     assert out.verdict == "pass", out.results
     (held,) = _events(out.log, "wait_held")
     assert held["detail"] == "|SteerAngle| < 0.5 deg" and held["line"] == 11
