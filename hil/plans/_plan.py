@@ -29,6 +29,7 @@ from yaml.constructor import ConstructorError, SafeConstructor
 from hil.contract import QUANTITIES
 from hil.driver import COUNTER_METRICS, EVENTS, FIGURES, PLAN_FIGURES, QUANTITY_CHANNELS, TRUTH_CHANNELS
 from hil.errors import PlanError, did_you_mean
+from hil.controllers.registry import CONTROLLERS as REGISTERED_CONTROLLERS
 from hil.controllers.registry import MAX_MAGNITUDE as CONTROLLER_MAGNITUDE
 from plant_rt.params import MAX_MAGNITUDE as PARAM_MAGNITUDE
 from plant_rt.params import (
@@ -58,7 +59,7 @@ from hil.units import (
 
 # --------------------------------------------------------------------------- vocabulary
 
-REFERENCE_CONTROLLERS = ("ladrc", "pi", "pid", "dissipation")
+REFERENCE_CONTROLLERS = tuple(REGISTERED_CONTROLLERS)  # ladrc, pi, pid, dissipation, traditional
 CONTROLLERS = REFERENCE_CONTROLLERS + ("external",)  # external: an ECU already on the bus
 
 # Recorded truth channels (SI) a plan may put statistics on (hil.driver's recorder).
@@ -156,7 +157,10 @@ def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Na
                 for m in contract.messages}
     roles = {m.role: m.name for m in contract.messages if m.role}
     # the signals the map binds (recorded as their quantity times the factor, hil.driver) and the quantities
-    dbc_signals = {b.signal: _dbc_native(m.signal(b.signal).unit) for m in contract.messages for b in m.bindings}
+    # (only those the recorder has a channel for: SeqEcho, BrakeChopperRequest, FaultFlags ... are
+    # not recorded, and a plan naming one is refused at its line rather than failing in the run)
+    dbc_signals = {b.signal: _dbc_native(m.signal(b.signal).unit) for m in contract.messages for b in m.bindings
+                   if b.quantity in QUANTITY_CHANNELS}
     quantities = {name: _quantity_native(q.unit) for name, q in QUANTITIES.items() if name in QUANTITY_CHANNELS}
     sensors = {q: q for q in SENSOR_QUANTITIES}
     sensors.update({b.signal: b.quantity for m in contract.messages for b in m.bindings if b.quantity in sensors})
@@ -165,7 +169,8 @@ def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Na
     aliases = default_signal_aliases(contract)
     sensors.update({a: q for a, (q, _) in aliases.items() if q in sensors})
     roles.update({old: roles[role] for old, role in default_roles if old not in messages and role in roles})
-    known = {**TRUTH_SIGNALS, **quantities, **{a: _dbc_native(default_signals[a][2]) for a in aliases},
+    known = {**TRUTH_SIGNALS, **quantities,
+             **{a: _dbc_native(default_signals[a][2]) for a, (q, _) in aliases.items() if q in QUANTITY_CHANNELS},
              **dbc_signals}
     if signals is None:
         sig: dict[str, Native] = known
@@ -972,10 +977,11 @@ def _faults(w: _Walker, node: yaml.Node | None, key: str, vocab: Vocabulary) -> 
 
 _CMP = tuple(A.OPS)
 _MAX_COUNT = int(MAGNITUDE["dimensionless"][0])  # counts: the magnitude of plain numbers
-_STATS = ("max", "min", "mean", "final")
+_STATS = ("max", "min", "mean", "final", "integral")
+EACH = ("return",)  # `each:` windows: the scenario's return_to segments
 _COMMON = ("name", "controller")
 _ASSERT_KINDS: dict[str, tuple[str, ...]] = {
-    **{s: (s, "window", "tol") + _CMP + _COMMON for s in _STATS},
+    **{s: (s, "window", "each", "tol") + _CMP + _COMMON for s in _STATS},
     "time_above": ("time_above", "threshold", "window", "continuous") + _CMP + _COMMON,
     "time_below": ("time_below", "threshold", "window", "continuous") + _CMP + _COMMON,
     "settling": ("settling", "target", "band", "after", "until") + _CMP + _COMMON,
@@ -997,6 +1003,8 @@ class _Ctx:
     period: float
     controllers: tuple[str, ...]
     faults: tuple[S.Fault, ...]
+    returns: tuple[tuple[float, float], ...] = ()  # the scenario's return_to segments, [t0, t1] s
+    waits: bool = False  # the scenario has wait_until steps: its times move in the run
 
 
 def _limit(c: _Ctx, n: yaml.Node, k: str, m: Mapping[str, tuple[yaml.Node, yaml.Node]], native: Native,
@@ -1051,6 +1059,23 @@ def _window(c: _Ctx, m: Mapping[str, tuple[yaml.Node, yaml.Node]], k: str) -> A.
             raise c.w.error(items[1], wk + "[1]", f"an end within the run (<= {c.duration:g} s) or 'end'",
                             f"{end:g} s")
     return A.Window(start, end)
+
+
+def _each(c: _Ctx, m: Mapping[str, tuple[yaml.Node, yaml.Node]], k: str) -> tuple[str, tuple[A.Window, ...]]:
+    """`each: return`: one window per return_to segment of the scenario, [its start, its end]."""
+    if "each" not in m:
+        return "", ()
+    ek = _join(k, "each")
+    node = m["each"][1]
+    if "window" in m:
+        raise c.w.error(m["each"][0], ek, "'each' or 'window', not both", "both")
+    each = c.w.choice(node, ek, EACH, "a kind of window:")
+    if c.waits:
+        raise c.w.error(node, ek, "a scenario without wait_until steps (they move the returns to where the "
+                                  "run finds the condition)", "wait_until steps")
+    if not c.returns:
+        raise c.w.error(node, ek, "a scenario with return_to segments", "none")
+    return each, tuple(A.Window(t0, t1) for t0, t1 in c.returns)
 
 
 def _word(c: _Ctx, node: yaml.Node, word: str) -> bool:
@@ -1120,7 +1145,14 @@ def _assertion(c: _Ctx, n: yaml.Node, k: str) -> A.Check:
     kk = _join(k, kind)
     if kind in _STATS:
         sig, native = _signal_name(c, kn, kk)
-        return A.StatCheck(kind, sig, native, _limit(c, n, k, m, native), _window(c, m, k), name, _filter(c, m, k), line)
+        if kind == "integral":  # of a power: an energy (the only integral a plan needs so far)
+            if native.dimension != "power":
+                raise w.error(kn, kk, "a power signal (its integral over the window is an energy)",
+                              f"{sig!r} ({native.dimension})")
+            native = Native("energy", native.scale)
+        each, windows = _each(c, m, k)
+        return A.StatCheck(kind, sig, native, _limit(c, n, k, m, native), _window(c, m, k), name, _filter(c, m, k), line,
+                           each, windows)
     if kind in ("time_above", "time_below"):
         sig, native = _signal_name(c, kn, kk)
         if "threshold" not in m:
@@ -1416,7 +1448,9 @@ def _plan_of(w: _Walker, root: yaml.Node, m: Mapping[str, tuple[yaml.Node, yaml.
         raise w.error(m["duration"][1], "duration", f"a duration covering the scenario (>= {_t(end)})", _t(duration))
     _wait_timeouts(w, scn, duration)
 
-    ctx = _Ctx(w, vocab, duration, period, tuple(s.label for s in controllers), faults)
+    pieces = S.layout(scn.steering)
+    ctx = _Ctx(w, vocab, duration, period, tuple(s.label for s in controllers), faults,
+               S.return_windows(pieces), any(p.kind == "wait" for p in pieces))
     checks = _assertions(ctx, get("assertions"), "assertions")
     return Plan(name=name, path=p, duration=duration, description=description, bus=bus, pacing=pacing,
                 control_period=period, seed=seed, plant=plant, noise=noise, scenario=scn,
