@@ -34,6 +34,7 @@ void sbw_nominal_default(struct sbw_nominal *n)
     n->K_t = 1.5 * 4 * 0.0367;           /* 1.5 P_n psi_f */
     n->I_max = 15.0;
     n->m_svpwm = 1.0 / sqrt(3.0);
+    n->R_L = 10.0; /* braking resistor (Table 3); the LADRC never requests the chopper */
 }
 
 void sbw_params_default(struct sbw_params *p)

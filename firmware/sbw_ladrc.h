@@ -19,7 +19,7 @@ enum { SBW_STATE_INIT, SBW_STATE_RUN, SBW_STATE_REGEN, SBW_STATE_DERATING, SBW_S
 /* Datasheet values the ECU may know: hil.controllers.base.Nominal of the "paper" PlantParams. */
 #define SBW_NOMINAL(X) \
     X(R_s) X(L_d) X(L_q) X(psi_f) X(P_n) X(C_dc) X(u_dc_ref) X(U_br) X(kappa) X(J) X(K_t) \
-    X(I_max) X(m_svpwm)
+    X(I_max) X(m_svpwm) X(R_L)
 
 /* Tuning: hil.controllers.base.EcuParams + ladrc.LadrcParams, with their defaults. */
 #define SBW_PARAMS(X) \
