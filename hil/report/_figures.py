@@ -477,8 +477,8 @@ def retained_power(ledger: Trace, offset: float = 0.0) -> tuple[np.ndarray, np.n
     e = y.get("E_rec_net")
     if e is None or len(t) < 2:
         return np.zeros(0), np.zeros(0)
-    if ledger.binned:  # (min, max) per column: its midpoint
-        t, e = t[::2], 0.5 * (e[::2] + e[1::2])
+    if ledger.binned:  # (min, max) per column: its midpoint; the last column may be partial
+        t, e = t[:-2:2], 0.5 * (e[:-2:2] + e[1:-2:2])  # (its midpoint is not at its centre): left out
     dt = np.diff(t)
     ok = dt > 0
     return (0.5 * (t[1:] + t[:-1]))[ok], (np.diff(e)[ok] / dt[ok])

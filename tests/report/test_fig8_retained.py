@@ -15,20 +15,21 @@ from tests.report.test_report import write_run
 
 
 def _ledger(t: np.ndarray, net: np.ndarray, raw_limit: int) -> Trace:
-    tr = Trace(("E_rec_gross", "E_rec_net"), 0.0, float(t[-1]), 100, raw_limit)
-    tr.add_rows(np.column_stack((t, np.maximum(net, 0.0), net)))
+    tr = Trace(("E_rec_gross", "E_rec_net"), 100, raw_limit)
+    tr.add(np.round(t * 1e9).astype(np.int64), np.column_stack((np.maximum(net, 0.0), net)))
     return tr
 
 
 @pytest.mark.parametrize("raw_limit", [10**6, 500])
 def test_retained_power_is_the_slope_of_E_rec_net(raw_limit):
-    """2 J/s of net energy is 2 W, kept sample by sample (exactly) or folded into 100 columns
-    (the midpoints of the two partial edge columns are off by 1 %)."""
+    """2 J/s of net energy is 2 W, kept sample by sample (exactly) or folded into envelope
+    columns (power-of-two ns wide: 26 or 27 of the 10 ms records a column, so a column's
+    midpoint is up to half a record, ~2 %, off its centre)."""
     t = np.arange(1, 5001) * 0.01
     tr = _ledger(t, 2.0 * t, raw_limit)
     assert tr.binned == (raw_limit < 5000)
     tp, p = F.retained_power(tr)
-    assert len(tp) > 50 and np.allclose(p, 2.0, rtol=0.011 if tr.binned else 1e-6)
+    assert len(tp) > 50 and np.allclose(p, 2.0, rtol=0.025 if tr.binned else 1e-6)
     assert tp[0] > 0 and np.all(np.diff(tp) > 0)
 
 
