@@ -43,6 +43,7 @@ from hil.errors import HilError
 __all__ = ["Cancelled", "Task", "TaskResult", "Worker", "default_jobs", "peak_rss_mb", "run_tasks"]
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+CANCELLED = "the run was stopped before its plan's verdicts"  # what a run waiting for its group is told
 STOP_GRACE_S = 30.0  # s a stopped child has to close its log before it is killed
 _POLL_S = 0.1  # s between two looks at stop() while the children run
 # what a forkserver imports once for all its children
@@ -124,6 +125,8 @@ class Worker:
         while not self._conn.poll(_POLL_S):
             if os.getppid() != self._ppid:
                 raise EOFError("the parent process ended before the group's reply")
+            if self._flag.is_set():  # stopped before the parent read the partial: no reply will come
+                raise Cancelled(CANCELLED)
         kind, value = self._conn.recv()
         if kind == "abort" or isinstance(value, BaseException):
             raise value
@@ -348,7 +351,7 @@ class _Pool:
         alive = [s for s in self.slots if s.proc is not None and s.proc.exitcode is None]
         for s in alive:
             if s.partial is not None and not s.replied:
-                _send(s, "abort", Cancelled("the run was stopped before its plan's verdicts"))
+                _send(s, "abort", Cancelled(CANCELLED))
                 s.replied = True
             elif s.result is None:
                 _terminate(s)

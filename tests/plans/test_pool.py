@@ -71,6 +71,7 @@ def _until_stopped(worker, folder=None, me=""):
 
 
 def _waits_for_reply(worker, folder):
+    Path(folder, "waiting").touch()
     try:
         worker.exchange(1)
     except Cancelled as e:
@@ -185,13 +186,18 @@ def test_stop_sends_sigterm_to_the_running_and_cancels_the_rest(tmp_path):
     assert multiprocessing.active_children() == []
 
 
-def test_closing_early_cancels_the_waiting_and_stops_the_running(tmp_path):
+@pytest.mark.parametrize("start", ["fork", "forkserver"])
+def test_closing_early_cancels_the_waiting_and_stops_the_running(tmp_path, start):
+    """Also when the pool closes before it read the waiting run's partial (forkserver's slower
+    start makes that the usual case): SIGTERM then cancels the wait."""
     tasks = [Task(_echo, (0,)), Task(_waits_for_reply, (str(tmp_path),), group="g"),
              Task(_until_stopped, (str(tmp_path), "running"), group="g")]
-    it = run_tasks(tasks, 3)
+    it = run_tasks(tasks, 3, start=start)
     assert next(it).value == 0
     deadline = time.monotonic() + 120
-    while not (tmp_path / "running").exists():  # the third runs, so the second waits for the group
+    # the third runs, so the second waits for the group (a child that has not started yet dies of
+    # the SIGTERM: that is no run stopped before its verdicts)
+    while not ((tmp_path / "running").exists() and (tmp_path / "waiting").exists()):
         assert time.monotonic() < deadline
         time.sleep(0.01)
     it.close()
@@ -213,7 +219,10 @@ def test_peak_rss_is_the_childs_own():
 
 
 def test_fork_only_from_a_single_thread_and_forkserver_works():
-    assert _start_method(None) == "fork" and _start_method("spawn") == "spawn"
+    # another test of this process may have left a thread (pytest's workers run many): then
+    # forkserver already
+    alone = threading.active_count() == 1
+    assert _start_method(None) == ("fork" if alone else "forkserver") and _start_method("spawn") == "spawn"
     ready, done = threading.Event(), threading.Event()
     t = threading.Thread(target=lambda: (ready.set(), done.wait(60)))
     t.start()
