@@ -149,18 +149,32 @@ class Trace:
             self._ns, self._vals = [np.concatenate(self._ns)], [np.concatenate(self._vals)]
         return self._ns[0], self._vals[0]
 
-    def series(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def series(self, columns: int | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """(t, {key: y}), t in s from ns0: the samples, or for an envelope each column's min then
-        max at the column's centre (a line through them draws the band an undecimated plot would)."""
+        max at the column's centre (a line through them draws the band an undecimated plot would).
+        `columns`: an envelope spanning more columns than that has groups of 2, 4, ... of its
+        columns merged (exact for min/max), for a plot that has no more pixels than that."""
         if self._lo is None:
             ns, vals = self.samples()
             return (ns - self.ns0) * 1e-9, {k: vals[:, i] for i, k in enumerate(self.keys)}
         assert self._hi is not None and self._n is not None and self._first is not None
-        used = np.nonzero(self._n > 0)[0]
-        t = np.repeat(((self._first - self.ns0) + (used + 0.5) * self._width) * 1e-9, 2)
+        lo, hi, n, width = self._lo, self._hi, self._n, self._width
+        span = int(np.flatnonzero(n)[-1]) + 1 if n.any() else 0
+        group = 1
+        while columns and span > group * columns:
+            group *= 2
+        if group > 1:  # aligned groups: the anchor and power-of-two widths are kept
+            pad = -span % group
+            k = len(self.keys)
+            lo = np.fmin.reduce(np.vstack((lo[:span], np.full((pad, k), np.inf))).reshape(-1, group, k), axis=1)
+            hi = np.fmax.reduce(np.vstack((hi[:span], np.full((pad, k), -np.inf))).reshape(-1, group, k), axis=1)
+            n = np.add.reduce(np.r_[n[:span], np.zeros(pad, dtype=np.int64)].reshape(-1, group), axis=1)
+            width *= group
+        used = np.nonzero(n > 0)[0]
+        t = np.repeat(((self._first - self.ns0) + (used + 0.5) * width) * 1e-9, 2)
         out = {}
         for i, k in enumerate(self.keys):
-            y = np.column_stack((self._lo[used, i], self._hi[used, i])).ravel()
+            y = np.column_stack((lo[used, i], hi[used, i])).ravel()
             y[~np.isfinite(y)] = np.nan
             out[k] = y
         return t, out

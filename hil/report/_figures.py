@@ -3,17 +3,17 @@ data to matplotlib Figures, each titled with the runs it shows (plan, controller
 or which log), and `save`, which writes a PNG with that title in its metadata.
 
 `build(runs, names, options)` gives every figure of a report as a `Plot`, so a test can look at
-the figure itself (its titles, lines, notes, limits) instead of its pixels. No pyplot: nothing
+the figure itself (its titles, lines, notes, limits) instead of its pixels; `recipes()` gives them
+unbuilt, for hil.report._drawing to build and save over two processes. No pyplot: nothing
 goes into a global figure registry, nothing stays open.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import re
 import textwrap
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -29,6 +29,7 @@ if TYPE_CHECKING:
     from ._report import ReportOptions, RunData, Trace
 
 WIDTH_IN = 9.0
+PNG_COMPRESSION = 1  # zlib level: 1 encodes in half the time of PIL's 6 for ~20 % larger files
 TITLE_CHARS = 120  # a run line longer than this wraps
 ZOOM_MARGIN_MIN_S = 0.1  # the zoom shows at least this much either side of the regenerative window
 ZOOM_MARGIN_REL = 0.25  # ... or this share of its length, whichever is more,
@@ -54,36 +55,37 @@ def save(plot: Plot, out_dir: Path, dpi: int) -> Path:
     """The PNG, with the figure's title and its logs in the PNG's text metadata."""
     path = Path(out_dir) / f"{plot.stem}.png"
     plot.figure.savefig(path, dpi=dpi, metadata={"Title": " | ".join(plot.title.splitlines()),
-                                                 "Description": "logs: " + ", ".join(plot.logs)})
+                                                 "Description": "logs: " + ", ".join(plot.logs)},
+                        pil_kwargs={"compress_level": PNG_COMPRESSION})
     return path
 
 
-def save_all(plots: Sequence[Plot], out_dir: Path, dpi: int) -> list[Path]:
-    """save() for each plot, on two processes where there are two cores: a PNG is most of a
-    second of matplotlib (text, layout, Agg) that threads would take in turns (the GIL). The
-    second process is a fork that saves every other plot and exits; if it fails, this process
-    saves those plots again, so that an error is raised here."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    if len(plots) < 2 or cores < 2 or not hasattr(os, "fork"):
-        return [save(p, out_dir, dpi) for p in plots]
-    pid = os.fork()
-    if pid == 0:  # the child: its share, then out without running the parent's exit handlers
-        ok = False
-        try:
-            for p in plots[1::2]:
-                save(p, out_dir, dpi)
-            ok = True
-        finally:
-            os._exit(0 if ok else 1)
-    try:
-        for p in plots[0::2]:
-            save(p, out_dir, dpi)
-    finally:
-        _, status = os.waitpid(pid, 0)
-    if status:
-        for p in plots[1::2]:
-            save(p, out_dir, dpi)
-    return [Path(out_dir) / f"{p.stem}.png" for p in plots]
+@dataclass(frozen=True)
+class Saved:
+    """A figure as written: what report.md says of it."""
+
+    stem: str
+    title: str
+    caption: str
+    logs: tuple[str, ...]
+    path: Path
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """One figure, not yet built: `make()` builds it (None: nothing to show). `cost` orders the
+    work so that the dearest figures start first (relative, from measured save times)."""
+
+    make: Callable[[], Plot | None]
+    cost: float = 1.0
+
+
+def make(recipe: Recipe, out_dir: Path, dpi: int) -> Saved | None:
+    """Build the figure and save it (None: nothing to show)."""
+    plot = recipe.make()
+    if plot is None:
+        return None
+    return Saved(plot.stem, plot.title, plot.caption, plot.logs, save(plot, out_dir, dpi))
 
 
 # ---------------------------------------------------------------------------- titles
@@ -109,9 +111,9 @@ def run_line(runs: Sequence[RunData], names: Sequence[str]) -> str:
 def _figure(n: int, what: str, runs: Sequence[RunData], names: Sequence[str], height: float = 2.4,
             ncols: int = 1, sharex: bool = True) -> tuple[Figure, list[Any], str]:
     title = f"{what}\n{run_line(runs, names)}"
-    # Fixed margins where the panels share their x axis: constrained layout measures every text
-    # of the figure, ~30 % of a PNG's cost. Fig. 9b (captions under its bars) keeps it.
-    fig = Figure(figsize=(WIDTH_IN, 1.2 + height * n), layout=None if sharex else "constrained")
+    # Fixed margins (in inches), not constrained layout: that measures every text of the figure
+    # and draws it twice, ~30 % of a PNG's cost. Panels not sharing x set their own (Fig. 9b).
+    fig = Figure(figsize=(WIDTH_IN, 1.2 + height * n))
     axs = fig.subplots(n, ncols, sharex=sharex, squeeze=False)
     if sharex:
         _fixed_margins(fig, n, title.count("\n") + 1)
@@ -124,7 +126,8 @@ def _figure(n: int, what: str, runs: Sequence[RunData], names: Sequence[str], he
     return fig, list(axs.ravel()), title
 
 
-MARGIN_IN = {"left": 0.8, "right": 0.15, "bottom": 0.5, "gap": 0.32, "title_line": 0.19, "title_pad": 0.22}
+MARGIN_IN = {"left": 0.8, "right": 0.15, "bottom": 0.5, "gap": 0.32, "title_line": 0.19, "title_pad": 0.22,
+             "heading": 0.15}
 
 
 def _fixed_margins(fig: Figure, rows: int, title_lines: int) -> None:
@@ -139,6 +142,18 @@ def _fixed_margins(fig: Figure, rows: int, title_lines: int) -> None:
                         hspace=m["gap"] / panel)
 
 
+def _margins_below(fig: Figure, rows: int, title_lines: int, below_in: float) -> None:
+    """Fixed margins for panels with their own x ticks and below_in inches of text under each
+    (Fig. 9b's captions), and a heading above each."""
+    w, h = fig.get_size_inches()
+    m = MARGIN_IN
+    top = m["title_pad"] + m["title_line"] * title_lines + m["heading"]
+    gap = below_in + m["gap"]
+    panel = (h - top - below_in - gap * (rows - 1)) / rows
+    fig.subplots_adjust(left=m["left"] / w, right=1 - m["right"] / w, bottom=below_in / h, top=1 - top / h,
+                        hspace=gap / panel)
+
+
 def _plot(stem: str, fig: Figure, title: str, caption: str, runs: Sequence[RunData]) -> Plot:
     return Plot(stem, fig, title, caption, tuple(str(r.path) for r in runs))
 
@@ -146,8 +161,13 @@ def _plot(stem: str, fig: Figure, title: str, caption: str, runs: Sequence[RunDa
 # ---------------------------------------------------------------------------- data and notes
 
 
+# An envelope drawn with at most this many columns: about one per pixel of an axis at the default
+# dpi (9 in x 110 dpi); more draw the same band at several times the cost (Agg, per vertex).
+PLOT_COLUMNS = 1000
+
+
 def _series(trace: Trace, offset: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    t, ys = trace.series()
+    t, ys = trace.series(PLOT_COLUMNS)
     return t - offset, ys
 
 
@@ -528,6 +548,8 @@ RECOVERY_BARS = (("E_SAT_ava", "available E_SAT_ava"), ("E_rec_gross", "gross re
 RECOVERY_RATIOS = (("E_rec_gross", "E_SAT_ava", ""), ("E_rec_net", "E_SAT_ava", "eta_rec"))
 STEERING_BARS = (("E_steer", "consumed E_steer"), ("E_rec_gross", "captured E_rec_gross"))
 STEERING_RATIOS = (("E_rec_gross", "E_steer", "capture_gross"),)
+CAPTION_OFFSET_PT = 16  # the ratios' first line below the axis
+TICKS_IN = 0.1  # the tick labels' room above the captions (inside the caption offset)
 CHAR_PT = 4.4  # width of a character at the captions' 7 pt, a little generous
 BAR_COLORS = {"E_SAT_ava": "C0", "E_rec_gross": "C1", "E_rec_net": "C2", "E_R": "C3", "E_steer": "C4"}
 
@@ -536,20 +558,22 @@ def _fig9b(runs, names):
     fig, (ax1, ax2), title = _figure(2, "Fig. 9b-style: energy recovered and consumed (final ledger)", runs, names,
                                      3.3, sharex=False)
     ledgers = [r.ledger_final or {} for r in runs]
-    _bars(ax1, "recovered from the SAT (E_rec_net = E_rec_gross - E_R)", RECOVERY_BARS, RECOVERY_RATIOS, ledgers,
-          names)
-    _bars(ax2, "consumed by the steering, and the share of it captured", STEERING_BARS, STEERING_RATIOS, ledgers,
-          names)
+    lines = max(_bars(ax1, "recovered from the SAT (E_rec_net = E_rec_gross - E_R)", RECOVERY_BARS, RECOVERY_RATIOS,
+                      ledgers, names),
+                _bars(ax2, "consumed by the steering, and the share of it captured", STEERING_BARS, STEERING_RATIOS,
+                      ledgers, names))
+    # under each panel: its tick labels, the captions' offset, their lines at 7 pt
+    _margins_below(fig, 2, title.count("\n") + 1, TICKS_IN + (CAPTION_OFFSET_PT + 1.25 * 7 * lines + 4) / 72)
     return _plot("fig9b_energy", fig, title, "energy recovered from the SAT (available, gross, net, lost in the "
                  "resistor) and consumed by the steering against the energy captured, final ledger; under each "
                  "group the ratios of its own bars (Fig. 9b)", runs)
 
 
 def _bars(ax: Any, heading: str, bars: Sequence[tuple[str, str]], ratios: Sequence[tuple[str, str, str]],
-          ledgers: Sequence[dict[str, Any]], names: Sequence[str]) -> None:
+          ledgers: Sequence[dict[str, Any]], names: Sequence[str]) -> int:
     """Grouped bars of ledger terms (one group per run), each labelled with its value; a bar too
     low to see gets a heavy line at its height and an arrow with its name and value; under each
-    group the ratios of its bars."""
+    group the ratios of its bars. Returns the most lines a group's ratios took."""
     x = np.arange(len(ledgers))
     w = 0.8 / len(bars)
     values = {k: [_float(led.get(k)) for led in ledgers] for k, _ in bars}
@@ -573,6 +597,7 @@ def _bars(ax: Any, heading: str, bars: Sequence[tuple[str, str]], ratios: Sequen
                         arrowprops={"arrowstyle": "->", "color": color, "lw": 1.0})
     word = {k: label.split()[0] for k, label in bars}
     chars = max(int(0.8 * 72 * WIDTH_IN / len(ledgers) / CHAR_PT), 16)  # a group's width
+    most = 0
     for i in range(len(ledgers)):
         lines = []
         for num, den, logged in ratios:
@@ -585,14 +610,17 @@ def _bars(ax: Any, heading: str, bars: Sequence[tuple[str, str]], ratios: Sequen
                 agree = math.isfinite(share) and abs(own - share) <= 1e-6 * max(abs(own), 1.0)
                 text += f" ({logged})" if agree else f" (but the ledger's {logged} = {own:.3g} %)"
             lines += textwrap.wrap(text, chars)
-        ax.annotate("\n".join(lines), (x[i], 0), xycoords=("data", "axes fraction"), xytext=(0, -16),
-                    textcoords="offset points", ha="center", va="top", fontsize=7, gid=RATIO)
+        most = max(most, len(lines))
+        ax.annotate("\n".join(lines), (x[i], 0), xycoords=("data", "axes fraction"),
+                    xytext=(0, -CAPTION_OFFSET_PT), textcoords="offset points", ha="center", va="top", fontsize=7,
+                    gid=RATIO)
     ax.set_xticks(x, names)
     ax.set_ylabel("E / J")
     ax.set_title(heading, fontsize=9, loc="left")
     ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]), top=max(top * 1.35, 1e-3))
     ax.legend(loc="upper center", ncol=len(bars), fontsize=7)
     ax.grid(False, axis="x")
+    return most
 
 
 def _slug(text: str) -> str:
@@ -602,21 +630,31 @@ def _slug(text: str) -> str:
 # ---------------------------------------------------------------------------- all of them
 
 
-def build(runs: Sequence[RunData], names: Sequence[str], options: ReportOptions) -> list[Plot]:
-    """Every figure of a report, in the page's order; a figure with nothing to show is left out
-    (no truth: no time plots; runs up to options.long_run_s: no Fig. 7/8)."""
+def recipes(runs: Sequence[RunData], names: Sequence[str], options: ReportOptions) -> list[Recipe]:
+    """Every figure of a report, in the page's order, not yet built (hil.report._drawing builds
+    them in two processes). A figure with nothing to show is left out or builds None (no truth: no time
+    plots; runs up to options.long_run_s: no Fig. 7/8)."""
     with_truth = [(r, n) for r, n in zip(runs, names) if r.truth.count]
     tr, tn = [r for r, _ in with_truth], [n for _, n in with_truth]
     long = [(r, n) for r, n in with_truth if r.t_end > options.long_run_s]
-    out: list[Plot | None] = []
-    if tr:
-        out += [_fig5a(tr, tn), _fig_zoom(tr, tn), _fig5b(tr, tn), _fig5c(tr, tn), _fig5d(tr, tn), _fig6(tr, tn)]
-    out += [_fig7(r, n) for r, n in long]
+    k = len(tr)
+    out: list[Recipe] = []
+    if tr:  # costs: seconds to save, measured, per run shown
+        out += [Recipe(lambda: _fig5a(tr, tn), 0.14 * k), Recipe(lambda: _fig_zoom(tr, tn), 0.36 * k),
+                Recipe(lambda: _fig5b(tr, tn), 0.18 * k), Recipe(lambda: _fig5c(tr, tn), 0.32 * k),
+                Recipe(lambda: _fig5d(tr, tn), 0.36 * k), Recipe(lambda: _fig6(tr, tn), 0.25 * k)]
+    out += [Recipe(lambda r=r, n=n: _fig7(r, n), 0.75) for r, n in long]
     if long:
-        out.append(_fig8_power([r for r, _ in long], [n for _, n in long]))
+        lr, ln = [r for r, _ in long], [n for _, n in long]
+        out.append(Recipe(lambda: _fig8_power(lr, ln), 0.2 * len(lr)))
         led = [(r, n) for r, n in long if r.ledger.count]
         if led:
-            out.append(_fig8_energy([r for r, _ in led], [n for _, n in led]))
+            out.append(Recipe(lambda: _fig8_energy([r for r, _ in led], [n for _, n in led]), 0.07 * len(led)))
     if any(r.ledger_final for r in runs):
-        out.append(_fig9b(runs, names))
-    return [p for p in out if p is not None]
+        out.append(Recipe(lambda: _fig9b(runs, names), 0.3 * len(runs)))
+    return out
+
+
+def build(runs: Sequence[RunData], names: Sequence[str], options: ReportOptions) -> list[Plot]:
+    """Every figure of a report as a `Plot`, built here, in the page's order."""
+    return [p for p in (r.make() for r in recipes(runs, names, options)) if p is not None]

@@ -19,6 +19,7 @@ docs/reports.md.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import tempfile
@@ -26,7 +27,7 @@ from collections import Counter
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -64,7 +65,10 @@ from hil.logs import (
     truth_rows,
 )
 
-from . import _figures
+from ._drawing import Drawing
+
+if TYPE_CHECKING:
+    from ._figures import Saved
 
 U_BR_DEFAULT = 13.6  # V, braking threshold of Table 3 (plant_rt.params BusParams.U_br)
 U_DC_REF_DEFAULT = 12.0  # V, rated bus voltage
@@ -317,8 +321,6 @@ def _param(log: RunLog, name: str, default: float) -> float:
 def _cycle_table(log: RunLog) -> tuple[dict[int, tuple[str, int]], str]:
     """frame id -> (name, cycle ms) from the DBC the run used (attachment, then metadata),
     else the packaged one."""
-    from hil.contract import ContractError, load_contract
-
     text, source = None, "packaged dbc/sbw_hil.dbc"
     for name, data in log.attachments.items():
         if name.lower().endswith(".dbc"):
@@ -328,6 +330,19 @@ def _cycle_table(log: RunLog) -> tuple[dict[int, tuple[str, int]], str]:
         v = _meta(log, "dbc", "text")
         if isinstance(v, str):
             text, source = v, "metadata dbc"
+    cycles, loaded = _dbc_cycles(text)
+    if not loaded:
+        source = f"packaged dbc/sbw_hil.dbc ({source} does not load)"
+    return dict(cycles), source
+
+
+@functools.lru_cache(maxsize=8)
+def _dbc_cycles(text: str | None) -> tuple[tuple[tuple[int, tuple[str, int]], ...], bool]:
+    """(frame id, (name, cycle ms)) of a DBC's messages, and whether this DBC loaded (else the
+    packaged one's). A pure function of the text, kept: a plan's logs share one DBC, and
+    parsing it (with its map) is most of the time to read a log that has a digest."""
+    from hil.contract import ContractError, load_contract
+
     contract = None
     if text is not None:
         with tempfile.TemporaryDirectory() as d:
@@ -336,10 +351,12 @@ def _cycle_table(log: RunLog) -> tuple[dict[int, tuple[str, int]], str]:
             try:
                 contract = load_contract(p)
             except ContractError:
-                source = f"packaged dbc/sbw_hil.dbc ({source} does not load)"
+                pass
+    loaded = contract is not None or text is None
     if contract is None:
         contract = load_contract()
-    return {m.frame_id: (m.name, m.cycle_ms) for m in contract.messages}, source
+    return tuple((m.frame_id, (m.name, m.cycle_ms)) for m in contract.messages), loaded
+
 
 def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
     """Read what the report needs from one log: its digest if it has a usable one, else in one
@@ -723,10 +740,12 @@ def make_report(logs: list[Path], out_dir: Path, options: ReportOptions | None =
     opt = options or ReportOptions()
     if not logs:
         raise ReportError("no logs given")
-    runs = [read_run(Path(p), opt) for p in logs]
-    names = _names(runs)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    with Drawing() as drawing:  # a second process that imports matplotlib while this one reads
+        runs = [read_run(Path(p), opt) for p in logs]
+        names = _names(runs)
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        figs = drawing.draw(runs, names, opt, out_dir)
 
     tables = {
         "runs": _runs_table(runs, names),
@@ -736,8 +755,6 @@ def make_report(logs: list[Path], out_dir: Path, options: ReportOptions | None =
         "pacing": _pacing_table(runs, names),
         "bus": _bus_table(runs, names),
     }
-    plots = _figures.build(runs, names, opt)
-    figs = list(zip(plots, _figures.save_all(plots, out_dir, opt.dpi)))
 
     warnings = [f"{r.path}: {r.problem()}" for r in runs if r.truncated]  # one line each, for the CLI
     md = _markdown(runs, names, tables, figs, opt)
@@ -745,7 +762,7 @@ def make_report(logs: list[Path], out_dir: Path, options: ReportOptions | None =
     md_path.write_text(md)
     json_path = out_dir / "report.json"
     json_path.write_text(json.dumps(json_safe(_json(runs, names)), indent=1, default=str) + "\n")
-    files = [md_path, json_path] + [p for _, p in figs]
+    files = [md_path, json_path] + [p.path for p in figs]
     return ReportResult(files, md_path, tables, runs, warnings)
 
 
@@ -784,7 +801,7 @@ def _verdict_section(runs: list[RunData], names: list[str], table: Table) -> lis
     return md
 
 
-def _markdown(runs, names, tables, figs: list[tuple[_figures.Plot, Path]], opt: ReportOptions) -> str:
+def _markdown(runs, names, tables, figs: list[Saved], opt: ReportOptions) -> str:
     plans = sorted({r.plan for r in runs if r.plan})
     title = f"Run report: {', '.join(plans)}" if plans else "Run report"
     md = [f"# {title}", "",
@@ -814,13 +831,13 @@ def _markdown(runs, names, tables, figs: list[tuple[_figures.Plot, Path]], opt: 
                 md += [f"> **{n}: metrics and final ledger disagree:** " + "; ".join(bad) + ".", ""]
         md += [m.markdown(), ""]
     md += ["## Figures", ""]
-    stems = {plot.stem for plot, _ in figs}
+    stems = {plot.stem for plot in figs}
     if not figs:
         md += ["No `/plant/truth` records and no ledger: nothing to plot.", ""]
     elif "fig5a_u_dc" not in stems:
         md += ["No `/plant/truth` records: no time plots.", ""]
-    for plot, path in figs:
-        md += [f"**{plot.caption[:1].upper()}{plot.caption[1:]}**", "", f"![{plot.stem}]({path.name})", ""]
+    for plot in figs:
+        md += [f"**{plot.caption[:1].upper()}{plot.caption[1:]}**", "", f"![{plot.stem}]({plot.path.name})", ""]
         if plot.stem == "fig5a_u_dc" and "zoom_regen" not in stems:
             md += ["*No regenerative window (regen flag set and P_rec > 0) in the logs: no zoom.*", ""]
         if plot.stem == "fig5c_power" and "fig5d_leso" not in stems:

@@ -15,7 +15,9 @@ import pytest
 from PIL import Image
 
 from hil.logs import open_log
+from hil.report import _drawing
 from hil.report import _figures as F
+from hil.report._drawing import Drawing
 from hil.logs import RegenWindow, Window
 from hil.report._report import (
     ReportOptions,
@@ -73,22 +75,44 @@ def test_every_figure_is_titled_with_its_runs(runs, plots, tmp_path) -> None:
     assert meta["Description"] == "logs: " + ", ".join(str(r.path) for r in runs)
 
 
-def test_save_all_writes_what_save_writes_and_redoes_a_failed_share(plots, tmp_path, monkeypatch) -> None:
-    chosen = [plots[s] for s in ("fig5a_u_dc", "fig9b_energy", "fig5b_i_q")]
+def test_drawing_writes_what_save_writes_and_redoes_what_the_fork_did_not_report(runs, plots, tmp_path,
+                                                                                monkeypatch) -> None:
+    names, opt = _names(runs), ReportOptions(dpi=40)
+    built = F.build(runs, names, opt)
     (tmp_path / "alone").mkdir()
-    alone = [F.save(p, tmp_path / "alone", 40) for p in chosen]
+    alone = [F.save(p, tmp_path / "alone", 40) for p in built]
     (tmp_path / "all").mkdir()
-    paths = F.save_all(chosen, tmp_path / "all", 40)  # two processes here (2 cores), one elsewhere
-    assert [p.name for p in paths] == [p.name for p in alone]
-    assert [p.read_bytes() for p in paths] == [p.read_bytes() for p in alone]
-    # the second process failed: this one saves its share too
-    saved, real_save, real_wait = [], F.save, F.os.waitpid
-    monkeypatch.setattr(F, "save", lambda p, d, dpi: saved.append(p.stem) or real_save(p, d, dpi))
-    monkeypatch.setattr(F.os, "waitpid", lambda pid, options: (real_wait(pid, options)[0], 1 << 8))
+    with Drawing() as drawing:  # two processes here (2 cores), one elsewhere
+        saved = drawing.draw(runs, names, opt, tmp_path / "all")
+    assert [s.stem for s in saved] == [p.stem for p in built]  # the page's order, whoever made it
+    assert [(s.title, s.caption, s.logs) for s in saved] == [(p.title, p.caption, p.logs) for p in built]
+    assert [s.path.read_bytes() for s in saved] == [p.read_bytes() for p in alone]
+    # the fork dies before it takes anything: this process makes every figure
+    made, real_make, real_fork = [], F.make, _drawing.os.fork
+    monkeypatch.setattr(F, "make", lambda r, d, dpi: made.append(F.__name__) or real_make(r, d, dpi))
+
+    def fork_that_dies() -> int:
+        pid = real_fork()
+        if pid == 0:
+            _drawing.os._exit(3)
+        return pid
+
+    monkeypatch.setattr(_drawing.os, "fork", fork_that_dies)
     (tmp_path / "redo").mkdir()
-    F.save_all(chosen, tmp_path / "redo", 40)
-    assert sorted(saved) == sorted(p.stem for p in chosen)
+    with Drawing() as drawing:
+        again = drawing.draw(runs, names, opt, tmp_path / "redo")
+    assert [s.stem for s in again] == [p.stem for p in built]
+    assert len(made) == len(F.recipes(runs, names, opt))
     assert all((tmp_path / "redo" / p.name).read_bytes() == p.read_bytes() for p in alone)
+
+
+def test_drawing_left_without_drawing_lets_the_fork_go(tmp_path) -> None:
+    """A bad log raises between Drawing() and draw(): the fork leaves, nothing is written."""
+    drawing = Drawing()
+    with pytest.raises(RuntimeError), drawing:
+        raise RuntimeError("a bad log")
+    assert drawing._pid is None  # waited for
+    assert not list(tmp_path.iterdir())
 
 
 def test_run_line_names_plan_controller_verdict_and_when(runs) -> None:
