@@ -309,6 +309,35 @@ def test_trace_envelope_keeps_extremes_and_stays_small() -> None:
     assert ts[2 * j] == pytest.approx((j + 0.5) * width * 1e-9)
 
 
+def test_trace_drawn_with_fewer_columns_merges_aligned_groups_exactly() -> None:
+    """series(columns): a plot with fewer pixels than columns gets groups of 2, 4, ... merged, each
+    group's min and max those of its samples, its time the group's centre; a raw trace is as is."""
+    rng = np.random.default_rng(5)
+    ns = np.arange(300_000, dtype=np.int64) * 1_000_000 + 12_345
+    y = rng.normal(size=(len(ns), 1))
+    y[y[:, 0] > 3.5] = np.nan  # NaN samples do not erase a group
+    tr = Trace(("y",), 1000, 8000)
+    tr.add(ns, y)
+    t_all, y_all = tr.series()
+    assert tr.series(None)[0].tolist() == t_all.tolist() and tr.series(10**6)[0].tolist() == t_all.tolist()
+    cols = len(t_all) // 2
+    width = round((t_all[2] - t_all[0]) * 1e9)
+    for limit in (cols - 1, cols // 3, 100):
+        group = 1
+        while cols > group * limit:
+            group *= 2
+        t, ys = tr.series(limit)
+        assert 0 < len(t) // 2 <= limit and len(t) // 2 == -(-cols // group)
+        col = (ns - ns[0]) // (width * group)
+        for j in (0, 7, len(t) // 2 - 1):
+            inside = y[col == j, 0]
+            assert ys["y"][2 * j] == np.nanmin(inside) and ys["y"][2 * j + 1] == np.nanmax(inside)
+            assert t[2 * j] == pytest.approx((ns[0] + (j + 0.5) * width * group) * 1e-9, abs=1e-9)
+    raw = Trace(("y",), 1000, 8000)
+    raw.add(ns[:5000], y[:5000])
+    assert raw.series(10)[0].tolist() == raw.series()[0].tolist()  # samples are never merged
+
+
 def test_trace_envelope_does_not_depend_on_blocks_or_the_end() -> None:
     rng = np.random.default_rng(3)
     ns = np.cumsum(rng.integers(500_000, 1_500_000, 30_000)).astype(np.int64)
