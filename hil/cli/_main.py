@@ -13,11 +13,26 @@ from typing import Sequence
 
 from hil.errors import HilError
 
-from . import _dbc, _doctor, _ecu, _export, _list, _plant, _report, _rerun, _run, _simulate, _sweep, _validate
+from . import (
+    _dbc,
+    _doctor,
+    _ecu,
+    _export,
+    _list,
+    _plant,
+    _report,
+    _rerun,
+    _run,
+    _simulate,
+    _sweep,
+    _sweep_report,
+    _validate,
+)
 from ._interrupt import interrupt_on_signals
 
 # every command, in the order `hil --help` lists them
-COMMANDS = (_simulate, _dbc, _plant, _ecu, _run, _rerun, _validate, _list, _report, _export, _doctor, _sweep)
+COMMANDS = (_simulate, _dbc, _plant, _ecu, _run, _rerun, _validate, _list, _report, _export, _doctor, _sweep,
+            _sweep_report)
 
 
 def build_parser() -> argparse.ArgumentParser:
