@@ -211,6 +211,8 @@ def test_point_seeds_fit_a_plan_and_do_not_depend_on_other_points():
     assert len(set(seeds)) == len(seeds)  # 2000 of 2**32: a collision would be a 1-in-2000 event
     assert point_seed(42, 1999) == seeds[1999] and point_seed(43, 0) != seeds[0]
     assert point_seed(0, 0) != point_seed(0, 1)
+    children = np.random.SeedSequence(42).spawn(5)  # what the docstring says it is
+    assert [int(c.generate_state(1, np.uint32)[0]) for c in children] == seeds[:5]
 
 
 @pytest.mark.parametrize("args, message", [
