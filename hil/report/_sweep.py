@@ -36,7 +36,7 @@ from hil.errors import ReportError, did_you_mean
 from hil.logs import json_safe
 from hil.units import dimension_of, display_scale, display_unit, format_quantity, split
 
-from ._figures import WIDTH_IN, Plot, save_all
+from ._figures import WIDTH_IN, Plot, save
 from ._report import fmt
 
 __all__ = ["DEFAULT_METRIC", "DEFAULT_WORST", "Axis", "SweepReportOptions", "SweepReportResult", "SweepRow",
@@ -509,7 +509,7 @@ def make_sweep_report(results: Path, out_dir: Path, options: SweepReportOptions 
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    figs = list(zip(plots, save_all(plots, out_dir, opt.dpi)))
+    figs = [(p, save(p, out_dir, opt.dpi)) for p in plots]
     summary = {
         "source": str(table.source), "rows_read": len(table.rows), "runs": len(rows),
         "points": len({r.key for r in rows}),

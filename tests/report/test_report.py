@@ -609,3 +609,14 @@ def test_verdict_is_the_logged_event(report2, events, verdict) -> None:
 ])
 def test_assertion_result_is_its_status(event, result) -> None:
     assert _result(event) == result
+
+
+def test_importing_the_report_does_not_import_matplotlib() -> None:
+    """hil/report/_drawing.py forks a process that imports matplotlib while this one reads the
+    logs: an import of it here, before the fork, would put that second back on the path."""
+    import subprocess
+    import sys
+
+    code = "import sys, hil.report, hil.cli._main; print('matplotlib' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
