@@ -1,40 +1,40 @@
-"""The sweep behind `hil sweep` (hil.cli._sweep): one test plan run at several values of one or
-more of its keys, the runs spread over the local cores (concurrent.futures.ProcessPoolExecutor,
-one plan variant per task).
+"""The sweep behind `hil sweep` (hil.cli._sweep): one test plan run at many points, each a set of
+values of its keys: a grid (every combination of the values given) or a Monte Carlo / Latin
+hypercube sample (hil.plans._sampling), the points run on an engine (hil.plans._engines: the
+local process pool, or Dask) and kept in a results folder (hil.plans._journal). docs/sweeps.md.
 
 A parameter is a key path into the plan's YAML, dotted: `scenario.speed` (alias `speed`),
 `seed`, `scenario.steering.3.over` (a number indexes a list), `plant.overrides.bus.C_dc` (below
-`plant.overrides` the rest is one parameter name, as `--set` takes it). Values are a comma list;
-a unit written after the last value applies to the bare numbers before it (`10,20 km/h`). Several
---param give every combination. Each variant is the plan's YAML with those keys replaced, written
-to a temporary file and validated by hil.plans._plan like any plan (all variants before anything runs),
-so a bad value is the same one-line error a plan would give. A variant runs all the plan's
-controllers in one process, so `compare:` assertions keep working.
+`plant.overrides` the rest is one parameter name, as `--set` takes it). Grid values are a comma
+list; a unit written after the last value applies to the bare numbers before it (`10,20 km/h`).
+Each variant is the plan's YAML with those keys replaced, validated by hil.plans._plan like any
+plan (all variants before anything runs), so a bad value is the same one-line error a plan would
+give. A variant runs all the plan's controllers in one process, so `compare:` assertions keep
+working. Each point carries its plan seed: the plan's (or a `seed` parameter's) in a grid, one
+derived from the sweep seed and the point's index in a sample.
 
-Workers are started with "spawn" (a clean interpreter each): numba loads the compiled plant
-kernel from its on-disk cache once per worker (~1 s), not once per run. Runs on a real CAN bus
-would hear each other, so a plan on a non-virtual bus runs with --jobs 1 only.
+Runs on a real CAN bus would hear each other, so a plan on a non-virtual bus runs with --jobs 1 only.
 """
 
 from __future__ import annotations
 
 import hashlib
 import itertools
+import json
 import math
-import os
 import re
-import tempfile
-import time
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+import shlex
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import yaml
 
 from hil.errors import SweepError
+
+from ._engines import PointEnd, PointTask, run_points
+from ._pool import default_jobs
 
 ALIASES = {"speed": "scenario.speed"}
 
@@ -61,10 +61,18 @@ class Param:
 class SweepPoint:
     """One variant: the values it was run with and one dict per controller run."""
 
-    values: dict[str, Any]
+    values: dict[str, Any]  # as given (a grid's "30 km/h", a draw's "37.2 km/h")
     plan: str  # the variant's plan name
-    runs: list[dict[str, Any]] = field(default_factory=list)  # RunOutcome.as_json() + every metric
+    # RunOutcome.as_json() + every metric; a point resumed from the journal, or one without runs
+    # (its worker died twice, it crashed), has its journal rows
+    runs: list[dict[str, Any]] = field(default_factory=list)
     wall_time_s: float = 0.0  # the worker's time for the variant (all its controllers)
+    index: int = 0
+    key: str = ""  # hil.plans._sweep.point_key
+    seed: int = 0  # its plan seed
+    status: str = ""  # the last attempt's: "done" | "worker_died" | "cancelled"; "" not run (stopped)
+    attempt: int = 0
+    resumed: bool = False  # done in an earlier sweep into the same folder: not run again
 
     @property
     def passed(self) -> bool:
@@ -158,53 +166,120 @@ def variants(params: Sequence[Param]) -> list[dict[str, Any]]:
     return [dict(zip([p.key for p in params], combo)) for combo in itertools.product(*[p.values for p in params])]
 
 
-def variant_text(plan_text: str, values: dict[str, Any], name: str) -> str:
+def variant_text(plan_text: str, values: dict[str, Any], name: str, plan_dir: Path | None = None) -> str:
+    """The plan's YAML with `values` set and `name`; with plan_dir, its contract files made absolute
+    (relative to plan_dir), so that the variant runs from any folder (a worker's, DIR/plans/)."""
     doc = yaml.safe_load(plan_text)
     if not isinstance(doc, dict):
         raise SweepError("the plan is not a YAML mapping")
     for k, v in values.items():
         _set(doc, k, v)
     doc["name"] = name
+    contract = doc.get("contract")
+    if plan_dir is not None and isinstance(contract, dict):
+        for k in ("dbc", "map"):
+            if isinstance(contract.get(k), str) and not Path(contract[k]).is_absolute():
+                contract[k] = str((plan_dir / contract[k]).resolve())
     return yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=120)
 
 
 # --------------------------------------------------------------------------- running
 
-def _run_variant(path: str, log_dir: str | None, controller: str | None) -> tuple[list[dict[str, Any]], float]:
-    """Worker: load and run one variant (a top-level function, so it pickles)."""
-    from ._plan import load_plan
-    from ._runner import RunOptions, run_plan
+@dataclass(frozen=True)
+class Sampling:
+    """A Monte Carlo or Latin-hypercube sweep: a distribution per key (hil.plans._sampling's
+    Dist), `samples` points drawn from `seed`, which also gives each point its plan seed."""
 
-    t0 = time.perf_counter()
-    plan = load_plan(path)
-    res = run_plan(plan, RunOptions(log_dir=Path(log_dir) if log_dir else None, controller=controller))
-    runs = []
-    for out in res.runs:
-        d = out.as_json()
-        d["metrics"] = {k: _finite(v) for k, v in out.metrics.items() if isinstance(v, (int, float))}
-        d["assertions"] = [{**a, "detail": r.detail} for a, r in zip(d["assertions"], out.results)]
-        runs.append(d)
-    return runs, time.perf_counter() - t0
+    dists: dict[str, Any]
+    samples: int
+    seed: int = 0
+    method: str = "mc"  # "mc" | "lhs"
 
 
-def _finite(v: Any) -> Any:
-    f = float(v)
-    return f if math.isfinite(f) else None
+def si_value(v: Any) -> Any:
+    """A parameter's value for the results table: a number with a unit in SI ('30 km/h' ->
+    8.33), a plain number as it is, a word or a bool as it is."""
+    from hil.units import dimension_of, split
+
+    if isinstance(v, (bool, int)):
+        return v  # a bool, or an integer (a seed, a count) that a float would only blur
+    parts = split(v)
+    if parts is None:
+        return v if isinstance(v, str) else str(v)
+    x, unit = parts
+    dim = dimension_of(unit)
+    if dim is None:  # a unit hil.units does not know: the plan loader took it, keep its text
+        return v
+    return _finite(x * dim[1])
 
 
-def default_jobs() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
+def point_key(plan_text: str, values: dict[str, Any], seed: int, controller: str | None) -> str:
+    """What a finished point is known by on resume: plan text, parameters as given, seed,
+    project version (and revision), and the --controller chosen (another choice runs other runs)."""
+    from ._provenance import code_version
+
+    material = json.dumps([plan_text, values, seed, list(code_version()), controller], sort_keys=True, default=str)
+    return hashlib.sha256(material.encode("utf-8")).hexdigest()[:16]
 
 
-def sweep(plan_path: str | Path, params: Sequence[Param], *, jobs: int | None = None,
-          log_dir: str | Path | None = None, controller: str | None = None) -> list[SweepPoint]:
-    """Run the plan once per combination of the parameters' values, `jobs` variants at a time.
-    Every variant is validated first (SweepError naming the variant on the first bad one).
-    Returns the points in the order of `variants(params)`."""
+@dataclass(frozen=True)
+class _Prepared:
+    task: PointTask
+    values: dict[str, Any]
+    key: str
+    seed: int
+    labels: tuple[str, ...]  # the controllers its runs are (a row each when a point has no runs)
+
+
+def _points(path: Path, text: str, base: Any, combos: list[dict[str, Any]], seeds: list[int | None],
+            controller: str | None, log_dir: str | None) -> list[_Prepared]:
+    """Each point's variant, validated as a plan (all before anything runs)."""
     from ._plan import PlanError, load_plan
+    from ._runner import _select
+
+    out: list[_Prepared] = []
+    names: set[str] = set()
+    for i, (values, seed) in enumerate(zip(combos, seeds)):
+        name = base.name + "-" + "-".join(f"{k.split('.')[-1]}{_slug(v)}" for k, v in values.items())
+        if seed is not None:
+            name += f"-p{i}"  # sampled values are long: the index tells points apart
+        if len(name) > 64:  # the plan name rule (docs/test_plans.md, "Input bounds"): a readable prefix + hash
+            name = f"{name[:53]}-{hashlib.sha1(name.encode()).hexdigest()[:10]}"
+        while name in names:
+            name = name[:-1] + "_" if len(name) >= 64 else name + "_"
+        names.add(name)
+        set_values = dict(values) if seed is None else {**values, "seed": seed}
+        vt = variant_text(text, set_values, name, plan_dir=path.parent)
+        try:
+            plan = load_plan(path, source=vt.encode("utf-8"))
+        except PlanError as e:
+            desc = ", ".join(f"{k}={v}" for k, v in set_values.items())
+            raise SweepError(f"{path} with {desc}: key {e.key!r}: expected {e.expected}, found {e.found}") from None
+        labels = tuple(c.label for c in _select(plan, controller))
+        task = PointTask(index=i, name=name, text=vt, path=str(path), controller=controller, log_dir=log_dir)
+        out.append(_Prepared(task, dict(values), point_key(text, values, plan.seed, controller), plan.seed, labels))
+    return out
+
+
+def default_out(plan_path: str | Path, spec: Sequence[str]) -> Path:
+    """The results folder when --out is not given: logs/sweeps/<plan file's stem>-<hash of the
+    plan's path and the sweep's arguments>, so the same command run again resumes in it."""
+    digest = hashlib.sha256(json.dumps([str(Path(plan_path).resolve()), list(spec)]).encode()).hexdigest()[:10]
+    return Path("logs") / "sweeps" / f"{Path(plan_path).stem}-{digest}"
+
+
+def sweep(plan_path: str | Path, params: Sequence[Param] = (), *, sampling: Sampling | None = None,
+          jobs: int | None = None, log_dir: str | Path | None = None, controller: str | None = None,
+          engine: str = "local", address: str | None = None, out: str | Path | None = None,
+          stop: Callable[[], bool] | None = None, on_point: Callable[[SweepPoint], None] | None = None
+          ) -> list[SweepPoint]:
+    """Run the plan at every point: each combination of the grid's values, or `sampling`'s draws.
+    Every variant is validated first (SweepError naming the variant on the first bad one). `out`:
+    the results folder (journal.jsonl per point, results.parquet at the end and when stopped);
+    points whose key has a done row there are not run again. stop(): no new point starts once it
+    is true. Returns the points in their order, those not run (stopped) without runs."""
+    from ._plan import PlanError, load_plan
+    from ._runner import _select, _warm
 
     path = Path(plan_path)
     try:
@@ -212,59 +287,124 @@ def sweep(plan_path: str | Path, params: Sequence[Param], *, jobs: int | None = 
     except PlanError as e:
         raise SweepError(str(e)) from None
     text = base.source.decode("utf-8")  # the bytes validated, read once (the loader checked UTF-8)
-    if not params:
-        raise SweepError("nothing to sweep: give at least one --param KEY=V1,V2,...")
-    combos = variants(params)
-    jobs = max(1, min(jobs or default_jobs(), len(combos)))
-    if jobs > 1 and base.bus.interface != "virtual":
+    combos, seeds = _combos(params, sampling)
+    jobs = max(1, jobs or default_jobs())
+    if jobs > 1 and engine == "local" and base.bus.interface != "virtual":
         raise SweepError(f"{path}: the plan runs on bus {base.bus.interface!r}; parallel runs would share it "
                          f"(use --jobs 1)")
-    with tempfile.TemporaryDirectory(prefix="hil-sweep-") as tmp:
-        files: list[tuple[dict[str, Any], str, Path]] = []
-        names: set[str] = set()
-        for values in combos:
-            name = base.name + "-" + "-".join(f"{k.split('.')[-1]}{_slug(v)}" for k, v in values.items())
-            if len(name) > 64:  # the plan name rule (docs/test_plans.md, "Input bounds"): a readable prefix + hash
-                name = f"{name[:53]}-{hashlib.sha1(name.encode()).hexdigest()[:10]}"
-            while name in names:
-                name = name[:-1] + "_" if len(name) >= 64 else name + "_"
-            names.add(name)
-            desc = ", ".join(f"{k}={v}" for k, v in values.items())
-            f = Path(tmp) / f"{name}.yaml"
-            f.write_text(variant_text(text, values, name), encoding="utf-8")
-            try:
-                load_plan(f)
-            except PlanError as e:
-                raise SweepError(f"{path} with {desc}: key {e.key!r}: expected {e.expected}, found {e.found}") from None
-            files.append((values, name, f))
-        points = [SweepPoint(values=v, plan=n) for v, n, _ in files]
-        logs = str(log_dir) if log_dir is not None else None
-        if jobs == 1:
-            for pt, (_, _, f) in zip(points, files):
-                pt.runs, pt.wall_time_s = _checked(lambda: _run_variant(str(f), logs, controller), pt, f, path)
-        else:
-            pool = ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"))
-            try:
-                futs = [pool.submit(_run_variant, str(f), logs, controller) for _, _, f in files]
-                for pt, fut, (_, _, f) in zip(points, futs, files):
-                    pt.runs, pt.wall_time_s = _checked(fut.result, pt, f, path)
-            finally:
-                pool.shutdown(wait=True, cancel_futures=True)
+    prepared = _points(path, text, base, combos, seeds, controller, str(log_dir) if log_dir is not None else None)
+    points = [SweepPoint(values=p.values, plan=p.task.name, index=p.task.index, key=p.key, seed=p.seed)
+              for p in prepared]
+    folder = Path(out) if out is not None else None
+    journal = None
+    if folder is not None:
+        from ._journal import JOURNAL, Journal, read_journal
+
+        done: dict[str, list[dict[str, Any]]] = {}
+        for row in read_journal(folder / JOURNAL):
+            if row.get("status") == "done":
+                done.setdefault(row["key"], []).append(row)
+        for pt in points:
+            if pt.key in done:
+                pt.runs, pt.status, pt.resumed = done[pt.key], "done", True
+                if on_point is not None:
+                    on_point(pt)
+        _save_variants(folder, prepared)
+        journal = Journal(folder)
+    todo = [p for p, pt in zip(prepared, points) if not pt.resumed]
+    try:
+        if todo and engine == "local":
+            _warm([(base, [(spec, False) for spec in _select(base, controller)])])  # before the pool forks
+        ends = run_points(engine, [p.task for p in todo], min(jobs, max(1, len(todo))), address=address, stop=stop)
+        by_index = {p.task.index: p for p in todo}
+        for end in ends:
+            p, pt = by_index[end.task.index], points[end.task.index]
+            rows = _rows(p, end, folder)
+            if journal is not None:
+                journal.append(rows)
+            pt.attempt, pt.status, pt.wall_time_s = end.task.attempt, end.status, end.wall_time_s
+            pt.runs = end.runs if end.status != "worker_died" else []
+            if not end.runs:
+                pt.runs = rows  # no runs (a crash, a death): the rows say why
+            if on_point is not None:
+                on_point(pt)
+    finally:
+        if journal is not None:
+            journal.close()
+            from ._journal import compact
+
+            compact(folder)
     return points
 
 
-def _checked(get: Any, pt: SweepPoint, variant: Path, plan: Path) -> tuple[list[dict[str, Any]], float]:
-    """A run that cannot start (hil.plans._runner.RunError) is the user's to fix: one line naming the
-    variant and the plan it came from (not the temporary file)."""
-    from ._runner import RunError
-
+def _combos(params: Sequence[Param], sampling: Sampling | None) -> tuple[list[dict[str, Any]], list[int | None]]:
+    """The points' values and, for a sampled sweep, their plan seeds (None: the plan's own, or a
+    `seed` parameter's)."""
+    if sampling is None:
+        if not params:
+            raise SweepError("nothing to sweep: give at least one --param KEY=V1,V2,...")
+        combos = variants(params)
+        return combos, [None] * len(combos)
+    if params:
+        raise SweepError("--samples draws every --param from a distribution (KEY=uniform:LO,HI UNIT, ...); "
+                         "a grid's value list cannot be mixed in")
+    if not sampling.dists:
+        raise SweepError("nothing to sweep: give at least one --param KEY=uniform:LO,HI UNIT (or normal, "
+                         "loguniform, choice)")
+    if sampling.samples < 1:
+        raise SweepError(f"--samples must be >= 1, got {sampling.samples}")
     try:
-        return get()
-    except RunError as e:
-        raise SweepError(f"variant {pt.plan}: {str(e).replace(str(variant), str(plan))}") from None
-    except BrokenProcessPool:
-        raise SweepError("a sweep worker process died; from a script, call sweep() under "
-                         "`if __name__ == \"__main__\":` (workers are spawned and import the main module)") from None
+        from ._sampling import draw, point_seed
+    except ImportError:  # pragma: no cover - hil/plans/_sampling.py is not in this build
+        raise SweepError("--samples needs hil/plans/_sampling.py, not in this build") from None
+
+    combos = draw(sampling.dists, sampling.samples, sampling.seed, sampling.method)
+    seeds: list[int | None] = [None if "seed" in sampling.dists else point_seed(sampling.seed, i)
+                               for i in range(len(combos))]
+    return combos, seeds
+
+
+def _save_variants(folder: Path, prepared: Sequence[_Prepared]) -> None:
+    """DIR/plans/<variant>.yaml: what each row's reproduce command runs."""
+    plans = folder / "plans"
+    plans.mkdir(parents=True, exist_ok=True)
+    for p in prepared:
+        f = plans / f"{p.task.name}.yaml"
+        if not f.exists() or f.read_text(encoding="utf-8") != p.task.text:
+            f.write_text(p.task.text, encoding="utf-8")
+
+
+def _rows(p: _Prepared, end: PointEnd, folder: Path | None) -> list[dict[str, Any]]:
+    """The journal rows of one attempt at a point: one per controller run, or one per controller
+    it would have run when there are no runs (its worker died, it crashed)."""
+    params = {k: si_value(v) for k, v in p.values.items()}
+    runs = end.runs or [{"controller": c, "plan": p.task.name, "verdict": "error", "metrics": {}, "provenance": {},
+                         "wall_time_s": end.wall_time_s, "error": end.error} for c in p.labels]
+    variant = (folder / "plans" / f"{p.task.name}.yaml") if folder is not None else Path(p.task.name + ".yaml")
+    rows = []
+    for r in runs:
+        verdict = r["verdict"] if r["verdict"] in ("pass", "fail", "inconclusive", "error") else "error"
+        error = r.get("error") or end.error
+        if end.status == "cancelled" and not error:
+            error = "cancelled (Ctrl-C or SIGTERM) before its verdict"
+        rows.append({
+            "key": p.key, "point": p.task.index, "params": params, "seed": p.seed, "plan": r["plan"],
+            "controller": r["controller"], "verdict": verdict, "metrics": dict(r.get("metrics") or {}),
+            "provenance": dict(r.get("provenance") or {}),
+            "reproduce": f"hil run {shlex.quote(str(variant))} --controller {shlex.quote(r['controller'])}",
+            "wall_time_s": float(r.get("wall_time_s") or 0.0), "attempt": end.task.attempt, "status": end.status,
+            "error": _one_line(error),
+        })
+    return rows
+
+
+def _one_line(text: str | None) -> str | None:
+    return None if text is None else " ".join(str(text).split())
+
+
+def _finite(v: Any) -> Any:
+    f = float(v)
+    return f if math.isfinite(f) else None
 
 
 # --------------------------------------------------------------------------- output
