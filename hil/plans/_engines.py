@@ -144,8 +144,9 @@ def _dask(tasks: Sequence[PointTask], jobs: int, address: str | None,
         raise SweepError(f"--engine dask needs dask's distributed ({e}): pip install 'sbw-hil[sweep]'") from None
 
     # a worker that dies fails its task at once (KilledWorker), so that the death is recorded
-    # and the point retried once here, not silently up to 3 times by the scheduler
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+    # and the point retried once here, not silently up to 3 times by the scheduler; the workers'
+    # statistical profiler (a stack sample every 10 ms) is off: a run is a Python loop it would slow
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0, "distributed.worker.profile.enabled": False}):
         cluster = None
         try:
             if address is None:

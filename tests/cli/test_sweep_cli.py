@@ -17,24 +17,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from hil.plans import JOURNAL, PARQUET, read_journal
-
-SHORT = """\
-name: sweep_short
-duration: 1 s
-seed: 3
-pacing: lockstep
-control_period: 1 ms
-plant: {set: paper}
-scenario:
-  speed: 30 km/h
-  steering:
-    - {ramp_to: 3 deg, over: 0.3 s}
-    - {return_to: 0 deg, over: 0.2 s}
-    - {hold: 0.5 s}
-controllers: ladrc
-assertions:
-  - {max: u_dc_max, below: 13.6 V}
-"""
+from tests.plans.test_sweep_engines import SHORT  # the 1 s plan the sweeps run
 
 
 def hil(*args: str, cwd: Path) -> subprocess.Popen:
