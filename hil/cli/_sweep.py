@@ -103,11 +103,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def _dists(texts: list[str]) -> dict[str, Any]:
     from hil.errors import SweepError
-
-    try:
-        from hil.plans import parse_dist
-    except ImportError:  # the sampling module (hil/plans/_sampling.py) is not in this build
-        raise SweepError("--samples needs hil.plans.parse_dist (hil/plans/_sampling.py), not in this build") from None
+    from hil.plans import parse_dist
 
     dists = {}
     for t in texts:

@@ -10,7 +10,7 @@ from ._provenance import LOG_ATTACHMENTS, PROVENANCE_KEYS, canonical_params, cod
 from ._runner import METRIC_KEYS, PlanResult, RunError, RunOptions, RunOutcome, effective_params, run_plan, run_plans
 from ._engines import ENGINES as SWEEP_ENGINES
 from ._journal import JOURNAL, PARQUET, compact, flatten_row, read_journal
-from ._sweep import Param, Sampling, SweepPoint, parse_param, point_key, si_value, sweep
+from ._sweep import Param, Sampling, SweepPoint, parse_dist, parse_param, point_key, si_value, sweep
 from ._sweep import default_out as default_sweep_out
 from ._sweep import format_table as format_sweep
 from hil.units import UnitError, format_quantity, parse_quantity, to_si
@@ -23,7 +23,7 @@ __all__ = [
     "LOG_ATTACHMENTS", "PROVENANCE_KEYS", "canonical_params", "code_version", "provenance",
     "METRIC_KEYS", "PlanResult", "RunError", "RunOptions", "RunOutcome", "effective_params", "run_plan", "run_plans",
     "Param", "SweepPoint", "format_sweep", "parse_param", "sweep",
-    "SWEEP_ENGINES", "JOURNAL", "PARQUET", "Sampling", "compact", "default_sweep_out", "flatten_row", "point_key",
-    "read_journal", "si_value",
+    "SWEEP_ENGINES", "JOURNAL", "PARQUET", "Sampling", "compact", "default_sweep_out", "flatten_row", "parse_dist",
+    "point_key", "read_journal", "si_value",
     "UnitError", "format_quantity", "parse_quantity", "to_si",
 ]

@@ -240,9 +240,10 @@ def _points(path: Path, text: str, base: Any, combos: list[dict[str, Any]], seed
     out: list[_Prepared] = []
     names: set[str] = set()
     for i, (values, seed) in enumerate(zip(combos, seeds)):
-        name = base.name + "-" + "-".join(f"{k.split('.')[-1]}{_slug(v)}" for k, v in values.items())
-        if seed is not None:
-            name += f"-p{i}"  # sampled values are long: the index tells points apart
+        if seed is None:
+            name = base.name + "-" + "-".join(f"{k.split('.')[-1]}{_slug(v)}" for k, v in values.items())
+        else:  # a drawn value has all its digits: the point's index names it
+            name = f"{base.name}-p{i}"
         if len(name) > 64:  # the plan name rule (docs/test_plans.md, "Input bounds"): a readable prefix + hash
             name = f"{name[:53]}-{hashlib.sha1(name.encode()).hexdigest()[:10]}"
         while name in names:
@@ -362,6 +363,15 @@ def _combos(params: Sequence[Param], sampling: Sampling | None) -> tuple[list[di
     seeds: list[int | None] = [None if "seed" in sampling.dists else point_seed(sampling.seed, i)
                                for i in range(len(combos))]
     return combos, seeds
+
+
+def parse_dist(key: str, text: str) -> Any:
+    """`--param KEY=uniform:LO,HI UNIT` (normal, loguniform, choice) as hil.plans._sampling reads it."""
+    try:
+        from ._sampling import parse_dist as parse
+    except ImportError:  # pragma: no cover - hil/plans/_sampling.py is not in this build
+        raise SweepError("--samples needs hil/plans/_sampling.py, not in this build") from None
+    return parse(key, text)
 
 
 def _save_variants(folder: Path, prepared: Sequence[_Prepared]) -> None:

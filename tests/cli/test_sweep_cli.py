@@ -114,3 +114,19 @@ def test_bad_input_is_one_line_and_exit_2(plan, tmp_path):
                            cwd=tmp_path, capture_output=True, text=True, timeout=120)
         assert p.returncode == 2, (args, p.stderr)
         assert says in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_a_sampled_sweep_from_the_command_line(plan, tmp_path):
+    """Monte Carlo through hil.plans._sampling (skipped where that module is not in the build)."""
+    sampling = pytest.importorskip("hil.plans._sampling")
+    from hil.cli import main
+
+    out = tmp_path / "mc"
+    args = ["sweep", str(plan), "--param", "plant.overrides.bus.C_dc=uniform:3760,5640", "uF", "--param",
+            "speed=uniform:10,60", "km/h", "--samples", "2", "--lhs", "--seed", "5", "--jobs", "1", "--out", str(out)]
+    assert main(args) == 0
+    rows = read_journal(out / JOURNAL)
+    assert [r["seed"] for r in rows] == [sampling.point_seed(5, 0), sampling.point_seed(5, 1)]
+    assert all(3.76e-3 <= r["params"]["plant.overrides.bus.C_dc"] <= 5.64e-3 for r in rows)
+    assert all(10 / 3.6 <= r["params"]["scenario.speed"] <= 60 / 3.6 for r in rows)
+    assert main(args) == 0 and len(read_journal(out / JOURNAL)) == 2  # drawn again, the same points: resumed
