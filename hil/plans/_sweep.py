@@ -290,7 +290,7 @@ def sweep(plan_path: str | Path, params: Sequence[Param] = (), *, sampling: Samp
     text = base.source.decode("utf-8")  # the bytes validated, read once (the loader checked UTF-8)
     combos, seeds = _combos(params, sampling)
     jobs = max(1, jobs or default_jobs())
-    if jobs > 1 and engine == "local" and base.bus.interface != "virtual":
+    if jobs > 1 and address is None and base.bus.interface != "virtual":
         raise SweepError(f"{path}: the plan runs on bus {base.bus.interface!r}; parallel runs would share it "
                          f"(use --jobs 1)")
     prepared = _points(path, text, base, combos, seeds, controller, str(log_dir) if log_dir is not None else None)
@@ -305,9 +305,12 @@ def sweep(plan_path: str | Path, params: Sequence[Param] = (), *, sampling: Samp
         for row in read_journal(folder / JOURNAL):
             if row.get("status") == "done":
                 done.setdefault(row["key"], []).append(row)
-        for pt in points:
-            if pt.key in done:
-                pt.runs, pt.status, pt.resumed = done[pt.key], "done", True
+        for p, pt in zip(prepared, points):
+            # done only with a row for each of its controllers: a sweep stopped between the rows
+            # of one point (a second Ctrl-C) runs that point again
+            if set(p.labels) <= {r["controller"] for r in done.get(pt.key, ())}:
+                pt.runs = list({r["controller"]: r for r in done[pt.key]}.values())  # the last of each
+                pt.status, pt.resumed = "done", True
                 if on_point is not None:
                     on_point(pt)
         _save_variants(folder, prepared)

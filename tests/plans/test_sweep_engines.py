@@ -177,3 +177,19 @@ def test_a_killed_dask_worker_is_recorded_and_its_point_retried_once(plan, tmp_p
     for r in died:  # each point that lost its worker ran again, once, to its end
         assert [x["attempt"] for x in rows if x["point"] == r["point"] and x["status"] == "done"] == [2]
     assert all(pt.status == "done" and pt.passed for pt in points)
+
+
+def test_a_point_journaled_for_only_some_of_its_controllers_runs_again(plan, tmp_path):
+    plan.write_text(SHORT.replace("controllers: ladrc", "controllers: [ladrc, pi]"))
+    out = tmp_path / "r"
+    params = [parse_param("speed=20,30 km/h")]
+    sweep(plan, params, jobs=2, out=out)
+    journal = out / JOURNAL
+    lines = journal.read_bytes().splitlines(keepends=True)
+    assert len(lines) == 4
+    journal.write_bytes(b"".join(lines[:3]))  # stopped between the two rows of the second point
+    again = sweep(plan, params, jobs=2, out=out)
+    assert [pt.resumed for pt in again] == [True, False]
+    rows = read_journal(journal)
+    assert [(r["point"], r["controller"]) for r in rows[3:]] == [(1, "ladrc"), (1, "pi")]
+    assert [len(pt.runs) for pt in sweep(plan, params, jobs=2, out=out)] == [2, 2]  # one run per controller
