@@ -133,7 +133,7 @@ def test_a_small_sweep_on_a_local_dask_cluster_bound_to_loopback(plan, tmp_path)
     points = sweep(plan, params, jobs=2, engine="dask", out=tmp_path / "d", on_point=on_point)
     # scheduler, nannies, workers and the scheduler's HTTP endpoint (health, no dashboard): loopback only
     assert seen and all(a.startswith("127.0.0.1:") for a in seen), seen
-    local = sweep(plan, params, jobs=1, out=tmp_path / "l")
+    local = sweep(plan, params, jobs=2, out=tmp_path / "l")
     rows = read_journal(tmp_path / "d" / JOURNAL)
     assert len(rows) == 2 and all(r["status"] == "done" for r in rows)
     # the same points, bit for bit, whichever engine ran them
