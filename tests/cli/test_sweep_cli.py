@@ -42,6 +42,13 @@ def forked(pid: int) -> list[int]:
         return []
 
 
+def running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 def wait_for(cond, timeout: float = 120.0) -> None:
     deadline = time.monotonic() + timeout
     while not cond():
@@ -130,3 +137,22 @@ def test_a_sampled_sweep_from_the_command_line(plan, tmp_path):
     assert all(3.76e-3 <= r["params"]["plant.overrides.bus.C_dc"] <= 5.64e-3 for r in rows)
     assert all(10 / 3.6 <= r["params"]["scenario.speed"] <= 60 / 3.6 for r in rows)
     assert main(args) == 0 and len(read_journal(out / JOURNAL)) == 2  # drawn again, the same points: resumed
+
+
+@pytest.mark.slow
+def test_ctrl_c_on_a_local_dask_cluster_leaves_whole_rows(plan, tmp_path):
+    pytest.importorskip("distributed")
+    out = tmp_path / "res"
+    p = hil("sweep", str(plan), "--param", "speed=10,20,30,40,50,60", "km/h", "--engine", "dask", "--jobs", "1",
+            "--out", str(out), cwd=tmp_path)
+    wait_for(lambda: (out / JOURNAL).exists() and (out / JOURNAL).stat().st_size > 0)
+    workers = children(p.pid)  # the cluster's worker processes (and what else hil runs)
+    p.send_signal(signal.SIGINT)
+    _, stderr = p.communicate(timeout=120)
+    assert p.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    assert workers and not [w for w in workers if running(w)]  # none outlives the sweep
+    rows = read_journal(out / JOURNAL)
+    assert rows and all(r["status"] == "done" for r in rows) and len(rows) < 6
+    assert (out / JOURNAL).read_bytes().endswith(b"\n")
+    assert pq.read_table(out / PARQUET).num_rows == len(rows)
