@@ -151,7 +151,9 @@ def test_ctrl_c_on_a_local_dask_cluster_leaves_whole_rows(plan, tmp_path):
     _, stderr = p.communicate(timeout=120)
     assert p.returncode == 130, stderr
     assert "Traceback" not in stderr
-    assert workers and not [w for w in workers if running(w)]  # none outlives the sweep
+    assert workers
+    # none outlives the sweep (multiprocessing's resource tracker ends when it sees hil gone)
+    wait_for(lambda: not [w for w in workers if running(w)], timeout=15)
     rows = read_journal(out / JOURNAL)
     assert rows and all(r["status"] == "done" for r in rows) and len(rows) < 6
     assert (out / JOURNAL).read_bytes().endswith(b"\n")
