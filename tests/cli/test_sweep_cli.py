@@ -65,12 +65,23 @@ def plan(tmp_path: Path) -> Path:
 
 @pytest.mark.slow
 def test_a_pool_process_killed_under_its_point_is_recorded_and_retried_once(plan, tmp_path):
+    # 6 s simulated (a few s of wall time): the kill lands inside the first point's run
+    plan.write_text(SHORT.replace("duration: 1 s", "duration: 6 s").replace("{hold: 0.5 s}", "{hold: 5.5 s}"))
     out = tmp_path / "res"
     p = hil("sweep", str(plan), "--param", "speed=20,30", "km/h", "--jobs", "1", "--out", str(out), cwd=tmp_path)
-    wait_for(lambda: forked(p.pid))  # the first point's process (the pool forks one per point)
-    victim = forked(p.pid)[0]
-    time.sleep(0.3)
-    os.kill(victim, signal.SIGKILL)
+    victim: list[int] = []
+
+    def settled() -> bool:
+        """A fork still hil after 0.3 s: the first point's process (the pool forks one per point),
+        not a subprocess (git) between its fork and its exec."""
+        first = forked(p.pid)
+        if first:
+            time.sleep(0.3)
+            victim[:] = [c for c in forked(p.pid) if c in first]
+        return bool(victim)
+
+    wait_for(settled)
+    os.kill(victim[0], signal.SIGKILL)
     stdout, stderr = p.communicate(timeout=300)
     assert p.returncode == 0, stderr
     rows = read_journal(out / JOURNAL)
