@@ -99,6 +99,10 @@ class Native:
             raise ValueError(f"unknown dimension {self.dimension!r}")
 
 
+# each dimension's SI unit: the one of size 1 in its table ("" for a plain number)
+SI_UNITS = {dim: next((u for u, size in units.items() if size == 1.0), "") for dim, (_, units) in _TABLE.items()}
+
+
 def describe(dimension: str) -> str:
     """'a voltage (V, mV, kV)' for error messages."""
     noun, units = _TABLE[dimension]

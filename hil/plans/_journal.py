@@ -25,7 +25,7 @@ PARQUET = "results.parquet"
 # a row's fields (the schema agreed with `hil sweep-report`), nested ones flattened with a prefix
 ROW_FIELDS = ("key", "point", "seed", "plan", "controller", "verdict", "reproduce", "wall_time_s", "attempt",
               "status", "error")
-NESTED = {"params": "param.", "metrics": "metric.", "provenance": "prov."}
+NESTED = {"params": "param.", "units": "unit.", "metrics": "metric.", "provenance": "prov."}
 
 
 class Journal:
@@ -89,7 +89,7 @@ def read_journal(path: Path) -> list[dict[str, Any]]:
 
 
 def flatten_row(row: dict[str, Any]) -> dict[str, Any]:
-    """A row as a Parquet record: the top-level fields, then param./metric./prov. columns."""
+    """A row as a Parquet record: the top-level fields, then param./unit./metric./prov. columns."""
     flat = {k: row.get(k) for k in ROW_FIELDS}
     for name, prefix in NESTED.items():
         for k, v in (row.get(name) or {}).items():

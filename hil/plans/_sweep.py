@@ -31,6 +31,7 @@ from typing import Any
 
 import yaml
 
+from hil import units
 from hil.errors import SweepError
 
 from ._engines import PointEnd, PointTask, run_points
@@ -194,6 +195,16 @@ class Sampling:
     samples: int
     seed: int = 0
     method: str = "mc"  # "mc" | "lhs"
+
+
+def si_unit(v: Any) -> str | None:
+    """The SI unit si_value() put a parameter's value in ('30 km/h' -> 'm/s'), None where it
+    kept the value as given (no unit, or one hil.units does not know)."""
+    from hil.units import SI_UNITS, dimension_of, split
+
+    parts = None if isinstance(v, (bool, int)) else split(v)
+    dim = dimension_of(parts[1]) if parts is not None and parts[1] else None
+    return (SI_UNITS[dim[0]] or None) if dim is not None else None
 
 
 def si_value(v: Any) -> Any:
@@ -391,6 +402,7 @@ def _rows(p: _Prepared, end: PointEnd, folder: Path | None) -> list[dict[str, An
     """The journal rows of one attempt at a point: one per controller run, or one per controller
     it would have run when there are no runs (its worker died, it crashed)."""
     params = {k: si_value(v) for k, v in p.values.items()}
+    units = {k: u for k, u in ((k, si_unit(v)) for k, v in p.values.items()) if u is not None}
     runs = end.runs or [{"controller": c, "plan": p.task.name, "verdict": "error", "metrics": {}, "provenance": {},
                          "wall_time_s": end.wall_time_s, "error": end.error} for c in p.labels]
     variant = (folder / "plans" / f"{p.task.name}.yaml") if folder is not None else Path(p.task.name + ".yaml")
@@ -401,7 +413,7 @@ def _rows(p: _Prepared, end: PointEnd, folder: Path | None) -> list[dict[str, An
         if end.status == "cancelled" and not error:
             error = "cancelled (Ctrl-C or SIGTERM) before its verdict"
         rows.append({
-            "key": p.key, "point": p.task.index, "params": params, "seed": p.seed, "plan": r["plan"],
+            "key": p.key, "point": p.task.index, "params": params, "units": units, "seed": p.seed, "plan": r["plan"],
             "controller": r["controller"], "verdict": verdict, "metrics": dict(r.get("metrics") or {}),
             "provenance": dict(r.get("provenance") or {}),
             "reproduce": f"hil run {shlex.quote(str(variant))} --controller {shlex.quote(r['controller'])}",
@@ -422,6 +434,14 @@ def _finite(v: Any) -> Any:
 
 # --------------------------------------------------------------------------- output
 
+def _shown(value: Any) -> str:
+    """A point's value for the table: a sampled number to 5 significant digits, in its unit."""
+    num = None if isinstance(value, int) else units.split(value)
+    if num is None or not math.isfinite(num[0]):
+        return str(value)
+    return f"{num[0]:.5g} {num[1]}".strip()
+
+
 def format_table(points: Sequence[SweepPoint]) -> str:
     keys = list(points[0].values) if points else []
     head = [k.split(".")[-1] for k in keys] + ["controller", "verdict"] + [h for _, h, _ in COLUMNS]
@@ -429,7 +449,7 @@ def format_table(points: Sequence[SweepPoint]) -> str:
     for pt in points:
         for r in pt.runs:
             m = r["metrics"]
-            cells = [str(pt.values[k]) for k in keys] + [r["controller"], r["verdict"]]
+            cells = [_shown(pt.values[k]) for k in keys] + [r["controller"], r["verdict"]]
             cells += [fmt.format(m[k]) if m.get(k) is not None else "-" for k, _, fmt in COLUMNS]
             rows.append(cells)
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]

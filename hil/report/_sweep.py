@@ -48,7 +48,7 @@ DEFAULT_WORST = 10
 RESULTS_PARQUET, JOURNAL = "results.parquet", "journal.jsonl"
 # the fields the report reads; a row without one is an error (the rest of the schema is kept as read)
 REQUIRED = ("key", "point", "params", "seed", "plan", "controller", "verdict", "metrics", "reproduce", "status")
-FLAT = {"param.": "params", "metric.": "metrics", "prov.": "provenance"}  # Parquet's prefixed columns
+FLAT = {"param.": "params", "unit.": "units", "metric.": "metrics", "prov.": "provenance"}  # Parquet's prefixed columns
 GRID_MAX = 24  # up to this many distinct values on both axes the heat map has a cell per value pair
 OUTCOME_STYLE = {  # marker, colour, in the pass/fail scatter; other outcomes grey
     "pass": ("o", "tab:green"), "fail": ("X", "tab:red"), "inconclusive": ("D", "tab:orange"),
@@ -75,6 +75,7 @@ class SweepRow:
     wall_time_s: Any = None
     provenance: dict[str, Any] = field(default_factory=dict)
     where: str = ""  # file:line (journal) or file:row (Parquet), for messages
+    units: dict[str, str] = field(default_factory=dict)  # the SI unit of a param the sweep converted
 
     def metric(self, name: str) -> float:
         """The metric as a float; NaN when absent, null, not a number or not finite."""
@@ -153,12 +154,12 @@ def _read_parquet(path: Path) -> SweepTable:
     records = arrow.to_pylist()
     rows = []
     for i, rec in enumerate(records, start=1):
-        obj: dict[str, Any] = {"params": {}, "metrics": {}, "provenance": {}}
+        obj: dict[str, Any] = {"params": {}, "units": {}, "metrics": {}, "provenance": {}}
         for col, v in rec.items():
             prefix = next((p for p in FLAT if col.startswith(p)), None)
             if prefix is None:
                 obj[col] = v
-            elif v is not None or prefix == "metric.":  # a null param: the point has no such key
+            elif v is not None or prefix == "metric.":  # a null param or unit: the point has no such key
                 obj[FLAT[prefix]][col[len(prefix):]] = v
         rows.append(_row(obj, f"{path}: row {i}"))
     return SweepTable(rows, path, [])
@@ -176,10 +177,12 @@ def _row(obj: Any, where: str) -> SweepRow:
     for k in ("key", "controller", "verdict", "status", "reproduce"):
         if not isinstance(obj[k], str):
             raise ReportError(f"{where}: {k!r}: expected a string, found {obj[k]!r}")
-    prov = obj.get("provenance")
+    prov, units = obj.get("provenance"), obj.get("units")
+    units = {k: u for k, u in units.items() if isinstance(u, str)} if isinstance(units, dict) else {}
     return SweepRow(obj["key"], obj["point"], dict(obj["params"]), obj["seed"], str(obj["plan"]), obj["controller"],
                     obj["verdict"], dict(obj["metrics"]), obj["reproduce"], obj["status"], obj.get("error"),
-                    obj.get("attempt"), obj.get("wall_time_s"), dict(prov) if isinstance(prov, dict) else {}, where)
+                    obj.get("attempt"), obj.get("wall_time_s"), dict(prov) if isinstance(prov, dict) else {}, where,
+                    units)
 
 
 # ---------------------------------------------------------------------------- counting
@@ -265,7 +268,8 @@ def axis(rows: Sequence[SweepRow], key: str) -> Axis:
     """Numbers with units in the dimension's display unit (speeds in km/h, capacitances in uF);
     plain numbers as they are; anything else (texts, booleans, mixed dimensions) as categories."""
     raw = [r.params.get(key) for r in rows]
-    parts = [split(v) for v in raw]
+    # a number the sweep put in SI carries its unit beside it (the row's units)
+    parts = [(float(v), r.units[key]) if key in r.units and split(v) is not None else split(v) for v, r in zip(raw, rows)]
     present = [p for v, p in zip(raw, parts) if v is not None]
     dims = {dimension_of(p[1]) if p is not None else None for p in present}
     dim_names = {d[0] if d is not None else None for d in dims}
@@ -573,7 +577,7 @@ def _markdown(s: dict[str, Any], worst: list[SweepRow], keys: list[str], figs: l
     for i, r in enumerate(worst, start=1):
         v = r.metric(metric)
         md.append(f"| {i} | {r.controller} | {outcome(r)} | {'no value' if math.isnan(v) else fmt(v)} | "
-                  + " | ".join(_md(_param_text(r.params.get(k))) for k in keys) + f" | {_md(r.seed)} |")
+                  + " | ".join(_md(_param_text(r.params.get(k), r.units.get(k))) for k in keys) + f" | {_md(r.seed)} |")
     md += ["", "To reproduce each:", ""]
     for i, r in enumerate(worst, start=1):
         why = f" ({r.error})" if r.error else ""
@@ -585,9 +589,10 @@ def _markdown(s: dict[str, Any], worst: list[SweepRow], keys: list[str], figs: l
     return "\n".join(md)
 
 
-def _param_text(v: Any) -> str:
-    """A parameter in its dimension's display unit to 4 digits ('51.79 km/h'), else as it is."""
-    parts = split(v)
+def _param_text(v: Any, si_unit: str | None = None) -> str:
+    """A parameter in its dimension's display unit to 4 digits ('51.79 km/h'), else as it is;
+    si_unit: the unit of a number the sweep put in SI."""
+    parts = (float(v), si_unit) if si_unit and split(v) is not None else split(v)
     dim = dimension_of(parts[1]) if parts is not None and parts[1] else None
     if dim is None:
         return fmt(v)

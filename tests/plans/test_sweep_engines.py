@@ -36,8 +36,8 @@ assertions:
   - {max: u_dc_max, below: 13.6 V}
 """
 
-ROW_KEYS = {"key", "point", "params", "seed", "plan", "controller", "verdict", "metrics", "provenance", "reproduce",
-            "wall_time_s", "attempt", "status", "error"}
+ROW_KEYS = {"key", "point", "params", "units", "seed", "plan", "controller", "verdict", "metrics", "provenance",
+            "reproduce", "wall_time_s", "attempt", "status", "error"}
 
 
 @pytest.fixture
@@ -77,6 +77,7 @@ def test_grid_on_the_local_pool_journals_every_run_and_resumes(plan, tmp_path):
     assert all(r["status"] == "done" and r["attempt"] == 1 and r["error"] is None for r in rows)
     by_point = {r["point"]: r for r in rows}
     assert by_point[0]["params"] == {"scenario.speed": pytest.approx(20 / 3.6), "seed": 1}
+    assert by_point[0]["units"] == {"scenario.speed": "m/s"}  # the SI unit of what was converted
     assert [by_point[i]["seed"] for i in range(4)] == [1, 2, 1, 2]  # `seed` swept: the point's own
     assert by_point[3]["provenance"]["seed"] == 2 and by_point[3]["metrics"]["u_dc_max"] > 11.0
     assert len({r["key"] for r in rows}) == 4 and all(len(r["key"]) == 16 for r in rows)

@@ -5,6 +5,7 @@ line: tests/cli/test_sweep_report.py.)"""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 from pathlib import Path
@@ -210,6 +211,35 @@ def test_axes_in_display_units_and_categories(tmp_path):
     m = axis(rows, "mode")
     assert m.categories == ("a", "b") and m.values.tolist() == [1.0, 0.0]
     assert axis(rows, "d").label == "d" and axis(rows, "d").values.tolist() == [0.3, 0.5]
+
+
+def test_si_numbers_the_engine_wrote_show_in_display_units(tmp_path):
+    """The engine writes a converted parameter as an SI number with its unit in `units`
+    (hil.plans._sweep): axes and the worst-case table show it in km/h and uF, from the journal
+    and from the Parquet file the engine compacts it to."""
+    from hil.plans._journal import compact
+    from hil.plans._sweep import si_unit, si_value
+
+    given = [{"speed": "36 km/h", "C_dc": "4700 uF", "n": 3}, {"speed": "54 km/h", "C_dc": "3760 uF", "n": 4}]
+    rows = [{**row(i, u=12.0 + i), "params": {k: si_value(v) for k, v in g.items()},
+             "units": {k: u for k, u in ((k, si_unit(v)) for k, v in g.items()) if u is not None}}
+            for i, g in enumerate(given)]
+    assert rows[0]["params"]["speed"] == pytest.approx(10.0) and rows[0]["units"] == {"speed": "m/s", "C_dc": "F"}
+    folder = tmp_path / "sweep"
+    folder.mkdir()
+    journal(folder / "journal.jsonl", rows)
+    sources = [folder / "journal.jsonl"]
+    if importlib.util.find_spec("pyarrow"):
+        sources.append(compact(folder, rows))
+    for src in sources:
+        counted_rows = counted(read_results(src).rows)
+        speed = axis(counted_rows, "speed")
+        assert speed.label == "speed / km/h" and speed.values == pytest.approx([36.0, 54.0])
+        assert axis(counted_rows, "C_dc").values == pytest.approx([4700.0, 3760.0])
+        assert axis(counted_rows, "n").values.tolist() == [3.0, 4.0]
+        res = make_sweep_report(src, tmp_path / f"out_{src.suffix[1:]}", SweepReportOptions(x="speed", y="C_dc", dpi=30))
+        md = res.markdown_path.read_text()
+        assert "| 54 km/h | 3760 uF |" in md and "| 36 km/h | 4700 uF |" in md
 
 
 def _grid_rows() -> list[dict[str, Any]]:
