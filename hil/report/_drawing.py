@@ -3,8 +3,8 @@
 A figure is ~0.1 s to build and most of a second to save (text, Agg), which threads would take
 in turns (the GIL), and importing matplotlib takes about a second before the first. So
 `Drawing` forks before the logs are read: the fork imports the figures module (matplotlib)
-while this process reads; `draw()` hands it what was read (pickled, from a thread so that this
-process goes on to its own import), and then both take the next figure from one pipe of figure
+while this process reads; `draw()` hands it what was read (pickled into a temporary file, whose
+name goes down a pipe), imports matplotlib itself, and then both take the next figure from one pipe of figure
 numbers (a byte each, dearest first, written by the fork), so neither waits while the other has
 work. The fork sends back what report.md needs of each figure it wrote; any it did not report
 (it failed or died) this process makes again, so that an error is raised here. This module
@@ -13,10 +13,11 @@ imports no matplotlib: the import is the work it hands over.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pickle
-import threading
+import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -35,6 +36,7 @@ class Drawing:
 
     def __init__(self) -> None:
         self._pid: int | None = None
+        self._payload: str | None = None  # the file the runs are handed over in
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
         if cores < 2 or not hasattr(os, "fork"):
             return
@@ -62,10 +64,18 @@ class Drawing:
 
             return [s for s in (_figures.make(r, out_dir, opt.dpi) for r in _figures.recipes(runs, names, opt))
                     if s is not None]
-        payload = pickle.dumps((list(runs), list(names), opt, Path(out_dir)), protocol=pickle.HIGHEST_PROTOCOL)
+        # The runs go through a file, the pipe carrying only its name: a pipe holds 64 kB, and
+        # ~12 MB written into it in pieces would wait on the fork's import, or on this thread's.
+        fd, self._payload = tempfile.mkstemp(prefix="sbw-hil-report-", suffix=".pickle")
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump((list(runs), list(names), opt, Path(out_dir)), f, protocol=pickle.HIGHEST_PROTOCOL)
         runs_w, self._runs_w = self._runs_w, None
-        sender = threading.Thread(target=_send, args=(runs_w, payload), daemon=True)
-        sender.start()  # the fork reads it once it has imported matplotlib; meanwhile this process does
+        try:
+            os.write(runs_w, os.fsencode(self._payload))
+        except BrokenPipeError:  # the fork is gone: this process draws what it did not
+            pass
+        finally:
+            os.close(runs_w)
         from . import _figures
 
         recipes = _figures.recipes(runs, names, opt)  # the fork makes the same list from the same data
@@ -74,7 +84,6 @@ class Drawing:
             for i in _take(self._todo_r):
                 results[i] = _figures.make(recipes[i], out_dir, opt.dpi)
         finally:
-            sender.join()
             lines = self._finish()
         for line in lines:
             try:
@@ -101,6 +110,10 @@ class Drawing:
             lines = theirs.read().splitlines()
         os.waitpid(self._pid, 0)
         self._pid = None
+        if self._payload is not None:  # the fork removes it once read; not if it died first
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self._payload)
+            self._payload = None
         return lines
 
     def __enter__(self) -> Drawing:
@@ -108,14 +121,6 @@ class Drawing:
 
     def __exit__(self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None) -> None:
         self._finish()
-
-
-def _send(fd: int, payload: bytes) -> None:
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
-    except BrokenPipeError:  # the fork is gone: this process draws what it did not
-        pass
 
 
 def _take(fd: int) -> Iterator[int]:
@@ -130,11 +135,13 @@ def _fork(runs_r: int, todo_w: int, todo_r: int, done_w: int) -> None:
     from . import _figures  # matplotlib: the second this process takes while the parent reads logs
 
     with os.fdopen(runs_r, "rb") as f:
-        data = f.read()
-    if not data:  # the parent gave up before drawing (a bad log): nothing to do
+        name = os.fsdecode(f.read())
+    if not name:  # the parent gave up before drawing (a bad log): nothing to do
         os.close(todo_w)
         return
-    runs, names, opt, out_dir = pickle.loads(data)
+    with open(name, "rb") as f:
+        runs, names, opt, out_dir = pickle.load(f)
+    os.unlink(name)
     recipes = _figures.recipes(runs, names, opt)
     if len(recipes) <= MAX_FIGURES:
         os.write(todo_w, bytes(sorted(range(len(recipes)), key=lambda i: -recipes[i].cost)))  # < a pipe's buffer
