@@ -162,7 +162,7 @@ def _plot(stem: str, fig: Figure, title: str, caption: str, runs: Sequence[RunDa
 
 
 # An envelope drawn with at most this many columns: about one per pixel of an axis at the default
-# dpi (9 in x 110 dpi); more draw the same band at several times the cost (Agg, per vertex).
+# dpi (9 in x 100 dpi); more draw the same band at several times the cost (Agg, per vertex).
 PLOT_COLUMNS = 1000
 
 

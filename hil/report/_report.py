@@ -135,7 +135,7 @@ class ReportOptions:
     bins: int = BINS  # envelope columns, at least (at most twice): more than the ~1000 px of an axis
     raw_limit: int = RAW_LIMIT  # a trace with at most this many samples is plotted sample by sample
     long_run_s: float = 60.0  # longer runs also get the Fig. 7/8 plots
-    dpi: int = 110
+    dpi: int = 100  # 900 px wide; 110 cost 12 % more to draw
     max_events: int = 50  # events listed per run in the Markdown (all go to report.json)
     use_digest: bool = True  # False: scan every log even where its digest would do (tests, checks)
 
