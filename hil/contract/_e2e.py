@@ -110,6 +110,11 @@ class E2ECounts:
     wrong_crc: int = 0
     timeouts: int = 0
 
+    def __post_init__(self) -> None:
+        # errors_and_lost kept as it is counted (one add where an error is counted), not a field:
+        # the run loop reads it every period, and as_dict, ==, + stay the fields'
+        self.running = self.errors_and_lost
+
     @property
     def errors(self) -> int:
         """Frames or periods that were not usable data (for an E2E error counter)."""
@@ -117,7 +122,8 @@ class E2ECounts:
 
     @property
     def errors_and_lost(self) -> int:
-        """`errors` plus the frames lost inside OKSOMELOST gaps: the `e2e_errors` metric of a run."""
+        """`errors` plus the frames lost inside OKSOMELOST gaps: the `e2e_errors` metric of a run
+        (`running` is the same total as the receiver counted it)."""
         return self.errors + self.lost
 
     def __add__(self, other: E2ECounts) -> E2ECounts:
@@ -217,6 +223,7 @@ class E2EReceiver:
         counts = self.counts
         if not self._crc_ok(data):
             counts.wrong_crc += 1
+            counts.running += 1
             self.status = _WRONGCRC
             return _WRONGCRC
         timeout_s = self.timeout_s
@@ -230,6 +237,7 @@ class E2EReceiver:
         ):
             self._timed_out = True
             counts.timeouts += 1
+            counts.running += 1
         self._last_rx = now
         counter = self._counter(data)
         last = self._last_counter
@@ -249,13 +257,16 @@ class E2EReceiver:
                 status = _OK
             elif delta == 0:
                 counts.repeated += 1
+                counts.running += 1
                 status = _REPEATED
             elif delta <= self.max_delta_counter:
                 counts.ok_some_lost += 1
                 counts.lost += delta - 1
+                counts.running += delta - 1
                 status = _OKSOMELOST
             else:
                 counts.wrong_sequence += 1
+                counts.running += 1
                 status = _WRONGSEQUENCE
         self.status = status
         return status
@@ -282,6 +293,7 @@ class E2EReceiver:
         idx = np.flatnonzero(valid)
         counts = self.counts
         counts.wrong_crc += n - len(idx)
+        counts.running += n - len(idx)
         if not len(idx):
             self.status = _WRONGCRC if n else self.status
             return status
@@ -307,12 +319,19 @@ class E2EReceiver:
             some = (delta > 1) & (delta <= self.max_delta_counter)
             out[some] = int(_OKSOMELOST)
             out[delta > self.max_delta_counter] = int(_WRONGSEQUENCE)
-            counts.lost += int((delta[some & ~initial] - 1).sum())
+            lost = int((delta[some & ~initial] - 1).sum())
+            counts.lost += lost
+            counts.running += lost
         out[initial] = int(_INITIAL)
         for code, field in ((_OK, "ok"), (_REPEATED, "repeated"), (_OKSOMELOST, "ok_some_lost"),
                             (_WRONGSEQUENCE, "wrong_sequence"), (_INITIAL, "initial")):
-            setattr(counts, field, getattr(counts, field) + int(np.count_nonzero(out == int(code))))
-        counts.timeouts += int(np.count_nonzero(timeout[1:] if self._timed_out else timeout))
+            k = int(np.count_nonzero(out == int(code)))
+            setattr(counts, field, getattr(counts, field) + k)
+            if code in (_REPEATED, _WRONGSEQUENCE):
+                counts.running += k
+        timeouts = int(np.count_nonzero(timeout[1:] if self._timed_out else timeout))
+        counts.timeouts += timeouts
+        counts.running += timeouts
         status[idx] = out
         self._last_counter, self._last_rx, self._timed_out = int(c[-1]), float(t[-1]), False
         self.status = E2EStatus(int(status[-1]))
@@ -336,6 +355,7 @@ class E2EReceiver:
         if not self._timed_out:
             self._timed_out = True
             self.counts.timeouts += 1
+            self.counts.running += 1
         self.status = E2EStatus.NONEWDATA
         return True
 

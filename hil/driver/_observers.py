@@ -360,14 +360,14 @@ class EventEdges(Observer):
 
 
 def e2e_errors(node: Any, ecu: Any) -> Callable[[], int]:
-    """The E2E errors of every receiver the harness runs so far (errors_and_lost summed), read
-    field by field: an observer asks every period."""
+    """The E2E errors of every receiver the harness runs so far (errors_and_lost summed), from
+    each receiver's running total (E2ECounts.running): an observer asks every period."""
     rx = [c for _, c in receivers(node, ecu)]
 
     def total() -> int:
         n = 0
         for c in rx:  # a plain loop: a generator costs twice as much here
-            n += c.repeated + c.wrong_sequence + c.wrong_crc + c.timeouts + c.lost
+            n += c.running
         return n
 
     return total

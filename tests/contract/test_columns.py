@@ -67,6 +67,8 @@ def test_check_many_is_check(which: str, seed: int) -> None:
             got += many.check_many(None if how == 1 else part, times[lo:lo + step], block).tolist()
         assert got == ref, name
         assert many.counts == one.counts and many.status == one.status, name
+        # the running total both keep as they count is the total of the fields
+        assert many.counts.running == one.counts.running == one.counts.errors_and_lost, name
 
 
 @pytest.mark.parametrize("dlc", [2, 3, 8, 12, 64])

@@ -154,3 +154,25 @@ def test_reset_forgets_state() -> None:
     rx.reset()
     assert rx.counts == E2ECounts()
     assert rx.check(frame(7), 0.0) is E2EStatus.INITIAL
+
+
+def test_the_running_total_is_errors_and_lost_whatever_happened() -> None:
+    """E2ECounts.running (one add where an error is counted; the run loop reads it every
+    period) equals errors_and_lost after every frame and poll of a stream with every outcome."""
+    rng = random.Random(7)
+    rx = E2EReceiver(IDS, max_delta_counter=3, cycle_s=0.001, timeout_cycles=3)
+    c, now, kinds = 0, 0.0, set()
+    for _ in range(3000):
+        r = rng.random()
+        now += 0.001 if r > 0.02 else 0.01  # some gaps time out (a poll sees some, a frame the rest)
+        if r < 0.1:
+            rx.poll_timeout(now)
+        data = frame(c & 15)
+        if 0.1 <= r < 0.15:
+            data = bytes([data[0] ^ 0x11]) + data[1:]
+        kinds.add(rx.check(data, now))
+        c += 1 if r < 0.8 else 0 if r < 0.85 else rng.choice((2, 3, 7))
+        assert rx.counts.running == rx.counts.errors_and_lost
+    assert len(kinds) == len(E2EStatus) - 1  # every outcome but NONEWDATA (a poll's) happened
+    assert rx.counts.timeouts and rx.counts.lost
+    assert E2ECounts(repeated=2, lost=3).running == 5  # built (replace, +) from its fields

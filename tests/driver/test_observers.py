@@ -79,16 +79,18 @@ def test_frame_times_of_some_messages_and_their_malformed_frames():
 
 
 def test_the_per_period_e2e_total_is_errors_and_lost_summed():
-    """e2e_errors reads E2ECounts field by field (every period): it must count what
-    errors_and_lost counts, whatever fields the counts gain."""
+    """e2e_errors reads each receiver's running total (every period): it must count what
+    errors_and_lost counts."""
     from dataclasses import fields
     from types import SimpleNamespace
 
     from hil.contract._e2e import E2ECounts
 
-    counts = [E2ECounts(), E2ECounts()]
-    for i, f in enumerate(fields(E2ECounts)):
-        setattr(counts[i % 2], f.name, 1 << i)  # one bit per field: a field summed wrongly shows
+    counts = [E2ECounts(**{f.name: 1 << i for i, f in enumerate(fields(E2ECounts)) if i % 2 == j}) for j in (0, 1)]
     node = SimpleNamespace(rx_counts=lambda: [("PlantFast", counts[0])])
     ecu = SimpleNamespace(rx_counts=lambda: [("EcuCommand", counts[1])])
-    assert observers.e2e_errors(node, ecu)() == sum(c.errors_and_lost for c in counts)
+    total = observers.e2e_errors(node, ecu)
+    assert total() == sum(c.errors_and_lost for c in counts) > 0
+    counts[1].repeated += 1
+    counts[1].running += 1  # as a receiver counts one
+    assert total() == sum(c.errors_and_lost for c in counts)
