@@ -39,7 +39,7 @@ static const struct sbw_signal ecu_status[ES_N] = {
     {"Derating", 15, 1, 0, 1, 0, 1},
     {"LesoDisturbance", 16, 16, 1, 10000, -327680000, 327670000},
     {"LesoBusVoltage", 32, 12, 0, 0.01, 0, 40.95},
-    {"ControllerType", 44, 3, 0, 1, 0, 4},
+    {"ControllerType", 44, 3, 0, 1, 0, 5},
 };
 static const struct sbw_signal plant_status[PT_N] = {
     {"FaultFlags", 16, 16, 0, 1, 0, 65535},

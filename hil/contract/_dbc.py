@@ -71,7 +71,8 @@ class ControllerType(enum.IntEnum):
     PI = 1
     PID = 2
     DISSIPATION = 3
-    EXTERNAL = 4
+    EXTERNAL = 4  # any other controller (what an ECU of one's own sends)
+    TRADITIONAL = 5  # after EXTERNAL: 4 kept its meaning for the ECUs that send it
 
 
 class RunControl(enum.IntEnum):

@@ -63,7 +63,8 @@ QUANTITIES: dict[str, Quantity] = {q.name: q for q in (
     _q("derating", "ecu", "-", "dimensionless", 0, 1, "1 while a protection overrides the bus law", True),
     _q("controller_state", "ecu", "-", "dimensionless", 0, 4, "0 init, 1 run, 2 regen, 3 derating, 4 fault",
        True),
-    _q("controller_type", "ecu", "-", "dimensionless", 0, 4, "0 ladrc, 1 pi, 2 pid, 3 dissipation, 4 other", True),
+    _q("controller_type", "ecu", "-", "dimensionless", 0, 5,
+       "0 ladrc, 1 pi, 2 pid, 3 dissipation, 4 other, 5 traditional", True),
     # the harness's run control (harness -> plant and ECU)
     _q("run_control", "harness", "-", "dimensionless", 0, 3, "0 idle, 1 start, 2 stop, 3 reset", True),
     _q("pacing_mode", "harness", "-", "dimensionless", 0, 1, "0 lockstep, 1 realtime", True),

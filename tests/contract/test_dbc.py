@@ -292,7 +292,7 @@ def test_saturation_clamps_and_counts(contract, db) -> None:
     assert ref["MotorSpeed"] == pytest.approx(204.7)
     sat = codec.messages["PlantFast"].saturation
     assert sat.encode == {"BusVoltage": 1, "CurrentQ": 1, "CurrentD": 1, "MotorSpeed": 1}
-    # Out-of-range raw values on the wire (BrakeDuty 255 > 250, ControllerType 7 > 4).
+    # Out-of-range raw values on the wire (BrakeDuty 255 > 250, ControllerType 7 > 5).
     slow = db.get_message_by_name("PlantSlow")
     frame = slow.encode({"PlantSlow_CRC": 0, "PlantSlow_Counter": 0, "PlantState": 1,
                          "SteerAngle": 0, "SteerAngleCmd": 0, "VehicleSpeed": 0,
@@ -304,7 +304,8 @@ def test_saturation_clamps_and_counts(contract, db) -> None:
     frame = status.encode({s.name: 0 for s in status.signals} | {"ControllerType": 7},
                           scaling=False, strict=False)
     decoded = codec.messages["EcuStatus"].decode_values(frame)
-    assert decoded["ControllerType"] == ControllerType.EXTERNAL
+    assert decoded["ControllerType"] == max(ControllerType)  # clamped to the DBC's range, and counted
+    assert codec.messages["EcuStatus"].saturation.decode == {"ControllerType": 1}
 
 
 def test_labels_and_unknown_signals(contract) -> None:
