@@ -15,12 +15,30 @@ from . import _args
 from ._interrupt import stop_on_signals
 
 
+class _ControllerName(argparse.Action):
+    """--controller NAME; its help lists the registry's controllers, read only when help is
+    printed (the registry loads the compiled controllers: no cost to every other command)."""
+
+    @property  # type: ignore[override]
+    def help(self) -> str:
+        from hil.controllers.registry import CONTROLLERS
+
+        return f"a reference controller: {', '.join(CONTROLLERS)} (default ladrc)"
+
+    @help.setter
+    def help(self, value: Any) -> None:  # argparse sets it; the registry's list is the help
+        pass
+
+    def __call__(self, parser: Any, namespace: argparse.Namespace, values: Any, option_string: Any = None) -> None:
+        setattr(namespace, self.dest, values)
+
+
 def add_subparser(subparsers: Any) -> None:
     e = subparsers.add_parser("ecu", help="run the reference ECU node on a CAN bus")
     _args.add_bus(e)
     _args.add_dbc(e)
     _args.add_pacing(e)
-    e.add_argument("--controller", default="ladrc", help="ladrc (default), pi, pid or dissipation")
+    e.add_argument("--controller", default="ladrc", action=_ControllerName)
     e.add_argument("--duration", type=float, default=None,
                    help="stop after this much ECU time (answered PlantFast x 1 ms); default: Ctrl-C")
     e.add_argument("--idle-timeout", type=float, default=None, metavar="S",

@@ -60,7 +60,7 @@ class ControllerStatus:
 
 
 class Controller(Protocol):
-    name: str  # "ladrc" | "pi" | "pid" | "dissipation" | "traditional"
+    name: str  # its name in hil.controllers.registry.CONTROLLERS
 
     def reset(self) -> None: ...
 
