@@ -278,6 +278,7 @@ class Plant:
             "regen": int(a[M.A_REGEN]), "overspeed": int(a[M.A_OVERSPEED]), "diode": int(a[M.A_DIODE]),
             "v_sat": int(a[M.A_VSAT]), "u_dc_max": float(a[M.A_UDC_MAX]), "u_dc_min": float(a[M.A_UDC_MIN]),
             "v": float(max(self.u[M.U_V], self.p[M.P_VMIN])),
+            "brake_request": int(self.u[M.U_BRREQ] > 0.5),  # the ECU's chopper request the plant applies
         }
 
     def labels(self) -> tuple[int, int, int]:

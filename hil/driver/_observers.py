@@ -119,6 +119,7 @@ QUANTITY_CHANNELS: dict[str, tuple[str, Any, str]] = {
     "hands_off": ("node", "hands_off", "dimensionless"), "plant_state": ("node", "state", "dimensionless"),
     "command_mode": ("cmd", 0, "dimensionless"), "voltage_d_ref": ("cmd", 1, "voltage"),
     "voltage_q_ref": ("cmd", 2, "voltage"), "current_q_ref": ("cmd", 3, "current"),
+    "brake_request": ("cmd", 4, "dimensionless"),
     **{k: ("ecu", k, "dimensionless") for k in ("leso_disturbance", "leso_bus_voltage", "derating",
                                                  "controller_state", "controller_type")},
 }

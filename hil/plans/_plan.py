@@ -157,7 +157,7 @@ def vocabulary(contract: Any = None, *, signals: Iterable[str] | Mapping[str, Na
                 for m in contract.messages}
     roles = {m.role: m.name for m in contract.messages if m.role}
     # the signals the map binds (recorded as their quantity times the factor, hil.driver) and the quantities
-    # (only those the recorder has a channel for: SeqEcho, BrakeChopperRequest, FaultFlags ... are
+    # (only those the recorder has a channel for: SeqEcho, FaultFlags ... are
     # not recorded, and a plan naming one is refused at its line rather than failing in the run)
     dbc_signals = {b.signal: _dbc_native(m.signal(b.signal).unit) for m in contract.messages for b in m.bindings
                    if b.quantity in QUANTITY_CHANNELS}
@@ -243,7 +243,7 @@ class PlantConfig:
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    name: str  # ladrc | pi | pid | dissipation | external
+    name: str  # a name of REFERENCE_CONTROLLERS (the registry's), or external
     label: str  # unique in the plan; results are keyed by it (default: name)
     overrides: Mapping[str, Any] = field(default_factory=dict)  # scalars, checked by the registry
 

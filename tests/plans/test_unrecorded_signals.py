@@ -1,5 +1,5 @@
-"""A DBC signal the map binds to a quantity the recorder has no channel for (SeqEcho, the new
-BrakeChopperRequest, FaultFlags) is not a plan signal: refused at its line, where it was accepted
+"""A DBC signal the map binds to a quantity the recorder has no channel for (SeqEcho,
+FaultFlags) is not a plan signal: refused at its line, where it was accepted
 and the run then failed with a KeyError traceback."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import pytest
 from hil.plans import PlanError, load_plan, vocabulary
 
 
-@pytest.mark.parametrize("signal", ["BrakeChopperRequest", "SeqEcho", "FaultFlags"])
+@pytest.mark.parametrize("signal", ["SeqEcho", "FaultFlags"])
 def test_an_unrecorded_signal_is_refused_at_its_line(tmp_path, signal):
     assert signal not in vocabulary().signals
     p = tmp_path / "plan.yaml"
@@ -24,4 +24,5 @@ def test_an_unrecorded_signal_is_refused_at_its_line(tmp_path, signal):
 
 def test_the_recorded_dbc_signals_stay():
     sig = vocabulary().signals
-    assert {"BusVoltage", "CurrentQ", "SteerAngle", "BrakeDuty", "VoltageQRef", "CommandMode", "LesoDisturbance"} <= set(sig)
+    assert {"BusVoltage", "CurrentQ", "SteerAngle", "BrakeDuty", "VoltageQRef", "CommandMode", "LesoDisturbance",
+            "BrakeChopperRequest"} <= set(sig)  # the chopper request is recorded (brake_request)
