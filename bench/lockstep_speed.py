@@ -53,7 +53,7 @@ import cantools
 from hil.contract import load_contract
 from hil.driver import run_closed_loop
 from hil.driver import Manoeuvre
-from hil.plans import RunOptions, load_plan, run_plan
+from hil.plans import CompareCheck, RunOptions, load_plan, run_plan
 
 MANOEUVRE = Manoeuvre(v_kmh=30.0, delta_deg=12.0, t_return=0.4)
 
@@ -182,7 +182,7 @@ def runner_plan(controller: str):
     if spec is None:
         spec = dataclasses.replace(plan.controllers[0], label=controller, name=controller)
     return dataclasses.replace(plan, controllers=(spec,),
-                               assertions=tuple(a for a in plan.assertions if not hasattr(a, "other")))  # compare: another run's
+                               assertions=tuple(a for a in plan.assertions if not isinstance(a, CompareCheck)))
 
 
 def runner(plan) -> float:

@@ -159,7 +159,7 @@ class TraceRecorder(Observer):
         self.names = sorted(n for n in set(names) if n in CHANNELS or n in self.signals)
         self.on_bus = dict(on_bus or {})
         self.n_periods = n_periods
-        self._chunks: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []  # full ones
+        self._chunks: list[dict[str, np.ndarray]] = []  # the traces of the chunks handed over, when kept
         self.t = np.zeros(0)
         self.data: dict[str, np.ndarray] = {k: np.zeros(0) for k in self.names}
         self.i = 0  # samples in the current chunk
@@ -185,8 +185,6 @@ class TraceRecorder(Observer):
     def _next_chunk(self) -> None:
         if self.i:
             self._hand_over()
-            if self.keep:
-                self._chunks.append((self.t, self.data))
             self._done += self.i
         size = max(0, min(TRACE_CHUNK, self.n_periods - self._done)) if self.names else 0  # no channel: no "t"
         self.t, self.data, self.i = np.zeros(size), {k: np.zeros(size) for k in self.names}, 0
@@ -220,24 +218,33 @@ class TraceRecorder(Observer):
         out["t"] = t
         return out
 
+    def _current(self) -> dict[str, np.ndarray]:
+        """The traces of the chunk in progress (its samples so far)."""
+        return self._fixed(self.t[: self.i], {k: v[: self.i] for k, v in self.data.items()})
+
     def _hand_over(self) -> None:
-        if self.sink is not None and self.i:
-            self.sink(self._fixed(self.t[: self.i], {k: v[: self.i] for k, v in self.data.items()}))
+        """A chunk is done: its traces, fixed once, to the sink and (keep) to the kept ones."""
+        if self.i and (self.sink is not None or self.keep):
+            done = self._current()
+            if self.sink is not None:
+                self.sink(done)
+            if self.keep:
+                self._chunks.append(done)
 
     def stop(self) -> None:
-        """The run is over: the last chunk to the sink (once)."""
-        if self.sink is not None and self.i and not self._stopped:
+        """The run is over: the last chunk to the sink and the kept ones (once)."""
+        if not self._stopped:
             self._hand_over()
+            self.i, self.t, self.data = 0, np.zeros(0), {k: np.zeros(0) for k in self.names}
         self._stopped = True
 
     def traces(self) -> dict[str, np.ndarray]:
         if not self.keep:
             return {}
-        parts = [*self._chunks, (self.t[: self.i], {k: v[: self.i] for k, v in self.data.items()})]
+        parts = [*self._chunks, *((self._current(),) if self.i or not self._chunks else ())]
         if len(parts) == 1:
-            return self._fixed(*parts[0])
-        return self._fixed(np.concatenate([t for t, _ in parts]),
-                           {k: np.concatenate([d[k] for _, d in parts]) for k in self.names})
+            return parts[0]
+        return {k: np.concatenate([d[k] for d in parts]) for k in ("t", *self.names)}
 
 
 def _source(name: str, signals: Mapping[str, tuple[str, float]]) -> tuple[str, float, str, Any]:
@@ -314,37 +321,30 @@ EVENTS = ("safe_state", "cmd_timeout", "e2e_error", "overvoltage", "overspeed", 
 
 
 class EventEdges(Observer):
-    """The onset times of every flag of EVENTS; `emit(t, kind, detail)` (a log) sees each onset.
+    """The onset times of the flags of EVENTS; `emit(t, kind, detail)` (a log) sees each onset.
 
-    The flags are one tuple built in one call per period (`_state`), compared whole with the
-    last one: a period where nothing changed costs one comparison, not a call per flag."""
+    names: watch only these flags (None: all of them). A run without a log watches only what its
+    assertions name: each flag is a reader called every period, so the others would cost time
+    for nothing. The flags are one tuple built per period, compared whole with the last one: a
+    period where nothing changed costs one comparison, not one per flag."""
 
-    def __init__(self, U_br: float, emit: Callable[..., None] | None = None) -> None:
+    def __init__(self, U_br: float, emit: Callable[..., None] | None = None,
+                 names: Iterable[str] | None = None) -> None:
         self.U_br = U_br
         self.emit = emit
-        self.onsets: dict[str, list[float]] = {k: [] for k in EVENTS}
-        self._prev: tuple[bool, ...] = (False,) * len(EVENTS)
+        wanted = EVENTS if names is None else set(names)
+        unknown = set(wanted) - set(EVENTS)
+        if unknown:
+            raise ValueError(f"unknown event(s): {', '.join(sorted(unknown))} (known: {', '.join(EVENTS)})")
+        self.names = tuple(k for k in EVENTS if k in wanted)  # in the order of EVENTS
+        self.onsets: dict[str, list[float]] = {k: [] for k in self.names}
+        self._prev: tuple[bool, ...] = (False,) * len(self.names)
         self._state: Callable[[Any], tuple[bool, ...]] = lambda n: self._prev
 
     def on_start(self, node: Any, ecu: Any = None) -> None:
-        aux, u, counters = node.plant.aux, node.plant.u, node.counters
-        U_br, n_to = self.U_br, node.cmd_timeout_periods
-        e2e = e2e_errors(node, ecu)
-        last = [0, 0]  # E2E errors and lockstep timeouts at the period before: "rose" is more than then
-        udc_max, overspeed, diode, srcon, duty, regen = (M.A_UDC_MAX, M.A_OVERSPEED, M.A_DIODE, M.U_SRCON,
-                                                         M.A_DUTY, M.A_REGEN)
-
-        def state(n: Any) -> tuple[bool, ...]:  # in the order of EVENTS
-            errs, timeouts = e2e(), counters.lockstep_timeouts
-            rose = (errs > last[0], timeouts > last[1])
-            last[0], last[1] = errs, timeouts
-            status = n.ecu_status
-            return (n.state == SAFE_STATE, n.missed_periods >= n_to, rose[0], aux[udc_max] > U_br,
-                    aux[overspeed] > 0.5, rose[1], aux[diode] > 0.5, u[srcon] < 0.5, aux[duty] > 0.0,
-                    aux[regen] > 0.5, bool(status.get("derating", 0)),
-                    status.get("controller_state", 0) == CONTROLLER_FAULT)
-
-        self._state = state
+        readers = _flag_readers(node, ecu, self.U_br)
+        chosen = [readers[k] for k in self.names]
+        self._state = lambda n: tuple([read(n) for read in chosen])
 
     def after_period(self, node: Any) -> None:
         now = self._state(node)
@@ -354,10 +354,46 @@ class EventEdges(Observer):
         t = node.t
         for j, on in enumerate(now):
             if on and not prev[j]:
-                self.onsets[EVENTS[j]].append(t)
+                self.onsets[self.names[j]].append(t)
                 if self.emit is not None:
-                    self.emit(t, EVENTS[j], "onset")
+                    self.emit(t, self.names[j], "onset")
         self._prev = now
+
+
+def _flag_readers(node: Any, ecu: Any, U_br: float) -> dict[str, Callable[[Any], bool]]:
+    """Each flag of EVENTS as a reader of the node after a period (the ones that count rise
+    when their count grew since the period before)."""
+    aux, u, counters = node.plant.aux, node.plant.u, node.counters
+    n_to = node.cmd_timeout_periods
+    e2e = e2e_errors(node, ecu)
+
+    def rising(count: Callable[[], int]) -> Callable[[Any], bool]:
+        last = [0]  # the count at the period before
+
+        def rose(n: Any) -> bool:
+            now = count()
+            up, last[0] = now > last[0], now
+            return up
+
+        return rose
+
+    udc_max, overspeed, diode, srcon, duty, regen = (M.A_UDC_MAX, M.A_OVERSPEED, M.A_DIODE, M.U_SRCON,
+                                                     M.A_DUTY, M.A_REGEN)
+    readers: dict[str, Callable[[Any], bool]] = {
+        "safe_state": lambda n: n.state == SAFE_STATE,
+        "cmd_timeout": lambda n: n.missed_periods >= n_to,
+        "e2e_error": rising(e2e),
+        "overvoltage": lambda n: aux[udc_max] > U_br,
+        "overspeed": lambda n: aux[overspeed] > 0.5,
+        "lockstep_timeout": rising(lambda: counters.lockstep_timeouts),
+        "diode_conduction": lambda n: aux[diode] > 0.5,
+        "source_lost": lambda n: u[srcon] < 0.5,
+        "braking": lambda n: aux[duty] > 0.0,
+        "regen": lambda n: aux[regen] > 0.5,
+        "derating": lambda n: bool(n.ecu_status.get("derating", 0)),
+        "controller_fault": lambda n: n.ecu_status.get("controller_state", 0) == CONTROLLER_FAULT,
+    }
+    return readers
 
 
 def e2e_errors(node: Any, ecu: Any) -> Callable[[], int]:

@@ -2,7 +2,7 @@
 that builds a run from a plan, the local process pool that runs them in parallel, the sweep that runs a plan at several values of its keys, and a plan
 as test items (the parts its comparisons join, a run's JUnit properties)."""
 
-from ._assertions import AssertionResult, BusLog, RunRecord, evaluate, format_table
+from ._assertions import AssertionResult, BusLog, CompareCheck, RunRecord, evaluate, format_table
 from ._parts import plan_parts, run_properties
 from ._plan import ControllerSpec, Plan, PlanError, load_plan, load_plans, plan_files, vocabulary
 from ._pool import Cancelled, Task, TaskResult, Worker, default_jobs, peak_rss_mb, run_tasks
@@ -13,7 +13,7 @@ from ._sweep import format_table as format_sweep
 from hil.units import UnitError, format_quantity, parse_quantity, to_si
 
 __all__ = [
-    "AssertionResult", "BusLog", "RunRecord", "evaluate", "format_table",
+    "AssertionResult", "BusLog", "CompareCheck", "RunRecord", "evaluate", "format_table",
     "plan_parts", "run_properties",
     "ControllerSpec", "Plan", "PlanError", "load_plan", "load_plans", "plan_files", "vocabulary",
     "Cancelled", "Task", "TaskResult", "Worker", "default_jobs", "peak_rss_mb", "run_tasks",

@@ -17,7 +17,7 @@ from hil.nodes import SENSOR_INDEX, FaultSet, FrameFault, SensorFault
 from plant_rt import model as M
 
 from ._plan import Plan
-from ._scenario import tick_of
+from ._scenario import CompiledScenario, tick_of
 
 SENSOR_OF_QUANTITY = {"bus_voltage": "u_dc", "current_q": "i_q", "current_d": "i_d", "motor_speed": "omega_m",
                       "steer_angle": "delta_deg", "vehicle_speed": "v_kmh"}
@@ -109,8 +109,8 @@ class FaultSchedule(Observer):
     """Before each period: the LV events due, the ends of timed faults, then their starts (a
     fault that follows another restores what it found), then every fault edge for the log."""
 
-    def __init__(self, plan: Plan, timed: list[Timed], emit: Callable[..., None] | None = None) -> None:
-        comp = plan.compile()
+    def __init__(self, comp: CompiledScenario, timed: list[Timed], emit: Callable[..., None] | None = None) -> None:
+        """comp: the plan's compiled scenario (the run's one: compiling is not free on a long plan)."""
         self.lv = [(ev.tick, ev.lv) for ev in comp.events if ev.kind == "lv" and ev.lv is not None]
         self.edges = [ev for ev in comp.events if ev.kind in ("fault_start", "fault_end") and ev.fault is not None]
         self.timed = timed

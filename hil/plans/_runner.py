@@ -23,6 +23,7 @@ import numpy as np
 from hil.contract import Contract, load_contract, open_bus
 from hil.controllers.registry import make_controller
 from hil.driver import (
+    EVENTS,
     JSON_METRICS,
     E2EErrorTimes,
     EventEdges,
@@ -193,7 +194,7 @@ class _Observers:
     folds: A.TraceFolds  # the trace assertions, fed by `traces` a chunk at a time
     peaks: PeakFigures
     e2e: E2EErrorTimes | None  # only for `bus: e2e_errors` checks
-    events: EventEdges
+    events: EventEdges | None  # every flag for a log, else only the asserted ones (None: none asserted)
     frames: FrameTimes | None
     log: LogObserver | None
     progress: Progress | None
@@ -212,19 +213,28 @@ def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, par
     return _Observers(
         hold=WallClockHold(plan.control_period) if opts.live is not None and clock.lockstep else None,
         clock=clock,
-        schedule=FaultSchedule(plan, timed, emit),
+        schedule=FaultSchedule(comp, timed, emit),
         traces=TraceRecorder(folds.signals, plan.n_periods, on_bus=on_bus, signals=bindings, sink=folds.add,
                              keep=opts.keep_traces),
         folds=folds,
         peaks=PeakFigures(),
         e2e=E2EErrorTimes() if any(isinstance(c, A.BusCheck) and c.check == "e2e_errors"
                                    for c in plan.assertions) else None,
-        events=EventEdges(params.bus.U_br, emit),
+        events=_event_edges(plan, params, emit),
         frames=_frame_times(plan, contract, clock),
         log=log,
         progress=Progress(opts.progress, label, plan.duration) if opts.progress is not None else None,
         waits=WaitSteps(comp, str(plan.path), on_bus, emit, bindings) if comp.waits else None,
     )
+
+
+def _event_edges(plan: Plan, params: PlantParams, emit: Callable[..., None] | None) -> EventEdges | None:
+    """Every flag's onsets for a log (its /events); without one, only the flags the plan's
+    event checks name (a flag is work every period), and no observer when they name none."""
+    if emit is not None:
+        return EventEdges(params.bus.U_br, emit)
+    names = {c.event for c in plan.assertions if isinstance(c, A.EventCheck) and c.event in EVENTS}
+    return EventEdges(params.bus.U_br, names=names) if names else None
 
 
 def _on_bus(contract: Contract) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
@@ -310,8 +320,9 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
         raise
     halt = _Stop(stop, opts.timeout_s)
     waits = obs.waits
-    # a wait that timed out stops the loop too; without waits the loop's stop() is the same as before
-    loop_stop = halt if waits is None else (lambda: halt() or waits.failed is not None)
+    # a wait that timed out stops the loop too; nothing that can stop the run: no stop() each period
+    loop_stop = (None if stop is None and opts.timeout_s is None else halt) if waits is None else (
+        lambda: halt() or waits.failed is not None)
     demand = comp.demand(waits.clock if waits is not None else None)
     wall0 = time.perf_counter()
     nodes, aborted, fault = None, False, None
@@ -408,7 +419,7 @@ def _collect(plan: Plan, spec: ControllerSpec, nodes: Nodes, obs: _Observers, wa
                      unexpected_ids=tuple(sorted(fr.unexpected_ids)) if fr else (),
                      malformed={k: np.asarray(v) for k, v in (fr.malformed if fr else {}).items()}),
         counters=counters,
-        events={**{k: np.asarray(v) for k, v in obs.events.onsets.items()},
+        events={**{k: np.asarray(v) for k, v in (obs.events.onsets if obs.events else {}).items()},
                 **{f"fault_{k}": np.asarray(v) for k, v in obs.schedule.onsets.items()}},
         t_end=node.t, period=plan.control_period,
     )

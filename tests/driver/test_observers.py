@@ -4,6 +4,7 @@ started, and the memory of a long run that records nothing."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import hil.driver._observers as observers
 from hil.driver import TRACE_FIELDS, Manoeuvre, TraceRecorder, run_closed_loop
@@ -94,3 +95,53 @@ def test_the_per_period_e2e_total_is_errors_and_lost_summed():
     counts[1].repeated += 1
     counts[1].running += 1  # as a receiver counts one
     assert total() == sum(c.errors_and_lost for c in counts)
+
+
+def test_a_kept_and_streamed_recorder_fixes_each_sample_once(monkeypatch, contract):
+    """keep with a sink (RunOptions.keep_traces): each chunk's samples are fixed (derived,
+    scaled, put on the bus) once, for the sink and the kept traces alike, not again in traces()."""
+    monkeypatch.setattr(observers, "TRACE_CHUNK", 97)
+    spec = contract.message("PlantFast").signal("BusVoltage")
+    seen: list[int] = []
+
+    def on_bus(x: np.ndarray) -> np.ndarray:
+        seen.append(len(x))
+        return spec.on_bus(x)
+
+    n = round(SHORT.duration / 1e-3)
+    streamed: list[dict] = []
+    rec = TraceRecorder(["BusVoltage", "u_dc"], n, on_bus={"BusVoltage": on_bus}, sink=streamed.append)
+    run_closed_loop(SHORT, "ladrc", contract=contract, record=False, observers=[rec])
+    kept = rec.traces()
+    assert sum(seen) == n and len(kept["t"]) == n  # every sample once
+    plain = TraceRecorder(["BusVoltage", "u_dc"], n, on_bus={"BusVoltage": spec.on_bus})
+    run_closed_loop(SHORT, "ladrc", contract=contract, record=False, observers=[plain])
+    for k in ("t", "BusVoltage", "u_dc"):
+        np.testing.assert_array_equal(kept[k], plain.traces()[k], err_msg=k)
+        np.testing.assert_array_equal(np.concatenate([c[k] for c in streamed]), kept[k], err_msg=k)
+    assert rec.traces()["t"] is not kept["t"] and sum(seen) == n  # asked again: nothing fixed again
+
+
+def test_events_watched_alone_have_the_onsets_of_all_watched(contract):
+    """A run without a log watches only its asserted flags: each has the onsets it has when
+    every flag is watched (corrupted, dropped and repeated commands: E2E errors, missed periods
+    into the safe state; the dissipation baseline brakes and regenerates)."""
+    from hil.nodes import FaultSet, FrameFault
+
+    faults = FaultSet(frames=[FrameFault("corrupt", "EcuCommand", "rx", start=100, count=2),
+                              FrameFault("drop", "EcuCommand", "rx", start=300, stop=330),
+                              FrameFault("duplicate", "EcuCommand", "rx", start=500, count=1)])
+    hard = Manoeuvre(v_kmh=40.0, delta_deg=9.0, t_start=0.05, t_steer=0.3, t_hold=0.1, t_return=0.15, t_after=0.3)
+    every = observers.EventEdges(13.6)
+    alone = {k: observers.EventEdges(13.6, names=[k]) for k in observers.EVENTS}
+    pair = observers.EventEdges(13.6, names=["regen", "braking"])
+    run_closed_loop(hard, "dissipation", contract=contract, record=False, faults=faults,
+                    observers=[every, pair, *alone.values()])
+    assert set(every.onsets) == set(observers.EVENTS)
+    for k in ("e2e_error", "cmd_timeout", "safe_state", "braking", "regen"):
+        assert every.onsets[k], k  # the run has them to compare
+    for k, edges in alone.items():
+        assert edges.onsets == {k: every.onsets[k]}, k
+    assert pair.names == ("braking", "regen") and pair.onsets == {k: every.onsets[k] for k in pair.names}
+    with pytest.raises(ValueError, match="unknown event"):
+        observers.EventEdges(13.6, names=["brakes"])
