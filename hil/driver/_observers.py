@@ -412,38 +412,83 @@ def e2e_errors(node: Any, ecu: Any) -> Callable[[], int]:
 
 # ------------------------------------------------------------------------------------ bus
 
+FRAME_CHUNK = 4096  # frame times per message handed to a FrameTimes sink at a time
+
+
 class FrameTimes(Observer):
     """What the bus checks of a plan read: the times of every frame per message, and of the
     frames with an ID the contract does not have.
 
     names: keep only these messages (and no unexpected IDs); None: all. lengths (ID -> DLC): also
     keep, in `malformed`, the times of the frames of a known ID that were not valid (another DLC,
-    an error or remote frame), for the `arrives` checks."""
+    an error or remote frame), for the `arrives` checks. sink: called as sink(kind, message,
+    times, now) with each FRAME_CHUNK times of one kind ("frames", "malformed", "unexpected" with
+    message None) of one message, in the order they came, and at stop() with the rest (now: the
+    run's time then); keep=False: the times are not kept after it (frames, malformed and
+    unexpected stay empty), so memory stays a chunk per message whatever the run's length."""
 
     def __init__(self, id_names: dict[int, str], clock: RunClock, *, names: Iterable[str] | None = None,
-                 lengths: Mapping[int, int] | None = None) -> None:
-        keep = None if names is None else set(names)
-        self.id_names = {i: n for i, n in id_names.items() if keep is None or n in keep}
+                 lengths: Mapping[int, int] | None = None,
+                 sink: Callable[[str, str | None, np.ndarray, float], None] | None = None, keep: bool = True) -> None:
+        keep_names = None if names is None else set(names)
+        self.id_names = {i: n for i, n in id_names.items() if keep_names is None or n in keep_names}
         self.clock = clock
         self.lengths = dict(lengths) if lengths is not None else None
+        self.sink, self.keep = sink, keep or sink is None
         self.frames: dict[str, list[float]] = {}
         self.malformed: dict[str, list[float]] = {}
         self.unexpected: list[float] = []
         self.unexpected_ids: set[int] = set()
-        self._unexpected = keep is None  # filtered, another message is not unexpected
+        self._unexpected = keep_names is None  # filtered, another message is not unexpected
+        self._chunks: dict[tuple[str, str | None], list[float]] = {}  # what the sink has not had yet
+
+    def _times(self, kind: str, name: str | None) -> list[float]:
+        """Where the times of this kind of this message go: the kept lists, or the sink's chunk."""
+        key = (kind, name)
+        got = self._chunks.get(key)
+        if got is None:
+            if self.sink is not None:
+                got = self._chunks[key] = []
+            elif kind == "unexpected":
+                got = self._chunks[key] = self.unexpected
+            else:
+                got = self._chunks[key] = (self.frames if kind == "frames" else self.malformed).setdefault(name, [])  # type: ignore[arg-type]
+        return got
 
     def on_frame(self, direction: str, msg: can.Message) -> None:
         name = self.id_names.get(msg.arbitration_id)
         if name is None:
             if self._unexpected:
-                self.unexpected.append(self.clock.frame_time(msg))
+                self._add("unexpected", None, self.clock.frame_time(msg))
                 self.unexpected_ids.add(msg.arbitration_id)
             return
         t = self.clock.frame_time(msg)
-        self.frames.setdefault(name, []).append(t)
+        self._add("frames", name, t)
         if self.lengths is not None and (len(msg.data) != self.lengths.get(msg.arbitration_id)
                                          or msg.is_error_frame or msg.is_remote_frame):
-            self.malformed.setdefault(name, []).append(t)
+            self._add("malformed", name, t)
+
+    def _add(self, kind: str, name: str | None, t: float) -> None:
+        times = self._times(kind, name)
+        times.append(t)
+        if self.sink is not None and len(times) >= FRAME_CHUNK:
+            self._hand_over(kind, name, times)
+
+    def _hand_over(self, kind: str, name: str | None, times: list[float]) -> None:
+        if not times:
+            return
+        self.sink(kind, name, np.array(times), self.clock.node.t)  # type: ignore[misc]
+        if self.keep:
+            kept = self.unexpected if kind == "unexpected" else (self.frames if kind == "frames" else
+                                                                 self.malformed).setdefault(name, [])  # type: ignore[arg-type]
+            kept.extend(times)
+        times.clear()
+
+    def stop(self) -> None:
+        """The run is over: the rest of every message's times to the sink."""
+        if self.sink is not None:
+            for (kind, name), times in self._chunks.items():
+                self._hand_over(kind, name, times)
 
 
 def receivers(node: Any, ecu: Any) -> list[tuple[str, Any]]:

@@ -254,6 +254,8 @@ class RunRecord:
     events: event name -> onset times (s), e.g. "safe_state" when the plant entered it
     folds: the trace checks folded while the run went (TraceFolds); the runner keeps no traces
       then unless asked (RunOptions.keep_traces), and evaluate() judges those checks from here
+    bus_folds: the bus and arrival checks folded while the run went (BusFolds): the runner keeps
+      no frame times then unless asked (RunOptions.keep_traces)
     """
 
     controller: str
@@ -265,6 +267,7 @@ class RunRecord:
     t_end: float | None = None  # s, where the run ended (the runner sets it; else from the traces)
     period: float = 0.0  # s, the control period (else from the traces)
     folds: TraceFolds | None = None  # the trace checks folded as the run went (else from traces)
+    bus_folds: BusFolds | None = None  # the bus and arrival checks folded as the run went (else from bus)
 
     @property
     def end(self) -> float:
@@ -697,6 +700,186 @@ def _trace_result(c: Check, run: RunRecord) -> AssertionResult:
     return folds.result(c, run)
 
 
+# --------------------------------------------------------------------------- bus folds
+
+# The bus checks (but e2e_errors, whose error times are few) and the arrival checks are judged by
+# folding frame times a piece at a time, in time order, as TraceFolds does for traces: a soak run
+# keeps no frame history. A piece is folded once every window can judge it: its frames up to the
+# run's time now (an open window ends at the run's end, which is no earlier); the rest waits for
+# the next piece or the end. evaluate() folds a BusLog's whole (sorted) times the same way.
+FRAMES, MALFORMED, UNEXPECTED = "frames", "malformed", "unexpected"  # what a piece of times is
+
+
+class _InWindow:
+    """The frame times inside one window, counted, with the first one."""
+
+    __slots__ = ("window", "n", "first")
+
+    def __init__(self, window: Window) -> None:
+        self.window, self.n, self.first = window, 0, math.nan
+
+    def take(self, t: np.ndarray, end: float) -> np.ndarray:
+        """t's times in the window (t sorted; an open window ends at `end`)."""
+        w = self.window
+        hi = w.end if w.end is not None else end
+        x = t[int(np.searchsorted(t, w.start - _EPS, "left")):int(np.searchsorted(t, hi + _EPS, "right"))]
+        if len(x):
+            if not self.n:
+                self.first = float(x[0])
+            self.n += len(x)
+        return x
+
+    def add(self, t: np.ndarray, end: float) -> None:
+        self.take(t, end)
+
+
+class _Cycle(_InWindow):
+    """Consecutive frames of one message in a window further apart than its period allows."""
+
+    __slots__ = ("period", "slack", "last", "k", "d_min", "d_max")
+
+    def __init__(self, window: Window, period: float, tolerance: float) -> None:
+        super().__init__(window)
+        self.period, self.slack = period, tolerance * period + _EPS
+        self.last, self.k, self.d_min, self.d_max = math.nan, 0, math.inf, -math.inf
+
+    def add(self, t: np.ndarray, end: float) -> None:
+        had = self.n
+        x = self.take(t, end)
+        if not len(x):
+            return
+        d = np.diff(np.concatenate(([self.last], x)) if had else x)
+        bad = d[np.abs(d - self.period) > self.slack]
+        if len(bad):
+            self.k += len(bad)
+            self.d_min, self.d_max = min(self.d_min, float(bad.min())), max(self.d_max, float(bad.max()))
+        self.last = float(x[-1])
+
+
+class _Gaps(_InWindow):
+    """The gaps between a window's edges and the frames of one message in it longer than `limit`."""
+
+    __slots__ = ("limit", "prev", "k", "g_max")
+
+    def __init__(self, window: Window, limit: float) -> None:
+        super().__init__(window)
+        self.limit, self.prev, self.k, self.g_max = limit, window.start, 0, -math.inf
+
+    def add(self, t: np.ndarray, end: float) -> None:
+        x = self.take(t, end)
+        if len(x):
+            self._gaps(np.diff(np.concatenate(([self.prev], x))))
+            self.prev = float(x[-1])
+
+    def _gaps(self, gaps: np.ndarray) -> None:
+        self.k += int(np.count_nonzero(gaps > self.limit + _EPS))
+        self.g_max = max(self.g_max, float(gaps.max()))
+
+    def close(self, end: float) -> None:
+        """The gap from the last frame (or the window's start) to the window's end."""
+        self._gaps(np.diff(np.array([self.prev, end])))
+
+
+class BusFolds:
+    """The bus checks (all but e2e_errors) and arrival checks of one controller's run, folded as
+    its frame times stream in: add() each piece of one kind of times ("frames", "malformed",
+    "unexpected") of one message, in time order, with the run's time now; then RunRecord(
+    bus_folds=...) and evaluate() judge them. `messages`, `unexpected`, `malformed`: what the
+    checks read (the frames of which messages, unexpected IDs, malformed frames)."""
+
+    def __init__(self, checks: Sequence[Check], controller: str) -> None:
+        self.folds: dict[Check, list[tuple[str, _InWindow | None]]] = {}
+        self._feeds: dict[tuple[str, str | None], list[_InWindow]] = {}  # (kind, message) -> folds
+        for c in checks:
+            if c in self.folds or not applies(c, controller):
+                continue
+            if isinstance(c, BusCheck) and c.check != "e2e_errors":
+                self.folds[c] = [("", self._fold(UNEXPECTED, None, _InWindow(c.window)))] \
+                    if c.check == "unexpected_ids" else [(msg, self._bus_fold(c, msg, period)) for msg, period in c.messages]
+            elif isinstance(c, ArrivalCheck):
+                self.folds[c] = [(FRAMES, self._fold(FRAMES, c.message, _InWindow(c.window))),
+                                 (MALFORMED, self._fold(MALFORMED, c.message, _InWindow(c.window)))]
+        self.messages = sorted({m for kind, m in self._feeds if kind != UNEXPECTED})
+        self.unexpected = (UNEXPECTED, None) in self._feeds
+        self.malformed = any(kind == MALFORMED for kind, _ in self._feeds)
+        self._pending: dict[tuple[str, str | None], np.ndarray] = {}
+        self._last: dict[tuple[str, str | None], float] = {}
+        self.disorder: dict[tuple[str, str | None], int] = {}  # times that came before an earlier one
+        self._end: float | None = None
+
+    def _bus_fold(self, c: BusCheck, msg: str, period: float) -> _InWindow:
+        if c.check == "cycle_time_violations":
+            return self._fold(FRAMES, msg, _Cycle(c.window, period, c.tolerance))
+        if c.check == "timeouts":
+            return self._fold(FRAMES, msg, _Gaps(c.window, c.timeout if c.timeout is not None else TIMEOUT_CYCLES * period))
+        return self._fold(FRAMES, msg, _InWindow(c.window))  # frames
+
+    def _fold(self, kind: str, msg: str | None, fold: _InWindow) -> _InWindow:
+        self._feeds.setdefault((kind, msg), []).append(fold)
+        return fold
+
+    def add(self, kind: str, message: str | None, t: np.ndarray, now: float) -> None:
+        key = (kind, message)
+        if key not in self._feeds or not len(t):
+            return
+        t = np.asarray(t, dtype=float)
+        back = int(np.count_nonzero(np.diff(t) < 0)) + int(t[0] < self._last.get(key, -math.inf))
+        if back:  # fail closed: the check that reads them is inconclusive (never in lockstep)
+            self.disorder[key] = self.disorder.get(key, 0) + back
+            t = np.sort(t)
+        self._last[key] = float(t[-1])
+        pending = self._pending.get(key)
+        t = t if pending is None or not len(pending) else np.concatenate((pending, t))
+        i = int(np.searchsorted(t, now + _EPS, "right"))  # up to now: every window can judge these
+        if i:
+            for fold in self._feeds[key]:
+                fold.add(t[:i], math.inf)
+        self._pending[key] = t[i:]
+
+    def finish(self, end: float) -> None:
+        """The run ended at `end`: fold what waited, close the gaps (once)."""
+        if self._end is not None:
+            return
+        self._end = end
+        for key, t in self._pending.items():
+            if len(t):
+                for fold in self._feeds[key]:
+                    fold.add(t, end)
+        self._pending.clear()
+        for folds in self._feeds.values():
+            for fold in folds:
+                if isinstance(fold, _Gaps):
+                    fold.close(end if fold.window.end is None else fold.window.end)
+
+    @classmethod
+    def of_log(cls, checks: Sequence[Check], bus: BusLog, controller: str) -> BusFolds:
+        """The folds of a BusLog's whole frame times (each sorted), for a record without folds."""
+        folds = cls(checks, controller)
+        for msg in folds.messages:
+            for kind, times in ((FRAMES, bus.frames), (MALFORMED, bus.malformed)):
+                if msg in times:
+                    folds.add(kind, msg, np.sort(np.asarray(times[msg], dtype=float)), -math.inf)
+        if folds.unexpected:
+            folds.add(UNEXPECTED, None, np.sort(np.asarray(bus.unexpected, dtype=float)), -math.inf)
+        return folds
+
+    def problem(self, c: Check) -> str:
+        """Why the check's frame times cannot be judged (some came out of time order), else ""."""
+        keys = [(UNEXPECTED, None)] if isinstance(c, BusCheck) and c.check == "unexpected_ids" else \
+            [(FRAMES, c.message), (MALFORMED, c.message)] if isinstance(c, ArrivalCheck) else \
+            [(FRAMES, msg) for msg, _ in c.messages]  # type: ignore[union-attr]
+        bad = [f"{self.disorder[k]} {k[0]} times of {k[1] or 'unexpected IDs'}" for k in keys if k in self.disorder]
+        return f"{', '.join(bad)} came before earlier ones (out of time order)" if bad else ""
+
+
+def _bus_folds(c: Check, run: RunRecord) -> BusFolds:
+    """run.bus_folds if it folded c, else c folded from run.bus; finished at the run's end."""
+    folds = run.bus_folds if run.bus_folds is not None and c in run.bus_folds.folds else \
+        BusFolds.of_log([c], run.bus, run.controller)
+    folds.finish(run.end)
+    return folds
+
+
 def _metric(c: MetricCheck, run: RunRecord) -> AssertionResult:
     v = run.value(c.metric)
     if v is None:
@@ -720,34 +903,36 @@ def _bus(c: BusCheck, run: RunRecord) -> AssertionResult:
         return _inconclusive(c, run, _COUNT, c.limit, unseen)
     notes: list[str] = []
     n = 0
+    if c.check != "e2e_errors":
+        folds = _bus_folds(c, run)
+        why = folds.problem(c)
+        if why:
+            return _inconclusive(c, run, _COUNT, c.limit, why)
+        got = [f for _, f in folds.folds[c]] if c.check != "unexpected_ids" else []
     if c.check == "unexpected_ids":
-        n = len(_in(run.bus.unexpected, c.window, end))
+        n = folds.folds[c][0][1].n  # type: ignore[union-attr]
         if n and run.bus.unexpected_ids:
             notes.append("ids " + ", ".join(f"0x{i:X}" for i in run.bus.unexpected_ids[:5]))
-    for msg, period in c.messages if c.check != "unexpected_ids" else ():
+    for i, (msg, period) in enumerate(c.messages if c.check != "unexpected_ids" else ()):
         if c.check == "e2e_errors":
             k = len(_in(run.bus.e2e_errors.get(msg, np.zeros(0)), c.window, end))
         elif c.check == "frames":
-            k = len(_in(run.bus.frames.get(msg, np.zeros(0)), c.window, end))
+            k = got[i].n  # type: ignore[union-attr]
         elif c.check == "cycle_time_violations":
-            s = _in(run.bus.frames.get(msg, np.zeros(0)), c.window, end)
-            d = np.diff(s)
-            k = int(np.sum(np.abs(d - period) > c.tolerance * period + _EPS))
-            if len(s) < 2 and end - lo >= 2 * period:
+            cyc: _Cycle = got[i]  # type: ignore[assignment]
+            k = cyc.k
+            if cyc.n < 2 and end - lo >= 2 * period:
                 k += 1  # a cyclic message that hardly appears violates its cycle time
-                notes.append(f"{msg}: {len(s)} frames")
+                notes.append(f"{msg}: {cyc.n} frames")
             elif k:
-                bad = d[np.abs(d - period) > c.tolerance * period + _EPS] * 1e3
-                span = f"{bad.min():.3g}" if f"{bad.min():.3g}" == f"{bad.max():.3g}" else f"{bad.min():.3g}..{bad.max():.3g}"
-                notes.append(f"{msg}: {k} periods {span} ms vs {period * 1e3:g} ms")
+                lo_ms, hi_ms = f"{cyc.d_min * 1e3:.3g}", f"{cyc.d_max * 1e3:.3g}"
+                notes.append(f"{msg}: {k} periods {lo_ms if lo_ms == hi_ms else f'{lo_ms}..{hi_ms}'} ms "
+                             f"vs {period * 1e3:g} ms")
         else:  # timeouts: one per gap longer than timeout_cycles periods, window edges included
-            s = _in(run.bus.frames.get(msg, np.zeros(0)), c.window, end)
-            edges = np.concatenate(([lo], s, [end]))
-            gaps = np.diff(edges)
-            limit = c.timeout if c.timeout is not None else TIMEOUT_CYCLES * period
-            k = int(np.sum(gaps > limit + _EPS))
+            gaps: _Gaps = got[i]  # type: ignore[assignment]
+            k = gaps.k
             if k:
-                notes.append(f"{msg}: longest gap {gaps.max() * 1e3:.4g} ms")
+                notes.append(f"{msg}: longest gap {gaps.g_max * 1e3:.4g} ms")
         n += k
     v = float(n)
     return _result(c, run, c.limit.holds(v), _COUNT, v, c.limit.value, c.limit.op, "; ".join(notes))
@@ -799,14 +984,18 @@ def _arrival(c: ArrivalCheck, run: RunRecord) -> AssertionResult:
     unseen = _unobserved(c.window, run) or _no_period(c.window, run)
     if unseen:
         return _inconclusive(c, run, _COUNT, c.limit, unseen)
-    frames = _in(run.bus.frames.get(c.message, np.zeros(0)), c.window, run.end)
-    n = len(frames)
+    folds = _bus_folds(c, run)
+    why = folds.problem(c)
+    if why:
+        return _inconclusive(c, run, _COUNT, c.limit, why)
+    frames, malformed = (f for _, f in folds.folds[c])
+    n = frames.n  # type: ignore[union-attr]
     if c.present:
-        bad = len(_in(run.bus.malformed.get(c.message, np.zeros(0)), c.window, run.end))
+        bad = malformed.n  # type: ignore[union-attr]
         n -= bad
         detail = f"{n} valid frames" + (f", {bad} malformed" if bad else "")
     else:
-        detail = f"{n} frames, the first at t = {frames[0]:.6g} s" if n else ""
+        detail = f"{n} frames, the first at t = {frames.first:.6g} s" if n else ""  # type: ignore[union-attr]
     return _result(c, run, c.limit.holds(float(n)), _COUNT, float(n), c.limit.value, c.limit.op, detail)
 
 

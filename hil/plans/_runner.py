@@ -192,6 +192,7 @@ class _Observers:
     schedule: FaultSchedule
     traces: TraceRecorder
     folds: A.TraceFolds  # the trace assertions, fed by `traces` a chunk at a time
+    bus_folds: A.BusFolds  # the bus and arrival checks, fed by `frames` a chunk at a time
     peaks: PeakFigures
     e2e: E2EErrorTimes | None  # only for `bus: e2e_errors` checks
     events: EventEdges | None  # every flag for a log, else only the asserted ones (None: none asserted)
@@ -209,6 +210,7 @@ def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, par
                timed: list, log: LogObserver | None, clock: RunClock, comp: CompiledScenario) -> _Observers:
     emit = log.logger.event if log is not None else None
     folds = A.TraceFolds(plan.assertions, label)
+    bus_folds = A.BusFolds(plan.assertions, label)
     on_bus, bindings = _on_bus(contract), {**default_signal_aliases(contract), **contract.signal_quantity()}
     return _Observers(
         hold=WallClockHold(plan.control_period) if opts.live is not None and clock.lockstep else None,
@@ -217,11 +219,12 @@ def _observers(plan: Plan, label: str, opts: RunOptions, contract: Contract, par
         traces=TraceRecorder(folds.signals, plan.n_periods, on_bus=on_bus, signals=bindings, sink=folds.add,
                              keep=opts.keep_traces),
         folds=folds,
+        bus_folds=bus_folds,
         peaks=PeakFigures(),
         e2e=E2EErrorTimes() if any(isinstance(c, A.BusCheck) and c.check == "e2e_errors"
                                    for c in plan.assertions) else None,
         events=_event_edges(plan, params, emit),
-        frames=_frame_times(plan, contract, clock),
+        frames=_frame_times(bus_folds, contract, clock, opts.keep_traces),
         log=log,
         progress=Progress(opts.progress, label, plan.duration) if opts.progress is not None else None,
         waits=WaitSteps(comp, str(plan.path), on_bus, emit, bindings) if comp.waits else None,
@@ -252,16 +255,17 @@ def _on_bus(contract: Contract) -> dict[str, Callable[[np.ndarray], np.ndarray]]
     return out
 
 
-def _frame_times(plan: Plan, contract: Contract, clock: RunClock) -> FrameTimes | None:
-    """Frame times for the bus checks (every message), or only the messages of the `arrives` and
-    `absent` checks (with what makes a frame invalid); None when no assertion reads frames."""
-    bus_checks = any(isinstance(c, A.BusCheck) for c in plan.assertions)
-    arrivals = {c.message for c in plan.assertions if isinstance(c, A.ArrivalCheck)}
-    if not bus_checks and not arrivals:
+def _frame_times(folds: A.BusFolds, contract: Contract, clock: RunClock, keep: bool) -> FrameTimes | None:
+    """Frame times for the bus and arrival checks, streamed to their folds: every message with an
+    unexpected_ids check, else only the messages the checks name (with what makes a frame invalid
+    for the `arrives` checks); None when no check reads frames (e2e_errors reads E2E errors).
+    keep: the times kept as well (RunOptions.keep_traces), in the record's BusLog."""
+    if not folds.messages and not folds.unexpected:
         return None
     ids = {m.frame_id: m.name for m in contract.messages}
-    lengths = {m.frame_id: m.dlc for m in contract.messages} if arrivals else None
-    return FrameTimes(ids, clock, names=None if bus_checks else arrivals, lengths=lengths)
+    lengths = {m.frame_id: m.dlc for m in contract.messages} if folds.malformed else None
+    return FrameTimes(ids, clock, names=None if folds.unexpected else folds.messages, lengths=lengths,
+                      sink=folds.add, keep=keep)
 
 
 def _open_log(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Contract, params: PlantParams,
@@ -412,6 +416,7 @@ def _collect(plan: Plan, spec: ControllerSpec, nodes: Nodes, obs: _Observers, wa
         controller=spec.label,
         traces=obs.traces.traces(),
         folds=obs.folds,
+        bus_folds=obs.bus_folds,
         metrics=metrics,
         bus=A.BusLog(frames={k: np.asarray(v) for k, v in (fr.frames if fr else {}).items()},
                      e2e_errors={k: np.asarray(v) for k, v in (obs.e2e.times if obs.e2e else {}).items()},

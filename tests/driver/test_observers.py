@@ -145,3 +145,30 @@ def test_events_watched_alone_have_the_onsets_of_all_watched(contract):
     assert pair.names == ("braking", "regen") and pair.onsets == {k: every.onsets[k] for k in pair.names}
     with pytest.raises(ValueError, match="unknown event"):
         observers.EventEdges(13.6, names=["brakes"])
+
+
+def test_streamed_frame_times_hold_one_chunk_a_message(monkeypatch):
+    """With a sink and keep=False (a plan's bus checks) FrameTimes keeps at most a chunk of
+    times per message whatever the run's length; the sink sees every time once, in order."""
+    monkeypatch.setattr(observers, "FRAME_CHUNK", 50)
+    clock = observers.RunClock(True, 0.0)
+    node = type("N", (), {"t": 0.0})()
+    clock.on_start(node)
+    got: dict[tuple, list] = {}
+    ft = observers.FrameTimes({1: "A", 2: "B"}, clock, lengths={1: 8, 2: 8},
+                              sink=lambda kind, name, t, now: got.setdefault((kind, name), []).append((t, now)),
+                              keep=False)
+    for k in range(1, 1001):
+        node.t = k * 1e-3
+        ft.on_frame("tx", _Msg(1, 8 if k % 7 else 3, 0.0))
+        if k % 10 == 0:
+            ft.on_frame("rx", _Msg(2, 8, 0.0))
+            ft.on_frame("rx", _Msg(5, 8, 0.0))
+        assert max(len(v) for v in ft._chunks.values()) < 50
+    ft.stop()
+    assert ft.frames == {} and ft.malformed == {} and ft.unexpected == [] and ft.unexpected_ids == {5}
+    a = np.concatenate([t for t, _ in got[("frames", "A")]])
+    np.testing.assert_array_equal(a, np.arange(1, 1001) * 1e-3)
+    assert all(now >= t[-1] for t, now in got[("frames", "A")])  # handed over once they happened
+    assert len(np.concatenate([t for t, _ in got[("malformed", "A")]])) == 1000 // 7
+    assert sum(len(t) for t, _ in got[("frames", "B")]) == 100 == sum(len(t) for t, _ in got[("unexpected", None)])

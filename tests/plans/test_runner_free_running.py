@@ -131,7 +131,8 @@ def test_a_plan_without_a_wait_has_no_wait_observer(tmp_path):
     contract = load_contract()
     obs = _runner._observers(plan, "ladrc", RunOptions(log_dir=None), contract, plan.plant.params, [], None,
                              RunClock(True, time.time()), plan.compile())
-    assert obs.waits is None and obs.frames is not None  # its bus check reads frames
+    assert obs.waits is None and obs.e2e is not None  # its bus check reads E2E errors
+    assert obs.frames is None  # ... and no frame times
     assert not any(type(o).__name__ == "WaitSteps" for o in obs.all())
 
 
