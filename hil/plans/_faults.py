@@ -132,6 +132,11 @@ class FaultSchedule(Observer):
             ticks.append(self.edges[self._k_edge].tick)
         return min(ticks, default=math.inf)
 
+    @property
+    def idle(self) -> bool:
+        """Nothing is or will be due: the run loop need not ask every period."""
+        return self._due == math.inf
+
     def before_period(self, node: Any) -> None:
         k = node.k  # the period about to run: t_k .. t_k+1 (events "at t" start the period t_k >= t)
         if k < self._due:

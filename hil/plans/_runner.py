@@ -202,7 +202,8 @@ class _Observers:
     waits: WaitSteps | None = None  # only for a plan with wait_until steps
 
     def all(self) -> list[Observer]:
-        return [o for o in (self.hold, self.clock, self.schedule, self.traces, self.peaks, self.e2e, self.events,
+        schedule = None if self.schedule.idle else self.schedule  # a plan without LV events or faults
+        return [o for o in (self.hold, self.clock, schedule, self.traces, self.peaks, self.e2e, self.events,
                             self.frames, self.waits, self.log, self.progress) if o is not None]
 
 

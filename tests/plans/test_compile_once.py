@@ -23,3 +23,18 @@ def test_each_run_compiles_its_plan_once(monkeypatch) -> None:
     res = run_plan(plan, RunOptions(log_dir=None))
     assert len(calls) == len(res.runs) >= 1
     assert all(r.verdict == "pass" for r in res.runs), [(r.controller, r.verdict) for r in res.runs]
+
+
+def test_the_fault_schedule_is_asked_only_with_something_to_do() -> None:
+    import time
+
+    from hil.contract import load_contract
+    from hil.driver import RunClock
+    from hil.plans import _runner
+
+    root = FAULTS.parent
+    for path, busy in ((root / "return_to_center.yaml", False), (FAULTS / "source_loss.yaml", True)):
+        plan = load_plan(path)
+        obs = _runner._observers(plan, "ladrc", RunOptions(log_dir=None), load_contract(), plan.plant.params, [],
+                                 None, RunClock(True, time.time()), plan.compile())
+        assert (obs.schedule in obs.all()) is busy and obs.schedule.idle is not busy, path.name
