@@ -119,6 +119,7 @@ QUANTITY_CHANNELS: dict[str, tuple[str, Any, str]] = {
     "hands_off": ("node", "hands_off", "dimensionless"), "plant_state": ("node", "state", "dimensionless"),
     "command_mode": ("cmd", 0, "dimensionless"), "voltage_d_ref": ("cmd", 1, "voltage"),
     "voltage_q_ref": ("cmd", 2, "voltage"), "current_q_ref": ("cmd", 3, "current"),
+    "brake_request": ("cmd", 4, "dimensionless"),
     **{k: ("ecu", k, "dimensionless") for k in ("leso_disturbance", "leso_bus_voltage", "derating",
                                                  "controller_state", "controller_type")},
 }
@@ -158,7 +159,7 @@ class TraceRecorder(Observer):
         self.names = sorted(n for n in set(names) if n in CHANNELS or n in self.signals)
         self.on_bus = dict(on_bus or {})
         self.n_periods = n_periods
-        self._chunks: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []  # full ones
+        self._chunks: list[dict[str, np.ndarray]] = []  # the traces of the chunks handed over, when kept
         self.t = np.zeros(0)
         self.data: dict[str, np.ndarray] = {k: np.zeros(0) for k in self.names}
         self.i = 0  # samples in the current chunk
@@ -184,8 +185,6 @@ class TraceRecorder(Observer):
     def _next_chunk(self) -> None:
         if self.i:
             self._hand_over()
-            if self.keep:
-                self._chunks.append((self.t, self.data))
             self._done += self.i
         size = max(0, min(TRACE_CHUNK, self.n_periods - self._done)) if self.names else 0  # no channel: no "t"
         self.t, self.data, self.i = np.zeros(size), {k: np.zeros(size) for k in self.names}, 0
@@ -219,24 +218,33 @@ class TraceRecorder(Observer):
         out["t"] = t
         return out
 
+    def _current(self) -> dict[str, np.ndarray]:
+        """The traces of the chunk in progress (its samples so far)."""
+        return self._fixed(self.t[: self.i], {k: v[: self.i] for k, v in self.data.items()})
+
     def _hand_over(self) -> None:
-        if self.sink is not None and self.i:
-            self.sink(self._fixed(self.t[: self.i], {k: v[: self.i] for k, v in self.data.items()}))
+        """A chunk is done: its traces, fixed once, to the sink and (keep) to the kept ones."""
+        if self.i and (self.sink is not None or self.keep):
+            done = self._current()
+            if self.sink is not None:
+                self.sink(done)
+            if self.keep:
+                self._chunks.append(done)
 
     def stop(self) -> None:
-        """The run is over: the last chunk to the sink (once)."""
-        if self.sink is not None and self.i and not self._stopped:
+        """The run is over: the last chunk to the sink and the kept ones (once)."""
+        if not self._stopped:
             self._hand_over()
+            self.i, self.t, self.data = 0, np.zeros(0), {k: np.zeros(0) for k in self.names}
         self._stopped = True
 
     def traces(self) -> dict[str, np.ndarray]:
         if not self.keep:
             return {}
-        parts = [*self._chunks, (self.t[: self.i], {k: v[: self.i] for k, v in self.data.items()})]
+        parts = [*self._chunks, *((self._current(),) if self.i or not self._chunks else ())]
         if len(parts) == 1:
-            return self._fixed(*parts[0])
-        return self._fixed(np.concatenate([t for t, _ in parts]),
-                           {k: np.concatenate([d[k] for _, d in parts]) for k in self.names})
+            return parts[0]
+        return {k: np.concatenate([d[k] for d in parts]) for k in ("t", *self.names)}
 
 
 def _source(name: str, signals: Mapping[str, tuple[str, float]]) -> tuple[str, float, str, Any]:
@@ -313,37 +321,30 @@ EVENTS = ("safe_state", "cmd_timeout", "e2e_error", "overvoltage", "overspeed", 
 
 
 class EventEdges(Observer):
-    """The onset times of every flag of EVENTS; `emit(t, kind, detail)` (a log) sees each onset.
+    """The onset times of the flags of EVENTS; `emit(t, kind, detail)` (a log) sees each onset.
 
-    The flags are one tuple built in one call per period (`_state`), compared whole with the
-    last one: a period where nothing changed costs one comparison, not a call per flag."""
+    names: watch only these flags (None: all of them). A run without a log watches only what its
+    assertions name: each flag is a reader called every period, so the others would cost time
+    for nothing. The flags are one tuple built per period, compared whole with the last one: a
+    period where nothing changed costs one comparison, not one per flag."""
 
-    def __init__(self, U_br: float, emit: Callable[..., None] | None = None) -> None:
+    def __init__(self, U_br: float, emit: Callable[..., None] | None = None,
+                 names: Iterable[str] | None = None) -> None:
         self.U_br = U_br
         self.emit = emit
-        self.onsets: dict[str, list[float]] = {k: [] for k in EVENTS}
-        self._prev: tuple[bool, ...] = (False,) * len(EVENTS)
+        wanted = EVENTS if names is None else set(names)
+        unknown = set(wanted) - set(EVENTS)
+        if unknown:
+            raise ValueError(f"unknown event(s): {', '.join(sorted(unknown))} (known: {', '.join(EVENTS)})")
+        self.names = tuple(k for k in EVENTS if k in wanted)  # in the order of EVENTS
+        self.onsets: dict[str, list[float]] = {k: [] for k in self.names}
+        self._prev: tuple[bool, ...] = (False,) * len(self.names)
         self._state: Callable[[Any], tuple[bool, ...]] = lambda n: self._prev
 
     def on_start(self, node: Any, ecu: Any = None) -> None:
-        aux, u, counters = node.plant.aux, node.plant.u, node.counters
-        U_br, n_to = self.U_br, node.cmd_timeout_periods
-        e2e = e2e_errors(node, ecu)
-        last = [0, 0]  # E2E errors and lockstep timeouts at the period before: "rose" is more than then
-        udc_max, overspeed, diode, srcon, duty, regen = (M.A_UDC_MAX, M.A_OVERSPEED, M.A_DIODE, M.U_SRCON,
-                                                         M.A_DUTY, M.A_REGEN)
-
-        def state(n: Any) -> tuple[bool, ...]:  # in the order of EVENTS
-            errs, timeouts = e2e(), counters.lockstep_timeouts
-            rose = (errs > last[0], timeouts > last[1])
-            last[0], last[1] = errs, timeouts
-            status = n.ecu_status
-            return (n.state == SAFE_STATE, n.missed_periods >= n_to, rose[0], aux[udc_max] > U_br,
-                    aux[overspeed] > 0.5, rose[1], aux[diode] > 0.5, u[srcon] < 0.5, aux[duty] > 0.0,
-                    aux[regen] > 0.5, bool(status.get("derating", 0)),
-                    status.get("controller_state", 0) == CONTROLLER_FAULT)
-
-        self._state = state
+        readers = _flag_readers(node, ecu, self.U_br)
+        chosen = [readers[k] for k in self.names]
+        self._state = lambda n: tuple([read(n) for read in chosen])
 
     def after_period(self, node: Any) -> None:
         now = self._state(node)
@@ -353,21 +354,57 @@ class EventEdges(Observer):
         t = node.t
         for j, on in enumerate(now):
             if on and not prev[j]:
-                self.onsets[EVENTS[j]].append(t)
+                self.onsets[self.names[j]].append(t)
                 if self.emit is not None:
-                    self.emit(t, EVENTS[j], "onset")
+                    self.emit(t, self.names[j], "onset")
         self._prev = now
 
 
+def _flag_readers(node: Any, ecu: Any, U_br: float) -> dict[str, Callable[[Any], bool]]:
+    """Each flag of EVENTS as a reader of the node after a period (the ones that count rise
+    when their count grew since the period before)."""
+    aux, u, counters = node.plant.aux, node.plant.u, node.counters
+    n_to = node.cmd_timeout_periods
+    e2e = e2e_errors(node, ecu)
+
+    def rising(count: Callable[[], int]) -> Callable[[Any], bool]:
+        last = [0]  # the count at the period before
+
+        def rose(n: Any) -> bool:
+            now = count()
+            up, last[0] = now > last[0], now
+            return up
+
+        return rose
+
+    udc_max, overspeed, diode, srcon, duty, regen = (M.A_UDC_MAX, M.A_OVERSPEED, M.A_DIODE, M.U_SRCON,
+                                                     M.A_DUTY, M.A_REGEN)
+    readers: dict[str, Callable[[Any], bool]] = {
+        "safe_state": lambda n: n.state == SAFE_STATE,
+        "cmd_timeout": lambda n: n.missed_periods >= n_to,
+        "e2e_error": rising(e2e),
+        "overvoltage": lambda n: aux[udc_max] > U_br,
+        "overspeed": lambda n: aux[overspeed] > 0.5,
+        "lockstep_timeout": rising(lambda: counters.lockstep_timeouts),
+        "diode_conduction": lambda n: aux[diode] > 0.5,
+        "source_lost": lambda n: u[srcon] < 0.5,
+        "braking": lambda n: aux[duty] > 0.0,
+        "regen": lambda n: aux[regen] > 0.5,
+        "derating": lambda n: bool(n.ecu_status.get("derating", 0)),
+        "controller_fault": lambda n: n.ecu_status.get("controller_state", 0) == CONTROLLER_FAULT,
+    }
+    return readers
+
+
 def e2e_errors(node: Any, ecu: Any) -> Callable[[], int]:
-    """The E2E errors of every receiver the harness runs so far (errors_and_lost summed), read
-    field by field: an observer asks every period."""
+    """The E2E errors of every receiver the harness runs so far (errors_and_lost summed), from
+    each receiver's running total (E2ECounts.running): an observer asks every period."""
     rx = [c for _, c in receivers(node, ecu)]
 
     def total() -> int:
         n = 0
         for c in rx:  # a plain loop: a generator costs twice as much here
-            n += c.repeated + c.wrong_sequence + c.wrong_crc + c.timeouts + c.lost
+            n += c.running
         return n
 
     return total
@@ -375,38 +412,83 @@ def e2e_errors(node: Any, ecu: Any) -> Callable[[], int]:
 
 # ------------------------------------------------------------------------------------ bus
 
+FRAME_CHUNK = 4096  # frame times per message handed to a FrameTimes sink at a time
+
+
 class FrameTimes(Observer):
     """What the bus checks of a plan read: the times of every frame per message, and of the
     frames with an ID the contract does not have.
 
     names: keep only these messages (and no unexpected IDs); None: all. lengths (ID -> DLC): also
     keep, in `malformed`, the times of the frames of a known ID that were not valid (another DLC,
-    an error or remote frame), for the `arrives` checks."""
+    an error or remote frame), for the `arrives` checks. sink: called as sink(kind, message,
+    times, now) with each FRAME_CHUNK times of one kind ("frames", "malformed", "unexpected" with
+    message None) of one message, in the order they came, and at stop() with the rest (now: the
+    run's time then); keep=False: the times are not kept after it (frames, malformed and
+    unexpected stay empty), so memory stays a chunk per message whatever the run's length."""
 
     def __init__(self, id_names: dict[int, str], clock: RunClock, *, names: Iterable[str] | None = None,
-                 lengths: Mapping[int, int] | None = None) -> None:
-        keep = None if names is None else set(names)
-        self.id_names = {i: n for i, n in id_names.items() if keep is None or n in keep}
+                 lengths: Mapping[int, int] | None = None,
+                 sink: Callable[[str, str | None, np.ndarray, float], None] | None = None, keep: bool = True) -> None:
+        keep_names = None if names is None else set(names)
+        self.id_names = {i: n for i, n in id_names.items() if keep_names is None or n in keep_names}
         self.clock = clock
         self.lengths = dict(lengths) if lengths is not None else None
+        self.sink, self.keep = sink, keep or sink is None
         self.frames: dict[str, list[float]] = {}
         self.malformed: dict[str, list[float]] = {}
         self.unexpected: list[float] = []
         self.unexpected_ids: set[int] = set()
-        self._unexpected = keep is None  # filtered, another message is not unexpected
+        self._unexpected = keep_names is None  # filtered, another message is not unexpected
+        self._chunks: dict[tuple[str, str | None], list[float]] = {}  # what the sink has not had yet
+
+    def _times(self, kind: str, name: str | None) -> list[float]:
+        """Where the times of this kind of this message go: the kept lists, or the sink's chunk."""
+        key = (kind, name)
+        got = self._chunks.get(key)
+        if got is None:
+            if self.sink is not None:
+                got = self._chunks[key] = []
+            elif kind == "unexpected":
+                got = self._chunks[key] = self.unexpected
+            else:
+                got = self._chunks[key] = (self.frames if kind == "frames" else self.malformed).setdefault(name, [])  # type: ignore[arg-type]
+        return got
 
     def on_frame(self, direction: str, msg: can.Message) -> None:
         name = self.id_names.get(msg.arbitration_id)
         if name is None:
             if self._unexpected:
-                self.unexpected.append(self.clock.frame_time(msg))
+                self._add("unexpected", None, self.clock.frame_time(msg))
                 self.unexpected_ids.add(msg.arbitration_id)
             return
         t = self.clock.frame_time(msg)
-        self.frames.setdefault(name, []).append(t)
+        self._add("frames", name, t)
         if self.lengths is not None and (len(msg.data) != self.lengths.get(msg.arbitration_id)
                                          or msg.is_error_frame or msg.is_remote_frame):
-            self.malformed.setdefault(name, []).append(t)
+            self._add("malformed", name, t)
+
+    def _add(self, kind: str, name: str | None, t: float) -> None:
+        times = self._times(kind, name)
+        times.append(t)
+        if self.sink is not None and len(times) >= FRAME_CHUNK:
+            self._hand_over(kind, name, times)
+
+    def _hand_over(self, kind: str, name: str | None, times: list[float]) -> None:
+        if not times:
+            return
+        self.sink(kind, name, np.array(times), self.clock.node.t)  # type: ignore[misc]
+        if self.keep:
+            kept = self.unexpected if kind == "unexpected" else (self.frames if kind == "frames" else
+                                                                 self.malformed).setdefault(name, [])  # type: ignore[arg-type]
+            kept.extend(times)
+        times.clear()
+
+    def stop(self) -> None:
+        """The run is over: the rest of every message's times to the sink."""
+        if self.sink is not None:
+            for (kind, name), times in self._chunks.items():
+                self._hand_over(kind, name, times)
 
 
 def receivers(node: Any, ecu: Any) -> list[tuple[str, Any]]:

@@ -4,6 +4,7 @@ started, and the memory of a long run that records nothing."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import hil.driver._observers as observers
 from hil.driver import TRACE_FIELDS, Manoeuvre, TraceRecorder, run_closed_loop
@@ -79,16 +80,95 @@ def test_frame_times_of_some_messages_and_their_malformed_frames():
 
 
 def test_the_per_period_e2e_total_is_errors_and_lost_summed():
-    """e2e_errors reads E2ECounts field by field (every period): it must count what
-    errors_and_lost counts, whatever fields the counts gain."""
+    """e2e_errors reads each receiver's running total (every period): it must count what
+    errors_and_lost counts."""
     from dataclasses import fields
     from types import SimpleNamespace
 
     from hil.contract._e2e import E2ECounts
 
-    counts = [E2ECounts(), E2ECounts()]
-    for i, f in enumerate(fields(E2ECounts)):
-        setattr(counts[i % 2], f.name, 1 << i)  # one bit per field: a field summed wrongly shows
+    counts = [E2ECounts(**{f.name: 1 << i for i, f in enumerate(fields(E2ECounts)) if i % 2 == j}) for j in (0, 1)]
     node = SimpleNamespace(rx_counts=lambda: [("PlantFast", counts[0])])
     ecu = SimpleNamespace(rx_counts=lambda: [("EcuCommand", counts[1])])
-    assert observers.e2e_errors(node, ecu)() == sum(c.errors_and_lost for c in counts)
+    total = observers.e2e_errors(node, ecu)
+    assert total() == sum(c.errors_and_lost for c in counts) > 0
+    counts[1].repeated += 1
+    counts[1].running += 1  # as a receiver counts one
+    assert total() == sum(c.errors_and_lost for c in counts)
+
+
+def test_a_kept_and_streamed_recorder_fixes_each_sample_once(monkeypatch, contract):
+    """keep with a sink (RunOptions.keep_traces): each chunk's samples are fixed (derived,
+    scaled, put on the bus) once, for the sink and the kept traces alike, not again in traces()."""
+    monkeypatch.setattr(observers, "TRACE_CHUNK", 97)
+    spec = contract.message("PlantFast").signal("BusVoltage")
+    seen: list[int] = []
+
+    def on_bus(x: np.ndarray) -> np.ndarray:
+        seen.append(len(x))
+        return spec.on_bus(x)
+
+    n = round(SHORT.duration / 1e-3)
+    streamed: list[dict] = []
+    rec = TraceRecorder(["BusVoltage", "u_dc"], n, on_bus={"BusVoltage": on_bus}, sink=streamed.append)
+    run_closed_loop(SHORT, "ladrc", contract=contract, record=False, observers=[rec])
+    kept = rec.traces()
+    assert sum(seen) == n and len(kept["t"]) == n  # every sample once
+    plain = TraceRecorder(["BusVoltage", "u_dc"], n, on_bus={"BusVoltage": spec.on_bus})
+    run_closed_loop(SHORT, "ladrc", contract=contract, record=False, observers=[plain])
+    for k in ("t", "BusVoltage", "u_dc"):
+        np.testing.assert_array_equal(kept[k], plain.traces()[k], err_msg=k)
+        np.testing.assert_array_equal(np.concatenate([c[k] for c in streamed]), kept[k], err_msg=k)
+    assert rec.traces()["t"] is not kept["t"] and sum(seen) == n  # asked again: nothing fixed again
+
+
+def test_events_watched_alone_have_the_onsets_of_all_watched(contract):
+    """A run without a log watches only its asserted flags: each has the onsets it has when
+    every flag is watched (corrupted, dropped and repeated commands: E2E errors, missed periods
+    into the safe state; the dissipation baseline brakes and regenerates)."""
+    from hil.nodes import FaultSet, FrameFault
+
+    faults = FaultSet(frames=[FrameFault("corrupt", "EcuCommand", "rx", start=100, count=2),
+                              FrameFault("drop", "EcuCommand", "rx", start=300, stop=330),
+                              FrameFault("duplicate", "EcuCommand", "rx", start=500, count=1)])
+    hard = Manoeuvre(v_kmh=40.0, delta_deg=9.0, t_start=0.05, t_steer=0.3, t_hold=0.1, t_return=0.15, t_after=0.3)
+    every = observers.EventEdges(13.6)
+    alone = {k: observers.EventEdges(13.6, names=[k]) for k in observers.EVENTS}
+    pair = observers.EventEdges(13.6, names=["regen", "braking"])
+    run_closed_loop(hard, "dissipation", contract=contract, record=False, faults=faults,
+                    observers=[every, pair, *alone.values()])
+    assert set(every.onsets) == set(observers.EVENTS)
+    for k in ("e2e_error", "cmd_timeout", "safe_state", "braking", "regen"):
+        assert every.onsets[k], k  # the run has them to compare
+    for k, edges in alone.items():
+        assert edges.onsets == {k: every.onsets[k]}, k
+    assert pair.names == ("braking", "regen") and pair.onsets == {k: every.onsets[k] for k in pair.names}
+    with pytest.raises(ValueError, match="unknown event"):
+        observers.EventEdges(13.6, names=["brakes"])
+
+
+def test_streamed_frame_times_hold_one_chunk_a_message(monkeypatch):
+    """With a sink and keep=False (a plan's bus checks) FrameTimes keeps at most a chunk of
+    times per message whatever the run's length; the sink sees every time once, in order."""
+    monkeypatch.setattr(observers, "FRAME_CHUNK", 50)
+    clock = observers.RunClock(True, 0.0)
+    node = type("N", (), {"t": 0.0})()
+    clock.on_start(node)
+    got: dict[tuple, list] = {}
+    ft = observers.FrameTimes({1: "A", 2: "B"}, clock, lengths={1: 8, 2: 8},
+                              sink=lambda kind, name, t, now: got.setdefault((kind, name), []).append((t, now)),
+                              keep=False)
+    for k in range(1, 1001):
+        node.t = k * 1e-3
+        ft.on_frame("tx", _Msg(1, 8 if k % 7 else 3, 0.0))
+        if k % 10 == 0:
+            ft.on_frame("rx", _Msg(2, 8, 0.0))
+            ft.on_frame("rx", _Msg(5, 8, 0.0))
+        assert max(len(v) for v in ft._chunks.values()) < 50
+    ft.stop()
+    assert ft.frames == {} and ft.malformed == {} and ft.unexpected == [] and ft.unexpected_ids == {5}
+    a = np.concatenate([t for t, _ in got[("frames", "A")]])
+    np.testing.assert_array_equal(a, np.arange(1, 1001) * 1e-3)
+    assert all(now >= t[-1] for t, now in got[("frames", "A")])  # handed over once they happened
+    assert len(np.concatenate([t for t, _ in got[("malformed", "A")]])) == 1000 // 7
+    assert sum(len(t) for t, _ in got[("frames", "B")]) == 100 == sum(len(t) for t, _ in got[("unexpected", None)])
