@@ -3,8 +3,9 @@
 A figure is ~0.1 s to build and most of a second to save (text, Agg), which threads would take
 in turns (the GIL), and importing matplotlib takes about a second before the first. So
 `Drawing` forks before the logs are read: the fork imports the figures module (matplotlib)
-while this process reads; `draw()` hands it what was read (pickled into a temporary file, whose
-name goes down a pipe), imports matplotlib itself, and then both take the next figure from one pipe of figure
+while this process reads; `start()` hands it what was read (pickled into a temporary file, whose
+name goes down a pipe), the caller goes on with its tables, `finish()` imports matplotlib here
+too, and then both take the next figure from one pipe of figure
 numbers (a byte each, dearest first, written by the fork), so neither waits while the other has
 work. The fork sends back what report.md needs of each figure it wrote; any it did not report
 (it failed or died) this process makes again, so that an error is raised here. This module
@@ -31,12 +32,14 @@ MAX_FIGURES = 255  # a figure's number is one byte on the pipe
 
 
 class Drawing:
-    """Use as `with Drawing() as d: runs = ...read...; saved = d.draw(runs, names, opt, out)`.
-    Leaving the block without draw() (a bad log) lets the fork go with nothing drawn."""
+    """Use as `with Drawing() as d: runs = ...read...; d.start(runs, names, opt, out); ...;
+    saved = d.finish()`. Leaving the block without start() (a bad log) lets the fork go with
+    nothing drawn."""
 
     def __init__(self) -> None:
         self._pid: int | None = None
         self._payload: str | None = None  # the file the runs are handed over in
+        self._work: tuple[list[RunData], list[str], ReportOptions, Path] | None = None
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
         if cores < 2 or not hasattr(os, "fork"):
             return
@@ -57,18 +60,16 @@ class Drawing:
             os.close(fd)
         self._pid = pid
 
-    def draw(self, runs: Sequence[RunData], names: Sequence[str], opt: ReportOptions, out_dir: Path) -> list[Saved]:
-        """Every figure of the report built and saved into out_dir, in the page's order."""
+    def start(self, runs: Sequence[RunData], names: Sequence[str], opt: ReportOptions, out_dir: Path) -> None:
+        """Hand the runs to the fork, which starts drawing; finish() draws the rest here."""
+        self._work = (list(runs), list(names), opt, Path(out_dir))
         if self._pid is None:
-            from . import _figures
-
-            return [s for s in (_figures.make(r, out_dir, opt.dpi) for r in _figures.recipes(runs, names, opt))
-                    if s is not None]
+            return
         # The runs go through a file, the pipe carrying only its name: a pipe holds 64 kB, and
         # ~12 MB written into it in pieces would wait on the fork's import, or on this thread's.
         fd, self._payload = tempfile.mkstemp(prefix="sbw-hil-report-", suffix=".pickle")
         with os.fdopen(fd, "wb") as f:
-            pickle.dump((list(runs), list(names), opt, Path(out_dir)), f, protocol=pickle.HIGHEST_PROTOCOL)
+            pickle.dump(self._work, f, protocol=pickle.HIGHEST_PROTOCOL)
         runs_w, self._runs_w = self._runs_w, None
         try:
             os.write(runs_w, os.fsencode(self._payload))
@@ -76,15 +77,24 @@ class Drawing:
             pass
         finally:
             os.close(runs_w)
+
+    def finish(self) -> list[Saved]:
+        """Every figure of the report built and saved into out_dir, in the page's order."""
         from . import _figures
 
+        if self._work is None:
+            raise RuntimeError("Drawing.finish() before start()")
+        runs, names, opt, out_dir = self._work
+        if self._pid is None:
+            return [s for s in (_figures.make(r, out_dir, opt.dpi) for r in _figures.recipes(runs, names, opt))
+                    if s is not None]
         recipes = _figures.recipes(runs, names, opt)  # the fork makes the same list from the same data
         results: dict[int, Saved | None] = {}
         try:
             for i in _take(self._todo_r):
                 results[i] = _figures.make(recipes[i], out_dir, opt.dpi)
         finally:
-            lines = self._finish()
+            lines = self._reap()
         for line in lines:
             try:
                 i, saved = json.loads(line)
@@ -98,7 +108,7 @@ class Drawing:
                 results[i] = _figures.make(recipes[i], out_dir, opt.dpi)
         return [s for s in (results[i] for i in range(len(recipes))) if s is not None]
 
-    def _finish(self) -> list[str]:
+    def _reap(self) -> list[str]:
         """The fork's report lines, once it is gone."""
         if self._pid is None:
             return []
@@ -120,7 +130,7 @@ class Drawing:
         return self
 
     def __exit__(self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None) -> None:
-        self._finish()
+        self._reap()
 
 
 def _take(fd: int) -> Iterator[int]:

@@ -745,25 +745,36 @@ def make_report(logs: list[Path], out_dir: Path, options: ReportOptions | None =
         names = _names(runs)
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
-        figs = drawing.draw(runs, names, opt, out_dir)
-
-    tables = {
-        "runs": _runs_table(runs, names),
-        "assertions": _assertion_table(runs, names),
-        "energy": _energy_table(runs, names),
-        "metrics": _metrics_table(runs, names),
-        "pacing": _pacing_table(runs, names),
-        "bus": _bus_table(runs, names),
-    }
+        drawing.start(runs, names, opt, out_dir)  # it draws while this one makes the tables
+        tables = {
+            "runs": _runs_table(runs, names),
+            "assertions": _assertion_table(runs, names),
+            "energy": _energy_table(runs, names),
+            "metrics": _metrics_table(runs, names),
+            "pacing": _pacing_table(runs, names),
+            "bus": _bus_table(runs, names),
+        }
+        json_text = _json_text(_json(runs, names))
+        figs = drawing.finish()
 
     warnings = [f"{r.path}: {r.problem()}" for r in runs if r.truncated]  # one line each, for the CLI
     md = _markdown(runs, names, tables, figs, opt)
     md_path = out_dir / "report.md"
     md_path.write_text(md)
     json_path = out_dir / "report.json"
-    json_path.write_text(json.dumps(json_safe(_json(runs, names)), indent=1, default=str) + "\n")
+    json_path.write_text(json_text + "\n")
     files = [md_path, json_path] + [p.path for p in figs]
     return ReportResult(files, md_path, tables, runs, warnings)
+
+
+def _json_text(doc: dict[str, Any]) -> str:
+    """report.json's text, compact: json's C encoder, which indentation would turn off (an 1800 s
+    run's events took ~0.5 s a run in the pure-Python one). NaN and inf, which JSON has not, are
+    written as null (json_safe) where the report holds any."""
+    try:
+        return json.dumps(doc, separators=(",", ":"), allow_nan=False, default=str)
+    except ValueError:  # a non-finite number somewhere
+        return json.dumps(json_safe(doc), separators=(",", ":"), allow_nan=False, default=str)
 
 
 def _json(runs: list[RunData], names: list[str]) -> dict[str, Any]:

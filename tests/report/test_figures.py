@@ -83,7 +83,8 @@ def test_drawing_writes_what_save_writes_and_redoes_what_the_fork_did_not_report
     alone = [F.save(p, tmp_path / "alone", 40) for p in built]
     (tmp_path / "all").mkdir()
     with Drawing() as drawing:  # two processes here (2 cores), one elsewhere
-        saved = drawing.draw(runs, names, opt, tmp_path / "all")
+        drawing.start(runs, names, opt, tmp_path / "all")
+        saved = drawing.finish()
     assert [s.stem for s in saved] == [p.stem for p in built]  # the page's order, whoever made it
     assert [(s.title, s.caption, s.logs) for s in saved] == [(p.title, p.caption, p.logs) for p in built]
     assert [s.path.read_bytes() for s in saved] == [p.read_bytes() for p in alone]
@@ -100,14 +101,15 @@ def test_drawing_writes_what_save_writes_and_redoes_what_the_fork_did_not_report
     monkeypatch.setattr(_drawing.os, "fork", fork_that_dies)
     (tmp_path / "redo").mkdir()
     with Drawing() as drawing:
-        again = drawing.draw(runs, names, opt, tmp_path / "redo")
+        drawing.start(runs, names, opt, tmp_path / "redo")
+        again = drawing.finish()
     assert [s.stem for s in again] == [p.stem for p in built]
     assert len(made) == len(F.recipes(runs, names, opt))
     assert all((tmp_path / "redo" / p.name).read_bytes() == p.read_bytes() for p in alone)
 
 
 def test_drawing_left_without_drawing_lets_the_fork_go(tmp_path) -> None:
-    """A bad log raises between Drawing() and draw(): the fork leaves, nothing is written."""
+    """A bad log raises between Drawing() and start(): the fork leaves, nothing is written."""
     drawing = Drawing()
     with pytest.raises(RuntimeError), drawing:
         raise RuntimeError("a bad log")
