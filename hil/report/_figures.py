@@ -464,24 +464,37 @@ def _fig6(runs, names):
 # ---------------------------------------------------------------------------- long runs: Fig. 7, 8
 
 
-def _fig7(r: RunData, name: str) -> Plot:
-    fig, (ax1, ax2, ax3, ax4), title = _figure(4, "Fig. 7: long-duration cyclic steering", [r], [name], 2.0)
-    t, y = _series(r.truth, r.t_offset)
-    ax1.plot(t, 3.6 * y["v"], color="C0", lw=1.0)
+def _fig7(runs, names):
+    """The long runs on one figure, a colour per run (their scenario is mostly the same, and one
+    figure a run was a third of a five-run report's drawing): speed, steering command and
+    front-wheel angles, each run's regeneration flag on a row of its own, regenerative power."""
+    fig, (ax1, ax2, ax3, ax4), title = _figure(4, "Fig. 7: long-duration cyclic steering", runs, names, 2.0)
+    command = False
+    pulses = []
+    for i, (r, n) in enumerate(zip(runs, names)):
+        c = f"C{i}"
+        t, y = _series(r.truth, r.t_offset)
+        ax1.plot(t, 3.6 * y["v"], color=c, lw=1.0, label=n)
+        if not command and np.isfinite(y["delta_cmd"]).any():  # the command, once: the runs' own differ little
+            ax2.plot(t, np.degrees(y["delta_cmd"]), color="0.35", lw=1.0, ls="--", label=f"command ({n})")
+            command = True
+        ax2.plot(t, np.degrees(y["delta_f"]), color=c, lw=1.0, label=f"front wheel δ_f, {n}")
+        ax3.plot(t, y["regen"] + 1.5 * i, color=c, lw=0.8, drawstyle="steps-post")
+        ax4.plot(t, y["P_rec"], color=c, lw=0.8, label=n)
+        pulses.append((n, y["P_rec"]))
     ax1.set_ylabel("v / km/h")
-    if np.isfinite(y["delta_cmd"]).any():
-        ax2.plot(t, np.degrees(y["delta_cmd"]), color="C1", lw=1.0, label="command")
-    ax2.plot(t, np.degrees(y["delta_f"]), color="C0", lw=1.0, label="front wheel δ_f")
     ax2.set_ylabel("angle / deg")
-    ax2.legend(loc="best", fontsize=8)
-    ax3.plot(t, y["regen"], color="C2", lw=0.8, drawstyle="steps-post")
-    ax3.set_ylabel("regen flag")
-    ax3.set_ylim(-0.1, 1.1)
-    ax4.plot(t, y["P_rec"], color="C3", lw=0.8)
+    ax2.legend(loc="best", fontsize=7)
+    ax3.set_ylabel("regen flag" if len(runs) == 1 else "regen flag,\na row a run", fontsize=9 if len(runs) > 1 else None)
+    ax3.set_yticks([0, 1] if len(runs) == 1 else [])  # the rows: the runs' colours, bottom up as listed
+    ax3.set_ylim(-0.1 if len(runs) == 1 else -0.2, 1.5 * (len(runs) - 1) + (1.1 if len(runs) == 1 else 1.2))
     ax4.set_ylabel("P_rec / W")
-    zero_note(ax4, "P_rec", [(name, y["P_rec"])], energy=_ledger([r], [name], "E_rec_gross"))
-    return _plot(f"fig7_{_slug(name)}", fig, title, f"long-duration cyclic steering, {name}: speed, steering angle, "
-                 "regeneration flag and regenerative power (Fig. 7)", [r])
+    if len(runs) > 1:
+        ax4.legend(loc="upper right", fontsize=7)
+    zero_note(ax4, "P_rec", pulses, energy=_ledger(runs, names, "E_rec_gross"))
+    return _plot("fig7_cyclic", fig, title, "long-duration cyclic steering: speed, steering command and front-wheel "
+                 "angle, each run's regeneration flag (a row each, 0 to 1) and regenerative power P_rec (Fig. 7)",
+                 runs)
 
 
 RETAINED = "retained_power"  # gid of Fig. 8's retained-power line
@@ -643,9 +656,9 @@ def recipes(runs: Sequence[RunData], names: Sequence[str], options: ReportOption
         out += [Recipe(lambda: _fig5a(tr, tn), 0.14 * k), Recipe(lambda: _fig_zoom(tr, tn), 0.36 * k),
                 Recipe(lambda: _fig5b(tr, tn), 0.18 * k), Recipe(lambda: _fig5c(tr, tn), 0.32 * k),
                 Recipe(lambda: _fig5d(tr, tn), 0.36 * k), Recipe(lambda: _fig6(tr, tn), 0.25 * k)]
-    out += [Recipe(lambda r=r, n=n: _fig7(r, n), 0.75) for r, n in long]
     if long:
         lr, ln = [r for r, _ in long], [n for _, n in long]
+        out.append(Recipe(lambda: _fig7(lr, ln), 0.25 * len(lr)))
         out.append(Recipe(lambda: _fig8_power(lr, ln), 0.2 * len(lr)))
         led = [(r, n) for r, n in long if r.ledger.count]
         if led:

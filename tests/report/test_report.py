@@ -381,14 +381,14 @@ def test_long_run_gets_fig7_and_fig8(tmp_path) -> None:
     opt = ReportOptions(bins=400, raw_limit=1000)
     res = make_report([long_ladrc.path, long_pi.path], tmp_path / "out", opt)
     stems = {p.stem for p in res.files if p.suffix == ".png"}
-    assert {"fig7_ladrc", "fig7_pi", "fig8_recovered_power", "fig8_cumulative_energy"} <= stems
+    assert {"fig7_cyclic", "fig8_recovered_power", "fig8_cumulative_energy"} <= stems
     assert all(r.truth.binned and r.t_end == pytest.approx(70.0) for r in res.runs)
     _, ys = res.runs[0].truth.series()
     assert np.nanmax(ys["P_rec"]) == pytest.approx(0.7 * 25.0)  # the pulse peaks survive
     _, led = res.runs[0].ledger.series()
     assert np.nanmax(led["E_rec_gross"]) == pytest.approx(open_log(long_ladrc.path).ledger()["E_rec_gross"][-3])
     md = res.markdown_path.read_text()
-    assert "fig7_ladrc.png" in md and "fig8_cumulative_energy.png" in md and "min/max envelopes" in md
+    assert "fig7_cyclic.png" in md and "fig8_cumulative_energy.png" in md and "min/max envelopes" in md
 
 
 # ---------------------------------------------------------------------------- truncated logs
