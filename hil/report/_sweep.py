@@ -564,11 +564,12 @@ def _markdown(s: dict[str, Any], worst: list[SweepRow], keys: list[str], figs: l
     outcomes = sorted({o for rate in [s["pass_rate"]["overall"], *s["pass_rate"]["per_controller"].values()]
                        for o in rate["outcomes"] if o != "pass"}, key=lambda o: (list(OUTCOME_STYLE).index(o)
                                                                   if o in OUTCOME_STYLE else 99, o))
-    md += ["| controller | runs | passed | pass rate | " + " | ".join(outcomes) + " |",
+    md += ["| " + " | ".join(["controller", "runs", "passed", "pass rate", *outcomes]) + " |",
            "|---|---:|---:|---:|" + "---:|" * len(outcomes)]
     for name, rate in [*s["pass_rate"]["per_controller"].items(), ("**all**", s["pass_rate"]["overall"])]:
-        md.append(f"| {name} | {rate['runs']} | {rate['passed']} | {100 * rate['rate']:.1f} % | "
-                  + " | ".join(str(rate["outcomes"].get(o, 0)) for o in outcomes) + " |")
+        cells = [name, str(rate["runs"]), str(rate["passed"]), f"{100 * rate['rate']:.1f} %",
+                 *(str(rate["outcomes"].get(o, 0)) for o in outcomes)]
+        md.append("| " + " | ".join(cells) + " |")
     md += ["", f"## The {len(worst)} worst runs by {metric}", "",
            f"Highest {metric} first; a run without a finite {metric} (an error, a worker that died) ranks "
            "above every value.", "",

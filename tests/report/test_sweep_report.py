@@ -372,3 +372,12 @@ def test_ambiguous_parameter(tmp_path):
     f = journal(tmp_path / "j.jsonl", [row(0, **{"a.speed": 1, "b.speed": 2})])
     with pytest.raises(ReportError, match="--x speed: ambiguous, one of a.speed, b.speed"):
         make_sweep_report(f, tmp_path / "out", SweepReportOptions(x="speed"))
+
+
+@pytest.mark.parametrize("outcomes", [("pass",), ("pass", "fail", "error")])
+def test_report_tables_have_as_many_cells_as_headers(tmp_path, outcomes):
+    rows = [row(i, verdict=v) for i, v in enumerate(outcomes)]
+    md = make_sweep_report(journal(tmp_path / "j.jsonl", rows), tmp_path / "r", FAST).markdown_path.read_text()
+    tables = [[ln for ln in block.splitlines() if ln.startswith("|")] for block in md.split("\n\n")]
+    for lines in (t for t in tables if t):
+        assert len({ln.strip().count("|") for ln in lines}) == 1, lines
