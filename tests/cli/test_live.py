@@ -169,6 +169,12 @@ def test_a_client_watches_a_hil_run(tmp_path):
     adv: dict[str, dict] = {}
 
     async def watch(url: str) -> None:
+        try:
+            await _watch(url)
+        except ConnectionClosed:  # a subscribe sent as the run ended and the server closed
+            return
+
+    async def _watch(url: str) -> None:
         async with connect(url, subprotocols=[LIVE_SUBPROTOCOL]) as ws:
             ready.set()
             subs: dict[int, str] = {}
