@@ -197,31 +197,25 @@ class Sampling:
     method: str = "mc"  # "mc" | "lhs"
 
 
-def si_unit(v: Any) -> str | None:
-    """The SI unit si_value() put a parameter's value in ('30 km/h' -> 'm/s'), None where it
-    kept the value as given (no unit, or one hil.units does not know)."""
-    from hil.units import SI_UNITS, dimension_of, split
-
-    parts = None if isinstance(v, (bool, int)) else split(v)
-    dim = dimension_of(parts[1]) if parts is not None and parts[1] else None
-    return (SI_UNITS[dim[0]] or None) if dim is not None else None
+def si_param(v: Any) -> tuple[Any, str | None]:
+    """A parameter's value for the results table and the SI unit it is now in: a number with a
+    unit in SI ('30 km/h' -> (8.33, 'm/s')), a plain number, a word or a bool as it is (unit None;
+    also a unit hil.units does not know, which the plan loader took: its text is kept)."""
+    if isinstance(v, (bool, int)):
+        return v, None  # a bool, or an integer (a seed, a count) that a float would only blur
+    parts = units.split(v)
+    if parts is None:
+        return (v if isinstance(v, str) else str(v)), None
+    x, unit = parts
+    dim = units.dimension_of(unit)
+    if dim is None:
+        return v, None
+    return _finite(x * dim[1]), units.SI_UNITS[dim[0]] or None
 
 
 def si_value(v: Any) -> Any:
-    """A parameter's value for the results table: a number with a unit in SI ('30 km/h' ->
-    8.33), a plain number as it is, a word or a bool as it is."""
-    from hil.units import dimension_of, split
-
-    if isinstance(v, (bool, int)):
-        return v  # a bool, or an integer (a seed, a count) that a float would only blur
-    parts = split(v)
-    if parts is None:
-        return v if isinstance(v, str) else str(v)
-    x, unit = parts
-    dim = dimension_of(unit)
-    if dim is None:  # a unit hil.units does not know: the plan loader took it, keep its text
-        return v
-    return _finite(x * dim[1])
+    """si_param's value alone."""
+    return si_param(v)[0]
 
 
 def point_key(plan_text: str, values: dict[str, Any], seed: int, controller: str | None) -> str:
@@ -401,8 +395,9 @@ def _save_variants(folder: Path, prepared: Sequence[_Prepared]) -> None:
 def _rows(p: _Prepared, end: PointEnd, folder: Path | None) -> list[dict[str, Any]]:
     """The journal rows of one attempt at a point: one per controller run, or one per controller
     it would have run when there are no runs (its worker died, it crashed)."""
-    params = {k: si_value(v) for k, v in p.values.items()}
-    units = {k: u for k, u in ((k, si_unit(v)) for k, v in p.values.items()) if u is not None}
+    converted = {k: si_param(v) for k, v in p.values.items()}
+    params = {k: x for k, (x, _) in converted.items()}
+    si_units = {k: u for k, (_, u) in converted.items() if u is not None}
     runs = end.runs or [{"controller": c, "plan": p.task.name, "verdict": "error", "metrics": {}, "provenance": {},
                          "wall_time_s": end.wall_time_s, "error": end.error} for c in p.labels]
     variant = (folder / "plans" / f"{p.task.name}.yaml") if folder is not None else Path(p.task.name + ".yaml")
@@ -413,7 +408,7 @@ def _rows(p: _Prepared, end: PointEnd, folder: Path | None) -> list[dict[str, An
         if end.status == "cancelled" and not error:
             error = "cancelled (Ctrl-C or SIGTERM) before its verdict"
         rows.append({
-            "key": p.key, "point": p.task.index, "params": params, "units": units, "seed": p.seed, "plan": r["plan"],
+            "key": p.key, "point": p.task.index, "params": params, "units": si_units, "seed": p.seed, "plan": r["plan"],
             "controller": r["controller"], "verdict": verdict, "metrics": dict(r.get("metrics") or {}),
             "provenance": dict(r.get("provenance") or {}),
             "reproduce": f"hil run {shlex.quote(str(variant))} --controller {shlex.quote(r['controller'])}",

@@ -218,11 +218,11 @@ def test_si_numbers_the_engine_wrote_show_in_display_units(tmp_path):
     (hil.plans._sweep): axes and the worst-case table show it in km/h and uF, from the journal
     and from the Parquet file the engine compacts it to."""
     from hil.plans._journal import compact
-    from hil.plans._sweep import si_unit, si_value
+    from hil.plans._sweep import si_param
 
     given = [{"speed": "36 km/h", "C_dc": "4700 uF", "n": 3}, {"speed": "54 km/h", "C_dc": "3760 uF", "n": 4}]
-    rows = [{**row(i, u=12.0 + i), "params": {k: si_value(v) for k, v in g.items()},
-             "units": {k: u for k, u in ((k, si_unit(v)) for k, v in g.items()) if u is not None}}
+    rows = [{**row(i, u=12.0 + i), "params": {k: si_param(v)[0] for k, v in g.items()},
+             "units": {k: si_param(v)[1] for k, v in g.items() if si_param(v)[1] is not None}}
             for i, g in enumerate(given)]
     assert rows[0]["params"]["speed"] == pytest.approx(10.0) and rows[0]["units"] == {"speed": "m/s", "C_dc": "F"}
     folder = tmp_path / "sweep"
