@@ -342,9 +342,7 @@ class EventEdges(Observer):
         self._state: Callable[[Any], tuple[bool, ...]] = lambda n: self._prev
 
     def on_start(self, node: Any, ecu: Any = None) -> None:
-        readers = _flag_readers(node, ecu, self.U_br)
-        chosen = [readers[k] for k in self.names]
-        self._state = lambda n: tuple([read(n) for read in chosen])
+        self._state = flag_state(node, ecu, self.U_br, self.names)
 
     def after_period(self, node: Any) -> None:
         now = self._state(node)
@@ -360,40 +358,42 @@ class EventEdges(Observer):
         self._prev = now
 
 
-def _flag_readers(node: Any, ecu: Any, U_br: float) -> dict[str, Callable[[Any], bool]]:
-    """Each flag of EVENTS as a reader of the node after a period (the ones that count rise
-    when their count grew since the period before)."""
-    aux, u, counters = node.plant.aux, node.plant.u, node.counters
-    n_to = node.cmd_timeout_periods
-    e2e = e2e_errors(node, ecu)
+# Each flag of EVENTS as an expression on the node after a period. Names: n the node; aux, u
+# the plant's arrays; counters its PlantStats; n_to its command timeout; U_br. A flag that counts
+# ("rise": a count's expression) is on in a period where the count grew since the period before.
+_FLAGS: dict[str, tuple[str, str]] = {
+    "safe_state": ("is", f"n.state == {SAFE_STATE}"),
+    "cmd_timeout": ("is", "n.missed_periods >= n_to"),
+    "e2e_error": ("rise", "e2e()"),
+    "overvoltage": ("is", f"aux[{M.A_UDC_MAX}] > U_br"),
+    "overspeed": ("is", f"aux[{M.A_OVERSPEED}] > 0.5"),
+    "lockstep_timeout": ("rise", "counters.lockstep_timeouts"),
+    "diode_conduction": ("is", f"aux[{M.A_DIODE}] > 0.5"),
+    "source_lost": ("is", f"u[{M.U_SRCON}] < 0.5"),
+    "braking": ("is", f"aux[{M.A_DUTY}] > 0.0"),
+    "regen": ("is", f"aux[{M.A_REGEN}] > 0.5"),
+    "derating": ("is", "bool(n.ecu_status.get('derating', 0))"),
+    "controller_fault": ("is", f"n.ecu_status.get('controller_state', 0) == {CONTROLLER_FAULT}"),
+}
 
-    def rising(count: Callable[[], int]) -> Callable[[Any], bool]:
-        last = [0]  # the count at the period before
 
-        def rose(n: Any) -> bool:
-            now = count()
-            up, last[0] = now > last[0], now
-            return up
-
-        return rose
-
-    udc_max, overspeed, diode, srcon, duty, regen = (M.A_UDC_MAX, M.A_OVERSPEED, M.A_DIODE, M.U_SRCON,
-                                                     M.A_DUTY, M.A_REGEN)
-    readers: dict[str, Callable[[Any], bool]] = {
-        "safe_state": lambda n: n.state == SAFE_STATE,
-        "cmd_timeout": lambda n: n.missed_periods >= n_to,
-        "e2e_error": rising(e2e),
-        "overvoltage": lambda n: aux[udc_max] > U_br,
-        "overspeed": lambda n: aux[overspeed] > 0.5,
-        "lockstep_timeout": rising(lambda: counters.lockstep_timeouts),
-        "diode_conduction": lambda n: aux[diode] > 0.5,
-        "source_lost": lambda n: u[srcon] < 0.5,
-        "braking": lambda n: aux[duty] > 0.0,
-        "regen": lambda n: aux[regen] > 0.5,
-        "derating": lambda n: bool(n.ecu_status.get("derating", 0)),
-        "controller_fault": lambda n: n.ecu_status.get("controller_state", 0) == CONTROLLER_FAULT,
-    }
-    return readers
+def flag_state(node: Any, ecu: Any, U_br: float, names: Iterable[str] = EVENTS) -> Callable[[Any], tuple[bool, ...]]:
+    """state(node) -> the flags `names` after a period, as one tuple: one generated function,
+    not a reader call per flag (a logged run reads all twelve every period)."""
+    env: dict[str, Any] = {"aux": node.plant.aux, "u": node.plant.u, "counters": node.counters,
+                           "n_to": node.cmd_timeout_periods, "U_br": U_br, "e2e": e2e_errors(node, ecu)}
+    lines, items = ["def state(n):"], []
+    for j, name in enumerate(names):
+        kind, expr = _FLAGS[name]
+        if kind == "is":
+            items.append(expr)
+        else:  # the count now against the period before's, kept in last{j}
+            env[f"last{j}"] = [0]
+            lines += [f"    c{j} = {expr}", f"    r{j} = c{j} > last{j}[0]", f"    last{j}[0] = c{j}"]
+            items.append(f"r{j}")
+    lines.append(f"    return ({''.join(i + ', ' for i in items)})")
+    exec(compile("\n".join(lines) + "\n", "<event flags>", "exec"), env)  # noqa: S102 - our own text
+    return env["state"]
 
 
 def e2e_errors(node: Any, ecu: Any) -> Callable[[], int]:
