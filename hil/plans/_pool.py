@@ -21,7 +21,9 @@ Signals: SIGINT and SIGTERM are blocked while a child is started, and the child 
 its own handler is in, so a Ctrl-C never lands in a half-started child. In the child they set the
 flag Worker.stop() returns (the run loop polls it every period); the parent sends SIGTERM to every
 child on its own stop() and when it is closed early. A child that still runs STOP_GRACE_S after
-that is killed.
+that is killed. The parent sends SIGTERM only once the child has said "ready" (its handler in):
+a forkserver child does not inherit the parent's blocked mask, and SIGTERM's default would kill
+it before its task began.
 """
 
 from __future__ import annotations
@@ -140,6 +142,10 @@ def _child(conn: Any, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
         signal.signal(s, worker._on_signal)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, SIGNALS)
     try:
+        conn.send(("ready",))  # from now on a SIGTERM sets the flag
+    except OSError:
+        return  # the parent is gone
+    try:
         msg: tuple[Any, ...] = ("done", fn(worker, *args), "")
     except BaseException as e:  # noqa: BLE001 - the parent decides what it means
         msg = ("raised", _portable(e), _where(e))
@@ -188,6 +194,8 @@ class _Slot:
     partial: TaskResult | None = None  # what it handed exchange(), until the join
     replied: bool = False
     result: TaskResult | None = None
+    ready: bool = False  # the child's handlers are in: a SIGTERM sets its flag
+    stop_due: bool = False  # asked to stop before it was ready: SIGTERM once it is
 
     @property
     def running(self) -> bool:
@@ -290,7 +298,11 @@ class _Pool:
         try:
             while s.result is None and s.conn.poll():
                 kind, *rest = s.conn.recv()
-                if kind == "progress":
+                if kind == "ready":
+                    s.ready = True
+                    if s.stop_due:
+                        _terminate(s)
+                elif kind == "progress":
                     if self.on_progress is not None:
                         self.on_progress(s.index, *rest[0])
                 elif kind == "partial":
@@ -358,6 +370,9 @@ class _Pool:
         deadline = time.monotonic() + STOP_GRACE_S
         try:
             for s in alive:
+                while s.stop_due and not s.ready and s.proc.exitcode is None and time.monotonic() < deadline:
+                    if s.conn.poll(min(_POLL_S, max(0.0, deadline - time.monotonic()))):
+                        self._read(s)  # its "ready" sends the SIGTERM
                 s.proc.join(max(0.0, deadline - time.monotonic()))
         finally:  # a second Ctrl-C, or the grace is over: nothing is left running
             for s in alive:
@@ -370,6 +385,9 @@ class _Pool:
 
 
 def _terminate(s: _Slot) -> None:
+    if not s.ready:
+        s.stop_due = True  # SIGTERM when it says ready (_read)
+        return
     try:
         s.proc.terminate()  # SIGTERM: the child's flag, its run ends at the next period
     except (OSError, AttributeError):

@@ -187,6 +187,17 @@ def test_stop_sends_sigterm_to_the_running_and_cancels_the_rest(tmp_path):
 
 
 @pytest.mark.parametrize("start", ["fork", "forkserver"])
+def test_a_stop_before_the_child_is_ready_still_stops_it_and_does_not_kill_it(start):
+    """stop() true at the pool's second look, when a forkserver child (~0.7 s to start) has not
+    put its handler in yet: its SIGTERM waits for its "ready", so the task ends by its flag
+    (value "SIGTERM"), not by SIGTERM's default ("died")."""
+    looks = iter([False])
+    out = list(run_tasks([Task(_until_stopped)], 1, stop=lambda: next(looks, True), start=start))
+    assert [(r.status, r.value) for r in out] == [("done", "SIGTERM")]
+    assert multiprocessing.active_children() == []
+
+
+@pytest.mark.parametrize("start", ["fork", "forkserver"])
 def test_closing_early_cancels_the_waiting_and_stops_the_running(tmp_path, start):
     """Also when the pool closes before it read the waiting run's partial (forkserver's slower
     start makes that the usual case): SIGTERM then cancels the wait."""
