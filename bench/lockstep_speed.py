@@ -2,12 +2,14 @@
 
 Two nodes on two python-can virtual bus instances of one channel, driven from one thread
 (hil.driver.run_closed_loop, through hil.driver.run_loop): 1 kHz over CAN, the 10 kHz plant inside, E2E on every frame, the
-30 km/h return-to-center manoeuvre cycled for --duration simulated seconds (default 60).
+30 km/h return-to-center manoeuvre cycled for --duration simulated seconds (default 20).
 
-    python bench/lockstep_speed.py [--duration 60] [--repeat 3] [--median] [--controller ladrc] [--record] [--profile]
+    python bench/lockstep_speed.py [--duration 20] [--repeat 5] [--median] [--controller ladrc] [--record] [--profile]
 
-The figure is the best of --repeat runs: the machine is shared, and the best run is the one
-least disturbed by other load (--median: the median run instead).
+Each speed printed is the best of --repeat rounds: the machine is shared, and the best run is
+the one least disturbed by other load (--median: the median run instead). Each ratio is the
+median of the rounds' own ratios: a round runs its parts back to back, so the shared machine's
+slow spells (its speed drifts by a third within minutes) hit both sides of a ratio alike.
 
 --profile adds a cProfile run and groups its own time by component (python-can, codec and E2E,
 controller, plant kernel, nodes, driver). cProfile inflates call-heavy code, so read the shares,
@@ -19,15 +21,16 @@ would with the default libraries: cantools encode (strict) and decode, python-ca
 bus, no physics, no E2E, a proportional law. Absolute speeds on a shared VM drift 2x between
 days; the ratio of the two, measured side by side, does not.
 
-The bus floor (bus_floor): the naive tick's frames over the same virtual bus with their bytes
-made once, nothing else: what moving the frames alone costs. No loop over that bus can beat
-naive_factor x naive/floor (the ceiling printed), however cheap its physics, codec and controller.
+The bus floor (bus_floor): the naive tick's frames over the same virtual bus, nothing else, each
+sent as the nodes send theirs (one reusable hil.contract TxFrame per ID, its bytes made once:
+python-can's VirtualBus deep-copies every frame, and a TxFrame is the cheapest can.Message to
+copy): what moving the frames alone costs. No loop over that bus can beat naive_factor x
+naive/floor (the ceiling printed), however cheap its physics, codec and controller.
 
 And the runner (hil.plans.run_plan, what `hil run --no-log` does): test_plans/paper/fig8_cyclic_60s.yaml
 (its own 60 s, whatever --duration) with the same controller alone (its `compare` assertions, which need the reference
 run, left out), with everything else a plan run does: the scenario, the recording of what its
-assertions need, events, bus checks, the assertions and the verdict. Loop, runner and naive tick
-take turns, round by round, so a burst of load hits all three alike. The last line is exactly
+assertions need, events, bus checks, the assertions and the verdict. The last line is exactly
 `realtime_factor=<loop> naive_factor=<naive tick> vs_naive=<loop / naive tick>
 runner_factor=<runner> runner_vs_loop=<runner / loop> ceiling_vs_naive=<naive tick / bus floor>`
 (on one line).
@@ -50,7 +53,7 @@ from pathlib import Path
 import can
 import cantools
 
-from hil.contract import load_contract
+from hil.contract import load_contract, tx_frame
 from hil.driver import run_closed_loop
 from hil.driver import Manoeuvre
 from hil.plans import CompareCheck, RunOptions, load_plan, run_plan
@@ -142,29 +145,30 @@ def naive_tick(duration: float, dbc_path: str) -> float:
 
 def bus_floor(duration: float) -> float:
     """Wall seconds of the naive tick's frames alone: the same IDs and rates over python-can's
-    virtual bus, each node reading until its queue is empty, the bytes made once."""
+    virtual bus, each frame a reused TxFrame, each node reading up to the frame it answers (as
+    the nodes read in lockstep: an empty read is a raised queue.Empty inside python-can)."""
     channel = f"floor-{uuid.uuid4().hex[:8]}"
     plant = can.Bus(interface="virtual", channel=channel)
     ecu = can.Bus(interface="virtual", channel=channel)
-    data = bytes(8)
+    frames = {i: tx_frame(i, 8) for i in (0x100, 0x101, 0x102, 0x200, 0x201)}
 
     def send(bus: can.BusABC, frame_id: int) -> None:
-        bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+        bus.send(frames[frame_id])
 
     t0 = time.perf_counter()
     try:
         for k in range(round(duration * 1000)):
-            send(plant, 0x100)
             if k % 10 == 0:
                 send(plant, 0x101)
             if k % 100 == 0:
                 send(plant, 0x102)
-            while ecu.recv(0.0) is not None:
+            send(plant, 0x100)  # the tick last, as the plant node sends it
+            while ecu.recv(0.0).arbitration_id != 0x100:  # up to the tick, as EcuNode.poll reads
                 pass
             send(ecu, 0x200)
             if k % 10 == 0:
                 send(ecu, 0x201)
-            while plant.recv(0.0) is not None:
+            while plant.recv(0.0).arbitration_id != 0x200:  # up to the command, as the plant collects
                 pass
     finally:
         plant.shutdown()
@@ -198,9 +202,9 @@ def runner(plan) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
+    ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds of loop, naive tick and floor a round (default 20)")
     ap.add_argument("--controller", default="ladrc")
-    ap.add_argument("--repeat", type=int, default=3, help="runs; the best one is reported (default 3)")
+    ap.add_argument("--repeat", type=int, default=5, help="rounds (default 5)")
     ap.add_argument("--median", action="store_true", help="report the median run, not the best")
     ap.add_argument("--record", action="store_true", help="also record the 1 kHz traces (the tests do)")
     ap.add_argument("--profile", action="store_true", help="cProfile breakdown by component (10 s run)")
@@ -211,13 +215,13 @@ def main(argv: list[str] | None = None) -> int:
     run_closed_loop(MANOEUVRE, args.controller, duration=0.5, contract=contract)  # numba load, imports
     plan = runner_plan(args.controller)
     walls, runs, naives, floors = [], [], [], []
-    for _ in range(args.repeat):  # in turns: loop, runner, naive tick, bus floor
+    for _ in range(args.repeat):  # in turns, the loop beside each of the others: naive, loop, runner, floor
+        naives.append(naive_tick(args.duration, str(contract.path)))
         t0 = time.perf_counter()
         res = run_closed_loop(MANOEUVRE, args.controller, duration=args.duration, repeat=True,
                               contract=contract, record=args.record)
         walls.append(time.perf_counter() - t0)
         runs.append(runner(plan))
-        naives.append(naive_tick(args.duration, str(contract.path)))
         floors.append(bus_floor(args.duration))
     wall = statistics.median(walls) if args.median else min(walls)
     ps, es = res.plant_stats, res.ecu_stats
@@ -236,15 +240,20 @@ def main(argv: list[str] | None = None) -> int:
     factor = ps.periods * 1e-3 / wall
     naive = args.duration / pick(naives)
     run_factor = plan.duration / pick(runs)
+    # each ratio: the median of the rounds' own ratios (a round's parts run back to back)
+    vs_naive = statistics.median(n / w for n, w in zip(naives, walls))
+    runner_vs_loop = statistics.median((plan.duration / r) / (args.duration / w) for r, w in zip(runs, walls))
+    ceiling = statistics.median(n / f for n, f in zip(naives, floors))
     print(f"runner ({RUNNER_PLAN.name}, {plan.duration:g} s, {args.controller} alone, no log): "
           f"{run_factor:.1f}x real time ({', '.join(f'{w:.2f}' for w in runs)} s)")
     print(f"naive tick (cantools, virtual bus, no physics, no E2E): {naive:.1f}x real time "
           f"({', '.join(f'{w:.2f}' for w in naives)} s)")
-    ceiling = pick(naives) / pick(floors)
     print(f"bus floor (the naive tick's frames alone): {args.duration / pick(floors):.1f}x real time "
           f"({', '.join(f'{w:.2f}' for w in floors)} s): no loop over this bus beats {ceiling:.2f}x the naive tick")
-    print(f"realtime_factor={factor:.1f} naive_factor={naive:.1f} vs_naive={factor / naive:.2f} "
-          f"runner_factor={run_factor:.1f} runner_vs_loop={run_factor / factor:.2f} ceiling_vs_naive={ceiling:.2f}")
+    print(f"per round: vs_naive {', '.join(f'{n / w:.2f}' for n, w in zip(naives, walls))}; runner_vs_loop "
+          f"{', '.join(f'{(plan.duration / r) / (args.duration / w):.2f}' for r, w in zip(runs, walls))}")
+    print(f"realtime_factor={factor:.1f} naive_factor={naive:.1f} vs_naive={vs_naive:.2f} "
+          f"runner_factor={run_factor:.1f} runner_vs_loop={runner_vs_loop:.2f} ceiling_vs_naive={ceiling:.2f}")
     return 0
 
 
