@@ -23,7 +23,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = Path(__file__).with_name("golden.json")
 MAX_DURATION_S = 60.0
-CONTROLLERS = ("ladrc", "pi", "pid", "dissipation")
 
 
 def shipped_plans() -> list[Path]:
@@ -49,6 +48,8 @@ def _names(plan: Path) -> set[str]:
 
 def cases() -> list[tuple[str, str | None]]:
     """(plan path relative to the repo, --controller or None for the plan as shipped)."""
+    from hil.controllers.registry import CONTROLLERS  # every reference controller, traditional too
+
     out: list[tuple[str, str | None]] = []
     for p in shipped_plans():
         rel = str(p.relative_to(ROOT))
