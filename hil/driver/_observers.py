@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from array import array
 from typing import Any, Callable, Iterable, Mapping
 
 import can
@@ -337,7 +338,9 @@ class EventEdges(Observer):
         if unknown:
             raise ValueError(f"unknown event(s): {', '.join(sorted(unknown))} (known: {', '.join(EVENTS)})")
         self.names = tuple(k for k in EVENTS if k in wanted)  # in the order of EVENTS
-        self.onsets: dict[str, list[float]] = {k: [] for k in self.names}
+        # doubles, not a list of floats: a flag that flaps for hours (the traditional drive's
+        # chopper request rises ~25 times a second) costs 8 bytes an onset, not 32
+        self.onsets: dict[str, array] = {k: array("d") for k in self.names}
         self._prev: tuple[bool, ...] = (False,) * len(self.names)
         self._state: Callable[[Any], tuple[bool, ...]] = lambda n: self._prev
 

@@ -39,7 +39,12 @@ from ._mcap import (
 from ._read import LOG_TIME_COLUMN, columns, status_names
 
 DIGEST_ATTACHMENT = "sbw_hil_digest.npz"
-DIGEST_VERSION = 1  # bump when what a digest holds, or how it is computed, changes
+DIGEST_VERSION = 2  # bump when what a digest holds, or how it is computed, changes
+# A flag's onset events (detail "onset": hil.driver's EventEdges) kept per kind; the rest are
+# counted (Digest.events_omitted). A flag that flaps (the traditional drive's chopper request
+# rises ~25 times a second) would otherwise grow the digest, and the writer's memory, with the
+# run's length; every other event (faults, assertions, the verdict ...) is kept.
+ONSETS_KEPT = 1000
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # the members' date in the .npz: none
 BINS = 2000  # envelope columns at least (at most twice that): more than the ~1000 px of an axis
 RAW_LIMIT = 8000  # a trace with at most this many samples is kept sample by sample
@@ -435,6 +440,8 @@ class Digest:
         self.bus: dict[tuple[int, str], CycleStats] = {}
         self.e2e: dict[str, Counter] = {}  # message -> e2e status name -> frames
         self.events: list[dict[str, Any]] = []
+        self.events_omitted: Counter = Counter()  # kind -> onset events past ONSETS_KEPT, not in `events`
+        self._onsets: Counter = Counter()  # kind -> onset events seen
         self.ledger_last: dict[str, Any] | None = None
         self.ledger_final: dict[str, Any] | None = None
         self.pacing_last: dict[str, Any] | None = None
@@ -466,7 +473,7 @@ class Digest:
         elif topic == TOPIC_PACING:
             self.pacing_last, self.pacing_final = _last_and_final(block, self.pacing_last, self.pacing_final)
         elif topic == TOPIC_EVENTS:
-            self.events += records_of(block)
+            self._events(records_of(block))
 
     def add_chunk(self, topic: str, ns: np.ndarray, payloads: Any, layout: Layout | None) -> None:
         """What RunLogger writes of one channel in a chunk, as a reader of the log will see it:
@@ -486,6 +493,23 @@ class Digest:
             cols = {k: payloads[k] for k in layout.keys}
         cols[LOG_TIME_COLUMN] = ns
         self.add(topic, cols)
+
+    def _events(self, records: list[dict[str, Any]]) -> None:
+        """Every event but a kind's onsets past the first ONSETS_KEPT, which are counted."""
+        seen = self._onsets
+        for rec in records:
+            if rec.get("detail") == "onset":
+                kind = str(rec.get("kind"))
+                seen[kind] += 1
+                if seen[kind] > ONSETS_KEPT:
+                    self.events_omitted[kind] += 1
+                    continue
+            self.events.append(rec)
+
+    @property
+    def events_total(self) -> int:
+        """The /events records this digest has seen: those kept and those counted."""
+        return len(self.events) + sum(self.events_omitted.values())
 
     def _truth(self, cols: dict[str, np.ndarray]) -> None:
         ns, vals = truth_rows(cols)
@@ -563,6 +587,7 @@ class Digest:
                        for name in ("truth", "ledger", "ecu", "ecu_fallback")},
             "window": {"count": self.window.count, "best": asdict(best) if best is not None else None},
             "bus": [asdict(s) for s in self.bus.values()], "e2e": self.e2e, "events": self.events,
+            "events_omitted": dict(sorted(self.events_omitted.items())), "onsets": dict(sorted(self._onsets.items())),
             "ledger_last": self.ledger_last, "ledger_final": self.ledger_final,
             "pacing_last": self.pacing_last, "pacing_final": self.pacing_final,
             "frames": self.frames, "error_frames": self.error_frames,
@@ -600,6 +625,7 @@ class Digest:
             d.bus = {(s["frame_id"], s["direction"]): CycleStats(**s) for s in meta["bus"]}
             d.e2e = {m: Counter(c) for m, c in meta["e2e"].items()}
             d.events = meta["events"]
+            d.events_omitted, d._onsets = Counter(meta["events_omitted"]), Counter(meta["onsets"])
             d.ledger_last, d.ledger_final = meta["ledger_last"], meta["ledger_final"]
             d.pacing_last, d.pacing_final = meta["pacing_last"], meta["pacing_final"]
             d.frames, d.error_frames = Counter(meta["frames"]), int(meta["error_frames"])

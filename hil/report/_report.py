@@ -41,6 +41,7 @@ from hil.logs import (
     ECU_KEYS,
     FRAME_FIELDS,
     LEDGER_KEYS,
+    ONSETS_KEPT,
     RAW_LIMIT,
     TOPIC_DECODED_PREFIX,
     TOPIC_ECU_STATUS,
@@ -136,7 +137,7 @@ class ReportOptions:
     raw_limit: int = RAW_LIMIT  # a trace with at most this many samples is plotted sample by sample
     long_run_s: float = 60.0  # longer runs also get the Fig. 7/8 plots
     dpi: int = 100  # 900 px wide; 110 cost 12 % more to draw
-    max_events: int = 50  # events listed per run in the Markdown (all go to report.json)
+    max_events: int = 50  # events listed per run in the Markdown (report.json: all the digest keeps)
     use_digest: bool = True  # False: scan every log even where its digest would do (tests, checks)
 
 
@@ -226,6 +227,8 @@ class RunData:
     regen_count: int  # regenerative windows in the run
     created: str  # when the log was opened, "YYYY-MM-DD HH:MM UTC" ("" if it does not say)
     assertions: list[dict[str, Any]] = field(default_factory=list)
+    # kind -> flag onsets logged past the digest's first ONSETS_KEPT of their kind: counted, not in `events`
+    events_omitted: dict[str, int] = field(default_factory=dict)
     verdict: str = ""
     metrics: dict[str, Any] = field(default_factory=dict)  # of the verdict event (= hil run --json)
 
@@ -405,7 +408,7 @@ def read_run(path: Path, options: ReportOptions | None = None) -> RunData:
         dbc=dbc_source, zoom_truth=zoom["truth"], zoom_ecu=zoom["ecu"],
         regen=((best.start - ns0) * 1e-9 - offset, (best.end - ns0) * 1e-9 - offset) if best is not None else None,
         regen_energy=best.energy if best is not None else 0.0, regen_count=digest.window.count,
-        created=_created(log),
+        created=_created(log), events_omitted=dict(digest.events_omitted),
     )
     run.assertions = [_assertion(e) for e in digest.events if e.get("kind") in ASSERTION_KINDS]
     run.verdict = _verdict(run)
@@ -433,7 +436,7 @@ def stored_digest(log: RunLog, cycles: dict[int, tuple[str, int]], opt: ReportOp
         return None
     if {k: v for k, v in d.counts.items() if v} != {k: v for k, v in log.topic_counts.items() if v}:
         return None
-    if len(d.events) != d.counts.get(TOPIC_EVENTS, 0):
+    if d.events_total != d.counts.get(TOPIC_EVENTS, 0):
         return None
     if any(cycles.get(s.frame_id, ("", 0)) != (s.name, s.cycle_ms) for s in d.bus.values()):
         return None  # the writer's contract is not the DBC the report reads: gaps counted on other cycles
@@ -794,7 +797,7 @@ def _json(runs: list[RunData], names: list[str]) -> dict[str, Any]:
             "bus": [{**asdict(s), "mean_ms": s.mean_ms, "min_ms": s.min_ms, "max_ms": s.max_ms}
                     for s in r.bus],
             "e2e": {m: dict(c) for m, c in r.e2e.items()},
-            "events": r.events,
+            "events": r.events, "events_omitted": r.events_omitted,
         })
     return {"runs": out}
 
@@ -870,7 +873,7 @@ def _markdown(runs, names, tables, figs: list[Saved], opt: ReportOptions) -> str
         if not evs:
             md += ["No events.", ""]
             continue
-        kinds = Counter(str(ev.get("kind")) for ev in evs)
+        kinds = Counter(str(ev.get("kind")) for ev in evs) + Counter(r.events_omitted)
         md += [", ".join(f"{k}: {c}" for k, c in sorted(kinds.items())), ""]
         shown = Table("events", ["t s", "kind", "detail"],
                       [[_number(ev.get("t")) - r.t_offset, ev.get("kind"), ev.get("detail", "")]
@@ -878,4 +881,8 @@ def _markdown(runs, names, tables, figs: list[Saved], opt: ReportOptions) -> str
         md += [shown.markdown(), ""]
         if len(evs) > opt.max_events:
             md += [f"*{len(evs) - opt.max_events} more in report.json.*", ""]
+        if r.events_omitted:
+            md += [f"*Past the first {ONSETS_KEPT} onsets of a kind, only counted: "
+                   + ", ".join(f"{k} {n}" for k, n in sorted(r.events_omitted.items()))
+                   + " more (every one is in the log's `/events`).*", ""]
     return "\n".join(md)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from hil.contract import load_contract
-from hil.logs import DIGEST_ATTACHMENT, Digest, Trace, open_log, validate
+from hil.logs import DIGEST_ATTACHMENT, ONSETS_KEPT, Digest, Trace, open_log, validate
 from hil.report._report import ReportOptions, RunData, make_report, read_run
 from tests.report.test_report import write_run
 
@@ -76,6 +76,23 @@ def test_envelope_run_report_from_the_digest_equals_the_scan(tmp_path, contract)
     run = read_run(w.path)
     assert run.truth.binned and run.truth.count == 9000 and run.regen_count == 2
     assert run.zoom_truth.count and not run.zoom_truth.binned
+
+
+def test_a_flapping_flag_is_counted_past_its_first_onsets(tmp_path, contract) -> None:
+    """A kind's onsets past the first ONSETS_KEPT are counted, not kept, in the digest and in a
+    scan alike: the writer's memory stays flat in the run's length. Every other event is kept."""
+    w = write_run(tmp_path / "traditional.mcap", "traditional", contract=contract, onsets=ONSETS_KEPT + 700)
+    d = Digest.from_bytes(open_log(w.path).attachments[DIGEST_ATTACHMENT])
+    kinds = [e["kind"] for e in d.events]
+    assert kinds.count("braking") == ONSETS_KEPT and d.events_omitted == {"braking": 700}
+    assert kinds.count("assertion") == 2 and kinds.count("verdict") == 1 and "fault_injected" in kinds
+    assert d.events_total == len(kinds) + 700
+    ja, jb = both_reports(tmp_path, [w.path])
+    assert ja == jb
+    run = ja["runs"][0]
+    assert run["events_omitted"] == {"braking": 700} and run["verdict"] == "PASS"
+    md = (tmp_path / "digest" / "report.md").read_text()
+    assert f"braking: {ONSETS_KEPT + 700}" in md and "only counted: braking 700 more" in md
 
 
 def test_digest_round_trip_and_damage(tmp_path, contract) -> None:

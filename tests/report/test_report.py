@@ -59,12 +59,14 @@ class Written:
 def write_run(path: Path, controller: str, *, duration: float = 3.0, dt: float = 1e-3, gain: float = 1.0,
               frames: bool = True, drop_fast_at: int | None = 1200, wrongcrc_at: tuple[int, ...] = (700, 701, 1900),
               chunk_size: int = 256 * 1024, close: bool = True, runner_style: bool = False, p_r: float = 0.0,
-              contract: object = None) -> Written:
+              contract: object = None, onsets: int = 0) -> Written:
     """A return-to-centre-like run: steer out, hold, return (cyclic every 6 s: the regen flag is set
     and P_rec > 0 for 2.2 <= t mod 6 < 2.8). Truth each dt, the DBC schedule on /can/frames each
     1 ms (when frames), ledger and /ecu/status each 10 ms. p_r: the braking resistor's peak power
     in the return (0: P_R = 0 throughout, and the final E_R is 0). contract: RunLogger's (with the
-    packaged DBC's, the digest's cycle times are those the report reads: it uses the digest)."""
+    packaged DBC's, the digest's cycle times are those the report reads: it uses the digest).
+    onsets: "braking" onset events spread over the run (a flag that flaps, as the traditional
+    drive's chopper request does)."""
     meta = {"run": {"plan": "synthetic_return", "controller": controller, "controller_name": controller.split("_")[0]},
             "parameters": {"bus.U_br": 13.6, "bus.u_dc_ref": 12.0}}
     w = Written(path)
@@ -119,6 +121,8 @@ def write_run(path: Path, controller: str, *, duration: float = 3.0, dt: float =
                                "derating": 0, "state": "RUN"})
         if k == n // 3:
             log.event(t, "fault_injected", "PlantFast dropped for 1 ms", fault="drop")
+    for i in range(onsets):
+        log.event(duration * i / onsets, "braking", "onset")
     if not close:
         log.flush()  # what a killed writer leaves: chunks on disk, no summary
         w.logger = log
