@@ -55,6 +55,18 @@ MODE_OFF, MODE_VOLTAGE, MODE_CURRENT = 0, 1, 2
  A_PINV, A_DUTY, A_ISRC, A_UD, A_UQ, A_IDREF, A_IQREF, A_STAGE, A_QUAD, A_REGEN, A_OVERSPEED,
  A_DIODE, A_VSAT, A_UDC_MAX, A_UDC_MIN, A_DDDELTA, A_PR, A_NONFINITE, N_A) = range(31)
 # A_NONFINITE: 0 while the state is finite, else 1 + the index (X_*) of the first non-finite state
+
+# Extrema over the control periods (each call of step_n with n > 0 is one): u_dc's max and min
+# over every step, and at each period's end P_SAT, eq (14)'s P_SAT_ava, the recovered -P_dc,
+# |omega_m| and i_q's max and min. Two sets in aux after N_A: the run's (A_EXT_RUN, from
+# reset_extrema) and a window's (A_EXT_WIN, from open_window; tracked while A_WIN_ON is 1).
+# hil's peak figures read them: kept here, the figures cost nothing per period in Python.
+E_UMAX, E_UMIN, E_PSAT, E_PAVA, E_PREC, E_OMEGA, E_IQMAX, E_IQMIN, N_E = range(9)
+E_START = (-math.inf, math.inf, 0.0, 0.0, 0.0, 0.0, -math.inf, math.inf)  # what an empty set holds
+A_EXT_RUN = N_A
+A_EXT_WIN = N_A + N_E
+A_WIN_ON = N_A + 2 * N_E
+N_AUX = N_A + 2 * N_E + 1  # aux's length
 X_NAMES = ("beta", "r", "delta_f", "ddelta_f", "i_d", "i_q", "u_dc", "int_d", "int_q")
 
 # thresholds for the Table 1 labels
@@ -362,6 +374,32 @@ def _step_n(x, u, p, n, lg, aux):
     aux[A_UDC_MIN] = udc_min
     E_C, E_K, E_M = _storage(x, p)
     lg[L_EC] = E_C; lg[L_EK] = E_K; lg[L_EM] = E_M
+    if n > 0:  # a period (n = 0 is a sample of the state, no period)
+        omega = abs(kappa * x[X_DDELTA])
+        _extrema(aux, A_EXT_RUN, omega, x[X_IQ])
+        if aux[A_WIN_ON] > 0.5:
+            _extrema(aux, A_EXT_WIN, omega, x[X_IQ])
+
+
+@register_jitable
+def _extrema(aux, o, omega, i_q):
+    """The period just stepped into the set of extrema at aux[o:o + N_E]."""
+    if aux[A_UDC_MAX] > aux[o + E_UMAX]:
+        aux[o + E_UMAX] = aux[A_UDC_MAX]
+    if aux[A_UDC_MIN] < aux[o + E_UMIN]:
+        aux[o + E_UMIN] = aux[A_UDC_MIN]
+    if aux[A_PSAT] > aux[o + E_PSAT]:
+        aux[o + E_PSAT] = aux[A_PSAT]
+    if aux[A_PEQ14] > aux[o + E_PAVA]:
+        aux[o + E_PAVA] = aux[A_PEQ14]
+    if -aux[A_PDC] > aux[o + E_PREC]:
+        aux[o + E_PREC] = -aux[A_PDC]
+    if omega > aux[o + E_OMEGA]:
+        aux[o + E_OMEGA] = omega
+    if i_q > aux[o + E_IQMAX]:
+        aux[o + E_IQMAX] = i_q
+    if i_q < aux[o + E_IQMIN]:
+        aux[o + E_IQMIN] = i_q
 
 
 # ---------------------------------------------------------------- sensors (sampled per control period)
@@ -455,4 +493,4 @@ def period_kernel(jit: bool = True):
 
 
 def new_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    return np.zeros(N_X), np.zeros(N_U), np.zeros(N_L), np.zeros(N_A)
+    return np.zeros(N_X), np.zeros(N_U), np.zeros(N_L), np.zeros(N_AUX)

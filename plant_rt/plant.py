@@ -168,6 +168,7 @@ class Plant:
         self.aux[:] = 0.0
         self._restart_storage()
         self.reset_period_extrema()
+        self.reset_extrema()
 
     def _restart_storage(self) -> None:
         # the kernel's own storage terms (end-stop spring included), so the ledger starts closed
@@ -187,6 +188,22 @@ class Plant:
     def reset_period_extrema(self) -> None:
         self.aux[M.A_UDC_MAX] = self.x[M.X_UDC]
         self.aux[M.A_UDC_MIN] = self.x[M.X_UDC]
+
+    def reset_extrema(self) -> None:
+        """Start the run's extrema afresh (model.py, E_*); the window's closed."""
+        self.aux[M.A_EXT_RUN:M.A_EXT_RUN + M.N_E] = M.E_START
+        self.aux[M.A_EXT_WIN:M.A_EXT_WIN + M.N_E] = M.E_START
+        self.aux[M.A_WIN_ON] = 0.0
+
+    def open_window(self) -> None:
+        """Start the window's extrema afresh; the periods from now on go into them too."""
+        self.aux[M.A_EXT_WIN:M.A_EXT_WIN + M.N_E] = M.E_START
+        self.aux[M.A_WIN_ON] = 1.0
+
+    def extrema(self, window: bool = False) -> tuple[float, ...]:
+        """The run's (or the window's) extrema, in the order of model.py's E_* (floats)."""
+        o = M.A_EXT_WIN if window else M.A_EXT_RUN
+        return tuple(self.aux[o:o + M.N_E].tolist())
 
     # ---- inputs
     def command_voltage(self, u_d: float, u_q: float) -> None:

@@ -71,79 +71,50 @@ COUNTER_METRICS = ("frames_tx", "frames_rx", "e2e_errors", "e2e_errors_plant", "
 
 
 class PeakFigures(Observer):
-    """Streams the peak figures of both windows, and keeps the ledger at the return window's
-    start (`return_ledger(plant)`). t_release None: no return window."""
+    """The peak figures of both windows, and the ledger at the return window's start
+    (`return_ledger(plant)`). t_release None: no return window. The plant's kernel streams the
+    extrema (plant_rt/model.py, E_*): they start afresh at on_start, the return window's at
+    t_release; per period this observer only counts the periods above U_br (when finite)."""
 
     def __init__(self, t_release: float | None = None, U_br: float = math.inf) -> None:
         self.t_release = t_release
         self.U_br = U_br
-        self.run = _Peaks()
-        self.ret: _Peaks | None = None
+        self.plant: Any = None
+        self.opened = False  # the return window is open
         self.snapshot: np.ndarray | None = None
         self.above = 0  # periods with u_dc max above U_br
         self._period = 0.0
 
     def on_start(self, node: Any, ecu: Any = None) -> None:
         self._period = getattr(node, "period", 0.0)
+        self.plant = node.plant
+        self.plant.reset_extrema()
 
     def before_period(self, node: Any) -> None:
-        if self.ret is None and self.t_release is not None and node.t >= self.t_release - _RELEASE_TOL:
-            self.ret = _Peaks()
+        if not self.opened and self.t_release is not None and node.t >= self.t_release - _RELEASE_TOL:
+            self.opened = True
+            node.plant.open_window()
             self.snapshot = node.plant.snapshot()
 
     def after_period(self, node: Any) -> None:
-        plant = node.plant
-        a, x = plant.aux, plant.x
-        omega = abs(plant.p[M.P_KAPPA] * x[M.X_DDELTA])
-        self.run.add(a, x, omega)
-        if self.ret is not None:
-            self.ret.add(a, x, omega)
-        if a[M.A_UDC_MAX] > self.U_br:
+        if node.plant.aux[M.A_UDC_MAX] > self.U_br:
             self.above += 1
 
     def figures(self) -> dict[str, float]:
-        r = self.run
-        out = {"u_dc_max": _finite_or_nan(r.u_max), "u_dc_min": _finite_or_nan(r.u_min),
-               "P_SAT_peak": r.p_sat, "P_SAT_ava_peak": r.p_ava, "P_rec_peak": max(r.p_rec, 0.0),
-               "omega_m_peak": r.omega, "i_q_max": r.iq_max, "i_q_min": r.iq_min,
+        r = self.plant.extrema() if self.plant is not None else M.E_START
+        out = {"u_dc_max": _finite_or_nan(r[M.E_UMAX]), "u_dc_min": _finite_or_nan(r[M.E_UMIN]),
+               "P_SAT_peak": r[M.E_PSAT], "P_SAT_ava_peak": r[M.E_PAVA], "P_rec_peak": max(r[M.E_PREC], 0.0),
+               "omega_m_peak": r[M.E_OMEGA], "i_q_max": r[M.E_IQMAX], "i_q_min": r[M.E_IQMIN],
                "t_above_U_br": self.above * self._period}
-        if self.ret is not None:
-            q = self.ret
-            out.update({"u_dc_max_return": _finite_or_nan(q.u_max), "P_SAT_peak_return": q.p_sat,
-                        "P_SAT_ava_peak_return": q.p_ava, "P_rec_peak_return": max(q.p_rec, 0.0),
-                        "omega_m_peak_return": q.omega})
+        if self.opened:
+            q = self.plant.extrema(window=True)
+            out.update({"u_dc_max_return": _finite_or_nan(q[M.E_UMAX]), "P_SAT_peak_return": q[M.E_PSAT],
+                        "P_SAT_ava_peak_return": q[M.E_PAVA], "P_rec_peak_return": max(q[M.E_PREC], 0.0),
+                        "omega_m_peak_return": q[M.E_OMEGA]})
         return out
 
     def return_ledger(self, plant: Any) -> Ledger | None:
         return plant.ledger(since=self.snapshot) if self.snapshot is not None else None
-
-
-class _Peaks:
-    __slots__ = ("u_max", "u_min", "p_sat", "p_ava", "p_rec", "omega", "iq_max", "iq_min")
-
-    def __init__(self) -> None:
-        self.u_max, self.u_min = -math.inf, math.inf
-        self.p_sat = self.p_ava = self.p_rec = self.omega = 0.0
-        self.iq_max, self.iq_min = -math.inf, math.inf
-
-    def add(self, a: np.ndarray, x: np.ndarray, omega: float) -> None:
-        if a[M.A_UDC_MAX] > self.u_max:
-            self.u_max = a[M.A_UDC_MAX]
-        if a[M.A_UDC_MIN] < self.u_min:
-            self.u_min = a[M.A_UDC_MIN]
-        if a[M.A_PSAT] > self.p_sat:
-            self.p_sat = a[M.A_PSAT]
-        if a[M.A_PEQ14] > self.p_ava:
-            self.p_ava = a[M.A_PEQ14]
-        if -a[M.A_PDC] > self.p_rec:
-            self.p_rec = -a[M.A_PDC]
-        if omega > self.omega:
-            self.omega = omega
-        iq = x[M.X_IQ]
-        if iq > self.iq_max:
-            self.iq_max = iq
-        if iq < self.iq_min:
-            self.iq_min = iq
 
 
 def _finite_or_nan(v: float) -> float:
