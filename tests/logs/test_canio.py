@@ -92,12 +92,19 @@ def python_can(tool: str, *args: str) -> list[str]:
     return [sys.executable, "-m", f"can.{tool}", *args]
 
 
+def _ctrl_c_as_at_a_terminal() -> None:
+    """In the child before exec: SIGINT at its default, so that Python turns it into
+    KeyboardInterrupt. A shell without job control starts a background job (`cmd &`, nohup)
+    with SIGINT ignored; Python then leaves it ignored, and can.logger would never stop."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start_logger(args: list[str], path: Path, out: Path) -> subprocess.Popen:
     """`python -m can.logger ARGS -f PATH`, once its writer has opened PATH (it prints that it
     started before it loads its writer plugins: a Ctrl-C then would be a traceback)."""
     with open(out, "w") as o:
         p = subprocess.Popen(python_can("logger", *args, "-f", str(path)), stdout=o, stderr=subprocess.STDOUT,
-                             cwd=ROOT)
+                             cwd=ROOT, preexec_fn=_ctrl_c_as_at_a_terminal)  # noqa: PLW1509 - one thread here
     end = time.monotonic() + WAIT_S
     while not (path.exists() and path.stat().st_size > 0):
         if p.poll() is not None or time.monotonic() > end:
