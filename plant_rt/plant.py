@@ -280,28 +280,30 @@ class Plant:
         return float(self.p[M.P_KAPPA] * self.x[M.X_DDELTA])
 
     def truth(self) -> dict[str, float]:
-        x, a = self.x, self.aux
+        # the arrays as lists first: a list item is a Python float already, where a numpy item
+        # costs an indexing and a float() each (the log takes this every 10 ms)
+        x, a = self.x.tolist(), self.aux[:M.N_A].tolist()
         return {
-            "t": self.t, "u_dc": float(x[M.X_UDC]), "i_d": float(x[M.X_ID]), "i_q": float(x[M.X_IQ]),
-            "delta_f": float(x[M.X_DELTA]), "ddelta_f": float(x[M.X_DDELTA]), "omega_m": self.omega_m,
-            "beta": float(x[M.X_BETA]), "r": float(x[M.X_R]), "T_e": float(a[M.A_TE]),
-            "tau_a": float(a[M.A_TAU_A]), "M_zv": float(a[M.A_MZV]), "M_A": float(a[M.A_MA]),
-            "tau_f": float(a[M.A_TF]), "alpha_f": float(a[M.A_ALPHA_F]), "a_y": float(a[M.A_AY]),
-            "P_SAT": float(a[M.A_PSAT]), "P_SAT_ava": float(a[M.A_PEQ14]), "P_ac": float(a[M.A_PAC]),
-            "P_dc": float(a[M.A_PDC]), "P_rec": float(max(-a[M.A_PDC], 0.0)), "P_inv": float(a[M.A_PINV]),
-            "P_R": float(a[M.A_PR]), "duty": float(a[M.A_DUTY]), "i_src": float(a[M.A_ISRC]),
-            "u_d": float(a[M.A_UD]), "u_q": float(a[M.A_UQ]), "i_d_ref": float(a[M.A_IDREF]),
-            "i_q_ref": float(a[M.A_IQREF]), "stage": int(a[M.A_STAGE]), "quadrant": int(a[M.A_QUAD]),
+            "t": float(self.lg[M.L_T]), "u_dc": x[M.X_UDC], "i_d": x[M.X_ID], "i_q": x[M.X_IQ],
+            "delta_f": x[M.X_DELTA], "ddelta_f": x[M.X_DDELTA], "omega_m": float(self.p[M.P_KAPPA] * self.x[M.X_DDELTA]),
+            "beta": x[M.X_BETA], "r": x[M.X_R], "T_e": a[M.A_TE],
+            "tau_a": a[M.A_TAU_A], "M_zv": a[M.A_MZV], "M_A": a[M.A_MA],
+            "tau_f": a[M.A_TF], "alpha_f": a[M.A_ALPHA_F], "a_y": a[M.A_AY],
+            "P_SAT": a[M.A_PSAT], "P_SAT_ava": a[M.A_PEQ14], "P_ac": a[M.A_PAC],
+            "P_dc": a[M.A_PDC], "P_rec": max(-a[M.A_PDC], 0.0), "P_inv": a[M.A_PINV],
+            "P_R": a[M.A_PR], "duty": a[M.A_DUTY], "i_src": a[M.A_ISRC],
+            "u_d": a[M.A_UD], "u_q": a[M.A_UQ], "i_d_ref": a[M.A_IDREF],
+            "i_q_ref": a[M.A_IQREF], "stage": int(a[M.A_STAGE]), "quadrant": int(a[M.A_QUAD]),
             "regen": int(a[M.A_REGEN]), "overspeed": int(a[M.A_OVERSPEED]), "diode": int(a[M.A_DIODE]),
-            "v_sat": int(a[M.A_VSAT]), "u_dc_max": float(a[M.A_UDC_MAX]), "u_dc_min": float(a[M.A_UDC_MIN]),
+            "v_sat": int(a[M.A_VSAT]), "u_dc_max": a[M.A_UDC_MAX], "u_dc_min": a[M.A_UDC_MIN],
             "v": float(max(self.u[M.U_V], self.p[M.P_VMIN])),
             "brake_request": int(self.u[M.U_BRREQ] > 0.5),  # the ECU's chopper request the plant applies
         }
 
     def labels(self) -> tuple[int, int, int]:
         """(stage, quadrant, regen) of truth(), without building it."""
-        a = self.aux
-        return int(a[M.A_STAGE]), int(a[M.A_QUAD]), int(a[M.A_REGEN])
+        s, q, r = self.aux[M.A_STAGE:M.A_STAGE + 3].tolist()  # A_STAGE, A_QUAD, A_REGEN in a row
+        return int(s), int(q), int(r)
 
     def ledger(self, since: np.ndarray | None = None) -> Ledger:
         return Ledger.from_arrays(self.lg, since)
