@@ -364,17 +364,20 @@ class EventEdges(Observer):
 # Each flag of EVENTS as an expression on the node after a period. Names: n the node; aux, u
 # the plant's arrays; counters its PlantStats; n_to its command timeout; U_br. A flag that counts
 # ("rise": a count's expression) is on in a period where the count grew since the period before.
+# Every flag is a Python bool: the arrays are read with .item(), a float, since a numpy item's
+# comparison gives a numpy bool, and comparing that with the False of a tuple of Python bools
+# costs ~1.5 us (numpy's comparison), where two bools compare by identity.
 _FLAGS: dict[str, tuple[str, str]] = {
     "safe_state": ("is", f"n.state == {SAFE_STATE}"),
     "cmd_timeout": ("is", "n.missed_periods >= n_to"),
     "e2e_error": ("rise", "e2e()"),
-    "overvoltage": ("is", f"aux[{M.A_UDC_MAX}] > U_br"),
-    "overspeed": ("is", f"aux[{M.A_OVERSPEED}] > 0.5"),
+    "overvoltage": ("is", f"aux.item({M.A_UDC_MAX}) > U_br"),
+    "overspeed": ("is", f"aux.item({M.A_OVERSPEED}) > 0.5"),
     "lockstep_timeout": ("rise", "counters.lockstep_timeouts"),
-    "diode_conduction": ("is", f"aux[{M.A_DIODE}] > 0.5"),
-    "source_lost": ("is", f"u[{M.U_SRCON}] < 0.5"),
-    "braking": ("is", f"aux[{M.A_DUTY}] > 0.0"),
-    "regen": ("is", f"aux[{M.A_REGEN}] > 0.5"),
+    "diode_conduction": ("is", f"aux.item({M.A_DIODE}) > 0.5"),
+    "source_lost": ("is", f"u.item({M.U_SRCON}) < 0.5"),
+    "braking": ("is", f"aux.item({M.A_DUTY}) > 0.0"),
+    "regen": ("is", f"aux.item({M.A_REGEN}) > 0.5"),
     "derating": ("is", "bool(n.ecu_status.get('derating', 0))"),
     "controller_fault": ("is", f"n.ecu_status.get('controller_state', 0) == {CONTROLLER_FAULT}"),
 }

@@ -147,6 +147,30 @@ def test_events_watched_alone_have_the_onsets_of_all_watched(contract):
         observers.EventEdges(13.6, names=["brakes"])
 
 
+def test_event_flags_are_python_bools(contract):
+    """Every flag of a period's tuple is a Python bool, on a plant in motion and at rest: the
+    tuple is compared whole with the last one every period, and a numpy bool against False costs
+    numpy's comparison (~1.5 us a flag) where two bools compare by identity."""
+    from hil.controllers.registry import make_controller
+    from hil.driver._loop import open_nodes, virtual_bus_factory
+    from plant_rt.params import PlantParams
+
+    params = PlantParams()
+    nodes = open_nodes(virtual_bus_factory(), contract, params, make_controller("ladrc", params, T=1e-3))
+    try:
+        node, ecu = nodes.plant, nodes.ecu
+        state = observers.flag_state(node, ecu, params.bus.U_br)
+        node.start()
+        for _ in range(50):
+            ecu.poll(0.0)
+            node.step(0.0, ecu.poll)
+            flags = state(node)
+            assert len(flags) == len(observers.EVENTS)
+            assert all(type(f) is bool for f in flags), [type(f).__name__ for f in flags]
+    finally:
+        nodes.close()
+
+
 def test_streamed_frame_times_hold_one_chunk_a_message(monkeypatch):
     """With a sink and keep=False (a plan's bus checks) FrameTimes keeps at most a chunk of
     times per message whatever the run's length; the sink sees every time once, in order."""
