@@ -1,7 +1,7 @@
 """Run-log overhead: what logging adds to a run, and the writer options it was chosen from.
 
     python bench/log_overhead.py [--plan test_plans/paper/fig8_cyclic_60s.yaml] [--controller ladrc]
-                                 [--rounds 2] [--seconds 20]
+                                 [--rounds 2] [--seconds 20] [--jobs N]
 
 1. Writer options on one synthetic load, the runner's at the default level per simulated ms:
    2.2 frames (PlantFast tx and EcuCommand rx every ms, PlantSlow and EcuStatus every 10 ms),
@@ -13,7 +13,10 @@
    Thread CPU time per simulated ms (VM deschedules do not count) and bytes per simulated s.
 2. The real thing: `hil run PLAN --controller C --json` with and without its log, `--rounds`
    times interleaved in this sitting; the runs' own wall_time_s summed (start-up excluded; the
-   runs a comparison of C needs are run and logged too); the size is per log.
+   runs a comparison of C needs are run and logged too); the size is per log. --jobs N goes to
+   `hil run` (default: its own, the usable cores): with the three runs of the default on two
+   cores, two run side by side, and a logged run's extra work then has no free core to use;
+   --jobs 1 gives the log's cost alone.
 
 Last line: log_overhead=<logged/unlogged wall - 1> log_bytes_per_sim_s=<n> (the real run).
 """
@@ -157,11 +160,12 @@ def options(seconds: int) -> None:
             print(f"  {name:>12}: {cpu:6.1f} us per simulated ms, {path.stat().st_size / seconds / 1e3:6.1f} kB per simulated s")
 
 
-def real_run(plan: str, controller: str, rounds: int) -> tuple[float, float]:
+def real_run(plan: str, controller: str, rounds: int, jobs: int | None = None) -> tuple[float, float]:
     def once(log: bool) -> tuple[float, int, float]:
         with tempfile.TemporaryDirectory() as tmp:
             cmd = [sys.executable, "-m", "hil.cli", "run", plan, "--controller", controller, "--json", "--quiet"]
             cmd += ["--log-dir", tmp] if log else ["--no-log"]
+            cmd += ["--jobs", str(jobs)] if jobs is not None else []
             out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
             if out.returncode not in (0, 1):
                 raise SystemExit(f"hil run failed: {out.stderr.strip()}")
@@ -193,10 +197,12 @@ def main() -> int:
     ap.add_argument("--controller", default="ladrc")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--seconds", type=int, default=20, help="simulated s of the writer-options load")
+    ap.add_argument("--jobs", type=int, default=None, help="hil run's --jobs (default: its own)")
     args = ap.parse_args()
     options(args.seconds)
-    print(f"{args.plan} --controller {args.controller}, logged against unlogged:")
-    overhead, size = real_run(args.plan, args.controller, args.rounds)
+    jobs = "" if args.jobs is None else f" --jobs {args.jobs}"
+    print(f"{args.plan} --controller {args.controller}{jobs}, logged against unlogged:")
+    overhead, size = real_run(args.plan, args.controller, args.rounds, args.jobs)
     print(f"log_overhead={overhead:.3f} log_bytes_per_sim_s={size:.0f}")
     return 0
 
