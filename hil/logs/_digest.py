@@ -39,7 +39,7 @@ from ._mcap import (
 from ._read import LOG_TIME_COLUMN, columns, status_names
 
 DIGEST_ATTACHMENT = "sbw_hil_digest.npz"
-DIGEST_VERSION = 2  # bump when what a digest holds, or how it is computed, changes
+DIGEST_VERSION = 3  # bump when what a digest holds, or how it is computed, changes
 # A flag's onset events (detail "onset": hil.driver's EventEdges) kept per kind; the rest are
 # counted (Digest.events_omitted). A flag that flaps (the traditional drive's chopper request
 # rises ~25 times a second) would otherwise grow the digest, and the writer's memory, with the
@@ -440,8 +440,7 @@ class Digest:
         self.bus: dict[tuple[int, str], CycleStats] = {}
         self.e2e: dict[str, Counter] = {}  # message -> e2e status name -> frames
         self.events: list[dict[str, Any]] = []
-        self.events_omitted: Counter = Counter()  # kind -> onset events past ONSETS_KEPT, not in `events`
-        self._onsets: Counter = Counter()  # kind -> onset events seen
+        self.onsets: Counter = Counter()  # kind -> onset events seen (the first ONSETS_KEPT are in `events`)
         self.ledger_last: dict[str, Any] | None = None
         self.ledger_final: dict[str, Any] | None = None
         self.pacing_last: dict[str, Any] | None = None
@@ -496,15 +495,19 @@ class Digest:
 
     def _events(self, records: list[dict[str, Any]]) -> None:
         """Every event but a kind's onsets past the first ONSETS_KEPT, which are counted."""
-        seen = self._onsets
+        seen = self.onsets
         for rec in records:
             if rec.get("detail") == "onset":
                 kind = str(rec.get("kind"))
                 seen[kind] += 1
                 if seen[kind] > ONSETS_KEPT:
-                    self.events_omitted[kind] += 1
                     continue
             self.events.append(rec)
+
+    @property
+    def events_omitted(self) -> dict[str, int]:
+        """kind -> its onset events past the first ONSETS_KEPT: counted, not in `events`."""
+        return {k: n - ONSETS_KEPT for k, n in sorted(self.onsets.items()) if n > ONSETS_KEPT}
 
     @property
     def events_total(self) -> int:
@@ -587,7 +590,7 @@ class Digest:
                        for name in ("truth", "ledger", "ecu", "ecu_fallback")},
             "window": {"count": self.window.count, "best": asdict(best) if best is not None else None},
             "bus": [asdict(s) for s in self.bus.values()], "e2e": self.e2e, "events": self.events,
-            "events_omitted": dict(sorted(self.events_omitted.items())), "onsets": dict(sorted(self._onsets.items())),
+            "onsets": dict(sorted(self.onsets.items())),
             "ledger_last": self.ledger_last, "ledger_final": self.ledger_final,
             "pacing_last": self.pacing_last, "pacing_final": self.pacing_final,
             "frames": self.frames, "error_frames": self.error_frames,
@@ -625,7 +628,7 @@ class Digest:
             d.bus = {(s["frame_id"], s["direction"]): CycleStats(**s) for s in meta["bus"]}
             d.e2e = {m: Counter(c) for m, c in meta["e2e"].items()}
             d.events = meta["events"]
-            d.events_omitted, d._onsets = Counter(meta["events_omitted"]), Counter(meta["onsets"])
+            d.onsets = Counter(meta["onsets"])
             d.ledger_last, d.ledger_final = meta["ledger_last"], meta["ledger_final"]
             d.pacing_last, d.pacing_final = meta["pacing_last"], meta["pacing_final"]
             d.frames, d.error_frames = Counter(meta["frames"]), int(meta["error_frames"])
