@@ -284,8 +284,8 @@ class Plant:
         # costs an indexing and a float() each (the log takes this every 10 ms)
         x, a = self.x.tolist(), self.aux[:M.N_A].tolist()
         return {
-            "t": float(self.lg[M.L_T]), "u_dc": x[M.X_UDC], "i_d": x[M.X_ID], "i_q": x[M.X_IQ],
-            "delta_f": x[M.X_DELTA], "ddelta_f": x[M.X_DDELTA], "omega_m": float(self.p[M.P_KAPPA] * self.x[M.X_DDELTA]),
+            "t": self.t, "u_dc": x[M.X_UDC], "i_d": x[M.X_ID], "i_q": x[M.X_IQ],
+            "delta_f": x[M.X_DELTA], "ddelta_f": x[M.X_DDELTA], "omega_m": self.omega_m,
             "beta": x[M.X_BETA], "r": x[M.X_R], "T_e": a[M.A_TE],
             "tau_a": a[M.A_TAU_A], "M_zv": a[M.A_MZV], "M_A": a[M.A_MA],
             "tau_f": a[M.A_TF], "alpha_f": a[M.A_ALPHA_F], "a_y": a[M.A_AY],
