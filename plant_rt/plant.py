@@ -154,6 +154,7 @@ class Plant:
         self._step = M.kernel(jit)
         self._period = M.period_kernel(jit)
         self.x, self.u, self.lg, self.aux = M.new_arrays()
+        self._labels = self.aux[M.A_STAGE:M.A_STAGE + 3]  # A_STAGE, A_QUAD, A_REGEN in a row (a view)
         self.reset()
 
     def reset(self, delta0: float = 0.0) -> None:
@@ -280,30 +281,23 @@ class Plant:
         return float(self.p[M.P_KAPPA] * self.x[M.X_DDELTA])
 
     def truth(self) -> dict[str, float]:
-        # the arrays as lists first: a list item is a Python float already, where a numpy item
-        # costs an indexing and a float() each (the log takes this every 10 ms)
-        x, a = self.x.tolist(), self.aux[:M.N_A].tolist()
-        return {
-            "t": self.t, "u_dc": x[M.X_UDC], "i_d": x[M.X_ID], "i_q": x[M.X_IQ],
-            "delta_f": x[M.X_DELTA], "ddelta_f": x[M.X_DDELTA], "omega_m": self.omega_m,
-            "beta": x[M.X_BETA], "r": x[M.X_R], "T_e": a[M.A_TE],
-            "tau_a": a[M.A_TAU_A], "M_zv": a[M.A_MZV], "M_A": a[M.A_MA],
-            "tau_f": a[M.A_TF], "alpha_f": a[M.A_ALPHA_F], "a_y": a[M.A_AY],
-            "P_SAT": a[M.A_PSAT], "P_SAT_ava": a[M.A_PEQ14], "P_ac": a[M.A_PAC],
-            "P_dc": a[M.A_PDC], "P_rec": max(-a[M.A_PDC], 0.0), "P_inv": a[M.A_PINV],
-            "P_R": a[M.A_PR], "duty": a[M.A_DUTY], "i_src": a[M.A_ISRC],
-            "u_d": a[M.A_UD], "u_q": a[M.A_UQ], "i_d_ref": a[M.A_IDREF],
-            "i_q_ref": a[M.A_IQREF], "stage": int(a[M.A_STAGE]), "quadrant": int(a[M.A_QUAD]),
-            "regen": int(a[M.A_REGEN]), "overspeed": int(a[M.A_OVERSPEED]), "diode": int(a[M.A_DIODE]),
-            "v_sat": int(a[M.A_VSAT]), "u_dc_max": a[M.A_UDC_MAX], "u_dc_min": a[M.A_UDC_MIN],
-            "v": float(max(self.u[M.U_V], self.p[M.P_VMIN])),
-            "brake_request": int(self.u[M.U_BRREQ] > 0.5),  # the ECU's chopper request the plant applies
-        }
+        """The plant's truth now (before sensor noise): truth_columns of one record, as Python
+        floats (ints for the labels and flags)."""
+        return {k: v.item() for k, v in truth_columns(np.frombuffer(self.record(), RECORD)).items()}
+
+    def record(self) -> bytes:
+        """The state arrays as one RECORD: what truth() is computed from. A log keeps one every
+        10 ms and computes the truth of a chunk's records at once (truth_columns)."""
+        return self.x.tobytes() + self.aux.tobytes() + self.u.tobytes() + self.p.tobytes() + self.lg.tobytes()
 
     def labels(self) -> tuple[int, int, int]:
         """(stage, quadrant, regen) of truth(), without building it."""
-        s, q, r = self.aux[M.A_STAGE:M.A_STAGE + 3].tolist()  # A_STAGE, A_QUAD, A_REGEN in a row
+        s, q, r = self._labels.tolist()
         return int(s), int(q), int(r)
+
+    def labels_key(self) -> bytes:
+        """The labels' raw bytes: equal while labels() is (the log tests it every period)."""
+        return self._labels.tobytes()
 
     def ledger(self, since: np.ndarray | None = None) -> Ledger:
         return Ledger.from_arrays(self.lg, since)
@@ -314,3 +308,36 @@ class Plant:
 
 
 _LEDGER_FIELDS = tuple(f.name for f in fields(Ledger))
+
+# Plant.record(): the state arrays one after the other, N of them one structured array
+RECORD = np.dtype([("x", "<f8", (M.N_X,)), ("aux", "<f8", (M.N_AUX,)), ("u", "<f8", (M.N_U,)),
+                   ("p", "<f8", (M.N_P,)), ("lg", "<f8", (M.N_L,))])
+_TRUTH_X = {"u_dc": M.X_UDC, "i_d": M.X_ID, "i_q": M.X_IQ, "delta_f": M.X_DELTA, "ddelta_f": M.X_DDELTA}
+_TRUTH_AUX = {
+    "T_e": M.A_TE, "tau_a": M.A_TAU_A, "M_zv": M.A_MZV, "M_A": M.A_MA, "tau_f": M.A_TF, "alpha_f": M.A_ALPHA_F,
+    "a_y": M.A_AY, "P_SAT": M.A_PSAT, "P_SAT_ava": M.A_PEQ14, "P_ac": M.A_PAC, "P_dc": M.A_PDC,
+}
+_TRUTH_AUX2 = {"P_inv": M.A_PINV, "P_R": M.A_PR, "duty": M.A_DUTY, "i_src": M.A_ISRC, "u_d": M.A_UD,
+               "u_q": M.A_UQ, "i_d_ref": M.A_IDREF, "i_q_ref": M.A_IQREF}
+_TRUTH_INT = {"stage": M.A_STAGE, "quadrant": M.A_QUAD, "regen": M.A_REGEN, "overspeed": M.A_OVERSPEED,
+              "diode": M.A_DIODE, "v_sat": M.A_VSAT}
+
+
+def truth_columns(r: np.ndarray) -> dict[str, np.ndarray]:
+    """Plant.truth() of N records (RECORD) at once, the one definition of its keys: N values a
+    key, float64 (int64 for the labels and flags), in truth()'s order."""
+    x, a, u, p = r["x"], r["aux"], r["u"], r["p"]
+    out: dict[str, np.ndarray] = {"t": r["lg"][:, M.L_T]}
+    out.update({k: x[:, i] for k, i in _TRUTH_X.items()})
+    out["omega_m"] = p[:, M.P_KAPPA] * x[:, M.X_DDELTA]
+    out["beta"], out["r"] = x[:, M.X_BETA], x[:, M.X_R]
+    out.update({k: a[:, i] for k, i in _TRUTH_AUX.items()})
+    back = -a[:, M.A_PDC]
+    out["P_rec"] = np.where(0.0 > back, 0.0, back)  # max(-P_dc, 0.0), -0.0 and NaN as max keeps them
+    out.update({k: a[:, i] for k, i in _TRUTH_AUX2.items()})
+    out.update({k: a[:, i].astype(np.int64) for k, i in _TRUTH_INT.items()})
+    out["u_dc_max"], out["u_dc_min"] = a[:, M.A_UDC_MAX], a[:, M.A_UDC_MIN]
+    v, v_min = u[:, M.U_V], p[:, M.P_VMIN]
+    out["v"] = np.where(v_min > v, v_min, v)  # max(v, v_min)
+    out["brake_request"] = (u[:, M.U_BRREQ] > 0.5).astype(np.int64)  # the ECU's chopper request the plant applies
+    return out

@@ -83,6 +83,8 @@ TOPIC_PACING = "/pacing"
 TOPIC_EVENTS = "/events"
 TOPIC_LOG = "/log"  # the events again as foxglove.Log: Foxglove's Log panel
 
+TRUTH_TITLE = "sbw_hil.PlantTruth"
+TRUTH_DESCRIPTION = "Plant states and powers before sensor noise (Plant.truth())."
 LABEL_KEYS = ("stage", "quadrant", "regen")  # Plant.truth() keys mirrored on /plant/labels
 
 VERSION_PACKAGES = (
@@ -356,6 +358,12 @@ class _Channel:
         self.live_from = 0  # pending rows already published live
         self.live_blocks = 0  # and blocks
         self.width = 0  # write(): the number of keys of the first record
+        # recorder(): raw records (bytes of one dtype) and their log times, turned into a block of
+        # columns by `columns` a chunk at a time
+        self.raw: list[bytes] = []
+        self.raw_t: list[float] = []
+        self.raw_dtype: np.dtype | None = None
+        self.columns: Callable[[np.ndarray], Mapping[str, np.ndarray]] | None = None
         self.own_t = False
         self.get: Callable[[Mapping[str, Any]], tuple] = tuple
 
@@ -374,10 +382,11 @@ class _Channel:
             return epoch_ns + np.rint(t * 1e9).astype(np.int64), rows
         cols: dict[str, Any] = dict(zip(self.keys, _transpose(rows, len(self.keys)))) if rows else {}
         blocks = self.blocks[block_start:]
-        if blocks:  # columns derived a chunk at a time (decoded signals), after the rows
+        if blocks:  # columns derived a chunk at a time (decoded signals, records), after the rows
             parts = ([{k: np.asarray(v) for k, v in cols.items()}] if rows else []) + blocks
             cols = {k: np.concatenate([p[k] for p in parts]) for k in self.keys}
-            t = np.concatenate([t] + [b["t"] for b in blocks]) if rows else np.concatenate([b["t"] for b in blocks])
+            times = [b.get(LOG_T, b["t"]) for b in blocks]  # a block's log times, if not its t
+            t = np.concatenate([t, *times]) if rows else np.concatenate(times)
         ns = epoch_ns + np.rint(t * 1e9).astype(np.int64)
         return ns, self.layout.encode(ns, cols)
 
@@ -396,7 +405,23 @@ class _Channel:
 
     @property
     def pending(self) -> bool:
-        return bool(self.rows or self.blocks or self.n)
+        return bool(self.rows or self.blocks or self.n or self.raw)
+
+    def derive(self) -> None:
+        """The raw records so far into one block of columns (recorder())."""
+        if not self.raw:
+            return
+        rec = np.frombuffer(b"".join(self.raw), dtype=self.raw_dtype)
+        cols = dict(self.columns(rec))  # type: ignore[misc]
+        if set(cols) != set(self.keys):
+            raise ValueError(f"{self.topic}: the record columns {sorted(cols)} are not the channel's keys")
+        cols[LOG_T] = np.array(self.raw_t, dtype=np.float64)
+        self.blocks.append(cols)
+        self.raw.clear()
+        self.raw_t.clear()
+
+
+LOG_T = "_log_t"  # a block's log times (run-clock s), where they are not its "t" column
 
 
 def _transpose(rows: list[tuple], width: int) -> list[list[Any]]:
@@ -924,7 +949,11 @@ class RunLogger:
                     raise ValueError(f"{topic}: keys {sorted(extra)} not in the channel's first record") from None
                 ch.rows.append((_float(record.get("t", t)), *(_float(record.get(k)) for k in ch.keys[1:])))
             size = ch.size
-        ch.times.append(t)
+            if ch.columns is not None:  # a recorder's channel: after its records, as a block of one
+                ch.derive()
+                ch.blocks.append({LOG_T: np.array([t]), **{k: np.array([v]) for k, v in zip(ch.keys, ch.rows.pop())}})
+        if ch.columns is None:
+            ch.times.append(t)
         self._records_other += 1
         self._t_other = max(self._t_other, t)
         self._added(size)
@@ -946,11 +975,55 @@ class RunLogger:
         ch.get = (lambda r: (r[names[0]],)) if len(names) == 1 else itemgetter(*names)
         return ch
 
+    def recorder(self, topic: str, first: bytes, columns: Callable[[np.ndarray], Mapping[str, np.ndarray]],
+                 dtype: np.dtype, *, title: str = "", description: str = "") -> Callable[[float, bytes], None]:
+        """add(t, record): a record of `dtype` (its bytes) on `topic`, for state arrays logged
+        often: `columns` turns a chunk's records into the channel's columns at once (N records
+        in, key -> N values out), where write() would take a dict each time. The channel is
+        write()'s for the values of `first` (a record: its keys and their types); write() on it
+        still works, each of its records then a block of its own."""
+        dtype = np.dtype(dtype)
+        sample = {k: np.asarray(v)[0].item() for k, v in columns(np.frombuffer(first, dtype)).items()}
+        ch = self._channels.get(topic)
+        if ch is None:
+            ch = self._numeric_channel(topic, title or f"sbw_hil{topic.replace('/', '.')}", sample, description)
+        if ch.layout is None or ch.keys != ("t", *(k for k in sample if k != "t")) or ch.times \
+                or (ch.columns is not None and ch.columns is not columns):
+            raise ValueError(f"{topic}: already holds records of other keys")
+        ch.columns, ch.raw_dtype = columns, dtype
+        raw, raw_t, size, itemsize = ch.raw, ch.raw_t, ch.size, ch.raw_dtype.itemsize
+
+        def add(t: float, record: bytes) -> None:
+            if self._closed or self.failure is not None:
+                self._refuse()
+            if not t >= 0.0:
+                raise ValueError(f"log time {t!r} s is negative")
+            if len(record) != itemsize:
+                raise ValueError(f"{topic}: a record of {len(record)} bytes, its dtype has {itemsize}")
+            raw.append(record)
+            raw_t.append(t)
+            self._records_other += 1
+            if t > self._t_other:
+                self._t_other = t
+            self._added(size)
+
+        return add
+
+    def _derive_records(self) -> None:
+        for ch in self._channels.values():
+            if ch.raw:
+                ch.derive()
+
+    def truth_recorder(self, first: bytes, columns: Callable[[np.ndarray], Mapping[str, np.ndarray]],
+                       dtype: np.dtype) -> Callable[[float, bytes], None]:
+        """recorder() on /plant/truth: the plant's records (plant_rt's Plant.record(), RECORD and
+        truth_columns). /plant/labels then takes labels() calls of its own."""
+        return self.recorder(TOPIC_TRUTH, first, columns, dtype, title=TRUTH_TITLE, description=TRUTH_DESCRIPTION)
+
     def truth(self, t: float, values: Mapping[str, object]) -> None:
         """Plant truth (Plant.truth(): values before sensor noise) on /plant/truth; stage,
         quadrant and regen changes also go to /plant/labels."""
-        self.write(TOPIC_TRUTH, t, values, title="sbw_hil.PlantTruth",
-                   description="Plant states and powers before sensor noise (Plant.truth()).")
+        self.write(TOPIC_TRUTH, t, values, title=TRUTH_TITLE, description=TRUTH_DESCRIPTION)
         self.labels(t, values.get("stage"), values.get("quadrant"), values.get("regen"))
 
     def labels(self, t: float, stage: object, quadrant: object, regen: object) -> None:
@@ -1044,6 +1117,7 @@ class RunLogger:
         if self.failure is not None:
             raise self.failure
         self._derive_decoded()
+        self._derive_records()
         if self._live is not None:
             self._publish_live()
         try:
@@ -1056,6 +1130,7 @@ class RunLogger:
         """What was logged since the last publication, to the live view, message by message."""
         self._live_due = self._clock() + LIVE_INTERVAL_S
         self._derive_decoded()
+        self._derive_records()
         for ch in list(self._channels.values()):
             if len(ch.rows) + ch.n <= ch.live_from and len(ch.blocks) <= ch.live_blocks:
                 continue

@@ -14,6 +14,7 @@ import can
 from hil.contract import Contract
 from hil.driver import Observer, RunClock
 from hil.errors import LogError
+from plant_rt.plant import RECORD, truth_columns
 
 from ._export import SUFFIXES, TeeWriter
 from ._mcap import REALTIME_OPTIONS, RunLogger
@@ -102,7 +103,8 @@ class LogObserver(Observer):
         self._node: Any = None
         self._every = 1
         self._truth_every = 1
-        self._labels: tuple = ()
+        self._labels = b""  # the plant's labels_key() at the last /plant/labels record
+        self._truth: Any = None
         self._idle = not clock.lockstep or live is not None
 
     def on_start(self, node: Any, ecu: Any = None) -> None:
@@ -110,6 +112,10 @@ class LogObserver(Observer):
         self._every = max(1, int(round(TRUTH_EVERY_S / node.period)))
         self._ledger_every = max(1, int(round(LEDGER_EVERY_S / node.period)))
         self._truth_every = 1 if self.level == "full" else self._every
+        if self.level != "frames":  # the truth as the plant's raw records, computed a chunk at a time
+            plant = node.plant
+            self._truth = self.logger.truth_recorder(plant.record(), truth_columns, RECORD)
+            self._record, self._labels_key = plant.record, plant.labels_key
 
     def on_frame(self, direction: str, msg: can.Message) -> None:
         m = msg  # with python-can files alongside (without: the logger's appender, bound in __init__)
@@ -120,13 +126,12 @@ class LogObserver(Observer):
     def after_period(self, node: Any) -> None:
         t, logger, k = node.t, self.logger, node.k
         if self.level != "frames":
+            key = self._labels_key()
+            if key != self._labels:  # a change: the logger's /plant/labels record
+                self._labels = key
+                logger.labels(t, *node.plant.labels())
             if k % self._truth_every == 0:
-                logger.truth(t, node.plant.truth())
-            else:
-                labels = node.plant.labels()
-                if labels != self._labels:  # a change: the logger's /plant/labels record
-                    self._labels = labels
-                    logger.labels(t, *labels)
+                self._truth(t, self._record())
         if k % self._ledger_every == 0:
             logger.ledger(t, node.plant.ledger())
         if k % self._every == 0 and node.ecu_status and self.level != "frames":

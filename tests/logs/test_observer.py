@@ -135,3 +135,58 @@ def test_a_real_run_log_is_valid_in_every_channel_and_one_bus(tmp_path: Path) ->
     e2e = log.decoded("EcuCommand")["e2e"]
     assert e2e[0] == "INITIAL" and set(e2e[1:]) == {"OK"}  # the receiver's status of frames on the bus
     assert any(m["level"] == 3 for m in log.records("/log"))  # the fault as a foxglove.Log warning
+
+
+def test_every_label_change_is_logged_also_next_to_a_truth_record(tmp_path: Path, contract) -> None:
+    """/plant/labels gets a record at every change of the plant's labels, period by period: also
+    a change that a truth period's record saw and that went back the period after (the
+    observer once compared with the labels of its last own record and missed the way back).
+    /plant/truth holds the plant's records, computed a chunk at a time, one every 10 ms."""
+    from plant_rt import model as M
+    from plant_rt.plant import Plant
+
+    class Node:  # what the observer reads of a plant node
+        period, ecu_status, k = 1e-3, {}, 0
+        plant = Plant(jit=False)
+
+        @property
+        def t(self) -> float:
+            return self.k * self.period
+
+    node, obs = Node(), observer(tmp_path / "run.mcap", contract)
+    obs.on_start(node)
+    # truth records at periods 0, 10 and 20; at 10 and 20 a change that goes back a period later
+    stages = [0] * 10 + [2, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0, 1, 1]
+    for k, stage in enumerate(stages):
+        node.k = k
+        node.plant.aux[M.A_STAGE] = stage
+        node.plant.lg[M.L_T] = node.t
+        obs.after_period(node)
+    obs.close()
+    log = open_log(tmp_path / "run.mcap")
+    labels = log.read(["/plant/labels"])["/plant/labels"]
+    changes = [(round(t * 1e3), s) for t, s in zip(labels["t"], labels["stage"])]
+    assert changes == [(0, 0), (10, 2), (11, 0), (14, 1), (20, 0), (21, 1)]
+    truth = log.truth()
+    assert [round(t * 1e3) for t in truth["t"]] == [0, 10, 20] and list(truth["stage"]) == [0, 2, 0]
+
+
+def test_a_runs_labels_agree_with_its_truth(tmp_path: Path) -> None:
+    """In a real run's log (6 s of Fig. 8's cycles), /plant/labels read as a step function gives
+    at every /plant/truth record that record's stage, quadrant and regen: the labels tested
+    every period and the truth computed from the plant's records a chunk at a time agree."""
+    import dataclasses
+
+    import numpy as np
+
+    from hil.plans import RunOptions, load_plan, run_plan
+
+    plan = load_plan(Path(__file__).resolve().parents[2] / "test_plans/paper/fig8_cyclic_60s.yaml")
+    plan = dataclasses.replace(plan, duration=6.0, controllers=plan.controllers[:1], assertions=())
+    run = run_plan(plan, RunOptions(log_dir=tmp_path)).runs[0]
+    log = open_log(run.log)
+    truth, labels = log.truth(), log.read(["/plant/labels"])["/plant/labels"]
+    assert len(labels["t"]) > 10 and len(truth["t"]) == 600  # the labels moved
+    at = np.searchsorted(labels["t"], truth["t"], side="right") - 1  # the label record in force
+    for key in ("stage", "quadrant", "regen"):
+        assert (np.asarray(labels[key])[at] == truth[key]).all(), key

@@ -1,13 +1,16 @@
-"""Plant.truth() and Plant.labels() read the arrays as lists (the log takes the truth every
-10 ms): the same values, bit for bit and of the same types, as reading each numpy item."""
+"""Plant.truth() (truth_columns of one Plant.record()) and Plant.labels(): the same values, bit
+for bit and of the same types, as reading each numpy item; truth_columns of many records (how
+the log computes a chunk's truth) the same as truth() of each."""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from plant_rt import model as M
 from plant_rt.params import PlantParams
-from plant_rt.plant import Plant
+from plant_rt.plant import RECORD, Plant, truth_columns
 
 # truth()'s keys on the state arrays, read item by item as plain floats (ints for the labels)
 _AUX = {"T_e": M.A_TE, "tau_a": M.A_TAU_A, "M_zv": M.A_MZV, "M_A": M.A_MA, "tau_f": M.A_TF,
@@ -36,7 +39,7 @@ def test_truth_and_labels_equal_the_arrays_read_item_by_item():
     plant = Plant(PlantParams())
     plant.reset(delta0=math.radians(8.0))  # the SAT returns the wheel: the labels change on the way
     plant.set_vehicle_speed(30 / 3.6)
-    seen = set()
+    seen, records, truths = set(), [], []
     for k in range(600):
         plant.command_current(0.0 if k < 300 else -3.0)
         plant.advance(10)
@@ -46,4 +49,11 @@ def test_truth_and_labels_equal_the_arrays_read_item_by_item():
             assert type(got[key]) is type(value) and (got[key] == value or math.isnan(value) and math.isnan(got[key])), key
         assert plant.labels() == (got["stage"], got["quadrant"], got["regen"])
         seen.add(plant.labels())
+        records.append(plant.record())
+        truths.append(got)
     assert len(seen) > 1  # the labels moved
+    columns = truth_columns(np.frombuffer(b"".join(records), RECORD))
+    assert list(columns) == list(truths[0])  # truth()'s keys, in its order
+    for key, col in columns.items():
+        assert col.dtype == (np.int64 if type(truths[0][key]) is int else np.float64), key
+        assert np.array_equal(col, [t[key] for t in truths], equal_nan=True), key
