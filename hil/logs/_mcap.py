@@ -29,9 +29,11 @@ import json
 import math
 import os
 import platform
+import queue
 import socket
 import struct
 import sys
+import threading
 import time
 import zlib
 from collections import defaultdict
@@ -317,6 +319,45 @@ class _DirectFile:
 
 
 
+class _Writer:
+    """The log's writes on a thread of their own, in the order they were asked for: a chunk's
+    compression, CRC and write run there (zstd, zlib and os.write release the GIL), beside the
+    run loop when a core is free. A job that fails is given to `failed` (it raised OSError or a
+    bug); the jobs after it are dropped. At most two chunks wait: memory stays bounded."""
+
+    def __init__(self, failed: Callable[[BaseException], None]) -> None:
+        self._jobs: queue.Queue[Callable[[], None] | None] = queue.Queue(maxsize=2)
+        self._failed = failed
+        self._broken = False
+        self._thread = threading.Thread(target=self._run, name="sbw-hil-log-writer", daemon=True)
+        self._thread.start()
+
+    def submit(self, job: Callable[[], None]) -> None:
+        self._jobs.put(job)
+
+    def _run(self) -> None:
+        while True:
+            job = self._jobs.get()
+            try:
+                if job is None:
+                    return
+                if not self._broken:
+                    job()
+            except BaseException as e:  # noqa: BLE001 - handed to the logger, which raises it
+                self._broken = True
+                self._failed(e)
+            finally:
+                self._jobs.task_done()
+
+    def drain(self) -> None:
+        """Return once every job asked for so far is done (or dropped)."""
+        self._jobs.join()
+
+    def stop(self) -> None:
+        self._jobs.put(None)
+        self._thread.join()
+
+
 # ---------------------------------------------------------------------------- channels
 
 _REC_HEAD = struct.Struct("<BQ")
@@ -472,6 +513,10 @@ class RunLogger:
     published there (at least every LIVE_INTERVAL_S of wall time, from idle()). path None: no
     file, only the live view. digest: gather what hil report reads (hil.logs.Digest) from each
     chunk as it is written and attach it at close (docs/logs.md, "The report digest").
+    write_thread: compress and write the chunks on a thread of their own (_Writer), beside the
+    caller when a core is free (not with defer_chunks: a realtime loop builds them in its slack).
+    A failed write is then raised by the next call (a record, flush(), close()); flush() returns
+    once everything is on disk, as without it.
     """
 
     def __init__(
@@ -492,6 +537,7 @@ class RunLogger:
         live: Any = None,
         message_indexes: bool = False,
         digest: bool = True,
+        write_thread: bool = False,
     ) -> None:
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression {compression!r}: use one of {', '.join(COMPRESSIONS)}")
@@ -555,9 +601,11 @@ class RunLogger:
         self._frames_done = self._frames_rx_done = 0
         self._records_other = 0  # records other than frames
         self.flush_count = 0  # chunks written
+        self._chunks_built = 0  # chunks handed to the write
         self.frames_flushed = 0  # frames_logged as of the last chunk written
         self.records_flushed = 0
         self._t_other = 0.0  # run-clock s of the last record other than a frame
+        self._writer: _Writer | None = None  # started after the header, metadata and attachments
         self._t_frames = 0.0  # of the last frame in a chunk already written
         self._stats = Statistics(message_count=0, schema_count=0, channel_count=0, attachment_count=0,
                                  metadata_count=0, chunk_count=0, message_start_time=0, message_end_time=0,
@@ -567,6 +615,8 @@ class RunLogger:
         self._attachment_indexes: list[AttachmentIndex] = []
         self._crc = 0  # data section CRC
         self._start(metadata, attachments or {})
+        if write_thread and self._stream is not None and not defer_chunks:  # realtime: idle() writes
+            self._writer = _Writer(self._write_failed)
         self._flush_due = self._clock() + self.flush_interval_s
         self._live_due = self._clock() + LIVE_INTERVAL_S
 
@@ -615,23 +665,54 @@ class RunLogger:
     def _pos(self) -> int:
         return self._stream.pos if self._stream is not None else 0
 
+    def _write(self, job: Callable[[], None]) -> None:
+        """A write (it emits records and notes where they went): on the writer thread, after
+        the ones before it, or here and now without one (it raises OSError then)."""
+        if self._writer is not None:
+            self._writer.submit(job)
+        else:
+            job()
+
+    def _write_failed(self, e: BaseException) -> None:
+        """The writer thread's failed job: the log's failure, raised by the next call."""
+        if isinstance(e, OSError):
+            self._fail(e)
+        elif self.failure is None:
+            self.failure = LogError(f"log {self.path}: {type(e).__name__}: {e}")
+
+    def _stop_writer(self) -> None:
+        """Every write asked for done; from here on writes are made at once."""
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.stop()
+
     def _metadata(self, name: str, record: dict[str, str]) -> None:
         b = RecordBuilder()
         Metadata(name=name, metadata=record).write(b)
-        data, offset = b.end(), self._pos()
-        self._emit(data)
-        self._stats.metadata_count += 1
-        self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(data), name=name))
+        data = b.end()
+
+        def job() -> None:
+            offset = self._pos()
+            self._emit(data)
+            self._stats.metadata_count += 1
+            self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(data), name=name))
+
+        self._write(job)
 
     def _attachment(self, a: Attachment) -> None:
         b = RecordBuilder()
         a.write(b)
-        data, offset = b.end(), self._pos()
-        self._emit(data)
-        self._stats.attachment_count += 1
-        self._attachment_indexes.append(AttachmentIndex(
-            offset=offset, length=len(data), create_time=a.create_time, log_time=a.log_time,
-            data_size=len(a.data), name=a.name, media_type=a.media_type))
+        data = b.end()
+
+        def job() -> None:
+            offset = self._pos()
+            self._emit(data)
+            self._stats.attachment_count += 1
+            self._attachment_indexes.append(AttachmentIndex(
+                offset=offset, length=len(data), create_time=a.create_time, log_time=a.log_time,
+                data_size=len(a.data), name=a.name, media_type=a.media_type))
+
+        self._write(job)
 
     def _channel(self, topic: str, layout: Layout, keys: tuple[str, ...] | None = None,
                  metadata: Mapping[str, str] | None = None) -> _Channel:
@@ -711,7 +792,7 @@ class RunLogger:
         """After each record: build a chunk when it is full, or when a flush is due."""
         self._pending += size
         if self._pending_bytes() >= self._limit or self._clock() >= self._flush_due + self._grace:
-            self.flush()
+            self._flush(wait=False)
 
     def idle(self) -> None:
         """Call where the loop has slack (after the tick's work, before it waits). With
@@ -1111,7 +1192,13 @@ class RunLogger:
     # ------------------------------------------------------------------ chunks
 
     def flush(self) -> None:
-        """Build and write the chunk of everything logged since the last one."""
+        """Build and write the chunk of everything logged since the last one; return once it is
+        on disk (with everything asked for before it)."""
+        self._flush(wait=True)
+
+    def _flush(self, wait: bool) -> None:
+        """Build the chunk; its write goes to the writer thread if there is one (wait: and is
+        waited for). Raises the log's failure, this write's or an earlier one's."""
         if self._closed:
             return
         if self.failure is not None:
@@ -1124,6 +1211,10 @@ class RunLogger:
             self._write_chunk()
         except OSError as e:
             raise self._fail(e) from None
+        if wait and self._writer is not None:
+            self._writer.drain()
+        if self.failure is not None:
+            raise self.failure
         self._flush_due = self._clock() + self.flush_interval_s
 
     def _publish_live(self) -> None:
@@ -1184,6 +1275,28 @@ class RunLogger:
             self._stats.message_count += n
             ch.count += n
         data = b"".join(blocks)
+        self._chunks_built += 1
+        done = (self._chunks_built, self.frames_logged, self.records_logged)
+        self._write(lambda: self._write_built(declare, data, start, end, indexes, done))
+        fr = self._frames
+        if fr.n:
+            packed = fr.packed()
+            self._frames_rx_done += int(np.count_nonzero(packed["is_rx"]))
+            self._t_frames = float(packed["t"][-1])
+            self._frames_done += fr.n
+            del packed  # a view of the buffer: it would pin its size
+        for ch in pending:
+            ch.times.clear()
+            ch.rows.clear()
+            ch.blocks.clear()
+            ch.n = 0
+            ch.live_from = ch.live_blocks = 0
+        self._pending = self._decoded_from = 0
+
+    def _write_built(self, declare: bytes, data: bytes, start: int, end: int,
+                     indexes: list[tuple[_Channel, np.ndarray, np.ndarray]], done: tuple[int, int, int]) -> None:
+        """A built chunk's records (the channels it declares first, its message indexes after
+        it) compressed and written, its index noted; done: the counters as of this chunk."""
         compressed = self._zstd.compress(data) if self._zstd is not None else data
         chunk = Chunk(compression=self.compression if self._zstd is not None else "", data=compressed,
                       message_start_time=start, message_end_time=end,
@@ -1217,23 +1330,7 @@ class RunLogger:
         st.message_start_time = start if st.chunk_count == 0 else min(st.message_start_time, start)
         st.message_end_time = max(st.message_end_time, end)
         st.chunk_count += 1
-        fr = self._frames
-        if fr.n:
-            packed = fr.packed()
-            self._frames_rx_done += int(np.count_nonzero(packed["is_rx"]))
-            self._t_frames = float(packed["t"][-1])
-            self._frames_done += fr.n
-            del packed  # a view of the buffer: it would pin its size
-        for ch in pending:
-            ch.times.clear()
-            ch.rows.clear()
-            ch.blocks.clear()
-            ch.n = 0
-            ch.live_from = ch.live_blocks = 0
-        self._pending = self._decoded_from = 0
-        self.flush_count += 1
-        self.frames_flushed = self.frames_logged
-        self.records_flushed = self.records_logged
+        self.flush_count, self.frames_flushed, self.records_flushed = done
 
     def _feed_digest(self, ch: _Channel, ns: np.ndarray, payloads: Any) -> None:
         """A chunk's messages of one channel to the digest. A digest that fails is dropped (the
@@ -1261,6 +1358,7 @@ class RunLogger:
             pass  # self.failure, from the last chunk
         finally:
             self._closed = True
+            self._stop_writer()
             self._release(self.failure)
         if self.failure is not None and not failed:
             raise self.failure
@@ -1269,6 +1367,7 @@ class RunLogger:
         if error is not None:
             self.event(self._last_t, "log_aborted", f"{type(error).__name__}: {error}")
         self.flush()
+        self._stop_writer()  # the rest is written here, in order
         self._metadata("run_end", {
             "frames_logged": str(self.frames_logged),
             "frames_tx": str(self.frames_tx),

@@ -84,9 +84,10 @@ class LogObserver(Observer):
         # the UTC instant of t = 0: the run's start (lockstep), the realtime clock's origin
         epoch = round(clock.clock0 * 1e9) if not clock.lockstep else time.time_ns()
         # realtime: smaller chunks, built in idle() in the tick's slack
+        # lockstep: the chunks compressed and written on a thread beside the loop
         self.logger = RunLogger(path, metadata=metadata, attachments=attachments, contract=contract,
                                 epoch_ns=epoch, decode_frames=decoded and level != "frames", live=live,
-                                **({} if clock.lockstep else REALTIME_OPTIONS))
+                                **({"write_thread": True} if clock.lockstep else REALTIME_OPTIONS))
         self.path = path
         try:
             self.tee = TeeWriter(self.logger, {f: path.with_suffix(SUFFIXES[f]) for f in also}) \

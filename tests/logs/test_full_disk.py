@@ -90,6 +90,25 @@ def test_full_disk_in_a_record_is_one_log_error(tmp_path: Path, monkeypatch: pyt
     assert open_log(path).truncated_bytes == 0  # the half-written chunk was cut off
 
 
+def test_full_disk_on_the_write_thread_is_one_log_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The same with the chunks written on the writer thread (write_thread=True, the runner's
+    lockstep logs): the failed write is raised by a later record call, once, and the log is cut
+    back to its last whole chunk; the counters say what reached the disk."""
+    disk = Disk(monkeypatch, capacity=120_000)
+    path = tmp_path / "full.mcap"
+    log = RunLogger(path, metadata={"plan": "full disk"}, chunk_size=16 * 1024, clock=FakeClock(), write_thread=True)
+    with pytest.raises(LogError) as caught:
+        log_frames(log, 20_000)
+    assert str(caught.value) == f"log {path}: {ENOSPC}"
+    with pytest.raises(LogError):
+        log.flush()
+    log.close(error=caught.value)
+    log.close()
+    assert disk.failures == 1 and log.closed and log.frames_flushed > 0
+    assert_prefix(path, log.frames_flushed)
+    assert open_log(path).truncated_bytes == 0
+
+
 def test_full_disk_at_close_is_one_log_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     disk = Disk(monkeypatch)
     disk.fill_at_close(monkeypatch)

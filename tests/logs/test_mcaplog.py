@@ -392,6 +392,47 @@ def test_flush_by_size(tmp_path: Path) -> None:
     validate(path)
 
 
+def test_the_write_thread_writes_what_the_caller_would(tmp_path: Path) -> None:
+    """write_thread=True: the same messages, metadata and attachments as written in the caller,
+    in the same order (a metadata record between chunks stays between them), and flush()
+    returns with everything on disk."""
+    logs = {}
+    for threaded in (False, True):
+        path = tmp_path / f"threaded-{threaded}.mcap"
+        log = RunLogger(path, metadata={"plan": "threaded"}, chunk_size=8 * 1024, clock=FakeClock(),
+                        epoch_ns=1_700_000_000_000_000_000, write_thread=threaded)
+        for k in range(3000):
+            log.frame(*frame_at(k))
+            if k % 10 == 0:
+                log.truth(k * 1e-3, truth_at(k))
+            if k == 1500:
+                log.add_metadata("halfway", {"k": str(k)})
+                log.flush()
+                assert open_log(path).frame_count == log.frames_flushed == k + 1  # on disk
+        log.event(3.0, "verdict", "pass")
+        log.close()
+        validate(path)
+        logs[threaded] = open_log(path)
+    a, b = logs[False], logs[True]
+    assert a.frames().tobytes() == b.frames().tobytes()
+    for key, col in a.truth().items():
+        np.testing.assert_array_equal(col, b.truth()[key])
+    assert a.events() == b.events() and a.metadata["halfway"] == b.metadata["halfway"] == {"k": "1500"}
+    seq = record_sequence(a.path)
+    assert seq == record_sequence(b.path) and sum(r.startswith("Chunk ") for r in seq) > 10
+    assert seq.index("Metadata halfway") < len(seq) - 5  # between the chunks, not at the end
+
+
+def record_sequence(path: Path) -> list[str]:
+    """The file's records in order: kind, and a metadata record's name or a chunk's size."""
+    from mcap.records import Chunk, Metadata
+    from mcap.stream_reader import StreamReader
+
+    with open(path, "rb") as f:
+        return [f"{type(r).__name__} {r.name if isinstance(r, Metadata) else r.uncompressed_size if isinstance(r, Chunk) else ''}"
+                for r in StreamReader(f, skip_magic=False, emit_chunks=True).records]
+
+
 def test_defer_chunks_writes_in_idle(tmp_path: Path) -> None:
     clock = FakeClock()
     path = tmp_path / "defer.mcap"
