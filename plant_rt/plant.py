@@ -83,29 +83,7 @@ class Ledger:
     @staticmethod
     def from_arrays(lg: np.ndarray, lg0: np.ndarray | None = None) -> "Ledger":
         """Ledger of the run so far, or of the window since the snapshot lg0."""
-        d = lg - lg0 if lg0 is not None else lg.copy()
-        if lg0 is None:
-            dE_C, dE_kin, dE_mag = lg[M.L_EC] - lg[M.L_EC0], lg[M.L_EK] - lg[M.L_EK0], lg[M.L_EM] - lg[M.L_EM0]
-        else:
-            dE_C, dE_kin, dE_mag = d[M.L_EC], d[M.L_EK], d[M.L_EM]
-        dE_C -= d[M.L_EC_STEP]  # a capacitance change is not an energy flow
-        sat, sat_abs = d[M.L_SAT_POS], d[M.L_SAT_NEG]
-        rhs = (dE_C + d[M.L_BAT] + d[M.L_LOAD] + d[M.L_CU] + d[M.L_FE] + d[M.L_INV] + d[M.L_MECH]
-               + d[M.L_R] + dE_kin + dE_mag + d[M.L_DIST])
-        residual = (sat - sat_abs) - rhs
-        gross, steer, E_R = d[M.L_GROSS], d[M.L_STEER], d[M.L_R]
-        net = gross - E_R
-        pct = lambda a, b: 100.0 * a / b if b > 0 else 0.0  # noqa: E731
-        return Ledger(
-            t=float(d[M.L_T]), E_SAT_ava=float(sat), E_SAT_abs=float(sat_abs), E_SAT_eq14=float(d[M.L_EQ14]),
-            dE_C=float(dE_C), E_bat=float(d[M.L_BAT]), E_L=float(d[M.L_LOAD]), E_cu=float(d[M.L_CU]),
-            E_Fe=float(d[M.L_FE]), E_inv=float(d[M.L_INV]), E_mech=float(d[M.L_MECH]), E_R=float(E_R),
-            dE_kin=float(dE_kin), dE_mag=float(dE_mag), E_dist=float(d[M.L_DIST]),
-            E_rec_gross=float(gross), E_steer=float(steer), E_rec_net=float(net),
-            eta_rec=pct(net, sat), eta_steer=pct(net, steer), capture_gross=pct(gross, steer),
-            residual=float(residual), residual_rel=float(abs(residual) / sat) if sat > 0 else math.nan,
-            bus_mismatch=float(d[M.L_BUSMISMATCH]), t_regen=float(d[M.L_REGEN_T]),
-        )
+        return Ledger(**{k: v.item() for k, v in ledger_columns(lg[None, :], lg0).items()})
 
     def as_dict(self) -> dict[str, float]:
         # flat floats: a shallow dict (dataclasses.asdict deep-copies, ~15x slower; the run log
@@ -139,6 +117,39 @@ class Ledger:
         out.append(f"{'eta_steer':<12} {self.eta_steer:>11.2f}%  E_rec_net / E_steer")
         out.append(f"{'residual_rel':<12} {100 * self.residual_rel:>11.5f}%  |residual| / E_SAT_ava")
         return "\n".join(out)
+
+
+def ledger_columns(lg: np.ndarray, lg0: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The Ledger of N ledger arrays at once, (N, N_L) in (a log's records, RECORD's "lg"), or
+    of each since the snapshot lg0: field -> N values, in the Ledger's order. The one
+    definition of its terms (Ledger.from_arrays is this for one array)."""
+    d = lg - lg0 if lg0 is not None else lg
+    if lg0 is None:
+        dE_C, dE_kin, dE_mag = lg[:, M.L_EC] - lg[:, M.L_EC0], lg[:, M.L_EK] - lg[:, M.L_EK0], lg[:, M.L_EM] - lg[:, M.L_EM0]
+    else:
+        dE_C, dE_kin, dE_mag = d[:, M.L_EC], d[:, M.L_EK], d[:, M.L_EM]
+    dE_C = dE_C - d[:, M.L_EC_STEP]  # a capacitance change is not an energy flow
+    sat, sat_abs = d[:, M.L_SAT_POS], d[:, M.L_SAT_NEG]
+    rhs = (dE_C + d[:, M.L_BAT] + d[:, M.L_LOAD] + d[:, M.L_CU] + d[:, M.L_FE] + d[:, M.L_INV] + d[:, M.L_MECH]
+           + d[:, M.L_R] + dE_kin + dE_mag + d[:, M.L_DIST])
+    residual = (sat - sat_abs) - rhs
+    gross, steer, E_R = d[:, M.L_GROSS], d[:, M.L_STEER], d[:, M.L_R]
+    net = gross - E_R
+    with np.errstate(divide="ignore", invalid="ignore"):  # the quotients are taken where b > 0 only
+        def pct(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+            return np.where(b > 0, 100.0 * a / b, 0.0)
+
+        residual_rel = np.where(sat > 0, np.abs(residual) / sat, math.nan)
+        return {
+            "t": d[:, M.L_T], "E_SAT_ava": sat, "E_SAT_abs": sat_abs, "E_SAT_eq14": d[:, M.L_EQ14],
+            "dE_C": dE_C, "E_bat": d[:, M.L_BAT], "E_L": d[:, M.L_LOAD], "E_cu": d[:, M.L_CU],
+            "E_Fe": d[:, M.L_FE], "E_inv": d[:, M.L_INV], "E_mech": d[:, M.L_MECH], "E_R": E_R,
+            "dE_kin": dE_kin, "dE_mag": dE_mag, "E_dist": d[:, M.L_DIST],
+            "E_rec_gross": gross, "E_steer": steer, "E_rec_net": net,
+            "eta_rec": pct(net, sat), "eta_steer": pct(net, steer), "capture_gross": pct(gross, steer),
+            "residual": residual, "residual_rel": residual_rel,
+            "bus_mismatch": d[:, M.L_BUSMISMATCH], "t_regen": d[:, M.L_REGEN_T],
+        }
 
 
 STAGE_NAMES = {0: "centred", 1: "I", 2: "II", 3: "III", 4: "IV"}

@@ -87,6 +87,8 @@ TOPIC_LOG = "/log"  # the events again as foxglove.Log: Foxglove's Log panel
 
 TRUTH_TITLE = "sbw_hil.PlantTruth"
 TRUTH_DESCRIPTION = "Plant states and powers before sensor noise (Plant.truth())."
+LEDGER_TITLE = "sbw_hil.Ledger"
+LEDGER_DESCRIPTION = "Energy ledger, J (eta, capture in %)."
 LABEL_KEYS = ("stage", "quadrant", "regen")  # Plant.truth() keys mirrored on /plant/labels
 
 VERSION_PACKAGES = (
@@ -1138,10 +1140,19 @@ class RunLogger:
 
     def ledger(self, t: float, ledger: Any, final: bool = False) -> None:
         """The energy ledger (a plant_rt Ledger or its as_dict()) on /plant/ledger; the runner
-        calls it every 50 ms and once with final=True at the end."""
+        calls it once with final=True at the end (and its ledger_recorder() every 50 ms)."""
         values = ledger if isinstance(ledger, Mapping) else ledger.as_dict()
-        self.write(TOPIC_LEDGER, t, {**values, "final": bool(final)},
-                   title="sbw_hil.Ledger", description="Energy ledger, J (eta, capture in %).")
+        self.write(TOPIC_LEDGER, t, {**values, "final": bool(final)}, title=LEDGER_TITLE, description=LEDGER_DESCRIPTION)
+
+    def ledger_recorder(self, first: bytes, columns: Callable[[np.ndarray], Mapping[str, np.ndarray]],
+                        dtype: np.dtype) -> Callable[[float, bytes], None]:
+        """recorder() on /plant/ledger: the plant's records (Plant.record(), RECORD, and
+        ledger_columns of their "lg"), each with final false; ledger(final=True) after them."""
+        def with_final(records: np.ndarray) -> dict[str, np.ndarray]:
+            return {**columns(records), "final": np.zeros(len(records), dtype=bool)}
+
+        return self.recorder(TOPIC_LEDGER, first, with_final, dtype, title=LEDGER_TITLE,
+                             description=LEDGER_DESCRIPTION)
 
     def ecu_status(self, t: float, values: Mapping[str, object]) -> None:
         """Controller internals the ECU reports (LESO disturbance, derating, state ...). With a

@@ -14,7 +14,7 @@ import can
 from hil.contract import Contract
 from hil.driver import Observer, RunClock
 from hil.errors import LogError
-from plant_rt.plant import RECORD, truth_columns
+from plant_rt.plant import RECORD, ledger_columns, truth_columns
 
 from ._export import SUFFIXES, TeeWriter
 from ._mcap import REALTIME_OPTIONS, RunLogger
@@ -61,6 +61,10 @@ def _fit(stem: str, room: int, log_dir: Path) -> str:
                        f"{PATH_MAX - 1} bytes)")
     digest = hashlib.sha256(raw).hexdigest()[:_HASH]
     return f"{raw[:room - _HASH - 1].decode(errors='ignore')}-{digest}"
+
+
+def _ledger_of_records(records: Any) -> dict[str, Any]:
+    return ledger_columns(records["lg"])
 
 
 LOG_LEVELS = ("frames", "default", "full")  # what a run logs besides frames and events: docs/logs.md
@@ -113,10 +117,13 @@ class LogObserver(Observer):
         self._every = max(1, int(round(TRUTH_EVERY_S / node.period)))
         self._ledger_every = max(1, int(round(LEDGER_EVERY_S / node.period)))
         self._truth_every = 1 if self.level == "full" else self._every
-        if self.level != "frames":  # the truth as the plant's raw records, computed a chunk at a time
-            plant = node.plant
-            self._truth = self.logger.truth_recorder(plant.record(), truth_columns, RECORD)
-            self._record, self._labels_key = plant.record, plant.labels_key
+        # the truth and the ledger as the plant's raw records, computed a chunk at a time
+        plant = node.plant
+        self._record, self._labels_key = plant.record, plant.labels_key
+        first = plant.record()
+        self._ledger = self.logger.ledger_recorder(first, _ledger_of_records, RECORD)
+        if self.level != "frames":
+            self._truth = self.logger.truth_recorder(first, truth_columns, RECORD)
 
     def on_frame(self, direction: str, msg: can.Message) -> None:
         m = msg  # with python-can files alongside (without: the logger's appender, bound in __init__)
@@ -126,15 +133,17 @@ class LogObserver(Observer):
 
     def after_period(self, node: Any) -> None:
         t, logger, k = node.t, self.logger, node.k
+        record = None  # the plant's record of this period, taken once for the truth and the ledger
         if self.level != "frames":
             key = self._labels_key()
             if key != self._labels:  # a change: the logger's /plant/labels record
                 self._labels = key
                 logger.labels(t, *node.plant.labels())
             if k % self._truth_every == 0:
-                self._truth(t, self._record())
+                record = self._record()
+                self._truth(t, record)
         if k % self._ledger_every == 0:
-            logger.ledger(t, node.plant.ledger())
+            self._ledger(t, record or self._record())
         if k % self._every == 0 and node.ecu_status and self.level != "frames":
             logger.ecu_status(t, dict(node.ecu_status))
         if self._idle:  # realtime: chunks in the slack; a live view: its messages every ~50 ms
