@@ -15,6 +15,7 @@ node.delta_cmd, node.hands_off, node.state, node.command and node.ecu_status.
 from __future__ import annotations
 
 import math
+import re
 import time
 from array import array
 from typing import Any, Callable, Iterable, Mapping
@@ -361,23 +362,24 @@ class EventEdges(Observer):
         self._prev = now
 
 
-# Each flag of EVENTS as an expression on the node after a period. Names: n the node; aux, u
-# the plant's arrays; counters its PlantStats; n_to its command timeout; U_br. A flag that counts
-# ("rise": a count's expression) is on in a period where the count grew since the period before.
-# Every flag is a Python bool: the arrays are read with .item(), a float, since a numpy item's
+# Each flag of EVENTS as an expression on the node after a period. Names: n the node; A[i] the
+# plant's aux[i] (the flags' span of aux is read as one list a period); u the plant's inputs;
+# counters its PlantStats; n_to its command timeout; U_br. A flag that counts ("rise": a count's
+# expression) is on in a period where the count grew since the period before. Every flag is a
+# Python bool: the arrays are read as Python floats (tolist, .item()), since a numpy item's
 # comparison gives a numpy bool, and comparing that with the False of a tuple of Python bools
 # costs ~1.5 us (numpy's comparison), where two bools compare by identity.
 _FLAGS: dict[str, tuple[str, str]] = {
     "safe_state": ("is", f"n.state == {SAFE_STATE}"),
     "cmd_timeout": ("is", "n.missed_periods >= n_to"),
     "e2e_error": ("rise", "e2e()"),
-    "overvoltage": ("is", f"aux.item({M.A_UDC_MAX}) > U_br"),
-    "overspeed": ("is", f"aux.item({M.A_OVERSPEED}) > 0.5"),
+    "overvoltage": ("is", f"A[{M.A_UDC_MAX}] > U_br"),
+    "overspeed": ("is", f"A[{M.A_OVERSPEED}] > 0.5"),
     "lockstep_timeout": ("rise", "counters.lockstep_timeouts"),
-    "diode_conduction": ("is", f"aux.item({M.A_DIODE}) > 0.5"),
+    "diode_conduction": ("is", f"A[{M.A_DIODE}] > 0.5"),
     "source_lost": ("is", f"u.item({M.U_SRCON}) < 0.5"),
-    "braking": ("is", f"aux.item({M.A_DUTY}) > 0.0"),
-    "regen": ("is", f"aux.item({M.A_REGEN}) > 0.5"),
+    "braking": ("is", f"A[{M.A_DUTY}] > 0.0"),
+    "regen": ("is", f"A[{M.A_REGEN}] > 0.5"),
     "derating": ("is", "bool(n.ecu_status.get('derating', 0))"),
     "controller_fault": ("is", f"n.ecu_status.get('controller_state', 0) == {CONTROLLER_FAULT}"),
 }
@@ -389,8 +391,13 @@ def flag_state(node: Any, ecu: Any, U_br: float, names: Iterable[str] = EVENTS) 
     env: dict[str, Any] = {"aux": node.plant.aux, "u": node.plant.u, "counters": node.counters,
                            "n_to": node.cmd_timeout_periods, "U_br": U_br, "e2e": e2e_errors(node, ecu)}
     lines, items = ["def state(n):"], []
+    reads = sorted({int(i) for name in names for i in re.findall(r"A\[(\d+)\]", _FLAGS[name][1])})
+    if reads:  # the span of aux the flags read, one list a period (a view made once): ~0.3 us for
+        env["span"] = node.plant.aux[reads[0]:reads[-1] + 1]  # all, where an .item() is ~0.2 each
+        lines.append("    A = span.tolist()")
     for j, name in enumerate(names):
         kind, expr = _FLAGS[name]
+        expr = re.sub(r"A\[(\d+)\]", lambda m: f"A[{int(m.group(1)) - reads[0]}]", expr)
         if kind == "is":
             items.append(expr)
         else:  # the count now against the period before's, kept in last{j}
