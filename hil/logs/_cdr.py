@@ -117,7 +117,7 @@ class Layout:
     def view(self, records: np.ndarray, offset: int) -> dict[str, np.ndarray]:
         """decode() without the copies: each field a view into `records`, C-contiguous (N, record
         size) uint8 rows with the payload at `offset`, so nothing is copied that is not used (a
-        frame's 64 data bytes) and the fields live as long as the rows do. No timestamp_ns: a
+        frame's data bytes) and the fields live as long as the rows do. No timestamp_ns: a
         message record carries its log time ahead of the payload."""
         key = (offset, records.shape[1])
         dtype = self._views.get(key)

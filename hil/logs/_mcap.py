@@ -518,7 +518,8 @@ class RunLogger:
     write_thread: compress and write the chunks on a thread of their own (_Writer), beside the
     caller when a core is free (not with defer_chunks: a realtime loop builds them in its slack).
     A failed write is then raised by the next call (a record, flush(), close()); flush() returns
-    once everything is on disk, as without it.
+    once everything is on disk, as without it. frame_width: data bytes a frame record holds, 64
+    (CAN FD, the default) or 8 (a classic CAN bus: smaller records; a longer frame is refused).
     """
 
     def __init__(
@@ -540,6 +541,7 @@ class RunLogger:
         message_indexes: bool = False,
         digest: bool = True,
         write_thread: bool = False,
+        frame_width: int = 64,
     ) -> None:
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression {compression!r}: use one of {', '.join(COMPRESSIONS)}")
@@ -571,9 +573,12 @@ class RunLogger:
         self._grace = self.flush_interval_s if defer_chunks else 0.0  # and here, unless idle() did
         self._bus_of: dict[object, int] = {}
         self.buses: list[str] = []
-        # uint8[64]: a CAN FD frame may arrive on an FD bus even where the contract has none;
-        # the 56 zero bytes of a classic frame cost ~1 byte after zstd
-        width = 64
+        # the frames' data bytes: 64 where a CAN FD frame may come (an FD bus, even where the
+        # contract has none), 8 on a classic bus (56 zero bytes a frame less to build, compress
+        # and CRC, and ~1.4x the periods a chunk)
+        if frame_width not in (8, 64):
+            raise ValueError(f"frame_width {frame_width!r}: 8 (classic CAN) or 64 (CAN FD)")
+        width = frame_width
         self._width = width
         self._frames = self._channel(TOPIC_FRAMES, _frames_layout(width),
                                      keys=tuple(f.name for f in FRAME_FIELDS) + ("data",))
@@ -858,15 +863,21 @@ class RunLogger:
         buf = ch.buf  # a bytearray that only grows (pack() extends it in place)
         clock, added = self._clock, self._added
 
+        width = self._width
+
         def add(direction: str, m: Any) -> None:
             if self._closed or self.failure is not None:
                 self._refuse()
             n, data = ch.n, m.data
-            if n >= cap:
+            length = len(data)
+            if n >= cap or length > width:
+                if length > width:  # never cut short: a log of classic CAN takes no CAN FD frame
+                    raise LogError(f"log {self.path}: frame 0x{m.arbitration_id:X} of {length} data bytes on a "
+                                   f"log of classic CAN frames ({width} bytes): run with a CAN FD bus (bus: fd: true)")
                 if (n + 1) * size > len(buf):
                     buf.extend(bytes(len(buf)))
             pack_into(buf, n * size, time_of(m), m.arbitration_id, bus, direction == "rx", m.is_extended_id, m.is_fd,
-                      m.is_error_frame, m.is_remote_frame, m.dlc, len(data), data)
+                      m.is_error_frame, m.is_remote_frame, m.dlc, length, data)
             ch.n = n + 1
             # a chunk when full; a flush due on the wall clock, tested every 64 frames
             if n >= cap or not n & 63 and clock() >= self._flush_due + self._grace:

@@ -78,11 +78,12 @@ class LogObserver(Observer):
     level: "frames" (frames, ledger, events), "default" (and the decoded signals of every frame,
     the plant truth every TRUTH_EVERY_S, the ECU's internals, the labels at every change) or
     "full" (the truth every period). bus: the python-can channel the frames travel on (the log
-    names it by logical_channel). path None: no file (a live view only)."""
+    names it by logical_channel); fd: it may carry CAN FD frames (else the log's frame records
+    hold 8 data bytes, not 64). path None: no file (a live view only)."""
 
     def __init__(self, path: Path | None, *, metadata: Mapping[str, Any], attachments: Mapping[str, bytes],
                  contract: Contract, clock: RunClock, also: tuple[str, ...] = (), decoded: bool = True,
-                 level: str = "default", bus: object = None, live: Any = None) -> None:
+                 level: str = "default", bus: object = None, live: Any = None, fd: bool = True) -> None:
         if level not in LOG_LEVELS:
             raise ValueError(f"log level {level!r}: use one of {', '.join(LOG_LEVELS)}")
         # the UTC instant of t = 0: the run's start (lockstep), the realtime clock's origin
@@ -91,6 +92,7 @@ class LogObserver(Observer):
         # lockstep: the chunks compressed and written on a thread beside the loop
         self.logger = RunLogger(path, metadata=metadata, attachments=attachments, contract=contract,
                                 epoch_ns=epoch, decode_frames=decoded and level != "frames", live=live,
+                                frame_width=64 if fd else 8,
                                 **({"write_thread": True} if clock.lockstep else REALTIME_OPTIONS))
         self.path = path
         try:

@@ -278,7 +278,7 @@ class RunLog:
                 cols = columns(recs, times)
             else:
                 rows = np.concatenate(parts) if len(parts) > 1 else np.ascontiguousarray(parts[0])
-                cols = layout.view(rows, 31)  # no copies: a frame's 64 data bytes are seldom used
+                cols = layout.view(rows, 31)  # no copies: a frame's data bytes are seldom used
                 cols = _legacy(topic, cols, self) if topic not in keep else cols
                 cols[LOG_TIME_COLUMN] = np.ndarray((len(rows),), "<i8", rows, 15, (rows.shape[1],))  # a view too
             yield topic, cols if topic not in keep else {k: v for k, v in cols.items() if k in keep[topic]}
@@ -393,7 +393,8 @@ class RunLog:
     def frames(self) -> np.ndarray:
         """Every logged frame as a structured array: timestamp f8 (the run's clock),
         log_time_ns i8, channel U (bus name), direction U2, id u4, is_extended/is_fd/is_error/
-        is_rtr ?, dlc u2, data u1[64] (unused bytes 0; format-1 logs: 8 unless a frame is longer)."""
+        is_rtr ?, dlc u2, data u1[N] (unused bytes 0): N the log's frame width, 64 where the bus
+        may carry CAN FD frames, 8 on a classic CAN bus (format-1 logs: 8 unless a frame is longer)."""
         cols = self.channel(TOPIC_FRAMES)
         if cols and "t" not in cols:  # format 1: JSON frames
             recs = list(self.iter_frames())

@@ -169,13 +169,18 @@ def effective_params(plan: Plan) -> PlantParams:
     return p
 
 
+def _fd(plan: Plan, opts: RunOptions, contract: Contract) -> bool:
+    """The run's bus carries CAN FD frames (its bus factory opens it so)."""
+    return bool(opts.bus_kwargs.get("fd", plan.bus.fd or contract.has_fd))
+
+
 def _bus_factory(plan: Plan, opts: RunOptions, contract: Contract) -> tuple[Callable[[], can.BusABC], str]:
     interface = opts.interface or plan.bus.interface
     channel = opts.channel or plan.bus.channel
     bitrate = opts.bitrate or plan.bus.bitrate
     if interface == "virtual":
         return virtual_bus_factory(channel or None, **opts.bus_kwargs), f"virtual:{channel or 'private'}"
-    kw = {"fd": plan.bus.fd or contract.has_fd, **opts.bus_kwargs}  # a contract with CAN FD frames needs an FD bus
+    kw = {"fd": _fd(plan, opts, contract), **opts.bus_kwargs}  # a contract with CAN FD frames needs an FD bus
 
     def factory() -> can.BusABC:
         return open_bus(interface, channel or None, bitrate=bitrate, **kw)
@@ -280,7 +285,7 @@ def _open_log(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract: Cont
     return LogObserver(path, metadata={**_metadata(plan, spec, params, contract, where, opts), "provenance": prov},
                        attachments=attachments, contract=contract, clock=clock, also=opts.also,
                        decoded=opts.log_decoded, level=opts.log_level, bus=opts.channel or plan.bus.channel,
-                       live=opts.live)
+                       live=opts.live, fd=_fd(plan, opts, contract))
 
 
 class _Stop:

@@ -169,8 +169,9 @@ def one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
 @pytest.mark.parametrize("when", ["run", "close"])
 def test_hil_run_on_a_full_disk_exits_2_with_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                        capsys: pytest.CaptureFixture[str], when: str) -> None:
-    # room for the header and the first 1 MiB chunk (~2 s at the default level), not the second
-    disk = Disk(monkeypatch, capacity=250_000 if when == "run" else None)
+    # room for the header and the first 1 MiB chunk (~2.9 s at the default level, classic CAN
+    # frame records), not the second
+    disk = Disk(monkeypatch, capacity=400_000 if when == "run" else None)
     if when == "close":
         disk.fill_at_close(monkeypatch)
     logs = tmp_path / "logs"

@@ -190,3 +190,35 @@ def test_a_runs_labels_agree_with_its_truth(tmp_path: Path) -> None:
     at = np.searchsorted(labels["t"], truth["t"], side="right") - 1  # the label record in force
     for key in ("stage", "quadrant", "regen"):
         assert (np.asarray(labels[key])[at] == truth[key]).all(), key
+
+
+@pytest.mark.parametrize("fd", [False, True])
+def test_a_runs_frame_records_hold_what_its_bus_can_carry(tmp_path: Path, fd: bool) -> None:
+    """A run on a classic CAN bus logs frame records of 8 data bytes; on a CAN FD bus (the plan's
+    bus: fd: true) of 64. The frames read back the same either way."""
+    import numpy as np
+
+    plan = write_plan(tmp_path, "width")
+    if fd:
+        plan.write_text(plan.read_text().replace("seed: 1\n", "seed: 1\nbus: {fd: true}\n"))
+    assert main(["run", str(plan), "--log-dir", str(tmp_path / "logs"), "--quiet"]) == 0
+    (path,) = (tmp_path / "logs").glob("*.mcap")
+    fr = open_log(path).frames()
+    assert fr.dtype["data"].shape == ((64,) if fd else (8,))
+    assert len(fr) > 500 and fr["dlc"].max() == 8 and fr["data"][:, :8].any()
+    past = np.arange(fr.dtype["data"].shape[0]) >= fr["dlc"][:, None]
+    assert not fr["data"][past].any()  # the bytes past a frame's length are 0
+
+
+def test_a_classic_can_log_refuses_a_longer_frame_in_one_line(tmp_path: Path, contract) -> None:
+    """The frame hook of a log of 8-byte records never cuts a frame short: a CAN FD frame there
+    is one LogError naming the log and the frame, and the log closes readable."""
+    import can
+
+    obs = LogObserver(tmp_path / "run.mcap", metadata={"plan": "observer"}, attachments={}, contract=contract,
+                      clock=RunClock(False, 0.0), fd=False)
+    obs.on_frame("rx", can.Message(arbitration_id=0x100, data=bytes(8), timestamp=1.0))
+    with pytest.raises(LogError, match=r"^log .*run\.mcap: frame 0x123 of 12 data bytes on a log of classic CAN"):
+        obs.on_frame("rx", can.Message(arbitration_id=0x123, data=bytes(12), is_fd=True, timestamp=1.0))
+    obs.close()
+    assert open_log(tmp_path / "run.mcap").frame_count == 1
