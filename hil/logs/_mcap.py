@@ -6,16 +6,20 @@ ROS 2 messages (schema encoding "ros2msg", message encoding "cdr") of one fixed 
 Foxglove and Lichtblick read both without a plugin. Topics, layouts, metadata and the loss bound on
 a kill are in docs/logs.md.
 
-Hot path: a record call appends one tuple to its channel's batch (~0.3 us); nothing is encoded
-per record. When the batch reaches `chunk_size` bytes, or `flush_interval_s` of wall time has
-passed, the whole chunk is built at once: each channel's messages are one numpy structured array
-(the CDR payloads inside the MCAP message records; message indexes only if asked), then zstd. The
-decoded channels are derived there too, from the frames, with the contract's codec and an E2E
-receiver per message (the AUTOSAR receiver status a receiving node would have seen). With
-defer_chunks=True chunks are built only in idle(), which a realtime loop calls in its slack.
+Hot path: a record call appends one tuple to its channel's batch (~0.3 us), a frame is packed
+into its record, a recorder() record is the bytes of state arrays (the plant's truth and ledger);
+nothing is encoded per record. When the batch reaches `chunk_size` bytes, or `flush_interval_s`
+of wall time has passed, the whole chunk is built at once: each channel's messages are one numpy
+structured array (the CDR payloads inside the MCAP message records; message indexes only if
+asked), then zstd. The decoded channels are derived there too, from the frames, with the
+contract's codec and an E2E receiver per message (the AUTOSAR receiver status a receiving node
+would have seen), and the recorders' columns from their records. With write_thread=True the
+compression and the write run on a thread of their own (_Writer); with defer_chunks=True chunks
+are built only in idle(), which a realtime loop calls in its slack.
 
 Durability: records not yet in a chunk are in memory; every write goes straight to the file
-descriptor, so a SIGKILL loses only the chunk in progress. close() (also on an exception through
+descriptor, so a SIGKILL loses only the chunk in progress (and, with the writer thread, the
+built chunks still waiting for it: at most two). close() (also on an exception through
 the context manager) writes the last chunk, the summary and the indexes. A write that fails (a
 full disk) raises one LogError naming the log; from then on nothing more is written, and close()
 cuts the file back to its last whole record so that open_log reads it up to its last chunk.
@@ -97,9 +101,10 @@ VERSION_PACKAGES = (
 )
 
 COMPRESSIONS = ("zstd", "none")
-# A 1 MiB chunk (mcap's own default) holds ~2 s of a 1 kHz run at the default level. The work
-# per chunk (decode and E2E a message at a time, compress) is mostly fixed: 256 KiB chunks cost
-# twice the CPU per frame (bench/log_overhead.py) and compress 6 % worse.
+# A 1 MiB chunk (mcap's own default) holds ~3 s of a 1 kHz run at the default level (classic
+# CAN frame records; ~2 s with CAN FD's 64 bytes). The work per chunk (decode and E2E a message
+# at a time, compress) is mostly fixed: 256 KiB chunks cost twice the CPU per frame
+# (bench/log_overhead.py) and compress 6 % worse.
 DEFAULT_CHUNK_SIZE = 1024 * 1024
 DEFAULT_COMPRESSION = "zstd"
 # Realtime runs: chunks built in idle(), in the tick's slack, and 4x smaller so one costs little.
