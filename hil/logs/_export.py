@@ -335,7 +335,7 @@ class TeeWriter:
     def close(self, error: BaseException | None = None) -> None:
         """Close the MCAP log and the export files: all of them, whatever fails. The first
         failure is raised, unless one was raised before (then the files are closed quietly)."""
-        failed = self.failure is not None or self.logger.failure is not None
+        failed = self.failure is not None or self.logger.failure_raised
         first: LogError | None = None
         try:
             self.logger.close(error)

@@ -19,10 +19,11 @@ are built only in idle(), which a realtime loop calls in its slack.
 
 Durability: records not yet in a chunk are in memory; every write goes straight to the file
 descriptor, so a SIGKILL loses only the chunk in progress (and, with the writer thread, the
-built chunks still waiting for it: at most two). close() (also on an exception through
-the context manager) writes the last chunk, the summary and the indexes. A write that fails (a
-full disk) raises one LogError naming the log; from then on nothing more is written, and close()
-cuts the file back to its last whole record so that open_log reads it up to its last chunk.
+built chunks it has not written yet: up to two queued and the one in hand). close() (also on
+an exception through the context manager) writes the last chunk, the summary and the indexes.
+A write that fails (a full disk) raises one LogError naming the log (the writer thread's: from
+the next call, close() included); from then on nothing more is written, and close() cuts the
+file back to its last whole record so that open_log reads it up to its last chunk.
 """
 
 from __future__ import annotations
@@ -339,8 +340,16 @@ class _Writer:
         self._thread = threading.Thread(target=self._run, name="sbw-hil-log-writer", daemon=True)
         self._thread.start()
 
-    def submit(self, job: Callable[[], None]) -> None:
-        self._jobs.put(job)
+    def submit(self, job: Callable[[], None]) -> KeyboardInterrupt | None:
+        """Queue the job (waiting while two wait). A Ctrl-C while it waits does not leave it
+        unqueued: it is returned, for the caller to raise once its own state is whole."""
+        interrupt = None
+        while True:
+            try:
+                self._jobs.put(job)
+                return interrupt
+            except KeyboardInterrupt as e:
+                interrupt = e
 
     def _run(self) -> None:
         while True:
@@ -618,6 +627,7 @@ class RunLogger:
         self.records_flushed = 0
         self._t_other = 0.0  # run-clock s of the last record other than a frame
         self._writer: _Writer | None = None  # started after the header, metadata and attachments
+        self._unraised = False  # the writer thread's failure, not yet raised to the caller
         self._t_frames = 0.0  # of the last frame in a chunk already written
         self._stats = Statistics(message_count=0, schema_count=0, channel_count=0, attachment_count=0,
                                  metadata_count=0, chunk_count=0, message_start_time=0, message_end_time=0,
@@ -677,20 +687,22 @@ class RunLogger:
     def _pos(self) -> int:
         return self._stream.pos if self._stream is not None else 0
 
-    def _write(self, job: Callable[[], None]) -> None:
+    def _write(self, job: Callable[[], None]) -> KeyboardInterrupt | None:
         """A write (it emits records and notes where they went): on the writer thread, after
-        the ones before it, or here and now without one (it raises OSError then)."""
+        the ones before it, or here and now without one (it raises OSError then). Returns a
+        Ctrl-C that came while the job waited for the queue: the caller raises it when done."""
         if self._writer is not None:
-            self._writer.submit(job)
-        else:
-            job()
+            return self._writer.submit(job)
+        job()
+        return None
 
     def _write_failed(self, e: BaseException) -> None:
-        """The writer thread's failed job: the log's failure, raised by the next call."""
-        if isinstance(e, OSError):
-            self._fail(e)
-        elif self.failure is None:
-            self.failure = LogError(f"log {self.path}: {type(e).__name__}: {e}")
+        """The writer thread's failed job: the log's failure, raised by the next call (close()
+        included: `unraised` until then)."""
+        if self.failure is None:
+            self.failure = log_error(self.path, e) if isinstance(e, OSError) else \
+                LogError(f"log {self.path}: {type(e).__name__}: {e}")
+            self._unraised = True
 
     def _stop_writer(self) -> None:
         """Every write asked for done; from here on writes are made at once."""
@@ -709,7 +721,9 @@ class RunLogger:
             self._stats.metadata_count += 1
             self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(data), name=name))
 
-        self._write(job)
+        interrupt = self._write(job)
+        if interrupt is not None:
+            raise interrupt
 
     def _attachment(self, a: Attachment) -> None:
         b = RecordBuilder()
@@ -724,7 +738,9 @@ class RunLogger:
                 offset=offset, length=len(data), create_time=a.create_time, log_time=a.log_time,
                 data_size=len(a.data), name=a.name, media_type=a.media_type))
 
-        self._write(job)
+        interrupt = self._write(job)
+        if interrupt is not None:
+            raise interrupt
 
     def _channel(self, topic: str, layout: Layout, keys: tuple[str, ...] | None = None,
                  metadata: Mapping[str, str] | None = None) -> _Channel:
@@ -763,6 +779,7 @@ class RunLogger:
         if self._closed:
             raise ValueError(f"{self.path}: log already closed")
         assert self.failure is not None
+        self._unraised = False
         raise self.failure
 
     def _fail(self, e: OSError) -> LogError:
@@ -845,7 +862,7 @@ class RunLogger:
             raise ValueError(f"log time {t!r} s is negative")
         data = bytes(data)
         if len(data) > self._width:
-            raise ValueError(f"frame 0x{arbitration_id:X}: {len(data)} data bytes, this log takes {self._width}")
+            raise self._too_long(arbitration_id, len(data))
         self._frames.pack(t, arbitration_id, bus, direction == "rx", is_extended, is_fd, is_error,
                           is_rtr, len(data) if dlc is None else dlc, len(data), data)
         self._added(0)
@@ -877,8 +894,7 @@ class RunLogger:
             length = len(data)
             if n >= cap or length > width:
                 if length > width:  # never cut short: a log of classic CAN takes no CAN FD frame
-                    raise LogError(f"log {self.path}: frame 0x{m.arbitration_id:X} of {length} data bytes on a "
-                                   f"log of classic CAN frames ({width} bytes): run with a CAN FD bus (bus: fd: true)")
+                    raise self._too_long(m.arbitration_id, length)
                 if (n + 1) * size > len(buf):
                     buf.extend(bytes(len(buf)))
             pack_into(buf, n * size, time_of(m), m.arbitration_id, bus, direction == "rx", m.is_extended_id, m.is_fd,
@@ -889,6 +905,12 @@ class RunLogger:
                 added(0)
 
         return add
+
+    def _too_long(self, arbitration_id: int, length: int) -> LogError:
+        if self._width < 64:
+            return LogError(f"log {self.path}: frame 0x{arbitration_id:X} of {length} data bytes on a log of "
+                            f"classic CAN frames ({self._width} bytes): run with a CAN FD bus (bus: fd: true)")
+        return LogError(f"log {self.path}: frame 0x{arbitration_id:X} of {length} data bytes, longer than CAN FD's 64")
 
     def _new_bus(self, channel: object) -> int:
         index = len(self.buses)
@@ -1090,7 +1112,8 @@ class RunLogger:
                 or (ch.columns is not None and ch.columns is not columns):
             raise ValueError(f"{topic}: already holds records of other keys")
         ch.columns, ch.raw_dtype = columns, dtype
-        raw, raw_t, size, itemsize = ch.raw, ch.raw_t, ch.size, ch.raw_dtype.itemsize
+        raw, raw_t, itemsize = ch.raw, ch.raw_t, ch.raw_dtype.itemsize
+        size = max(ch.size, itemsize)  # a chunk's bytes in memory: the raw record, or its message
 
         def add(t: float, record: bytes) -> None:
             if self._closed or self.failure is not None:
@@ -1229,7 +1252,7 @@ class RunLogger:
         if self._closed:
             return
         if self.failure is not None:
-            raise self.failure
+            self._refuse()
         self._derive_decoded()
         self._derive_records()
         if self._live is not None:
@@ -1241,7 +1264,7 @@ class RunLogger:
         if wait and self._writer is not None:
             self._writer.drain()
         if self.failure is not None:
-            raise self.failure
+            self._refuse()
         self._flush_due = self._clock() + self.flush_interval_s
 
     def _publish_live(self) -> None:
@@ -1304,7 +1327,7 @@ class RunLogger:
         data = b"".join(blocks)
         self._chunks_built += 1
         done = (self._chunks_built, self.frames_logged, self.records_logged)
-        self._write(lambda: self._write_built(declare, data, start, end, indexes, done))
+        interrupt = self._write(lambda: self._write_built(declare, data, start, end, indexes, done))
         fr = self._frames
         if fr.n:
             packed = fr.packed()
@@ -1319,6 +1342,8 @@ class RunLogger:
             ch.n = 0
             ch.live_from = ch.live_blocks = 0
         self._pending = self._decoded_from = 0
+        if interrupt is not None:  # the chunk is queued and its records are out of the batch
+            raise interrupt
 
     def _write_built(self, declare: bytes, data: bytes, start: int, end: int,
                      indexes: list[tuple[_Channel, np.ndarray, np.ndarray]], done: tuple[int, int, int]) -> None:
@@ -1375,9 +1400,12 @@ class RunLogger:
         raises nothing (that failure was raised already)."""
         if self._closed:
             return
-        failed = self.failure is not None
+        failed = None
         try:
-            if not failed:
+            if self._writer is not None:  # what it still has to write, done (or failed) first
+                self._writer.drain()
+            failed = self.failure_raised
+            if self.failure is None:
                 self._finish(error)
         except OSError as e:
             self._fail(e)
@@ -1387,8 +1415,15 @@ class RunLogger:
             self._closed = True
             self._stop_writer()
             self._release(self.failure)
-        if self.failure is not None and not failed:
+        if self.failure is not None and failed is False:
+            self._unraised = False
             raise self.failure
+
+    @property
+    def failure_raised(self) -> bool:
+        """A write failed and a call has raised it (a failure of the writer thread is raised by
+        the call after it)."""
+        return self.failure is not None and not self._unraised
 
     def _finish(self, error: BaseException | None) -> None:
         if error is not None:

@@ -319,9 +319,9 @@ def run_controller(plan: Plan, spec: ControllerSpec, opts: RunOptions, contract:
     factory, where = _bus_factory(plan, opts, contract)
     clock = RunClock(plan.pacing.mode == "lockstep", time.time())  # frames carry wall-clock stamps
     prov = provenance(plan.source, contract.source, contract.map_source, params, plan.seed)
-    log = _open_log(plan, spec, opts, contract, params, where, clock, prov)
     faults = PlanFaults(plan, contract)
     comp = plan.compile()
+    log = _open_log(plan, spec, opts, contract, params, where, clock, prov)
     try:
         obs = _observers(plan, spec.label, opts, contract, params, faults.timed, log, clock, comp)
     except BaseException as e:

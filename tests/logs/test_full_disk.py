@@ -109,6 +109,36 @@ def test_full_disk_on_the_write_thread_is_one_log_error(tmp_path: Path, monkeypa
     assert open_log(path).truncated_bytes == 0
 
 
+def test_a_last_chunk_that_fails_on_the_write_thread_is_raised_by_close(tmp_path: Path,
+                                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The record call that built the last chunk has returned when the writer thread's write of
+    it fails: close() raises that failure, once, and the log is cut back to its last chunk."""
+    import threading
+
+    disk = Disk(monkeypatch)
+    gate = threading.Event()  # the thread writes the chunk only once the record calls are done
+    built = RunLogger._write_built
+    monkeypatch.setattr(RunLogger, "_write_built", lambda log, *a: (gate.wait(10), built(log, *a)))
+    path = tmp_path / "full.mcap"
+    log = RunLogger(path, metadata={"plan": "full disk"}, chunk_size=16 * 1024, clock=FakeClock(), write_thread=True)
+    for k in range(2):  # both buses named (their metadata records written) while there is room
+        log.frame(*frame_at(k))
+    gate.set()
+    log.flush()
+    gate.clear()
+    disk.full = True
+    k, chunks = 2, log._chunks_built  # noqa: SLF001
+    while log._chunks_built == chunks:  # noqa: SLF001 - until a record call hands a chunk to the thread
+        log.frame(*frame_at(k))
+        k += 1
+    gate.set()
+    with pytest.raises(LogError, match=f"^log {path}: {ENOSPC}$"):
+        log.close()
+    log.close()  # closed: a no-op, no second exception
+    assert disk.failures == 1 and log.closed and log.frames_flushed == 2
+    assert open_log(path).frame_count == 2 and open_log(path).truncated_bytes == 0
+
+
 def test_full_disk_at_close_is_one_log_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     disk = Disk(monkeypatch)
     disk.fill_at_close(monkeypatch)

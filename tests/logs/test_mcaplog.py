@@ -392,12 +392,25 @@ def test_flush_by_size(tmp_path: Path) -> None:
     validate(path)
 
 
-def test_the_write_thread_writes_what_the_caller_would(tmp_path: Path) -> None:
+def test_the_write_thread_writes_what_the_caller_would(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """write_thread=True: the same messages, metadata and attachments as written in the caller,
     in the same order (a metadata record between chunks stays between them), and flush()
     returns with everything on disk."""
+    import threading
+
+    from hil.logs import _mcap
+
+    writers: set[str] = set()
+    real = _mcap._DirectFile.write
+
+    def write(f: _mcap._DirectFile, data: bytes) -> int:
+        writers.add(threading.current_thread().name)
+        return real(f, data)
+
+    monkeypatch.setattr(_mcap._DirectFile, "write", write)  # the threads the file is written from
     logs = {}
     for threaded in (False, True):
+        writers.clear()
         path = tmp_path / f"threaded-{threaded}.mcap"
         log = RunLogger(path, metadata={"plan": "threaded"}, chunk_size=8 * 1024, clock=FakeClock(),
                         epoch_ns=1_700_000_000_000_000_000, write_thread=threaded)
@@ -411,6 +424,9 @@ def test_the_write_thread_writes_what_the_caller_would(tmp_path: Path) -> None:
                 assert open_log(path).frame_count == log.frames_flushed == k + 1  # on disk
         log.event(3.0, "verdict", "pass")
         log.close()
+        # the header and the summary in the caller; with the thread, the chunks there
+        assert writers == ({threading.current_thread().name, "sbw-hil-log-writer"} if threaded
+                           else {threading.current_thread().name})
         validate(path)
         logs[threaded] = open_log(path)
     a, b = logs[False], logs[True]

@@ -187,7 +187,8 @@ def test_a_runs_labels_agree_with_its_truth(tmp_path: Path) -> None:
     log = open_log(run.log)
     truth, labels = log.truth(), log.read(["/plant/labels"])["/plant/labels"]
     assert len(labels["t"]) > 10 and len(truth["t"]) == 600  # the labels moved
-    at = np.searchsorted(labels["t"], truth["t"], side="right") - 1  # the label record in force
+    # the label record in force at each truth record, by log time (both the run's tick x period)
+    at = np.searchsorted(labels["log_time_ns"], truth["log_time_ns"], side="right") - 1
     for key in ("stage", "quadrant", "regen"):
         assert (np.asarray(labels[key])[at] == truth[key]).all(), key
 
