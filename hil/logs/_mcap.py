@@ -327,6 +327,20 @@ class _DirectFile:
 
 
 
+class _Once:
+    """A job that runs once, however often it was queued (only the writer thread calls it)."""
+
+    __slots__ = ("job", "ran")
+
+    def __init__(self, job: Callable[[], None]) -> None:
+        self.job, self.ran = job, False
+
+    def __call__(self) -> None:
+        if not self.ran:
+            self.ran = True
+            self.job()
+
+
 class _Writer:
     """The log's writes on a thread of their own, in the order they were asked for: a chunk's
     compression, CRC and write run there (zstd, zlib and os.write release the GIL), beside the
@@ -342,11 +356,13 @@ class _Writer:
 
     def submit(self, job: Callable[[], None]) -> KeyboardInterrupt | None:
         """Queue the job (waiting while two wait). A Ctrl-C while it waits does not leave it
-        unqueued: it is returned, for the caller to raise once its own state is whole."""
-        interrupt = None
+        unqueued: it is returned, for the caller to raise once its own state is whole. The job
+        is queued again after one (the Ctrl-C may have come just after it was queued: it runs
+        once all the same)."""
+        interrupt, once = None, _Once(job)
         while True:
             try:
-                self._jobs.put(job)
+                self._jobs.put(once)
                 return interrupt
             except KeyboardInterrupt as e:
                 interrupt = e

@@ -439,6 +439,39 @@ def test_the_write_thread_writes_what_the_caller_would(tmp_path: Path, monkeypat
     assert seq.index("Metadata halfway") < len(seq) - 5  # between the chunks, not at the end
 
 
+@pytest.mark.parametrize("queued", [False, True])
+def test_a_ctrl_c_while_a_chunk_is_queued_leaves_the_log_whole(tmp_path: Path, queued: bool) -> None:
+    """A KeyboardInterrupt in the writer thread's queue while a record call hands it a chunk,
+    before or just after the chunk went in: the call raises it once the chunk is queued and out
+    of the batch, and the log holds every frame once (its statistics and indexes valid)."""
+    path = tmp_path / "ctrl-c.mcap"
+    log = RunLogger(path, metadata={}, chunk_size=8 * 1024, clock=FakeClock(), write_thread=True)
+    jobs = log._writer._jobs  # noqa: SLF001 - the queue a chunk waits in
+    put, hits = jobs.put, []
+
+    def interrupted_put(item: object, *a: object, **k: object) -> None:
+        if not hits and log._chunks_built:  # noqa: SLF001 - the first chunk's hand-over
+            hits.append(item)
+            if queued:
+                put(item, *a, **k)
+            raise KeyboardInterrupt
+        put(item, *a, **k)
+
+    jobs.put = interrupted_put
+    n, caught = 0, 0
+    while n < 400:
+        try:
+            log.frame(*frame_at(n))
+        except KeyboardInterrupt:
+            caught += 1
+        n += 1  # the frame was logged before the chunk was built
+    log.close()
+    validate(path)
+    assert caught == 1 and len(hits) == 1
+    fr = open_log(path).frames()
+    assert len(fr) == n and list(fr["id"]) == [0x100 + k % 3 for k in range(n)]
+
+
 def record_sequence(path: Path) -> list[str]:
     """The file's records in order: kind, and a metadata record's name or a chunk's size."""
     from mcap.records import Chunk, Metadata
