@@ -102,8 +102,8 @@ VERSION_PACKAGES = (
 )
 
 COMPRESSIONS = ("zstd", "none")
-# A 1 MiB chunk (mcap's own default) holds ~3 s of a 1 kHz run at the default level (classic
-# CAN frame records; ~2 s with CAN FD's 64 bytes). The work per chunk (decode and E2E a message
+# A 1 MiB chunk (mcap's own default) holds ~2.3 s of a 1 kHz run at the default level (classic
+# CAN frame records, the plant's records at their raw size). The work per chunk (decode and E2E a message
 # at a time, compress) is mostly fixed: 256 KiB chunks cost twice the CPU per frame
 # (bench/log_overhead.py) and compress 6 % worse.
 DEFAULT_CHUNK_SIZE = 1024 * 1024
