@@ -1079,16 +1079,18 @@ class RunLogger:
             try:
                 if len(record) != ch.width:
                     raise KeyError
-                ch.rows.append(ch.get(record) if ch.own_t else (t, *ch.get(record)))
+                row = ch.get(record) if ch.own_t else (t, *ch.get(record))
             except KeyError:  # another key set: missing keys NaN (0 for ints), unknown keys refused
                 extra = set(record) - set(ch.keys)
                 if extra:
                     raise ValueError(f"{topic}: keys {sorted(extra)} not in the channel's first record") from None
-                ch.rows.append((_float(record.get("t", t)), *(_float(record.get(k)) for k in ch.keys[1:])))
+                row = (_float(record.get("t", t)), *(_float(record.get(k)) for k in ch.keys[1:]))
             size = ch.size
             if ch.columns is not None:  # a recorder's channel: after its records, as a block of one
                 ch.derive()
-                ch.blocks.append({LOG_T: np.array([t]), **{k: np.array([v]) for k, v in zip(ch.keys, ch.rows.pop())}})
+                ch.blocks.append({LOG_T: np.array([t]), **{k: np.array([v]) for k, v in zip(ch.keys, row)}})
+            else:
+                ch.rows.append(row)
         if ch.columns is None:
             ch.times.append(t)
         self._records_other += 1

@@ -180,7 +180,7 @@ def _bus_factory(plan: Plan, opts: RunOptions, contract: Contract) -> tuple[Call
     bitrate = opts.bitrate or plan.bus.bitrate
     if interface == "virtual":
         return virtual_bus_factory(channel or None, **opts.bus_kwargs), f"virtual:{channel or 'private'}"
-    kw = {"fd": _fd(plan, opts, contract), **opts.bus_kwargs}  # a contract with CAN FD frames needs an FD bus
+    kw = {**opts.bus_kwargs, "fd": _fd(plan, opts, contract)}  # a contract with CAN FD frames needs an FD bus
 
     def factory() -> can.BusABC:
         return open_bus(interface, channel or None, bitrate=bitrate, **kw)
