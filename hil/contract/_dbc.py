@@ -32,6 +32,7 @@ from e2e.p02 import e2e_p02_check, e2e_p02_protect
 
 from hil.errors import ContractError
 
+from . import _packing
 from ._e2e import DATA_ID_LIST_LEN, E2EReceiver, E2EStatus, e2e_error_count
 from ._map import Binding, IoMap, load_map
 from ._protect import Protection
@@ -534,11 +535,32 @@ class MessageCodec(_CodecState):
         self.pack = self.packer(self.payload)
         self.unpack = self.unpacker(self.payload)
 
-    def packer(self, names: Sequence[str]) -> Callable[..., bytes]:
+    def packer(self, names: Sequence[str], *, jit: bool = False) -> Callable[..., bytes]:
         """pack(x0, ..., counter=None) -> frame, the signals `names` positional: the frame,
         counter and saturation counts of encode(dict(zip(names, xs)), counter), without the dict,
-        the unknown-key check and e2e_p02_protect's bytearray (its CRC computed on the integer)."""
-        return self._generate("pack", names, _packer_source)
+        the unknown-key check and e2e_p02_protect's bytearray (its CRC computed on the integer).
+
+        jit: where hil.contract._packing applies, the frame of plain floats and ints in range
+        comes from its compiled kernel (~1.5 against ~3.4 us); any other value goes to the
+        Python packer, which gives the same frames and counts."""
+        pack = self._generate("pack", names, _packer_source)
+        if not jit:
+            return pack
+        names = tuple(names)
+        fn = self._generated.get(("jit", names))
+        if fn is None:
+            kernel, lay = _packing.kernel(), _packing.layout(self.spec, names)
+            if kernel is None or lay is None:
+                fn = pack
+            else:
+                namespace = {**self._namespace, "_slow": pack, "_kernel": kernel, "_lay": lay,
+                             "_xs": np.zeros(len(names) + 1), "_plain": frozenset((float, int))}
+                text = _jit_packer_source(self.spec, names)
+                exec(compile(text, f"<codec {self.spec.name} jit pack>", "exec"), namespace)
+                fn = namespace["pack"]
+                self.source += "\n" + text
+            self._generated[("jit", names)] = fn
+        return fn
 
     def unpacker(self, names: Sequence[str]) -> Callable[[bytes], tuple]:
         """unpack(data) -> the values of the signals `names`, as decode_values(data) has them."""
@@ -655,7 +677,8 @@ class CantoolsMessageCodec(_CodecState):
         self.pack = self.packer(self.payload)
         self.unpack = self.unpacker(self.payload)
 
-    def packer(self, names: Sequence[str]) -> Callable[..., bytes]:
+    def packer(self, names: Sequence[str], *, jit: bool = False) -> Callable[..., bytes]:
+        """MessageCodec.packer's interface on encode(); jit has no compiled path here."""
         names = tuple(names)
         unknown = [n for n in names if n not in self._signals or n in self._owned]
         if unknown:
@@ -811,6 +834,32 @@ def _packer_source(spec: MessageSpec, names: tuple[str, ...]) -> str:
         lines += [f"    buf = bytearray(raw.to_bytes({spec.dlc}, 'little'))", "    _prot(buf, c)",
                   "    return bytes(buf)"]
     return "\n".join(lines) + "\n"
+
+
+def _jit_packer_source(spec: MessageSpec, names: tuple[str, ...]) -> str:
+    """pack(x0, x1, ..., counter=None) -> frame through the compiled kernel (hil.contract._packing)
+    when every value is a plain float or int and in range; otherwise _slow, the Python packer,
+    with the same counter."""
+    args = [f"x{i}" for i in range(len(names))]
+    n = len(names)
+    plain = " and ".join(f"type({a}) in _plain" for a in args)
+    return "\n".join([
+        f"def pack({', '.join(args + ['counter=None'])}):",
+        "    c = _codec._next_counter if counter is None else counter % _mod",
+        f"    if {plain}:",
+        "        xs = _xs",
+        "        try:",
+        *(f"            xs[{i}] = {a}" for i, a in enumerate(args)),
+        "        except OverflowError:  # an int beyond any float: the Python packer saturates it",
+        "            return _slow(" + ", ".join(args) + ", counter=c)",
+        "        r = _kernel(xs, _lay, c)",
+        f"        if r or not xs[{n}]:",
+        "            _codec.last_counter = c",
+        "            _codec._next_counter = (c + 1) % _mod",
+        f"            return r.to_bytes({spec.dlc}, 'little')",
+        f"        xs[{n}] = 0.0  # a value out of range: the Python packer counts its saturation",
+        f"    return _slow({', '.join(args)}, counter=c)",
+    ]) + "\n"
 
 
 def _unpacker_source(spec: MessageSpec, names: tuple[str, ...]) -> str:
@@ -1173,9 +1222,14 @@ def benchmark(contract: Contract, n: int = 20000) -> dict[str, dict[str, float]]
             msg.decode(frames[0], decode_choices=False)
             e2e_p02_check(frames[0], ids, length=0)
 
+        mc = tx.messages[spec.name]
+        xs = [values[name] for name in mc.payload]
+        pack, pack_jit = mc.packer(mc.payload), mc.packer(mc.payload, jit=True)
         jobs = {
             "encode": lambda: tx.encode(spec.name, values),
             "decode": lambda: rx.decode(spec.frame_id, frames[0], 0.0),
+            "pack": lambda: pack(*xs),
+            "pack_jit": lambda: pack_jit(*xs),
             "cantools_encode": cantools_strict,
             "cantools_encode_raw": cantools_raw,
             "cantools_decode": cantools_decode,
@@ -1199,14 +1253,15 @@ def main(argv: list[str] | None = None) -> int:
     except ContractError as exc:
         print(f"hil dbc: {exc}", file=sys.stderr)
         return 2
-    print("microseconds per frame, E2E included (best of 5 x 20000)")
+    print("microseconds per frame, E2E included (best of 5 x 20000); pack: the positional packer the "
+          "nodes use, jit: compiled (hil.contract._packing)")
     print(
-        f"{'message':<15} {'encode':>7} {'decode':>7} | "
+        f"{'message':<15} {'encode':>7} {'decode':>7} {'pack':>7} {'jit':>7} | "
         f"cantools: {'encode':>7} {'raw enc':>7} {'decode':>7}"
     )
     for name, t in benchmark(contract).items():
         print(
-            f"{name:<15} {t['encode']:>7.2f} {t['decode']:>7.2f} |           "
+            f"{name:<15} {t['encode']:>7.2f} {t['decode']:>7.2f} {t['pack']:>7.2f} {t['pack_jit']:>7.2f} |           "
             f"{t['cantools_encode']:>7.2f} {t['cantools_encode_raw']:>7.2f} "
             f"{t['cantools_decode']:>7.2f}"
         )

@@ -1,6 +1,7 @@
 """The per-frame fast paths of the contract agree with the plain ones they replace, bit for bit.
 
 * MessageCodec.packer / unpacker against encode / decode_values;
+* the compiled packer (packer(names, jit=True), hil.contract._packing) against the Python one;
 * hil.contract._dbc.TxFrame's deep copy (what python-can's VirtualBus sends) against can.Message's.
 
 (The compiled LADRC against its reference: tests/controllers/test_hotpath.py.)
@@ -9,6 +10,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import random
 
@@ -16,7 +18,7 @@ import can
 import numpy as np
 import pytest
 
-from hil.contract import Codec, TxFrame, tx_frame
+from hil.contract import Codec, MessageCodec, TxFrame, _packing, tx_frame
 
 
 def _random_value(rng: random.Random, s):
@@ -62,6 +64,63 @@ def test_packer_and_unpacker_equal_encode_and_decode(contract):
         assert ma.saturation == mb.saturation, spec.name
     with pytest.raises(KeyError):
         b.messages["EcuCommand"].packer(("NoSuchSignal",))
+
+
+def _odd_values(rng: random.Random, s):
+    """Values the compiled path must hand to the Python packer, or convert as it would."""
+    return rng.choice([math.inf, -math.inf, True, np.float64(s.minimum), np.int64(0), 10 ** 400, -(10 ** 400),
+                       float(s.maximum), float(s.minimum), 1, 0])
+
+
+def _offset_spec(spec):
+    """spec with its second payload signal given an offset (and its range moved with it)."""
+    payload = [s for s in spec.signals if s.name not in spec.owned]
+    s = payload[1]
+    moved = dataclasses.replace(s, offset=-7.25, minimum=s.minimum - 7.25, maximum=s.maximum - 7.25)
+    return dataclasses.replace(spec, signals=tuple(moved if x is s else x for x in spec.signals))
+
+
+@pytest.mark.skipif(_packing.kernel() is None, reason="numba disabled: no compiled packer")
+def test_compiled_packer_equals_the_python_packer(contract):
+    rng = random.Random(11)
+    specs = [*contract.messages, *(_offset_spec(m) for m in contract.messages)]
+    for spec in specs:
+        a, b = MessageCodec(spec), MessageCodec(spec)
+        orders = [a.payload, tuple(reversed(a.payload)), a.payload[1:]]
+        for names in orders:
+            fast = b.packer(names, jit=True)
+            assert fast is not b.packer(names), f"{spec.name}: no compiled packer"
+            assert fast is b.packer(names, jit=True)  # generated once
+            slow = a.packer(names)
+            for i in range(3000):
+                pick = _odd_values if i % 7 == 0 else _random_value
+                values = [pick(rng, spec.signal(n)) for n in names]
+                counter = rng.choice([None, rng.randrange(40)])
+                expected = slow(*values, counter=counter)
+                assert fast(*values, counter=counter) == expected, (spec.name, names, values, counter)
+                assert (a.last_counter, a._next_counter) == (b.last_counter, b._next_counter)
+        assert a.saturation == b.saturation, spec.name
+        assert a.saturation.encode, f"{spec.name}: the test saturated nothing"
+
+
+def test_compiled_packer_stays_python_where_it_does_not_apply(contract):
+    spec = contract.role("tick")
+    names = tuple(s.name for s in spec.signals if s.name not in spec.owned)
+    assert _packing.layout(spec, ()) is None
+    wide = dataclasses.replace(spec, signals=tuple(dataclasses.replace(s, length=53) if s.name == names[1] else s
+                                                   for s in spec.signals))
+    assert _packing.layout(wide, names) is None  # a raw value past 2**52: not exact as a float
+    huge = dataclasses.replace(spec, signals=tuple(dataclasses.replace(s, maximum=1e300) if s.name == names[1] else s
+                                                   for s in spec.signals))
+    assert _packing.layout(huge, names) is None
+    fd = dataclasses.replace(spec, dlc=16)
+    assert _packing.layout(fd, names) is None
+    codec = Codec(contract)
+    plain = contract.role("tick").protection
+    counter_only = dataclasses.replace(spec, protection=dataclasses.replace(plain, kind="counter"))
+    assert _packing.layout(counter_only, names) is None
+    mc = codec.messages[spec.name]
+    assert mc.packer(names) is mc.packer(names)  # jit=False: the Python packer
 
 
 def test_tx_frame_deep_copy_is_a_plain_message_with_every_field():

@@ -1,6 +1,7 @@
-"""numba's on-disk cache is found again by the next process: the compiled plant kernel and the
-LADRC period are module-level functions, not closures (a closure is compiled anew in every
-process and appends another ~130 kB file to __pycache__ each time)."""
+"""numba's on-disk cache is found again by the next process: the compiled plant kernel, the
+LADRC period and the frame packer (hil.contract._packing) are module-level functions, not
+closures (a closure is compiled anew in every process and appends another ~130 kB file to
+__pycache__ each time)."""
 
 import os
 import subprocess
@@ -11,7 +12,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 CODE = ("import plant_rt.model as M; M.kernel(); M.sampler(); M.period_kernel(); "
-        "from hil.controllers.ladrc import _compiled_period; assert _compiled_period() is not None")
+        "from hil.controllers.ladrc import _compiled_period; assert _compiled_period() is not None; "
+        "from hil.contract import _packing; assert _packing.kernel() is not None")
 
 
 @pytest.mark.slow
