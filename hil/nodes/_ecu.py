@@ -33,7 +33,7 @@ from hil.contract import (
     RunControl,
     spec_frame,
 )
-from hil.controllers.base import Controller, Measurement
+from hil.controllers.base import Controller, ControllerStatus, Measurement
 from hil.errors import NodeError, RunFault
 
 from ._io import quantity_decoder, quantity_unpacker
@@ -47,9 +47,10 @@ _CMD_ARGS = ("seq_echo", "voltage_d_ref", "voltage_q_ref", "current_q_ref", "com
              "brake_request")  # _answer's order
 
 
-def _command_packer(mc) -> Callable[..., bytes]:
+def _command_packer(mc, jit: bool) -> Callable[..., bytes]:
     """pack(seq, u_d, u_q, i_q, mode, brake_request) -> the command frame, each in its signal's
-    unit; a quantity the map leaves out is not sent (a map without brake_request: no request)."""
+    unit; a quantity the map leaves out is not sent (a map without brake_request: no request).
+    jit: the codec's compiled packer where it applies (MessageCodec.packer)."""
     names: list[str] = []
     args: list[str] = []
     for i, q in enumerate(_CMD_ARGS):
@@ -57,11 +58,38 @@ def _command_packer(mc) -> Callable[..., bytes]:
         if b is not None:
             names.append(b.signal)
             args.append(f"a{i}" if b.factor == 1.0 else f"a{i} * {b.factor!r}")
-    pack = mc.packer(names)
+    pack = mc.packer(names, jit=jit)
     if args == [f"a{i}" for i in range(len(_CMD_ARGS))]:
         return pack
     return eval(f"lambda a0, a1, a2, a3, a4, a5: pack({', '.join(args)})", {"pack": pack})  # noqa: S307
 
+
+
+# a status quantity as an expression of the ControllerStatus s (_status_encoder)
+_STATUS_EXPR = {"leso_disturbance": "s.leso_disturbance", "leso_bus_voltage": "s.leso_u_dc",
+                "derating": "int(bool(s.derating))", "controller_state": "int(s.state)",
+                "controller_type": "controller_type"}
+
+
+def _status_encoder(mc, controller_type: int, jit: bool) -> Callable[[ControllerStatus], bytes]:
+    """encode(status) -> one of the ECU's cyclic frames from the controller's status. Positional
+    (the codec's packer, compiled where it applies) where every binding is a status quantity,
+    unmultiplexed and bound once on a generated codec; else the quantities' dict and encode()."""
+    spec = mc.spec
+    names = [b.signal for b in spec.bindings]
+    if (isinstance(mc, MessageCodec) and len(set(names)) == len(names)
+            and all(b.mux is None and b.quantity in _STATUS_EXPR for b in spec.bindings)):
+        parts = [_STATUS_EXPR[b.quantity] + ("" if b.factor == 1.0 else f" * {b.factor!r}") for b in spec.bindings]
+        env = {"pack": mc.packer(names, jit=jit), "controller_type": controller_type}
+        return eval(f"lambda s: pack({', '.join(parts)})", env)  # noqa: S307 - our own text
+
+    def encode(s: ControllerStatus) -> bytes:
+        q = {"leso_disturbance": s.leso_disturbance, "leso_bus_voltage": s.leso_u_dc,
+             "derating": int(bool(s.derating)), "controller_state": int(s.state),
+             "controller_type": controller_type}
+        return mc.encode(spec.signal_values(q))
+
+    return encode
 
 
 def controller_type(name: str) -> ControllerType:
@@ -86,6 +114,7 @@ class EcuNode:
         max_delta_counter: int = 1,
         timeout_cycles: float = 3.5,
         status_type: ControllerType | None = None,
+        jit: bool = True,
     ) -> None:
         if not period > 0:
             raise NodeError(f"period must be > 0, got {period!r}")
@@ -118,16 +147,17 @@ class EcuNode:
                           for fid, mc in self._rx.items()}
         self._cmd = self.codec.messages[cmd.name]
         self._cmd_msg = spec_frame(cmd)
-        self._cmd_pack = _command_packer(self._cmd)
+        self._cmd_pack = _command_packer(self._cmd, jit)
         ms = round(period * 1e3, 9)
         self._type = int(status_type if status_type is not None else controller_type(controller.name))
-        # the ECU's other messages (EcuStatus): (cycle in ticks, phase, codec, frame)
+        # the ECU's other messages (EcuStatus): (cycle in ticks, phase, encoder, frame)
         self._cyclic = []
         for m in contract.sent_by("ecu"):
             if m.role == "command" or not m.cycle_ms:
                 continue
             cyc = max(1, round(m.cycle_ms / ms))
-            self._cyclic.append((cyc, round(m.offset_ms / ms) % cyc, self.codec.messages[m.name], spec_frame(m)))
+            encode = _status_encoder(self.codec.messages[m.name], self._type, jit)
+            self._cyclic.append((cyc, round(m.offset_ms / ms) % cyc, encode, spec_frame(m)))
         self.counters = EcuStats()
         self.ticks = 0
         # slow-frame values, held between PlantSlow frames (SI)
@@ -293,18 +323,16 @@ class EcuNode:
             self._fresh = False
             self.runs += 1
         st.answered += 1
-        for cyc, off, mc, frame in self._cyclic:
+        for cyc, off, encode, frame in self._cyclic:
             if tick % cyc == off:
-                self._send(frame, mc.encode(self._status_values(m.t, mc.spec)))
+                self._send(frame, encode(self._status(m.t)))
 
-    def _status_values(self, t: float, spec) -> dict:
+    def _status(self, t: float) -> ControllerStatus:
         s = self.controller.status()
         if not math.isfinite(s.leso_disturbance + s.leso_u_dc):
             raise RunFault(f"non-finite controller state (LESO disturbance {s.leso_disturbance}, "
                            f"u_dc estimate {s.leso_u_dc}) at t = {t:.4f} s")
-        q = {"leso_disturbance": s.leso_disturbance, "leso_bus_voltage": s.leso_u_dc,
-             "derating": int(bool(s.derating)), "controller_state": int(s.state), "controller_type": self._type}
-        return spec.signal_values(q)
+        return s
 
     def _send(self, msg: can.Message, data: bytes) -> None:
         hook = self.frame_hook

@@ -56,7 +56,7 @@ _CMD_QUANTITIES = (("seq_echo", -1), ("command_mode", 0), ("voltage_d_ref", 0.0)
                    ("current_q_ref", 0.0), ("brake_request", 0))
 _STATUS_QUANTITIES = frozenset(("fault_flags", "cmd_timeout_count", "e2e_error_count"))
 # a tick quantity as an expression of the node n and its measurement m (_tick_values)
-_TICK_EXPR = {"plant_state": "n.state", "bus_voltage": f"m[{S_UDC}]", "current_q": f"m[{S_IQ}]",
+_TICK_EXPR = {"plant_state": "int(n.state)", "bus_voltage": f"m[{S_UDC}]", "current_q": f"m[{S_IQ}]",
               "current_d": f"m[{S_ID}]", "motor_speed": f"m[{S_OMEGA}]", "steer_angle": f"m[{S_DELTA_DEG}]",
               "vehicle_speed": f"m[{S_V_KMH}]", "steer_angle_cmd": "_deg(n.delta_cmd)",
               "brake_duty": f"float(n.plant.aux[{M.A_DUTY}])", "hands_off": "int(n.hands_off)"}
@@ -84,6 +84,28 @@ def _tick_values(spec) -> Callable:
         expr = _TICK_EXPR.get(b.quantity, f"n._quantities(True)[{b.quantity!r}]")
         parts.append(expr if b.factor == 1.0 else f"{expr} * {b.factor!r}")
     return eval(f"lambda n, m: ({', '.join(parts)},)", {"_deg": math.degrees})  # noqa: S307 - our own text
+
+
+def _frame_builder(node: "PlantNode", mc: MessageCodec, jit: bool) -> Callable[[], bytes]:
+    """frame() -> one of the plant's cyclic frames, encoded from the quantities now. Positional
+    (packer and values like the tick's; the status quantities, which read and reset the
+    FaultFlags window, taken once a frame) where every binding is a plant quantity, unmultiplexed
+    and bound once on a generated codec; else through the quantities' dict and encode()."""
+    spec = mc.spec
+    status = any(b.quantity in _STATUS_QUANTITIES for b in spec.bindings)
+    names = [b.signal for b in spec.bindings]
+    positional = (isinstance(mc, MessageCodec) and len(set(names)) == len(names)
+                  and all(b.mux is None and (b.quantity in _TICK_EXPR or b.quantity in _STATUS_QUANTITIES)
+                          for b in spec.bindings))
+    if not positional:
+        return lambda: mc.encode(spec.signal_values(node._quantities(status)))
+    parts = []
+    for b in spec.bindings:
+        expr = f"s[{b.quantity!r}]" if b.quantity in _STATUS_QUANTITIES else _TICK_EXPR[b.quantity]
+        parts.append(expr if b.factor == 1.0 else f"{expr} * {b.factor!r}")
+    env = {"_deg": math.degrees, "pack": mc.packer(names, jit=jit), "n": node}
+    s_expr = "n._status_quantities()" if status else "None"
+    return eval(f"lambda: (lambda m, s: pack({', '.join(parts)}))(n.measurement, {s_expr})", env)  # noqa: S307
 
 
 # ------------------------------------------------------------------------------------ node
@@ -158,8 +180,8 @@ class PlantNode:
             raise NodeError(f"pacer mode {self.pacer.mode!r} does not match pacing {pacing!r}")
         if max_delta_counter is None:
             max_delta_counter = 1 if self.lockstep else 3  # docs/can.md: gaps are errors in lockstep
-        self._bind_codecs(contract, max_delta_counter)
-        self._build_schedule()
+        self._bind_codecs(contract, max_delta_counter, jit)
+        self._build_schedule(jit)
         self._tx_faults: dict[int, list[ArmedFault]] | None = None
         self._armed: list[ArmedFault] = []
         self._rx_faults: dict[int, list[ArmedFault]] | None = None
@@ -172,7 +194,7 @@ class PlantNode:
         self._reset_run_state()
 
     # ------------------------------------------------------------------ set-up helpers
-    def _bind_codecs(self, contract: Contract, max_delta_counter: int) -> None:
+    def _bind_codecs(self, contract: Contract, max_delta_counter: int, jit: bool) -> None:
         """One codec per message, its hot-path methods bound once (the Codec's per-frame fast
         path, without the dict lookups). The map's roles say which message is which: tick (sent
         every period), command (the answer), and the plant's other messages on their DBC cycle."""
@@ -203,7 +225,7 @@ class PlantNode:
         self._tx_msg = {m.key: spec_frame(m) for m in tx}
         self._tx_spec = {m.key: m for m in tx}
         # the tick positional: the frame encode({signal: quantity value, ...}, counter) gives
-        self._fast_pack = self._fast.packer(tuple(b.signal for b in tick.bindings))
+        self._fast_pack = self._fast.packer(tuple(b.signal for b in tick.bindings), jit=jit)
         self._fast_values = _tick_values(tick)
         self._fast_id = tick.key
         self._fast_msg = self._tx_msg[self._fast_id]
@@ -218,20 +240,15 @@ class PlantNode:
             self._tx_spec[control.key] = control
             self._own_ids |= {control.key}
 
-    def _build_schedule(self) -> None:
+    def _build_schedule(self, jit: bool) -> None:
         """The plant's cyclic frames due in tick k: k % cycle == offset (DBC cycle time and
-        GenMsgStartDelayTime), in DBC order."""
-        self._slow: list[tuple[int, int, MessageCodec, Callable[[], dict]]] = []
+        GenMsgStartDelayTime), in DBC order, each with its frame builder."""
+        self._slow: list[tuple[int, int, MessageCodec, Callable[[], bytes]]] = []
         for mc in self._slow_codecs:
             cyc, off = self._ticks(mc.spec.cycle_ms), self._ticks(mc.spec.offset_ms)
             if cyc < 1:
                 raise NodeError(f"{mc.spec.name}: cycle {mc.spec.cycle_ms} ms shorter than the period")
-            status = any(b.quantity in _STATUS_QUANTITIES for b in mc.spec.bindings)
-            self._slow.append((cyc, off % cyc, mc, self._values_builder(mc.spec, status)))
-
-    def _values_builder(self, spec, status: bool) -> Callable[[], dict]:
-        """{signal: value} of a plant message from the quantities it carries."""
-        return lambda: spec.signal_values(self._quantities(status))
+            self._slow.append((cyc, off % cyc, mc, _frame_builder(self, mc, jit)))
 
     def _reset_run_state(self) -> None:
         self.counters = PlantStats()
@@ -619,8 +636,8 @@ class PlantNode:
         self.state = PlantState.FAULT
         self.stopped = True
         self.plant.gates_off()
-        for _, _, mc, build in self._slow:
-            self._send(mc, build())
+        for _, _, mc, frame in self._slow:
+            self._transmit(mc.spec.key, frame())
 
     # ------------------------------------------------------------------ transmit
     def _set_demand(self, k: int) -> None:
@@ -695,18 +712,15 @@ class PlantNode:
         """The slow frames due in tick k, in DBC order (PlantSlow, PlantStatus), before PlantFast.
         The driver's demand is sampled with PlantSlow, the frame that carries it."""
         nxt = _NEVER
-        for cyc, off, mc, build in self._slow:
+        for cyc, off, mc, frame in self._slow:
             if k % cyc == off:
                 if mc is self._demand_codec:
                     self._set_demand(k)
-                self._send(mc, build())
+                self._transmit(mc.spec.key, frame())
             due = k + ((off - k) % cyc or cyc)
             if due < nxt:
                 nxt = due
         self._next_slow = nxt
-
-    def _send(self, mc: MessageCodec, values: dict, counter: int | None = None) -> None:
-        self._transmit(mc.spec.key, mc.encode(values, counter))
 
     def _transmit(self, fid: int, data: bytes) -> None:
         """One encoded frame: tx faults, then the bus."""
