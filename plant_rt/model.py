@@ -441,25 +441,45 @@ def _period(x, u, p, n, lg, aux, noise, row, cfg):
             break
 
 
+# The state arrays one after the other in one buffer, in the order of plant.py's RECORD (x, aux,
+# u, p, lg): the period kernel takes the buffer (one array to unbox instead of five, ~1 us a
+# period) and a log record is its bytes.
+O_AUX = N_X
+O_U = O_AUX + N_AUX
+O_P = O_U + N_U
+O_L = O_P + N_P
+N_STATE = O_L + N_L
+
+
+def state_views(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(x, aux, u, p, lg): the views of a state buffer of N_STATE floats."""
+    return s[:O_AUX], s[O_AUX:O_U], s[O_U:O_P], s[O_P:O_L], s[O_L:N_STATE]
+
+
+def _period_state(s, n, noise, row, cfg):
+    """_period on the arrays of one state buffer."""
+    _period(s[:O_AUX], s[O_U:O_P], s[O_P:O_L], n, s[O_L:N_STATE], s[O_AUX:O_U], noise, row, cfg)
+
+
 def _build(jit: bool, cache: bool = True) -> tuple[object, object, object]:
     """(step_n, sample, period): compiled by numba, or the plain-Python functions."""
     if not jit:
-        return _step_n, _sample, _period
+        return _step_n, _sample, _period_state
     import numba
 
     # module-level functions (no closures), so numba's on-disk cache finds them again in the
     # next process; the helpers they call are register_jitable, i.e. plain Python for jit=False
     nj = numba.njit(cache=cache)
-    step_n, sample, period = nj(_step_n), nj(_sample), nj(_period)
+    step_n, sample, period = nj(_step_n), nj(_sample), nj(_period_state)
     # compile (or load from numba's on-disk cache) now, on dummy arrays with n = 0
-    x, u, lg, aux = new_arrays()
-    p = np.zeros(N_P)
+    state = np.zeros(N_STATE)
+    x, aux, u, p, lg = state_views(state)
     p[P_DT] = 1e-4
     noise = np.zeros((1, N_S))
     cfg = np.zeros((4, N_S))
     step_n(x, u, p, 0, lg, aux)
     sample(x, p, u, noise, 0, cfg[0], cfg[1], cfg[2], cfg[3])
-    period(x, u, p, 0, lg, aux, noise, 0, cfg)
+    period(state, 0, noise, 0, cfg)
     return step_n, sample, period
 
 
@@ -488,7 +508,8 @@ def sampler(jit: bool = True):
 
 
 def period_kernel(jit: bool = True):
-    """step_n + sensor sampling in one call (one dispatch per control period on the hot path)."""
+    """step_n + sensor sampling in one call (one dispatch per control period on the hot path), on
+    a state buffer: period(state, n, noise, row, cfg)."""
     return _kernels(jit)[2]
 
 

@@ -161,10 +161,11 @@ class Plant:
 
     def __init__(self, params: PlantParams | None = None, *, jit: bool = True):
         self.params = params or PlantParams()
-        self.p = pack_params(self.params)
         self._step = M.kernel(jit)
         self._period = M.period_kernel(jit)
-        self.x, self.u, self.lg, self.aux = M.new_arrays()
+        self._state = np.zeros(M.N_STATE)  # the five arrays are views of it (RECORD's layout)
+        self.x, self.aux, self.u, self.p, self.lg = M.state_views(self._state)
+        self.p[:] = pack_params(self.params)
         self._labels = self.aux[M.A_STAGE:M.A_STAGE + 3]  # A_STAGE, A_QUAD, A_REGEN in a row (a view)
         self.reset()
 
@@ -263,7 +264,7 @@ class Plant:
     def period(self, n: int, sensors: "SensorModel") -> np.ndarray:
         """One control period in one compiled call: n internal steps, then the sensor sample."""
         row = sensors.next_row()
-        self._period(self.x, self.u, self.p, n, self.lg, self.aux, sensors.noise, row, sensors.cfg)
+        self._period(self._state, n, sensors.noise, row, sensors.cfg)
         return sensors.out
 
     @property
@@ -299,7 +300,7 @@ class Plant:
     def record(self) -> bytes:
         """The state arrays as one RECORD: what truth() is computed from. A log keeps one every
         10 ms and computes the truth of a chunk's records at once (truth_columns)."""
-        return self.x.tobytes() + self.aux.tobytes() + self.u.tobytes() + self.p.tobytes() + self.lg.tobytes()
+        return self._state.tobytes()  # x, aux, u, p, lg one after the other, as RECORD has them
 
     def labels(self) -> tuple[int, int, int]:
         """(stage, quadrant, regen) of truth(), without building it."""
