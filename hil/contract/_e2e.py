@@ -221,7 +221,8 @@ class E2EReceiver:
     def check(self, data: bytes, now: float) -> E2EStatus:
         """Check one received frame (full DLC, CRC in byte 0) at time `now` [s]."""
         counts = self.counts
-        if not self._crc_ok(data):
+        p02 = self.protection is None  # Profile 2 at its standard layout: CRC and counter inline
+        if not (e2e_p02_check(data, self.data_id_list) if p02 else self._crc_ok(data)):
             counts.wrong_crc += 1
             counts.running += 1
             self.status = _WRONGCRC
@@ -239,7 +240,7 @@ class E2EReceiver:
             counts.timeouts += 1
             counts.running += 1
         self._last_rx = now
-        counter = self._counter(data)
+        counter = data[1] & 0x0F if p02 else self._counter(data)
         last = self._last_counter
         self._last_counter = counter
         mod = self.modulus
