@@ -248,15 +248,18 @@ class EcuNode:
         if len(data) != dlc:
             st.bad_dlc += 1
             return False
-        if (fid == self._fast_id and not self._fresh and self._fresh_rule and self._tick_counter(data) == 0
-                and self._tick_crc(data) and decode(data)[0] == _INIT):
-            self.new_run()  # a plant starting afresh without the run protocol (docs/ecu-integration.md)
+        if fid == self._fast_id:
+            seq = self._tick_counter(data)
+            if (not self._fresh and self._fresh_rule and seq == 0 and self._tick_crc(data)
+                    and decode(data)[0] == _INIT):
+                self.new_run()  # a plant starting afresh without the run protocol (docs/ecu-integration.md)
+            if check(data, self.ticks * self.period) not in _VALID:
+                return False
+            self._answer(seq, decode(data))
+            return True
         if check(data, self.ticks * self.period) not in _VALID:
             return False
         v = decode(data)
-        if fid == self._fast_id:
-            self._answer(self._tick_counter(data), v)
-            return True
         if fid == self._control_id:
             if v.get("run_control") in (RunControl.START, RunControl.STOP, RunControl.RESET):
                 self.new_run()
