@@ -44,6 +44,7 @@ from ._e2e import (
     total,
 )
 from ._map import PAIRINGS, ROLES, Binding, IoMap, MappedMessage, load_map
+from ._packing import kernel as packer_kernel
 from ._protect import PROFILES, Protection
 from ._quantities import QUANTITIES, Quantity
 
@@ -56,6 +57,7 @@ __all__ = [
     "DATA_ID_LIST_LEN", "VALID_STATUSES", "E2ECounts", "E2EReceiver", "E2EStatus", "crc_ok",
     "protect", "e2e_error_count", "total",
     "PAIRINGS", "ROLES", "Binding", "IoMap", "MappedMessage", "load_map",
+    "packer_kernel",
     "PROFILES", "Protection",
     "QUANTITIES", "Quantity",
 ]

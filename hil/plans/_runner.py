@@ -20,7 +20,7 @@ from typing import Any, Callable
 import can
 import numpy as np
 
-from hil.contract import Contract, load_contract, open_bus
+from hil.contract import Contract, load_contract, open_bus, packer_kernel
 from hil.controllers.registry import make_controller
 from hil.driver import (
     EVENTS,
@@ -674,13 +674,14 @@ def run_plans(plans: Sequence[tuple[Plan, RunOptions]], jobs: int = 1, contract:
 
 def _warm(plans: list[tuple[Plan, list[tuple[ControllerSpec, bool]]]]) -> None:
     """Load here, once, what each run's process would load for itself: the plant's compiled
-    kernel and the controllers' (LADRC's), from numba's cache; processes forked from this one
-    start with them."""
+    kernel, the frame packer's and the controllers' (LADRC's), from numba's cache; processes
+    forked from this one start with them (a child that loads one itself grows by ~10 MB)."""
     from contextlib import suppress
 
     from plant_rt.model import period_kernel
 
     period_kernel()
+    packer_kernel()
     seen = set()
     for plan, runs in plans:
         for spec, _ in runs:
