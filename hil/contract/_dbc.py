@@ -541,8 +541,9 @@ class MessageCodec(_CodecState):
         the unknown-key check and e2e_p02_protect's bytearray (its CRC computed on the integer).
 
         jit: where hil.contract._packing applies, the frame of plain floats and ints in range
-        comes from its compiled kernel (~1.5 against ~3.4 us); any other value goes to the
-        Python packer, which gives the same frames and counts."""
+        comes from its compiled kernel (PlantFast 2.4 against 3.6 us alone on a slow minute,
+        docs/can.md); any other value goes to the Python packer, which gives the same frames
+        and counts. For one thread, as the codec's counter is."""
         pack = self._generate("pack", names, _packer_source)
         if not jit:
             return pack

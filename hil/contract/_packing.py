@@ -3,8 +3,10 @@ kernel for every message, driven by a layout array, loaded from numba's on-disk 
 
 Where it applies (`layout` returns an array): E2E Profile 2 at its standard layout, a classic
 frame (at most 8 bytes, one uint64), Intel integer signals whose raw values fit well inside
-int64 (|raw| < 2**52, so every float in range converts exactly). Elsewhere the packer is the
-plain generated Python.
+int64 (|raw| < 2**52, so every float in range converts exactly) and whose [min|max] lie below
+2**53 (so an int out of range never converts onto it). Elsewhere the packer is the plain
+generated Python. A packer holds one scratch array: like encode() and its counter, it is for
+one thread.
 
 The kernel does what the generated Python does for values in range: the same comparisons with
 the DBC's [min|max], the same division by the scale, round half to even, mask and shift, and the
@@ -25,6 +27,7 @@ from ._e2e import _CRC8H2F  # CRC8H2F of each byte value (start and final XOR 0x
 _N, _DLC, _BASE_LO, _BASE_HI, _DID, _TABLE, _ROWS = 0, 1, 2, 3, 4, 20, 276
 _ROW = 6
 _RAW_LIMIT = float(1 << 52)
+_PHYS_LIMIT = float(1 << 53)  # an int beyond it converts to a float that may sit on the range's edge
 
 
 def _pack_kernel(xs, lay, c):  # pragma: no cover - compiled by numba; tests compare its frames
@@ -98,6 +101,8 @@ def layout(spec, names: tuple[str, ...]) -> np.ndarray | None:
         lo, hi = float(s.minimum), float(s.maximum)
         if lo != s.minimum or hi != s.maximum or s.length > 52 or s.start + s.length > 64:
             return None
+        if not (abs(lo) < _PHYS_LIMIT and abs(hi) < _PHYS_LIMIT):
+            return None  # an int just past the range could convert onto it: not counted as saturated
         scale = 0.0 if s.is_integer else float(s.scale)
         if not s.is_integer and (scale != s.scale or float(s.offset) != s.offset or scale == 0.0):
             return None

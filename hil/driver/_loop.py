@@ -192,7 +192,8 @@ def run_closed_loop(
     **plant_kw: Any,
 ) -> LoopResult:
     """Plant + ECU over CAN for one manoeuvre (or `duration` seconds of it, `repeat` cycling it),
-    through run_loop with a TraceRecorder of TRACE_FIELDS + LOOP_FIELDS and the PeakFigures.
+    through run_loop with a TraceRecorder of TRACE_FIELDS + LOOP_FIELDS (none with record=False),
+    the PeakFigures and TimeAbove.
 
     bus_factory() is called once per node (twice in-process, once with ecu="external"); the
     buses are shut down here. Default: a private python-can virtual channel. plant_kw go to

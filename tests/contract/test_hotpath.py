@@ -91,6 +91,9 @@ def test_compiled_packer_equals_the_python_packer(contract):
             fast = b.packer(names, jit=True)
             assert fast is not b.packer(names), f"{spec.name}: no compiled packer"
             assert fast is b.packer(names, jit=True)  # generated once
+            fallback = fast.__globals__["_slow"]  # the Python packer it hands what it does not take
+            handed = []
+            fast.__globals__["_slow"] = lambda *xs, counter=None: handed.append(1) or fallback(*xs, counter=counter)
             slow = a.packer(names)
             for i in range(3000):
                 pick = _odd_values if i % 7 == 0 else _random_value
@@ -99,6 +102,8 @@ def test_compiled_packer_equals_the_python_packer(contract):
                 expected = slow(*values, counter=counter)
                 assert fast(*values, counter=counter) == expected, (spec.name, names, values, counter)
                 assert (a.last_counter, a._next_counter) == (b.last_counter, b._next_counter)
+            kernel = 3000 - len(handed)  # frames the compiled kernel made: both paths tested
+            assert handed and kernel >= 100, f"{spec.name}: {kernel} of 3000 frames from the kernel"
         assert a.saturation == b.saturation, spec.name
         assert a.saturation.encode, f"{spec.name}: the test saturated nothing"
 
@@ -113,6 +118,10 @@ def test_compiled_packer_stays_python_where_it_does_not_apply(contract):
     huge = dataclasses.replace(spec, signals=tuple(dataclasses.replace(s, maximum=1e300) if s.name == names[1] else s
                                                    for s in spec.signals))
     assert _packing.layout(huge, names) is None
+    wide_range = dataclasses.replace(spec, signals=tuple(
+        dataclasses.replace(s, scale=2.0 ** 40, minimum=-(2.0 ** 60), maximum=2.0 ** 60) if s.name == names[1] else s
+        for s in spec.signals))
+    assert _packing.layout(wide_range, names) is None  # an int past 2**53 could convert onto the range's edge
     fd = dataclasses.replace(spec, dlc=16)
     assert _packing.layout(fd, names) is None
     codec = Codec(contract)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import pytest
 
+from hil.contract import packer_kernel
 from hil.controllers import make_controller
 from hil.controllers.base import ControllerStatus
 from hil.driver import Manoeuvre, manoeuvre_demand, run_loop
@@ -52,6 +53,8 @@ def test_plant_cyclic_frames_equal_the_quantities_dict(virtual_bus, contract, ji
     check = _Check({1, 7, 150, 400, 420, 800})  # from rest into the return
     run_loop(plant, ecu, 801, [check])
     assert len(check.checked) == 6 * 2 and len(plant._slow) == 2
+    packers = [frame.__globals__["pack"] for _, _, _, frame in plant._slow]
+    assert all(("_kernel" in p.__globals__) == (jit and packer_kernel() is not None) for p in packers)
 
 
 @pytest.mark.parametrize("jit", [True, False])
