@@ -80,8 +80,7 @@ def kernel():
 
 
 def _build(numba, cache: bool):
-    fn = numba.njit("uint64(float64[::1], float64[::1], int64)", cache=cache)(_pack_kernel)
-    return fn
+    return numba.njit("uint64(float64[::1], float64[::1], int64)", cache=cache)(_pack_kernel)
 
 
 def layout(spec, names: tuple[str, ...]) -> np.ndarray | None:

@@ -83,13 +83,9 @@ def _status_encoder(mc, controller_type: int, jit: bool) -> Callable[[Controller
         env = {"pack": mc.packer(names, jit=jit), "controller_type": controller_type}
         return eval(f"lambda s: pack({', '.join(parts)})", env)  # noqa: S307 - our own text
 
-    def encode(s: ControllerStatus) -> bytes:
-        q = {"leso_disturbance": s.leso_disturbance, "leso_bus_voltage": s.leso_u_dc,
-             "derating": int(bool(s.derating)), "controller_state": int(s.state),
-             "controller_type": controller_type}
-        return mc.encode(spec.signal_values(q))
-
-    return encode
+    env = {"controller_type": controller_type}
+    quantities = eval(f"lambda s: {{{', '.join(f'{q!r}: {e}' for q, e in _STATUS_EXPR.items())}}}", env)  # noqa: S307
+    return lambda s: mc.encode(spec.signal_values(quantities(s)))
 
 
 def controller_type(name: str) -> ControllerType:
