@@ -24,6 +24,8 @@ import math
 import numpy as np
 from numba.extending import register_jitable
 
+from . import _jit
+
 # ---------------------------------------------------------------- parameter vector
 (P_M, P_IZ, P_LF, P_LR, P_CF, P_CR, P_VMIN,
  P_TP, P_XI2, P_D, P_BKP, P_Q, P_FW, P_TAUC, P_EPS, P_SATDYN,
@@ -461,12 +463,8 @@ def _period_state(s, n, noise, row, cfg):
     _period(s[:O_AUX], s[O_U:O_P], s[O_P:O_L], n, s[O_L:N_STATE], s[O_AUX:O_U], noise, row, cfg)
 
 
-def _build(jit: bool, cache: bool = True) -> tuple[object, object, object]:
-    """(step_n, sample, period): compiled by numba, or the plain-Python functions."""
-    if not jit:
-        return _step_n, _sample, _period_state
-    import numba
-
+def _build(numba, cache: bool) -> tuple[object, object, object]:
+    """(step_n, sample, period) compiled by numba; period as its entry point (plant_rt._jit)."""
     # module-level functions (no closures), so numba's on-disk cache finds them again in the
     # next process; the helpers they call are register_jitable, i.e. plain Python for jit=False
     nj = numba.njit(cache=cache)
@@ -480,22 +478,13 @@ def _build(jit: bool, cache: bool = True) -> tuple[object, object, object]:
     step_n(x, u, p, 0, lg, aux)
     sample(x, p, u, noise, 0, cfg[0], cfg[1], cfg[2], cfg[3])
     period(state, 0, noise, 0, cfg)
-    return step_n, sample, period
-
-
-_COMPILED: dict[bool, tuple[object, object, object]] = {}  # memo of compiled code, per process
+    return step_n, sample, _jit.entry(period)  # Plant calls period on its own buffers only
 
 
 def _kernels(jit: bool) -> tuple[object, object, object]:
-    if jit not in _COMPILED:
-        try:
-            _COMPILED[jit] = _build(jit)
-        except (EOFError, OSError, ValueError, ImportError) as e:
-            if not jit or isinstance(e, ImportError):
-                raise
-            # a cache file half-written by a concurrent process (seen over 9p shares): compile afresh
-            _COMPILED[jit] = _build(jit, cache=False)
-    return _COMPILED[jit]
+    """(step_n, sample, period): compiled by numba (jit, where numba runs), else the plain Python."""
+    fns = _jit.compiled("plant_rt.model", _build) if jit else None
+    return fns or (_step_n, _sample, _period_state)
 
 
 def kernel(jit: bool = True):

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from plant_rt._jit import compiled, entry
+
 from ._e2e import _CRC8H2F  # CRC8H2F of each byte value (start and final XOR 0xFF in the kernel)
 
 # layout: [n values, dlc, base low 32 bits, base high 32 bits, DataIDList[0..15],
@@ -57,30 +59,15 @@ def _pack_kernel(xs, lay, c):  # pragma: no cover - compiled by numba; tests com
     return raw | np.uint64(crc ^ 0xFF)
 
 
-_COMPILED: list = []  # [the compiled kernel, or None where numba is disabled], once per process
-
-
 def kernel():
-    """_pack_kernel compiled by numba (from its on-disk cache when it can), or None where numba
-    is disabled (NUMBA_DISABLE_JIT=1) or missing."""
-    if not _COMPILED:
-        try:
-            import numba
-        except ImportError:
-            _COMPILED.append(None)
-            return None
-        if numba.config.DISABLE_JIT:
-            _COMPILED.append(None)
-        else:
-            try:
-                _COMPILED.append(_build(numba, cache=True))
-            except (EOFError, OSError, ValueError):  # a half-written cache file: compile afresh
-                _COMPILED.append(_build(numba, cache=False))
-    return _COMPILED[0]
+    """_pack_kernel compiled by numba (from its on-disk cache when it can) as its entry point, or
+    None where numba is disabled (NUMBA_DISABLE_JIT=1) or missing."""
+    return compiled("hil.contract._packing", _build)
 
 
 def _build(numba, cache: bool):
-    return numba.njit("uint64(float64[::1], float64[::1], int64)", cache=cache)(_pack_kernel)
+    # the entry point: the generated packers pass their own scratch and layout arrays and an int
+    return entry(numba.njit("uint64(float64[::1], float64[::1], int64)", cache=cache)(_pack_kernel))
 
 
 def layout(spec, names: tuple[str, ...]) -> np.ndarray | None:

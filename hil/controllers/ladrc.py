@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.errors import ControllerError
+from plant_rt._jit import compiled, entry
 
 from .base import (
     Command,
@@ -485,23 +486,10 @@ def _pow2_libm(x: float) -> float:
 
 
 _libm_pow = None  # numba intrinsic: the C library's pow, built with the compiled core
-_COMPILED: list = []  # [the compiled _ladrc_period, or None], once per process
-
-
 def _compiled_period():
-    """_ladrc_period compiled by numba (from its on-disk cache when it can), or None where numba
-    is disabled (NUMBA_DISABLE_JIT=1): LadrcController then runs LadrcReference.step."""
-    if not _COMPILED:
-        import numba
-
-        if numba.config.DISABLE_JIT:
-            _COMPILED.append(None)
-        else:
-            try:
-                _COMPILED.append(_build_period(numba, cache=True))
-            except (EOFError, OSError, ValueError):  # a half-written cache file: compile afresh
-                _COMPILED.append(_build_period(numba, cache=False))
-    return _COMPILED[0]
+    """_ladrc_period compiled by numba (from its on-disk cache when it can) as its entry point, or
+    None where numba is disabled (NUMBA_DISABLE_JIT=1): LadrcController then runs LadrcReference.step."""
+    return compiled("hil.controllers.ladrc", _build_period)
 
 
 def _build_period(numba, cache: bool):
@@ -529,7 +517,8 @@ def _build_period(numba, cache: bool):
     _libm_pow = libm_pow
     _pow2 = numba.njit("float64(float64)", cache=cache)(_pow2_libm)
     sig = "Tuple((int64, float64, float64))(float64[::1], float64[::1], " + ", ".join(["float64"] * 9) + ")"
-    return numba.njit(sig, cache=cache)(_ladrc_period)
+    # the entry point: LadrcController passes its own two state arrays and nine numbers
+    return entry(numba.njit(sig, cache=cache)(_ladrc_period))
 
 
 def _state_property(i: int, kind: type) -> property:
