@@ -564,8 +564,10 @@ class MessageCodec(_CodecState):
         return fn
 
     def unpacker(self, names: Sequence[str]) -> Callable[[bytes], tuple]:
-        """unpack(data) -> the values of the signals `names`, as decode_values(data) has them."""
-        return self._generate("unpack", names, _unpacker_source)
+        """unpack(data) -> the values of the signals `names`, as decode_values(data) has them.
+        A scaled signal of at most TABLE_BITS bits without a clamp is one look-up of its raw
+        field in a table of its values (_raw_table), not a sign extension and a multiply."""
+        return self._generate("unpack", names, functools.partial(_unpacker_source, tables=self._namespace))
 
     def _generate(self, kind: str, names: Sequence[str], source: Callable[..., str]) -> Callable[..., Any]:
         names = tuple(names)
@@ -863,18 +865,32 @@ def _jit_packer_source(spec: MessageSpec, names: tuple[str, ...]) -> str:
     ]) + "\n"
 
 
-def _unpacker_source(spec: MessageSpec, names: tuple[str, ...]) -> str:
+TABLE_BITS = 12  # a table of 4096 values (~130 kB), shared by every signal of the same field and scale
+
+
+@functools.lru_cache(maxsize=None)
+def _raw_table(expr: str, length: int) -> tuple:
+    """The value of `expr` (Python text of the raw field r) for each r of a `length`-bit field,
+    computed by that same text: a look-up gives what the expression gives, bit for bit."""
+    f = eval(f"lambda r: {expr}")  # noqa: S307 - our own text
+    return tuple(f(r) for r in range(1 << length))
+
+
+def _unpacker_source(spec: MessageSpec, names: tuple[str, ...], tables: dict | None = None) -> str:
     """unpack(data) -> tuple of the signals `names`: decode() without the dict (the clamps of the
-    signals left out are still evaluated, so the saturation counts match decode's)."""
+    signals left out are still evaluated, so the saturation counts match decode's). tables: the
+    namespace the text runs in, where it finds the look-up tables it names (_ut<i>); None: none used."""
     lines = ["def unpack(data):", "    v = int.from_bytes(data, 'little')"]
     value = {}
     for i, s in enumerate(spec.signals):
-        r = f"((v >> {s.start}) & {(1 << s.length) - 1})"
+        field = f"((v >> {s.start}) & {(1 << s.length) - 1})"
+        r = field
         if s.signed:
             sign = 1 << (s.length - 1)
             r = f"(({r} ^ {sign}) - {sign})"
         lo, hi = s.raw_limits()
-        if lo > s.raw_min or hi < s.raw_max:
+        clamped = lo > s.raw_min or hi < s.raw_max
+        if clamped:
             lines += [
                 f"    r{i} = {r}",
                 f"    if not {lo} <= r{i} <= {hi}:",
@@ -883,6 +899,9 @@ def _unpacker_source(spec: MessageSpec, names: tuple[str, ...]) -> str:
             r = f"r{i}"
         if not s.is_integer:
             r = f"{r} * {s.scale!r}" + (f" + {s.offset!r}" if s.offset else "")
+            if tables is not None and not clamped and s.length <= TABLE_BITS and s.name in names:
+                tables[f"_ut{i}"] = _raw_table(r.replace(field, "r"), s.length)
+                r = f"_ut{i}[{field}]"
         value[s.name] = r
     return "\n".join([*lines, "    return (", *(f"        {value[n]}," for n in names), "    )"]) + "\n"
 

@@ -36,7 +36,7 @@ from hil.contract import (
 from hil.controllers.base import Controller, ControllerStatus, Measurement
 from hil.errors import NodeError, RunFault
 
-from ._io import quantity_decoder, quantity_unpacker
+from ._io import binding_exprs, quantity_decoder, quantity_unpacker
 from ._stats import EcuStats
 
 _DEG = math.pi / 180.0
@@ -79,7 +79,7 @@ def _status_encoder(mc, controller_type: int, jit: bool) -> Callable[[Controller
     names = [b.signal for b in spec.bindings]
     if (isinstance(mc, MessageCodec) and len(set(names)) == len(names)
             and all(b.mux is None and b.quantity in _STATUS_EXPR for b in spec.bindings)):
-        parts = [_STATUS_EXPR[b.quantity] + ("" if b.factor == 1.0 else f" * {b.factor!r}") for b in spec.bindings]
+        parts = binding_exprs(spec.bindings, _STATUS_EXPR.__getitem__)
         env = {"pack": mc.packer(names, jit=jit), "controller_type": controller_type}
         return eval(f"lambda s: pack({', '.join(parts)})", env)  # noqa: S307 - our own text
 

@@ -6,6 +6,12 @@ import math
 from typing import Callable, Sequence
 
 
+def binding_exprs(bindings, expr_of: Callable[[str], str]) -> list[str]:
+    """Each binding's value as Python text: its quantity's expression (expr_of), times the
+    binding's factor where it has one (the signal's unit against the quantity's)."""
+    return [expr_of(b.quantity) + ("" if b.factor == 1.0 else f" * {b.factor!r}") for b in bindings]
+
+
 def quantity_decoder(mc) -> Callable[[bytes], dict]:
     """decode(data) -> {quantity: value in its native unit} of the bound signals the frame
     carries (a multiplexed frame carries those of its multiplexer value only)."""

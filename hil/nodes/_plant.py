@@ -46,7 +46,7 @@ from plant_rt.sensors import (
 )
 
 from ._faults import SENSOR_INDEX, ArmedFault, FaultSet, corrupt
-from ._io import quantity_decoder, quantity_unpacker
+from ._io import binding_exprs, quantity_decoder, quantity_unpacker
 from ._pacing import LockstepPacer, Pacer, make_pacer
 from ._stats import PlantStats
 
@@ -55,7 +55,7 @@ PACING_MODES = ("lockstep", "realtime")
 _CMD_QUANTITIES = (("seq_echo", -1), ("command_mode", 0), ("voltage_d_ref", 0.0), ("voltage_q_ref", 0.0),
                    ("current_q_ref", 0.0), ("brake_request", 0))
 _STATUS_QUANTITIES = frozenset(("fault_flags", "cmd_timeout_count", "e2e_error_count"))
-# a tick quantity as an expression of the node n and its measurement m (_tick_values)
+# a tick quantity as an expression of the node n and its measurement m (_tick_frame)
 _TICK_EXPR = {"plant_state": "int(n.state)", "bus_voltage": f"m[{S_UDC}]", "current_q": f"m[{S_IQ}]",
               "current_d": f"m[{S_ID}]", "motor_speed": f"m[{S_OMEGA}]", "steer_angle": f"m[{S_DELTA_DEG}]",
               "vehicle_speed": f"m[{S_V_KMH}]", "steer_angle_cmd": "_deg(n.delta_cmd)",
@@ -66,6 +66,12 @@ _UNUSABLE = frozenset((E2EStatus.WRONGCRC, E2EStatus.WRONGSEQUENCE))  # an answe
 _INIT, _RUN, _SAFE, _FAULT = PlantState.INIT, PlantState.RUN, PlantState.SAFE_STATE, PlantState.FAULT
 _A_UDC_MAX, _A_OVERSPEED, _A_DIODE, _A_DUTY, _A_NONFINITE = (M.A_UDC_MAX, M.A_OVERSPEED, M.A_DIODE, M.A_DUTY,
                                                          M.A_NONFINITE)
+# the span of aux a period's checks read, as one list (a numpy item read and compared costs ~0.4 us
+# in the loop, the span's tolist() about that for all four), and each one's place in it
+_A_CHECKS = slice(min(_A_UDC_MAX, _A_OVERSPEED, _A_DIODE, _A_NONFINITE),
+                  max(_A_UDC_MAX, _A_OVERSPEED, _A_DIODE, _A_NONFINITE) + 1)
+_C_UDC_MAX, _C_OVERSPEED, _C_DIODE, _C_NONFINITE = (i - _A_CHECKS.start for i in (_A_UDC_MAX, _A_OVERSPEED,
+                                                                                  _A_DIODE, _A_NONFINITE))
 _U_BRREQ = M.U_BRREQ
 # FaultFlags bits as plain ints: IntFlag arithmetic costs a microsecond per operation
 F_CMD_TIMEOUT, F_E2E, F_OVERVOLTAGE, F_OVERSPEED, F_SAFE, F_LOCKSTEP, F_DIODE, F_SOURCE = (
@@ -77,13 +83,12 @@ F_CMD_TIMEOUT, F_E2E, F_OVERVOLTAGE, F_OVERSPEED, F_SAFE, F_LOCKSTEP, F_DIODE, F
 # ------------------------------------------------------------------------------------ map glue
 
 
-def _tick_values(spec) -> Callable:
-    """values(n, m) -> the tick's quantities, as its bindings order them, in the signals' units."""
-    parts = []
-    for b in spec.bindings:
-        expr = _TICK_EXPR.get(b.quantity, f"n._quantities(True)[{b.quantity!r}]")
-        parts.append(expr if b.factor == 1.0 else f"{expr} * {b.factor!r}")
-    return eval(f"lambda n, m: ({', '.join(parts)},)", {"_deg": math.degrees})  # noqa: S307 - our own text
+def _tick_frame(spec, pack: Callable[..., bytes]) -> Callable:
+    """frame(n, m, counter) -> the tick: pack() of its quantities (as its bindings order them, in
+    the signals' units) in one generated call, no tuple of them in between."""
+    parts = binding_exprs(spec.bindings, lambda q: _TICK_EXPR.get(q, f"n._quantities(True)[{q!r}]"))
+    env = {"_deg": math.degrees, "pack": pack}
+    return eval(f"lambda n, m, c: pack({', '.join(parts)}, counter=c)", env)  # noqa: S307 - our own text
 
 
 def _frame_builder(node: "PlantNode", mc: MessageCodec, jit: bool) -> Callable[[], bytes]:
@@ -99,10 +104,7 @@ def _frame_builder(node: "PlantNode", mc: MessageCodec, jit: bool) -> Callable[[
                           for b in spec.bindings))
     if not positional:
         return lambda: mc.encode(spec.signal_values(node._quantities(status)))
-    parts = []
-    for b in spec.bindings:
-        expr = f"s[{b.quantity!r}]" if b.quantity in _STATUS_QUANTITIES else _TICK_EXPR[b.quantity]
-        parts.append(expr if b.factor == 1.0 else f"{expr} * {b.factor!r}")
+    parts = binding_exprs(spec.bindings, lambda q: f"s[{q!r}]" if q in _STATUS_QUANTITIES else _TICK_EXPR[q])
     env = {"_deg": math.degrees, "pack": mc.packer(names, jit=jit), "n": node}
     s_expr = "n._status_quantities()" if status else "None"
     return eval(f"lambda: (lambda m, s: pack({', '.join(parts)}))(n.measurement, {s_expr})", env)  # noqa: S307
@@ -174,6 +176,7 @@ class PlantNode:
         self.frame_hook = frame_hook
         self._n_sub = n_sub
         self.plant = Plant(self.params, jit=jit)
+        self._aux_checks = self.plant.aux[_A_CHECKS]  # a view
         self.sensors = SensorModel(self.params, seed, jit=jit)
         self.pacer: Pacer = pacer if pacer is not None else make_pacer(pacing, period)
         if self.pacer.mode != pacing:
@@ -225,8 +228,7 @@ class PlantNode:
         self._tx_msg = {m.key: spec_frame(m) for m in tx}
         self._tx_spec = {m.key: m for m in tx}
         # the tick positional: the frame encode({signal: quantity value, ...}, counter) gives
-        self._fast_pack = self._fast.packer(tuple(b.signal for b in tick.bindings), jit=jit)
-        self._fast_values = _tick_values(tick)
+        self._fast_frame = _tick_frame(tick, self._fast.packer(tuple(b.signal for b in tick.bindings), jit=jit))
         self._fast_id = tick.key
         self._fast_msg = self._tx_msg[self._fast_id]
         # the driver's demand is sampled with the frame that carries it (PlantSlow by default)
@@ -406,17 +408,16 @@ class PlantNode:
         self.k = k
         self.t = k * self.period
         st.periods += n
-        aux = plant.aux
-        if aux[_A_NONFINITE]:  # fail closed: the model blew up (a parameter far outside its range)
-            name = M.X_NAMES[int(aux[_A_NONFINITE]) - 1]
-            self._abort(f"non-finite plant state {name} = {plant.x[int(aux[_A_NONFINITE]) - 1]} "
-                        f"at t = {self.t:.4f} s")
+        a = self._aux_checks.tolist()
+        if a[_C_NONFINITE]:  # fail closed: the model blew up (a parameter far outside its range)
+            i = int(a[_C_NONFINITE]) - 1
+            self._abort(f"non-finite plant state {M.X_NAMES[i]} = {plant.x[i]} at t = {self.t:.4f} s")
             return False
-        if aux[_A_UDC_MAX] > self._U_br:
+        if a[_C_UDC_MAX] > self._U_br:
             self._window |= F_OVERVOLTAGE
-        if aux[_A_OVERSPEED] > 0.5:
+        if a[_C_OVERSPEED] > 0.5:
             self._window |= F_OVERSPEED
-        if aux[_A_DIODE] > 0.5:
+        if a[_C_DIODE] > 0.5:
             self._window |= F_DIODE
         self._publish(k, meas.tolist())
         if not self.lockstep:
@@ -691,7 +692,7 @@ class PlantNode:
             self._publish_slow(k)
         if self._demand_codec is None:
             self._set_demand(k)  # no cyclic frame carries the demand: sampled every period
-        data = self._fast_pack(*self._fast_values(self, m), counter=k % self._tick_mod)
+        data = self._fast_frame(self, m, k % self._tick_mod)
         if self._tx_faults is None:  # _transmit and _send_raw, inlined
             msg, hook = self._fast_msg, self.frame_hook
             msg.data = data
