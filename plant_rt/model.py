@@ -60,11 +60,12 @@ MODE_OFF, MODE_VOLTAGE, MODE_CURRENT = 0, 1, 2
 
 # Extrema over the control periods (each call of step_n with n > 0 is one): u_dc's max and min
 # over every step, and at each period's end P_SAT, eq (14)'s P_SAT_ava, the recovered -P_dc,
-# |omega_m| and i_q's max and min. Two sets in aux after N_A: the run's (A_EXT_RUN, from
+# |omega_m| and i_q's max and min; and E_ABOVE, the count of periods whose u_dc max is above
+# U_br. Two sets in aux after N_A: the run's (A_EXT_RUN, from
 # reset_extrema) and a window's (A_EXT_WIN, from open_window; tracked while A_WIN_ON is 1).
 # hil's peak figures read them: kept here, the figures cost nothing per period in Python.
-E_UMAX, E_UMIN, E_PSAT, E_PAVA, E_PREC, E_OMEGA, E_IQMAX, E_IQMIN, N_E = range(9)
-E_START = (-math.inf, math.inf, 0.0, 0.0, 0.0, 0.0, -math.inf, math.inf)  # what an empty set holds
+E_UMAX, E_UMIN, E_PSAT, E_PAVA, E_PREC, E_OMEGA, E_IQMAX, E_IQMIN, E_ABOVE, N_E = range(10)
+E_START = (-math.inf, math.inf, 0.0, 0.0, 0.0, 0.0, -math.inf, math.inf, 0.0)  # what an empty set holds
 A_EXT_RUN = N_A
 A_EXT_WIN = N_A + N_E
 A_WIN_ON = N_A + 2 * N_E
@@ -378,14 +379,16 @@ def _step_n(x, u, p, n, lg, aux):
     lg[L_EC] = E_C; lg[L_EK] = E_K; lg[L_EM] = E_M
     if n > 0:  # a period (n = 0 is a sample of the state, no period)
         omega = abs(kappa * x[X_DDELTA])
-        _extrema(aux, A_EXT_RUN, omega, x[X_IQ])
+        _extrema(aux, A_EXT_RUN, omega, x[X_IQ], p[P_UBR])
         if aux[A_WIN_ON] > 0.5:
-            _extrema(aux, A_EXT_WIN, omega, x[X_IQ])
+            _extrema(aux, A_EXT_WIN, omega, x[X_IQ], p[P_UBR])
 
 
 @register_jitable
-def _extrema(aux, o, omega, i_q):
+def _extrema(aux, o, omega, i_q, U_br):
     """The period just stepped into the set of extrema at aux[o:o + N_E]."""
+    if aux[A_UDC_MAX] > U_br:
+        aux[o + E_ABOVE] += 1.0
     if aux[A_UDC_MAX] > aux[o + E_UMAX]:
         aux[o + E_UMAX] = aux[A_UDC_MAX]
     if aux[A_UDC_MIN] < aux[o + E_UMIN]:

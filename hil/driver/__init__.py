@@ -10,7 +10,6 @@ from ._figures import (
     PLAN_FIGURES,
     Figure,
     PeakFigures,
-    TimeAbove,
     run_metrics,
     trace_figures,
 )
@@ -42,7 +41,7 @@ from ._observers import (
 from ._simulate import TRACE_FIELDS, Manoeuvre, PlantOnly, SimResult, format_result, run_manoeuvre
 
 __all__ = [
-    "COUNTER_METRICS", "FIGURES", "JSON_METRICS", "PLAN_FIGURES", "Figure", "PeakFigures", "TimeAbove", "run_metrics",
+    "COUNTER_METRICS", "FIGURES", "JSON_METRICS", "PLAN_FIGURES", "Figure", "PeakFigures", "run_metrics",
     "trace_figures",
     "LOOP_FIELDS", "LoopEnd", "LoopResult", "Nodes", "manoeuvre_demand", "open_nodes", "run_closed_loop", "run_loop",
     "virtual_bus_factory",

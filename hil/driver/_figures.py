@@ -4,8 +4,7 @@ A name is `<quantity>_<reduction>`, with `_return` appended when its window is t
 the first period boundary at or after the release (hil.driver._simulate.Manoeuvre.t_release) to
 the end; without the suffix the window is the whole run. Values are SI (V, W, A, rad/s, s, rad,
 J); eta_* and capture_gross are in %. PeakFigures computes the streamed ones as the run goes
-(TimeAbove the time above U_br);
-trace_figures the few that need the whole trace; run_metrics the metrics of a plan run, whose
+(the plant's kernel keeps them); trace_figures the few that need the whole trace; run_metrics the metrics of a plan run, whose
 JSON_METRICS are the stable fields of `hil run --json`.
 """
 
@@ -75,16 +74,19 @@ class PeakFigures(Observer):
     """The peak figures of both windows, and the ledger at the return window's start
     (`return_ledger(plant)`). t_release None: no return window. The plant's kernel streams the
     extrema (plant_rt/model.py, E_*): they start afresh at on_start, the return window's at
-    t_release; nothing per period after it (TimeAbove counts the periods above U_br)."""
+    t_release, the count of periods above U_br with them (t_above_U_br); nothing per period in
+    Python."""
 
     def __init__(self, t_release: float | None = None) -> None:
         self.t_release = t_release
         self.plant: Any = None
         self.opened = False  # the return window is open
         self.snapshot: np.ndarray | None = None
+        self.period = 0.0
 
     def on_start(self, node: Any, ecu: Any = None) -> None:
         self.plant = node.plant
+        self.period = getattr(node, "period", 0.0)
         self.plant.reset_extrema()
 
     def before_period(self, node: Any) -> None:
@@ -97,7 +99,8 @@ class PeakFigures(Observer):
         r = self.plant.extrema() if self.plant is not None else M.E_START
         out = {"u_dc_max": _finite_or_nan(r[M.E_UMAX]), "u_dc_min": _finite_or_nan(r[M.E_UMIN]),
                "P_SAT_peak": r[M.E_PSAT], "P_SAT_ava_peak": r[M.E_PAVA], "P_rec_peak": max(r[M.E_PREC], 0.0),
-               "omega_m_peak": r[M.E_OMEGA], "i_q_max": r[M.E_IQMAX], "i_q_min": r[M.E_IQMIN]}
+               "omega_m_peak": r[M.E_OMEGA], "i_q_max": r[M.E_IQMAX], "i_q_min": r[M.E_IQMIN],
+               "t_above_U_br": r[M.E_ABOVE] * self.period}
         if self.opened:
             q = self.plant.extrema(window=True)
             out.update({"u_dc_max_return": _finite_or_nan(q[M.E_UMAX]), "P_SAT_peak_return": q[M.E_PSAT],
@@ -107,26 +110,6 @@ class PeakFigures(Observer):
 
     def return_ledger(self, plant: Any) -> Ledger | None:
         return plant.ledger(since=self.snapshot) if self.snapshot is not None else None
-
-
-class TimeAbove(Observer):
-    """The figure t_above_U_br: the periods whose u_dc maximum is above U_br, times the period
-    (a manoeuvre's figure; a plan asserts on the traces instead, and runs without it)."""
-
-    def __init__(self, U_br: float) -> None:
-        self.U_br = U_br
-        self.above = 0
-        self._period = 0.0
-
-    def on_start(self, node: Any, ecu: Any = None) -> None:
-        self._period = getattr(node, "period", 0.0)
-
-    def after_period(self, node: Any) -> None:
-        if node.plant.aux[M.A_UDC_MAX] > self.U_br:
-            self.above += 1
-
-    def figures(self) -> dict[str, float]:
-        return {"t_above_U_br": self.above * self._period}
 
 
 def _finite_or_nan(v: float) -> float:

@@ -29,7 +29,7 @@ from hil.nodes import EcuNode, EcuStats, FaultSet, PlantNode, PlantStats
 from plant_rt.params import PlantParams
 from plant_rt.plant import Ledger
 
-from ._figures import PeakFigures, TimeAbove, trace_figures
+from ._figures import PeakFigures, trace_figures
 from ._observers import Observer, TraceRecorder, frame_fanout, overridden
 from ._simulate import TRACE_FIELDS, Manoeuvre
 
@@ -193,7 +193,7 @@ def run_closed_loop(
 ) -> LoopResult:
     """Plant + ECU over CAN for one manoeuvre (or `duration` seconds of it, `repeat` cycling it),
     through run_loop with a TraceRecorder of TRACE_FIELDS + LOOP_FIELDS (none with record=False),
-    the PeakFigures and TimeAbove.
+    and the PeakFigures.
 
     bus_factory() is called once per node (twice in-process, once with ecu="external"); the
     buses are shut down here. Default: a private python-can virtual channel. plant_kw go to
@@ -213,8 +213,8 @@ def run_closed_loop(
         controller = make_controller(controller_name, params, T=period, **(controller_overrides or {}))
     t_release = None if repeat else manoeuvre.t_release
     rec = TraceRecorder((*TRACE_FIELDS[1:], *LOOP_FIELDS) if record else (), n if record else 0)
-    peaks, above = PeakFigures(t_release), TimeAbove(params.bus.U_br)
-    obs = [rec, peaks, above, *observers] if record else [peaks, above, *observers]  # nothing to record: no rec
+    peaks = PeakFigures(t_release)
+    obs = [rec, peaks, *observers] if record else [peaks, *observers]  # nothing to record: no rec
     nodes = open_nodes(bus_factory or virtual_bus_factory(), contract or load_contract(), params, controller, obs,
                        period=period, pacing=pacing, seed=seed, demand=manoeuvre_demand(manoeuvre, repeat),
                        faults=faults, **plant_kw)
@@ -229,6 +229,6 @@ def run_closed_loop(
         controller=controller.name if controller is not None else "external", pacing=pacing, seed=seed,
         trace=trace, ledger=node.plant.ledger(), ledger_return=ledger_return, plant_stats=node.stats(),
         ecu_stats=nodes.ecu.stats() if nodes.ecu is not None else None, fault=end.fault, wall_s=end.wall_s,
-        figures={**peaks.figures(), **above.figures(), **trace_figures(trace, t_release, period, ledger_return)},
+        figures={**peaks.figures(), **trace_figures(trace, t_release, period, ledger_return)},
     )
     return res

@@ -17,7 +17,7 @@ from hil.controllers.steering import SteeringServo, SteeringServoParams
 from plant_rt.params import PlantParams
 from plant_rt.plant import Ledger, Plant
 
-from ._figures import PeakFigures, TimeAbove, trace_figures
+from ._figures import PeakFigures, trace_figures
 from ._observers import Observer, TraceRecorder, overridden
 
 # the traces of a manoeuvre, plant-only or closed loop (the closed loop adds LOOP_FIELDS)
@@ -116,8 +116,8 @@ def run_manoeuvre(
     plant.set_vehicle_speed(man.v_kmh / 3.6)
     n = int(round(man.duration / control_period))
     rec = TraceRecorder(TRACE_FIELDS[1:], n)
-    peaks, above = PeakFigures(man.t_release), TimeAbove(params.bus.U_br)
-    obs = [rec, peaks, above, *observers]
+    peaks = PeakFigures(man.t_release)
+    obs = [rec, peaks, *observers]
     before, after = overridden(obs, "before_period"), overridden(obs, "after_period")
     view = PlantOnly(plant, control_period)
     kappa = params.steering.kappa
@@ -143,7 +143,7 @@ def run_manoeuvre(
     trace = rec.traces()
     ledger_return = peaks.return_ledger(plant) or plant.ledger()
     res = SimResult(man, trace, plant.ledger(), ledger_return)
-    res.figures = {**peaks.figures(), **above.figures(),
+    res.figures = {**peaks.figures(),
                    **trace_figures(trace, man.t_release, control_period, ledger_return)}
     return res
 
