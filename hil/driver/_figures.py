@@ -83,6 +83,8 @@ class PeakFigures(Observer):
         self.opened = False  # the return window is open
         self.snapshot: np.ndarray | None = None
         self.period = 0.0
+        if t_release is None:
+            self.before_period = None  # no return window to open: no call a period (overridden())
 
     def on_start(self, node: Any, ecu: Any = None) -> None:
         self.plant = node.plant

@@ -47,9 +47,10 @@ class Observer:
 
 
 def overridden(observers: Iterable[Observer], hook: str) -> list[Callable[..., None]]:
-    """The bound `hook` of each observer that overrides it (the loop calls only those)."""
+    """The bound `hook` of each observer that overrides it (the loop calls only those). An
+    observer whose instance sets the hook to None has nothing to do in it for this run."""
     base = getattr(Observer, hook)
-    return [getattr(o, hook) for o in observers if getattr(type(o), hook) is not base]
+    return [f for o in observers if getattr(type(o), hook) is not base and (f := getattr(o, hook)) is not None]
 
 
 def frame_fanout(observers: Iterable[Observer]) -> Callable[[str, can.Message], None] | None:

@@ -40,6 +40,7 @@ from ._io import binding_exprs, quantity_decoder, quantity_unpacker
 from ._stats import EcuStats
 
 _DEG = math.pi / 180.0
+_NEVER = 1 << 62
 _SAFE, _INIT = int(PlantState.SAFE_STATE), int(PlantState.INIT)
 _TICK_QUANTITIES = ("plant_state", "bus_voltage", "current_q", "current_d", "motor_speed")
 _TICK_DEFAULTS = (0, math.nan, 0.0, 0.0, 0.0)
@@ -156,6 +157,7 @@ class EcuNode:
             self._cyclic.append((cyc, round(m.offset_ms / ms) % cyc, encode, spec_frame(m)))
         self.counters = EcuStats()
         self.ticks = 0
+        self._next_cyclic = 0  # the tick the next cyclic frame is due in (_send_cyclic)
         # slow-frame values, held between PlantSlow frames (SI)
         self.delta_f = 0.0
         self.delta_cmd = 0.0
@@ -284,7 +286,7 @@ class EcuNode:
         self.controller.reset()
         for mc in self.codec.messages.values():
             mc.receiver.reset()
-        self.ticks = 0
+        self.ticks = self._next_cyclic = 0
         self.delta_f = self.delta_cmd = self.v = 0.0
         self.hands_off = False
         self.plant_state = PlantState.INIT
@@ -322,9 +324,19 @@ class EcuNode:
             self._fresh = False
             self.runs += 1
         st.answered += 1
+        if tick >= self._next_cyclic:
+            self._send_cyclic(tick, m.t)
+
+    def _send_cyclic(self, tick: int, t: float) -> None:
+        """The cyclic frames due in `tick` (EcuStatus), and the tick the next is due in."""
+        nxt = _NEVER
         for cyc, off, encode, frame in self._cyclic:
             if tick % cyc == off:
-                self._send(frame, encode(self._status(m.t)))
+                self._send(frame, encode(self._status(t)))
+            due = tick + ((off - tick) % cyc or cyc)
+            if due < nxt:
+                nxt = due
+        self._next_cyclic = nxt
 
     def _status(self, t: float) -> ControllerStatus:
         s = self.controller.status()
