@@ -606,6 +606,13 @@ class LadrcController(LadrcReference):
                                 m.delta_cmd, m.v, 1.0 if m.hands_off else 0.0)
         return Command(mode, u_d, u_q)
 
+    def status(self) -> ControllerStatus:
+        """LadrcReference.status, its four values read from the state array at once (the
+        properties cost ~2 us a call, every EcuStatus frame)."""
+        s = self._s
+        return ControllerStatus(s.item(S_Z3), math.sqrt(max(s.item(S_Z1), 0.0)), s.item(S_DERATING) != 0.0,
+                                int(s.item(S_STATE)))
+
     @property
     def _pending(self) -> list[tuple[float, float]]:
         s = self._s
