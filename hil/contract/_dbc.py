@@ -550,12 +550,12 @@ class MessageCodec(_CodecState):
         names = tuple(names)
         fn = self._generated.get(("jit", names))
         if fn is None:
-            kernel, lay = _packing.kernel(), _packing.layout(self.spec, names)
-            if kernel is None or lay is None:
+            kernels, lay = _packing.kernel(), _packing.layout(self.spec, names)
+            if kernels is None or lay is None:
                 fn = pack
             else:
-                namespace = {**self._namespace, "_slow": pack, "_kernel": kernel, "_lay": lay,
-                             "_xs": np.zeros(len(names) + 1), "_plain": frozenset((float, int))}
+                namespace = {**self._namespace, "_slow": pack, "_kernel": kernels[len(names)], "_lay": lay,
+                             "_plain": frozenset((float, int))}
                 text = _jit_packer_source(self.spec, names)
                 exec(compile(text, f"<codec {self.spec.name} jit pack>", "exec"), namespace)
                 fn = namespace["pack"]
@@ -843,25 +843,21 @@ def _jit_packer_source(spec: MessageSpec, names: tuple[str, ...]) -> str:
     """pack(x0, x1, ..., counter=None) -> frame through the compiled kernel (hil.contract._packing)
     when every value is a plain float or int and in range; otherwise _slow, the Python packer,
     with the same counter."""
-    args = [f"x{i}" for i in range(len(names))]
-    n = len(names)
-    plain = " and ".join(f"type({a}) in _plain" for a in args)
+    args = ", ".join(f"x{i}" for i in range(len(names)))
+    plain = " and ".join(f"type(x{i}) in _plain" for i in range(len(names)))
     return "\n".join([
-        f"def pack({', '.join(args + ['counter=None'])}):",
+        f"def pack({args}, counter=None):",
         "    c = _codec._next_counter if counter is None else counter % _mod",
         f"    if {plain}:",
-        "        xs = _xs",
         "        try:",
-        *(f"            xs[{i}] = {a}" for i, a in enumerate(args)),
-        "        except OverflowError:  # an int beyond any float: the Python packer saturates it",
-        "            return _slow(" + ", ".join(args) + ", counter=c)",
-        "        r = _kernel(xs, _lay, c)",
-        f"        if r or not xs[{n}]:",
+        f"            r, bad = _kernel(({args},), _lay, c)",
+        "        except (OverflowError, TypeError):  # an int beyond any float: the Python packer saturates it",
+        f"            return _slow({args}, counter=c)",
+        "        if not bad:",
         "            _codec.last_counter = c",
         "            _codec._next_counter = (c + 1) % _mod",
         f"            return r.to_bytes({spec.dlc}, 'little')",
-        f"        xs[{n}] = 0.0  # a value out of range: the Python packer counts its saturation",
-        f"    return _slow({', '.join(args)}, counter=c)",
+        f"    return _slow({args}, counter=c)  # a value out of range or not a number: the Python packer counts it",
     ]) + "\n"
 
 

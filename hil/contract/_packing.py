@@ -1,12 +1,12 @@
 """The compiled path of a generated packer (MessageCodec.packer(names, jit=True)): one numba
-kernel for every message, driven by a layout array, loaded from numba's on-disk cache.
+kernel for every message, driven by a layout array, compiled once for each number of values
+(1 to MAX_VALUES) and loaded from numba's on-disk cache.
 
 Where it applies (`layout` returns an array): E2E Profile 2 at its standard layout, a classic
-frame (at most 8 bytes, one uint64), Intel integer signals whose raw values fit well inside
-int64 (|raw| < 2**52, so every float in range converts exactly) and whose [min|max] lie below
-2**53 (so an int out of range never converts onto it). Elsewhere the packer is the plain
-generated Python. A packer holds one scratch array: like encode() and its counter, it is for
-one thread.
+frame (at most 8 bytes, one uint64), at most MAX_VALUES values, Intel integer signals whose raw
+values fit well inside int64 (|raw| < 2**52, so every float in range converts exactly) and whose
+[min|max] lie below 2**53 (so an int out of range never converts onto it). Elsewhere the packer
+is the plain generated Python. Like encode() and its counter, a packer is for one thread.
 
 The kernel does what the generated Python does for values in range: the same comparisons with
 the DBC's [min|max], the same division by the scale, round half to even, mask and shift, and the
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from plant_rt._jit import compiled, entry
+from plant_rt._jit import compiled
 
 from ._e2e import _CRC8H2F  # CRC8H2F of each byte value (start and final XOR 0xFF in the kernel)
 
@@ -32,18 +32,19 @@ _RAW_LIMIT = float(1 << 52)
 _PHYS_LIMIT = float(1 << 53)  # an int beyond it converts to a float that may sit on the range's edge
 
 
+MAX_VALUES = 8  # the compiled path packs up to this many values a frame (one signature each)
+
+
 def _pack_kernel(xs, lay, c):  # pragma: no cover - compiled by numba; tests compare its frames
-    """The frame as a uint64 for the values xs[0..n-1] and counter c; 0 with xs[n] = j + 1 when
-    value j is out of range (NaN included)."""
-    n = int(lay[0])
+    """(frame as a uint64, 0) for the values xs (a tuple of floats, the layout's order) and
+    counter c; (0, j + 1) when value j is out of range (NaN included)."""
     dlc = int(lay[1])
     raw = np.uint64(lay[2]) | (np.uint64(lay[3]) << np.uint64(32)) | (np.uint64(c) << np.uint64(8))
-    for j in range(n):
+    for j in range(len(xs)):
         o = 276 + 6 * j
         x = xs[j]
         if not lay[o] <= x <= lay[o + 1]:
-            xs[n] = j + 1.0
-            return np.uint64(0)
+            return np.uint64(0), j + 1
         scale = lay[o + 3]
         if scale == 0.0:
             r = round(x)
@@ -56,25 +57,37 @@ def _pack_kernel(xs, lay, c):  # pragma: no cover - compiled by numba; tests com
     crc = 0xFF
     for i in range(dlc):
         crc = int(lay[20 + (crc ^ int((w >> np.uint64(8 * i)) & np.uint64(0xFF)))])
-    return raw | np.uint64(crc ^ 0xFF)
+    return raw | np.uint64(crc ^ 0xFF), 0
 
 
 def kernel():
-    """_pack_kernel compiled by numba (from its on-disk cache when it can) as its entry point, or
-    None where numba is disabled (NUMBA_DISABLE_JIT=1) or missing."""
+    """{n: _pack_kernel compiled by numba for n values, as its entry point} for n up to
+    MAX_VALUES (from numba's on-disk cache when it can), or None where numba is disabled
+    (NUMBA_DISABLE_JIT=1) or missing. The values go in as a tuple: the wrapper builds it in one
+    step, where writing them into an array cost ~0.1 us each."""
     return compiled("hil.contract._packing", _build)
 
 
-def _build(numba, cache: bool):
-    # the entry point: the generated packers pass their own scratch and layout arrays and an int
-    return entry(numba.njit("uint64(float64[::1], float64[::1], int64)", cache=cache)(_pack_kernel))
+def _build(numba, cache: bool) -> dict:
+    from numba import types
+
+    fn = numba.njit(cache=cache)(_pack_kernel)
+    out = {}
+    for n in range(1, MAX_VALUES + 1):
+        sig = types.Tuple((types.uint64, types.int64))(types.UniTuple(types.float64, n), types.float64[::1],
+                                                        types.int64)
+        fn.compile(sig.args)
+        # the entry point: the generated packers pass a tuple of plain floats and ints, their own
+        # layout array and an int
+        out[n] = fn.overloads[sig.args].entry_point
+    return out
 
 
 def layout(spec, names: tuple[str, ...]) -> np.ndarray | None:
     """The kernel's layout for packing `names` (payload signals of `spec`, positional), or None
     where the compiled path does not apply (module docstring)."""
     prot = spec.protection
-    if not prot.standard_p02 or spec.dlc > 8 or not names:
+    if not prot.standard_p02 or spec.dlc > 8 or not 0 < len(names) <= MAX_VALUES:
         return None
     by_name = {s.name: s for s in spec.signals}
     base = 0

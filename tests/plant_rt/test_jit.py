@@ -62,5 +62,5 @@ def test_the_hot_kernels_are_entry_points():
     from hil.contract import packer_kernel
     from hil.controllers.ladrc import _compiled_period
 
-    for k in (M.period_kernel(), _compiled_period(), packer_kernel()):
+    for k in (M.period_kernel(), _compiled_period(), *packer_kernel().values()):
         assert not hasattr(k, "signatures"), k  # a compiled entry point, not a dispatcher
