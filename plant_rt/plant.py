@@ -167,6 +167,9 @@ class Plant:
         self.x, self.aux, self.u, self.p, self.lg = M.state_views(self._state)
         self.p[:] = pack_params(self.params)
         self._labels = self.aux[M.A_STAGE:M.A_STAGE + 3]  # A_STAGE, A_QUAD, A_REGEN in a row (a view)
+        # the inputs the node sets every period, written through a memoryview of u: ~50 against
+        # ~100 ns a write for numpy's item assignment (the same conversion of a number to double)
+        self._uv = memoryview(self.u)
         self.reset()
 
     def reset(self, delta0: float = 0.0) -> None:
@@ -220,21 +223,23 @@ class Plant:
 
     # ---- inputs
     def command_voltage(self, u_d: float, u_q: float) -> None:
-        self.u[M.U_MODE] = M.MODE_VOLTAGE
-        self.u[M.U_UD] = u_d
-        self.u[M.U_UQ] = u_q
+        uv = self._uv
+        uv[M.U_MODE] = M.MODE_VOLTAGE
+        uv[M.U_UD] = u_d
+        uv[M.U_UQ] = u_q
 
     def command_current(self, i_q: float, i_d: float = 0.0) -> None:
         if self.u[M.U_MODE] != M.MODE_CURRENT:
             # fresh integrators: the loop's decoupling feed-forward already carries the back-EMF
             self.x[M.X_INTD] = 0.0
             self.x[M.X_INTQ] = 0.0
-        self.u[M.U_MODE] = M.MODE_CURRENT
-        self.u[M.U_IQ] = i_q
-        self.u[M.U_ID] = i_d
+        uv = self._uv
+        uv[M.U_MODE] = M.MODE_CURRENT
+        uv[M.U_IQ] = i_q
+        uv[M.U_ID] = i_d
 
     def gates_off(self) -> None:
-        self.u[M.U_MODE] = M.MODE_OFF
+        self._uv[M.U_MODE] = M.MODE_OFF
 
     def set_vehicle_speed(self, v: float) -> None:
         self.u[M.U_V] = v
@@ -252,7 +257,7 @@ class Plant:
 
     def set_brake_request(self, on: bool) -> None:
         """The ECU's chopper request: closed (100 % duty) while on, eq (17) alone while off."""
-        self.u[M.U_BRREQ] = 1.0 if on else 0.0
+        self._uv[M.U_BRREQ] = 1.0 if on else 0.0
 
     def set_disturbance(self, tau_d: float) -> None:
         self.u[M.U_TAUD] = tau_d

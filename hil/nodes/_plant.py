@@ -72,7 +72,6 @@ _A_CHECKS = slice(min(_A_UDC_MAX, _A_OVERSPEED, _A_DIODE, _A_NONFINITE),
                   max(_A_UDC_MAX, _A_OVERSPEED, _A_DIODE, _A_NONFINITE) + 1)
 _C_UDC_MAX, _C_OVERSPEED, _C_DIODE, _C_NONFINITE = (i - _A_CHECKS.start for i in (_A_UDC_MAX, _A_OVERSPEED,
                                                                                   _A_DIODE, _A_NONFINITE))
-_U_BRREQ = M.U_BRREQ
 # FaultFlags bits as plain ints: IntFlag arithmetic costs a microsecond per operation
 F_CMD_TIMEOUT, F_E2E, F_OVERVOLTAGE, F_OVERSPEED, F_SAFE, F_LOCKSTEP, F_DIODE, F_SOURCE = (
     int(FaultFlag.CMD_TIMEOUT), int(FaultFlag.E2E_ERROR), int(FaultFlag.OVERVOLTAGE),
@@ -611,7 +610,7 @@ class PlantNode:
         plant = self.plant
         if self.state is _RUN:
             mode, u_d, u_q, i_q, brake = self._cmd  # held over missed periods (zero-order hold)
-            plant.u[_U_BRREQ] = 1.0 if brake else 0.0  # the chopper request (docs/model.md)
+            plant.set_brake_request(brake)  # the chopper request (docs/model.md)
             if mode == 1:
                 plant.command_voltage(u_d, u_q)
             elif mode == 2:
@@ -624,7 +623,7 @@ class PlantNode:
             # i_q* = 0 from 6 deg at 30 km/h), and no energy is pumped into the bus; the chopper
             # still guards it. See docs/nodes.md.
             plant.command_voltage(0.0, 0.0)
-            plant.u[_U_BRREQ] = 0.0  # no request: eq (17) alone guards the bus
+            plant.set_brake_request(False)  # no request: eq (17) alone guards the bus
             st.safe_state_periods += 1
             self._window |= F_SAFE
         else:
