@@ -65,7 +65,6 @@ def _command_packer(mc, jit: bool) -> Callable[..., bytes]:
     return eval(f"lambda a0, a1, a2, a3, a4, a5: pack({', '.join(args)})", {"pack": pack})  # noqa: S307
 
 
-
 # a status quantity as an expression of the ControllerStatus s (_status_encoder)
 _STATUS_EXPR = {"leso_disturbance": "s.leso_disturbance", "leso_bus_voltage": "s.leso_u_dc",
                 "derating": "int(bool(s.derating))", "controller_state": "int(s.state)",

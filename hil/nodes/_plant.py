@@ -66,12 +66,6 @@ _UNUSABLE = frozenset((E2EStatus.WRONGCRC, E2EStatus.WRONGSEQUENCE))  # an answe
 _INIT, _RUN, _SAFE, _FAULT = PlantState.INIT, PlantState.RUN, PlantState.SAFE_STATE, PlantState.FAULT
 _A_UDC_MAX, _A_OVERSPEED, _A_DIODE, _A_DUTY, _A_NONFINITE = (M.A_UDC_MAX, M.A_OVERSPEED, M.A_DIODE, M.A_DUTY,
                                                          M.A_NONFINITE)
-# the span of aux a period's checks read, as one list (a numpy item read and compared costs ~0.4 us
-# in the loop, the span's tolist() about that for all four), and each one's place in it
-_A_CHECKS = slice(min(_A_UDC_MAX, _A_OVERSPEED, _A_DIODE, _A_NONFINITE),
-                  max(_A_UDC_MAX, _A_OVERSPEED, _A_DIODE, _A_NONFINITE) + 1)
-_C_UDC_MAX, _C_OVERSPEED, _C_DIODE, _C_NONFINITE = (i - _A_CHECKS.start for i in (_A_UDC_MAX, _A_OVERSPEED,
-                                                                                  _A_DIODE, _A_NONFINITE))
 # FaultFlags bits as plain ints: IntFlag arithmetic costs a microsecond per operation
 F_CMD_TIMEOUT, F_E2E, F_OVERVOLTAGE, F_OVERSPEED, F_SAFE, F_LOCKSTEP, F_DIODE, F_SOURCE = (
     int(FaultFlag.CMD_TIMEOUT), int(FaultFlag.E2E_ERROR), int(FaultFlag.OVERVOLTAGE),
@@ -175,7 +169,9 @@ class PlantNode:
         self.frame_hook = frame_hook
         self._n_sub = n_sub
         self.plant = Plant(self.params, jit=jit)
-        self._aux_checks = self.plant.aux[_A_CHECKS]  # a view
+        # the plant's outputs a period's checks read, through a memoryview: a Python float each,
+        # ~60 ns a read, where a numpy item read and compared costs ~0.4 us in the loop
+        self._aux = memoryview(self.plant.aux)
         self.sensors = SensorModel(self.params, seed, jit=jit)
         self.pacer: Pacer = pacer if pacer is not None else make_pacer(pacing, period)
         if self.pacer.mode != pacing:
@@ -407,16 +403,16 @@ class PlantNode:
         self.k = k
         self.t = k * self.period
         st.periods += n
-        a = self._aux_checks.tolist()
-        if a[_C_NONFINITE]:  # fail closed: the model blew up (a parameter far outside its range)
-            i = int(a[_C_NONFINITE]) - 1
+        a = self._aux
+        if a[_A_NONFINITE]:  # fail closed: the model blew up (a parameter far outside its range)
+            i = int(a[_A_NONFINITE]) - 1
             self._abort(f"non-finite plant state {M.X_NAMES[i]} = {plant.x[i]} at t = {self.t:.4f} s")
             return False
-        if a[_C_UDC_MAX] > self._U_br:
+        if a[_A_UDC_MAX] > self._U_br:
             self._window |= F_OVERVOLTAGE
-        if a[_C_OVERSPEED] > 0.5:
+        if a[_A_OVERSPEED] > 0.5:
             self._window |= F_OVERSPEED
-        if a[_C_DIODE] > 0.5:
+        if a[_A_DIODE] > 0.5:
             self._window |= F_DIODE
         self._publish(k, meas.tolist())
         if not self.lockstep:
