@@ -15,7 +15,6 @@ node.delta_cmd, node.hands_off, node.state, node.command and node.ecu_status.
 from __future__ import annotations
 
 import math
-import re
 import time
 from array import array
 from typing import Any, Callable, Iterable, Mapping
@@ -191,8 +190,11 @@ class TraceRecorder(Observer):
             self._done += self.i
         size = max(0, min(TRACE_CHUNK, self.n_periods - self._done)) if self.names else 0  # no channel: no "t"
         self.t, self.data, self.i = np.zeros(size), {k: np.zeros(size) for k in self.names}, 0
-        self._direct = [(self.data[n], src, j) for n, src, j in self._sources if j is not None]
-        self._other = [(self.data[n], src) for n, src, j in self._sources if j is None]
+        # written and read through memoryviews: a Python float a read, ~50 ns a write, where
+        # numpy's item access costs about twice that (the arrays are C-contiguous float64)
+        self._t = memoryview(self.t)
+        self._direct = [(memoryview(self.data[n]), memoryview(src), j) for n, src, j in self._sources if j is not None]
+        self._other = [(memoryview(self.data[n]), src) for n, src, j in self._sources if j is None]
 
     def after_period(self, node: Any) -> None:
         i = self.i
@@ -203,7 +205,7 @@ class TraceRecorder(Observer):
             i = 0
             if not len(self.t):
                 return
-        self.t[i] = node.t
+        self._t[i] = node.t
         for dst, src, j in self._direct:
             dst[i] = src[j]
         for dst, read in self._other:
@@ -364,12 +366,12 @@ class EventEdges(Observer):
 
 
 # Each flag of EVENTS as an expression on the node after a period. Names: n the node; A[i] the
-# plant's aux[i] (the flags' span of aux is read as one list a period); u the plant's inputs;
-# counters its PlantStats; n_to its command timeout; U_br. A flag that counts ("rise": a count's
-# expression) is on in a period where the count grew since the period before. Every flag is a
-# Python bool: the arrays are read as Python floats (tolist, .item()), since a numpy item's
-# comparison gives a numpy bool, and comparing that with the False of a tuple of Python bools
-# costs ~1.5 us (numpy's comparison), where two bools compare by identity.
+# plant's aux[i] and U[i] its inputs u[i], each through a memoryview; counters its PlantStats;
+# n_to its command timeout; U_br. A flag that counts ("rise": a count's expression) is on in a
+# period where the count grew since the period before. Every flag is a Python bool: a memoryview
+# reads a Python float (~60 ns), since a numpy item's comparison gives a numpy bool, and
+# comparing that with the False of a tuple of Python bools costs ~1.5 us (numpy's comparison),
+# where two bools compare by identity.
 _FLAGS: dict[str, tuple[str, str]] = {
     "safe_state": ("is", f"n.state == {SAFE_STATE}"),
     "cmd_timeout": ("is", "n.missed_periods >= n_to"),
@@ -378,7 +380,7 @@ _FLAGS: dict[str, tuple[str, str]] = {
     "overspeed": ("is", f"A[{M.A_OVERSPEED}] > 0.5"),
     "lockstep_timeout": ("rise", "counters.lockstep_timeouts"),
     "diode_conduction": ("is", f"A[{M.A_DIODE}] > 0.5"),
-    "source_lost": ("is", f"u.item({M.U_SRCON}) < 0.5"),
+    "source_lost": ("is", f"U[{M.U_SRCON}] < 0.5"),
     "braking": ("is", f"A[{M.A_DUTY}] > 0.0"),
     "regen": ("is", f"A[{M.A_REGEN}] > 0.5"),
     "derating": ("is", "bool(n.ecu_status.get('derating', 0))"),
@@ -389,16 +391,11 @@ _FLAGS: dict[str, tuple[str, str]] = {
 def flag_state(node: Any, ecu: Any, U_br: float, names: Iterable[str] = EVENTS) -> Callable[[Any], tuple[bool, ...]]:
     """state(node) -> the flags `names` after a period, as one tuple: one generated function,
     not a reader call per flag (a logged run reads all twelve every period)."""
-    env: dict[str, Any] = {"aux": node.plant.aux, "u": node.plant.u, "counters": node.counters,
+    env: dict[str, Any] = {"A": memoryview(node.plant.aux), "U": memoryview(node.plant.u), "counters": node.counters,
                            "n_to": node.cmd_timeout_periods, "U_br": U_br, "e2e": e2e_errors(node, ecu)}
     lines, items = ["def state(n):"], []
-    reads = sorted({int(i) for name in names for i in re.findall(r"A\[(\d+)\]", _FLAGS[name][1])})
-    if reads:  # the span of aux the flags read, one list a period (a view made once): ~0.3 us for
-        env["span"] = node.plant.aux[reads[0]:reads[-1] + 1]  # all, where an .item() is ~0.2 each
-        lines.append("    A = span.tolist()")
     for j, name in enumerate(names):
         kind, expr = _FLAGS[name]
-        expr = re.sub(r"A\[(\d+)\]", lambda m: f"A[{int(m.group(1)) - reads[0]}]", expr)
         if kind == "is":
             items.append(expr)
         else:  # the count now against the period before's, kept in last{j}

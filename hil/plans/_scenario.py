@@ -492,20 +492,20 @@ class SteeringClock:
 
 
 class _Chunks:
-    """Arrays f(k0, k1) over periods k0 .. k1-1, computed CHUNK periods at a time, one chunk held."""
+    """Arrays f(k0, k1) over periods k0 .. k1-1, computed CHUNK periods at a time, one chunk held,
+    as rows of Python values (a row is one index, not a numpy scalar read per array)."""
 
     def __init__(self, f: Callable[[int, int], tuple[np.ndarray, ...]]) -> None:
         self.f = f
         self.k0 = self.k1 = -1
-        self.arrays: tuple[np.ndarray, ...] = ()
+        self.rows: list[tuple] = []
 
     def at(self, k: int) -> tuple:
         if not self.k0 <= k < self.k1:
             k0 = k - k % CHUNK
-            self.arrays = self.f(k0, k0 + CHUNK)
-            self.k0, self.k1 = k0, k0 + len(self.arrays[0])
-        i = k - self.k0
-        return tuple(a[i] for a in self.arrays)
+            self.rows = list(zip(*(a.tolist() for a in self.f(k0, k0 + CHUNK))))
+            self.k0, self.k1 = k0, k0 + len(self.rows)
+        return self.rows[k - self.k0]
 
 
 @dataclass(frozen=True)
@@ -552,9 +552,9 @@ class CompiledScenario:
             ks = k if clock is None else clock.steering_tick(k)
             if ks is None:
                 held = clock.pending  # type: ignore[union-attr]
-                return held.delta, float(speed.at(k)[0]), held.released
+                return held.delta, speed.at(k)[0], held.released
             d, r = steer.at(ks)
-            return float(d), float(speed.at(k)[0]), bool(r)
+            return d, speed.at(k)[0], r
 
         return demand
 
