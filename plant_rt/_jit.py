@@ -13,12 +13,19 @@ typing of the arguments (~0.3-0.4 us a call less, the saving of a kernel called 
 The arguments must then be of that signature's types: a C-contiguous float64 array where it
 says one (a strided view would be read as contiguous), numbers for numbers. Anything that is not
 a dispatcher of exactly one signature comes back as it is.
+
+OPTIONS: numba's options for every kernel. error_model "numpy": a float division by zero gives
+IEEE inf or nan, which the plant node's non-finite check then stops the run on, instead of a
+ZeroDivisionError test before every division; the results are otherwise the same bits (the plant
+kernel: ~8 % less time a period). No kernel divides integers. numba's cache does not key on
+these options: a change to them needs a change to the kernels' source files too.
 """
 
 from __future__ import annotations
 
 from typing import Any, Callable
 
+OPTIONS: dict[str, Any] = {"error_model": "numpy"}
 _MEMO: dict[str, Any] = {}
 
 

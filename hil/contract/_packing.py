@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from plant_rt._jit import compiled
+from plant_rt._jit import OPTIONS, compiled
 
 from ._e2e import _CRC8H2F  # CRC8H2F of each byte value (start and final XOR 0xFF in the kernel)
 
@@ -71,7 +71,7 @@ def kernel():
 def _build(numba, cache: bool) -> dict:
     from numba import types
 
-    fn = numba.njit(cache=cache)(_pack_kernel)
+    fn = numba.njit(cache=cache, **OPTIONS)(_pack_kernel)
     out = {}
     for n in range(1, MAX_VALUES + 1):
         sig = types.Tuple((types.uint64, types.int64))(types.UniTuple(types.float64, n), types.float64[::1],

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.errors import ControllerError
-from plant_rt._jit import compiled, entry
+from plant_rt._jit import OPTIONS, compiled, entry
 
 from .base import (
     Command,
@@ -515,10 +515,10 @@ def _build_period(numba, cache: bool):
         return sig, codegen
 
     _libm_pow = libm_pow
-    _pow2 = numba.njit("float64(float64)", cache=cache)(_pow2_libm)
+    _pow2 = numba.njit("float64(float64)", cache=cache, **OPTIONS)(_pow2_libm)
     sig = "Tuple((int64, float64, float64))(float64[::1], float64[::1], " + ", ".join(["float64"] * 9) + ")"
     # the entry point: LadrcController passes its own two state arrays and nine numbers
-    return entry(numba.njit(sig, cache=cache)(_ladrc_period))
+    return entry(numba.njit(sig, cache=cache, **OPTIONS)(_ladrc_period))
 
 
 def _state_property(i: int, kind: type) -> property:
