@@ -10,15 +10,22 @@ or not installed: the caller then runs its plain Python.
 
 entry(fn): a dispatcher's compiled entry point for its one signature, the call without numba's
 typing of the arguments (~0.3-0.4 us a call less, the saving of a kernel called every period).
-The arguments must then be of that signature's types: a C-contiguous float64 array where it
-says one (a strided view would be read as contiguous), numbers for numbers. Anything that is not
-a dispatcher of exactly one signature comes back as it is.
+The arguments must then be of that signature's types, for the entry point checks little: an
+array of another item size is refused, but one of the same size (int64 for float64), of other
+dimensions or strides is read as if it were the signature's; a float for an int is truncated.
+So only the kernels' own callers use them, on arrays they made (C-contiguous float64). Anything
+that is not a dispatcher of exactly one signature comes back as it is.
 
-OPTIONS: numba's options for every kernel. error_model "numpy": a float division by zero gives
-IEEE inf or nan, which the plant node's non-finite check then stops the run on, instead of a
-ZeroDivisionError test before every division; the results are otherwise the same bits (the plant
-kernel: ~8 % less time a period). No kernel divides integers. numba's cache does not key on
-these options: a change to them needs a change to the kernels' source files too.
+options(stamp): numba's options for every kernel, OPTIONS, for a kernel module that writes them
+out as `stamp` (repr of their sorted items). numba's cache keys on a kernel file's code, not on
+the options it was compiled with, so a change to OPTIONS alone would load machine code built
+with the old ones: the stamp makes such a change fail here until each kernel file changes too.
+error_model "numpy": a float division by zero gives IEEE inf or nan instead of a
+ZeroDivisionError test before every division; the results are otherwise the same bits (the
+plant kernel: ~8 % less time a period). Every divisor the kernels have is a validated parameter
+or guarded; a non-finite plant state stops the run (the plant node), as does a non-finite
+controller output (the ECU node). No kernel divides integers. The plain-Python paths (jit=False)
+would raise ZeroDivisionError where a kernel gives inf.
 """
 
 from __future__ import annotations
@@ -27,6 +34,13 @@ from typing import Any, Callable
 
 OPTIONS: dict[str, Any] = {"error_model": "numpy"}
 _MEMO: dict[str, Any] = {}
+
+
+def options(stamp: str) -> dict[str, Any]:
+    if stamp != repr(sorted(OPTIONS.items())):
+        raise RuntimeError(f"plant_rt._jit.OPTIONS is {sorted(OPTIONS.items())!r}, a kernel module says {stamp}: "
+                           f"change its stamp with them, so that numba's cache compiles it afresh")
+    return OPTIONS
 
 
 def compiled(key: str, build: Callable[[Any, bool], Any]) -> Any:

@@ -470,7 +470,7 @@ def _build(numba, cache: bool) -> tuple[object, object, object]:
     """(step_n, sample, period) compiled by numba; period as its entry point (plant_rt._jit)."""
     # module-level functions (no closures), so numba's on-disk cache finds them again in the
     # next process; the helpers they call are register_jitable, i.e. plain Python for jit=False
-    nj = numba.njit(cache=cache, **_jit.OPTIONS)
+    nj = numba.njit(cache=cache, **_jit.options("[('error_model', 'numpy')]"))  # this file changes with them
     step_n, sample, period = nj(_step_n), nj(_sample), nj(_period_state)
     # compile (or load from numba's on-disk cache) now, on dummy arrays with n = 0
     state = np.zeros(N_STATE)

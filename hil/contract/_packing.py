@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from plant_rt._jit import OPTIONS, compiled
+from plant_rt._jit import compiled, options
 
 from ._e2e import _CRC8H2F  # CRC8H2F of each byte value (start and final XOR 0xFF in the kernel)
 
-# layout: [n values, dlc, base low 32 bits, base high 32 bits, DataIDList[0..15],
-#          CRC8H2F table[0..255], then 6 per value: minimum, maximum, offset, scale (0: an
-#          integer signal, no division), mask, start bit]
+# layout: [n values (for a reader: the kernel counts the tuple it is given), dlc, base low 32
+#          bits, base high 32 bits, DataIDList[0..15], CRC8H2F table[0..255], then 6 per value:
+#          minimum, maximum, offset, scale (0: an integer signal, no division), mask, start bit]
 _N, _DLC, _BASE_LO, _BASE_HI, _DID, _TABLE, _ROWS = 0, 1, 2, 3, 4, 20, 276
 _ROW = 6
 _RAW_LIMIT = float(1 << 52)
@@ -71,7 +71,7 @@ def kernel():
 def _build(numba, cache: bool) -> dict:
     from numba import types
 
-    fn = numba.njit(cache=cache, **OPTIONS)(_pack_kernel)
+    fn = numba.njit(cache=cache, **options("[('error_model', 'numpy')]"))(_pack_kernel)  # plant_rt._jit.options
     out = {}
     for n in range(1, MAX_VALUES + 1):
         sig = types.Tuple((types.uint64, types.int64))(types.UniTuple(types.float64, n), types.float64[::1],

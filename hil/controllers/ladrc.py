@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.errors import ControllerError
-from plant_rt._jit import OPTIONS, compiled, entry
+from plant_rt._jit import compiled, entry, options
 
 from .base import (
     Command,
@@ -486,6 +486,8 @@ def _pow2_libm(x: float) -> float:
 
 
 _libm_pow = None  # numba intrinsic: the C library's pow, built with the compiled core
+
+
 def _compiled_period():
     """_ladrc_period compiled by numba (from its on-disk cache when it can) as its entry point, or
     None where numba is disabled (NUMBA_DISABLE_JIT=1): LadrcController then runs LadrcReference.step."""
@@ -515,10 +517,11 @@ def _build_period(numba, cache: bool):
         return sig, codegen
 
     _libm_pow = libm_pow
-    _pow2 = numba.njit("float64(float64)", cache=cache, **OPTIONS)(_pow2_libm)
+    opts = options("[('error_model', 'numpy')]")  # plant_rt._jit.options: this file changes with them
+    _pow2 = numba.njit("float64(float64)", cache=cache, **opts)(_pow2_libm)
     sig = "Tuple((int64, float64, float64))(float64[::1], float64[::1], " + ", ".join(["float64"] * 9) + ")"
     # the entry point: LadrcController passes its own two state arrays and nine numbers
-    return entry(numba.njit(sig, cache=cache, **OPTIONS)(_ladrc_period))
+    return entry(numba.njit(sig, cache=cache, **opts)(_ladrc_period))
 
 
 def _state_property(i: int, kind: type) -> property:

@@ -4,8 +4,8 @@ A name is `<quantity>_<reduction>`, with `_return` appended when its window is t
 the first period boundary at or after the release (hil.driver._simulate.Manoeuvre.t_release) to
 the end; without the suffix the window is the whole run. Values are SI (V, W, A, rad/s, s, rad,
 J); eta_* and capture_gross are in %. PeakFigures computes the streamed ones as the run goes
-(the plant's kernel keeps them); trace_figures the few that need the whole trace; run_metrics the metrics of a plan run, whose
-JSON_METRICS are the stable fields of `hil run --json`.
+(the plant's kernel keeps them); trace_figures the few that need the whole trace; run_metrics
+the metrics of a plan run, whose JSON_METRICS are the stable fields of `hil run --json`.
 """
 
 from __future__ import annotations

@@ -196,3 +196,39 @@ def test_streamed_frame_times_hold_one_chunk_a_message(monkeypatch):
     assert all(now >= t[-1] for t, now in got[("frames", "A")])  # handed over once they happened
     assert len(np.concatenate([t for t, _ in got[("malformed", "A")]])) == 1000 // 7
     assert sum(len(t) for t, _ in got[("frames", "B")]) == 100 == sum(len(t) for t, _ in got[("unexpected", None)])
+
+
+def test_an_observer_sets_a_hook_none_to_skip_it():
+    class Both(observers.Observer):
+        def before_period(self, node) -> None: ...
+
+        def after_period(self, node) -> None: ...
+
+    a, b = Both(), Both()
+    b.before_period = None  # nothing to do before a period in this run
+    assert observers.overridden([a, b], "before_period") == [a.before_period]
+    assert observers.overridden([a, b], "after_period") == [a.after_period, b.after_period]
+    assert observers.overridden([observers.Observer()], "after_period") == []
+
+
+class _Above(observers.Observer):
+    """The periods whose u_dc maximum is above U_br, counted in Python after each period."""
+
+    def __init__(self, U_br: float) -> None:
+        self.U_br, self.n = U_br, 0
+
+    def after_period(self, node) -> None:
+        import plant_rt.model as M
+
+        self.n += node.plant.aux[M.A_UDC_MAX] > self.U_br
+
+
+def test_the_kernels_count_above_U_br_equals_one_taken_every_period(contract):
+    from plant_rt.params import PlantParams
+
+    p = PlantParams()
+    above = _Above(p.bus.U_br)
+    fast = Manoeuvre(v_kmh=60.0, delta_deg=20.0, t_start=0.05, t_steer=0.2, t_hold=0.1, t_return=0.2, t_after=0.1)
+    res = run_closed_loop(fast, "dissipation", p, contract=contract, observers=[above])  # the bus goes over U_br
+    assert above.n > 10
+    assert res.figures["t_above_U_br"] == above.n * 1e-3

@@ -71,3 +71,19 @@ def test_ecu_status_frame_equals_the_quantities_dict(contract, jit):
              "derating": int(bool(s.derating)), "controller_state": int(s.state), "controller_type": 3}
         assert fast(s) == b.encode(b.spec.signal_values(q)), s
     assert a.saturation == b.saturation and a.saturation.encode  # out of range: counted alike
+
+
+def test_ecu_status_goes_out_on_the_same_ticks_run_after_run(virtual_bus, contract):
+    """The ECU's cyclic frames at each tick % cycle == offset of a run, counted afresh when a new
+    run starts (the next due tick is reset with the tick count)."""
+    ecu = EcuNode(virtual_bus(), contract, make_controller("ladrc"))
+    (cyc, off, _, frame), = ecu._cyclic
+    sent: list[int] = []
+    send = ecu._send
+    ecu._send = lambda msg, data: (sent.append(ecu.ticks - 1) if msg is frame else None, send(msg, data))[1]
+    for _ in range(2):
+        sent.clear()
+        plant = PlantNode(virtual_bus(), contract, demand=manoeuvre_demand(Manoeuvre(v_kmh=30.0)))
+        run_loop(plant, ecu, 4 * cyc + 3, [])
+        assert sent == [t for t in range(4 * cyc + 3) if t % cyc == off]
+    assert ecu.runs == 2

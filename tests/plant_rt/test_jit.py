@@ -20,7 +20,7 @@ def test_entry_calls_the_one_compiled_signature_without_the_dispatcher():
     assert call is not fn and call is fn.overloads[fn.signatures[0]].entry_point
     x = np.array([3.0])
     assert call(2.0, x, 0.5) == fn(2.0, x, 0.5) == 6.5
-    with pytest.raises(TypeError):  # a float32 array is refused, not read as float64
+    with pytest.raises(TypeError):  # another item size is refused (the same size is not checked: _jit's docstring)
         call(2.0, x.astype(np.float32), 0.5)
 
 
