@@ -64,3 +64,11 @@ def test_the_hot_kernels_are_entry_points():
 
     for k in (M.period_kernel(), _compiled_period(), *packer_kernel().values()):
         assert not hasattr(k, "signatures"), k  # a compiled entry point, not a dispatcher
+
+
+def test_options_refuse_a_kernel_file_that_names_other_ones(monkeypatch):
+    stamp = repr(sorted(_jit.OPTIONS.items()))
+    assert _jit.options(stamp) == _jit.OPTIONS
+    monkeypatch.setattr(_jit, "OPTIONS", {**_jit.OPTIONS, "fastmath": True})  # changed here alone
+    with pytest.raises(RuntimeError, match="stamp"):
+        _jit.options(stamp)
